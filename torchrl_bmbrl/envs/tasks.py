@@ -1,0 +1,106 @@
+"""Tasks: reward functions of ``(observation, action, next_observation)`` and a registry.
+
+A task names the real environment it runs in and a reward that depends on the transition only,
+so that the same function scores real steps (numpy, unbatched) and imagined rollouts (batched
+torch tensors). Users add their own with :func:`register_task`.
+
+Example:
+    >>> import torch
+    >>> from torchrl_bmbrl.envs.tasks import Task, register_task, get_task
+    >>> def stay_still(obs, action, next_obs):
+    ...     return -((next_obs - obs) ** 2).sum(-1)
+    >>> _ = register_task(Task("toy-still", env_id="Pendulum-v1", reward_fn=stay_still))
+    >>> get_task("toy-still").reward(torch.zeros(4, 3), torch.zeros(4, 1), torch.ones(4, 3))
+    tensor([-3., -3., -3., -3.])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Literal
+
+RewardFn = Callable[[Any, Any, Any], Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """A task: a reward over transitions in a named environment.
+
+    Args:
+        name: registry key, e.g. ``"halfcheetah-running"``.
+        env_id: id of the real environment the task runs in (a gymnasium id or a name
+            registered with :func:`torchrl_bmbrl.envs.make_env`).
+        reward_fn: ``reward_fn(observation, action, next_observation)`` returning the reward
+            with the batch shape of its inputs (no trailing singleton). It must accept numpy
+            arrays and torch tensors alike.
+        episode_length: number of real steps of one evaluation episode.
+        score: how an episode's rewards become its score: ``"sum"`` (HalfCheetah) or
+            ``"max"``, the best reward of the episode (Panda).
+        env_kwargs: keyword arguments for the environment constructor.
+    """
+
+    name: str
+    env_id: str
+    reward_fn: RewardFn
+    episode_length: int = 100
+    score: Literal["sum", "max"] = "sum"
+    env_kwargs: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.score not in ("sum", "max"):
+            raise ValueError(f"Task {self.name!r}: score={self.score!r}, expected 'sum' or 'max'.")
+        if self.episode_length < 1:
+            raise ValueError(
+                f"Task {self.name!r}: episode_length={self.episode_length}, expected >= 1."
+            )
+
+    def reward(self, observation, action, next_observation):
+        """Evaluates the reward of a (batch of) transition(s)."""
+        return self.reward_fn(observation, action, next_observation)
+
+
+_TASKS: dict[str, Task] = {}
+
+
+def register_task(task: Task, *, overwrite: bool = False) -> Task:
+    """Adds ``task`` to the registry and returns it.
+
+    Raises:
+        ValueError: if a task of that name exists and ``overwrite`` is False.
+    """
+    if task.name in _TASKS and not overwrite:
+        raise ValueError(f"A task named {task.name!r} is already registered.")
+    _TASKS[task.name] = task
+    return task
+
+
+def get_task(name: str) -> Task:
+    """Returns the registered task ``name``.
+
+    Raises:
+        ValueError: for an unknown name, listing the registered ones.
+    """
+    _load_builtin_tasks()
+    try:
+        return _TASKS[name]
+    except KeyError:
+        raise ValueError(f"Unknown task {name!r}; registered tasks: {sorted(_TASKS)}.") from None
+
+
+def list_tasks() -> list[str]:
+    """Names of all registered tasks."""
+    _load_builtin_tasks()
+    return sorted(_TASKS)
+
+
+def _load_builtin_tasks() -> None:
+    # The built-in environment modules register their tasks on import; importing lazily keeps
+    # `import torchrl_bmbrl.envs.tasks` free of mujoco/pybullet.
+    import importlib
+
+    for module in ("torchrl_bmbrl.envs.halfcheetah", "torchrl_bmbrl.envs.panda"):
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as err:
+            if err.name != module:
+                raise

@@ -1,0 +1,385 @@
+"""The API shared by every Bayesian world model of the library.
+
+A world model maps ``(s, a)`` to ``N`` diagonal Gaussians over the state change ``Δs`` —
+members of an ensemble, dropout masks or posterior samples. Networks work in normalised
+space (inputs and targets standardised by a :class:`Normalizer` fitted on the data); the
+public methods speak raw units unless asked otherwise.
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase, tensorclass
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl_bmbrl.models.normalizer import Normalizer
+
+logger = logging.getLogger(__name__)
+
+
+@tensorclass(shadow=True)
+class GaussianPrediction:
+    """``N`` diagonal Gaussians per input, the sample/member dim right before the feature dim.
+
+    Attributes:
+        loc: means, ``[*batch, N, D]``.
+        var: variances (aleatoric), ``[*batch, N, D]``.
+    """
+
+    loc: torch.Tensor
+    var: torch.Tensor
+
+
+@tensorclass(shadow=True)
+class PredictiveMoments:
+    """A single Gaussian summary of the predictive distribution.
+
+    Attributes:
+        loc: predictive mean, ``[*batch, D]``.
+        epistemic_cov: covariance of the mean over the model posterior, ``[*batch, D, D]``.
+        aleatoric_var: expected observation-noise variance, ``[*batch, D]``.
+    """
+
+    loc: torch.Tensor
+    epistemic_cov: torch.Tensor
+    aleatoric_var: torch.Tensor
+
+    @property
+    def cov(self) -> torch.Tensor:
+        """Total predictive covariance ``epistemic_cov + diag(aleatoric_var)``."""
+        return self.epistemic_cov + torch.diag_embed(self.aleatoric_var)
+
+
+def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """The training loss ``mean((μ − t)² / σ² + log σ²)`` (Gaussian NLL up to constants)."""
+    return ((mean - target) ** 2 * torch.exp(-logvar) + logvar).mean()
+
+
+class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
+    """Base class of the world models: normalisation, fitting, prediction, TensorDict I/O.
+
+    Subclasses implement :meth:`_sample_normalized` (``N`` Gaussians over the normalised
+    ``Δs``), :meth:`_map_loss` (the training objective on a normalised batch) and
+    :meth:`reset_parameters`; they may override :meth:`_fit_epoch` (how a minibatch epoch is
+    drawn), :meth:`_before_fit` / :meth:`_after_fit` (e.g. fit a posterior) and :meth:`_moments_normalized`
+    (closed-form moments).
+
+    Args:
+        observation_dim: size of the state ``s``.
+        action_dim: size of the action ``a``.
+
+    Keyword Args:
+        num_samples: ``N``, the members / samples per prediction (at least 2).
+        observation_key, action_key: input keys of :meth:`forward`.
+        next_observation_key: where the true next state is read from, when present, to
+            write the normalised target ``Δs`` (used by prediction-error utilities).
+        prediction_key: prefix of the output keys: ``(prefix, "loc")`` and
+            ``(prefix, "var")`` hold the raw next state per sample; ``(prefix, "delta_loc")``
+            and ``(prefix, "delta_var")`` the normalised ``Δs`` per sample, read by the
+            utilities; ``(prefix, "delta_target")`` the normalised true ``Δs``.
+        device, dtype: where the parameters live.
+
+    Forward:
+        ``forward(td)`` reads ``observation`` and ``action`` (``[*batch, D]``) and writes the
+        keys above, shapes ``[*batch, N, D]``.
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        *,
+        num_samples: int,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        next_observation_key: NestedKey = ("next", "observation"),
+        prediction_key: NestedKey = "prediction",
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ):
+        super().__init__()
+        for name, value in (("observation_dim", observation_dim), ("action_dim", action_dim)):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}={value!r}: expected a positive integer.")
+        check_num_samples(num_samples)
+        self.observation_dim = observation_dim
+        self.action_dim = action_dim
+        self.num_samples = num_samples
+        self.normalizer = Normalizer(observation_dim + action_dim, observation_dim, device=device, dtype=dtype)
+        self.observation_key = observation_key
+        self.action_key = action_key
+        self.next_observation_key = next_observation_key
+        prefix = prediction_key if isinstance(prediction_key, tuple) else (prediction_key,)
+        self.prediction_keys = {
+            name: (*prefix, name) for name in ("loc", "var", "delta_loc", "delta_var", "delta_target")
+        }
+        self.in_keys = [observation_key, action_key]
+        self.out_keys = [self.prediction_keys[k] for k in ("loc", "var", "delta_loc", "delta_var")]
+
+    # --- to implement ---------------------------------------------------------------
+    @abc.abstractmethod
+    def reset_parameters(self) -> None:
+        """Re-initialises the network weights (and forgets any posterior)."""
+
+    @abc.abstractmethod
+    def _sample_normalized(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(mean, var)`` of the normalised ``Δs``, ``[B, N, D]``, for normalised inputs ``[B, in]``."""
+
+    @abc.abstractmethod
+    def _map_loss(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Training loss on a normalised batch; ``x`` and ``t`` as drawn by :meth:`_fit_epoch`."""
+
+    def _moments_normalized(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Moment-matched ``(loc, epistemic_cov, aleatoric_var)`` in normalised space."""
+        mean, var = self._sample_normalized(x)
+        loc = mean.mean(-2)
+        dev = mean - loc.unsqueeze(-2)
+        cov = dev.transpose(-1, -2) @ dev / mean.shape[-2]
+        return loc, cov, var.mean(-2)
+
+    def _fit_epoch(self, x, t, *, batch_size, optimizer, grad_clip, generator) -> float:
+        """One epoch of minibatch training over a fresh random order of the data."""
+        n = x.shape[0]
+        order = torch.randperm(n, generator=generator, device="cpu").to(x.device)
+        total, batches = 0.0, 0
+        for start in range(0, n, batch_size):
+            idx = order[start : start + batch_size]
+            total += self._optimizer_step(self._map_loss(x[idx], t[idx]), optimizer, grad_clip)
+            batches += 1
+        return total / batches
+
+    def _before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> None:
+        """Hook run before the MAP epochs, on the full normalised data set."""
+
+    def _after_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> None:
+        """Hook run after the MAP epochs, on the full normalised data set."""
+
+    # --- shared machinery -------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return self.normalizer.inputs.mean.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.normalizer.inputs.mean.dtype
+
+    def _optimizer_step(self, loss: torch.Tensor, optimizer, grad_clip: float | None) -> float:
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"Non-finite training loss {loss.item()} in {type(self).__name__}.fit.")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip is not None:
+            nn.utils.clip_grad_value_(self.parameters(), grad_clip)
+        optimizer.step()
+        return loss.item()
+
+    def fit(
+        self,
+        data,
+        *,
+        epochs: int,
+        batch_size: int = 256,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        grad_clip: float | None = 5.0,
+        reinitialize: bool = False,
+        seed: int | None = None,
+    ) -> list[float]:
+        """Fits the normaliser and the model on transitions.
+
+        Args:
+            data: a TensorDict or a TorchRL replay buffer holding ``observation``, ``action``
+                and ``("next", "observation")`` (keys as configured), batch dims first.
+
+        Keyword Args:
+            epochs: passes over the data.
+            batch_size: minibatch size.
+            lr: Adam learning rate.
+            weight_decay: Adam weight decay.
+            grad_clip: clip gradients by value (``None`` disables).
+            reinitialize: start from fresh weights (the authors' choice at every refit)
+                instead of warm-starting from the current ones.
+            seed: seeds the minibatch order (and the re-initialisation).
+
+        Returns:
+            The mean training loss of each epoch.
+
+        Raises:
+            ValueError: on missing keys, wrong feature sizes, non-finite values, empty data
+                or bad options.
+        """
+        if not isinstance(epochs, int) or epochs < 0:
+            raise ValueError(f"epochs={epochs!r}: expected a non-negative integer.")
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
+        if lr <= 0:
+            raise ValueError(f"lr={lr!r}: expected a positive learning rate.")
+        obs, act, next_obs = self._training_tensors(data)
+        generator = torch.Generator()
+        generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
+        if reinitialize:
+            with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
+                torch.manual_seed(int(torch.randint(2**62, (), generator=generator)))
+                self.reset_parameters()
+        inputs = torch.cat([obs, act], -1)
+        self.normalizer.fit(inputs, next_obs - obs)
+        x = self.normalizer.normalize_input(inputs)
+        t = self.normalizer.normalize_target(next_obs - obs)
+        optimizer = torch.optim.Adam(self.parameters(), lr=lr, weight_decay=weight_decay)
+        self.train()
+        self._before_fit(x, t, generator=generator)
+        losses = [
+            self._fit_epoch(x, t, batch_size=batch_size, optimizer=optimizer, grad_clip=grad_clip, generator=generator)
+            for _ in range(epochs)
+        ]
+        self._after_fit(x, t, generator=generator)
+        logger.debug("%s.fit: %d transitions, %d epochs, final loss %s", type(self).__name__, len(x), epochs, losses[-1:])
+        return losses
+
+    def _training_tensors(self, data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        td = _as_tensordict(data)
+        keys = (self.observation_key, self.action_key, self.next_observation_key)
+        missing = [k for k in keys if k not in td.keys(include_nested=True)]
+        if missing:
+            raise ValueError(f"Training data lacks the keys {missing}; expected {list(keys)}.")
+        obs, act, next_obs = (td.get(k).reshape(-1, td.get(k).shape[-1]) for k in keys)
+        if obs.shape[0] == 0:
+            raise ValueError("Training data is empty: expected at least one transition.")
+        self._check_features(obs, self.observation_dim, "observation")
+        self._check_features(act, self.action_dim, "action")
+        self._check_features(next_obs, self.observation_dim, "next observation")
+        out = []
+        for name, value in zip(("observation", "action", "next observation"), (obs, act, next_obs)):
+            value = value.to(self.device, self.dtype)
+            bad = ~torch.isfinite(value)
+            if bad.any():
+                row = int(bad.any(-1).nonzero()[0])
+                raise ValueError(
+                    f"Training data holds {int(bad.sum())} non-finite {name} values (first at "
+                    f"transition {row}: {value[row].tolist()}); expected finite values."
+                )
+            out.append(value)
+        return tuple(out)
+
+    @staticmethod
+    def _check_features(value: torch.Tensor, expected: int, name: str) -> None:
+        if value.shape[-1] != expected:
+            raise ValueError(f"{name} has {value.shape[-1]} features (shape {tuple(value.shape)}); expected {expected}.")
+
+    def _inputs(self, observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Size]:
+        self._check_features(observation, self.observation_dim, "observation")
+        self._check_features(action, self.action_dim, "action")
+        if observation.shape[:-1] != action.shape[:-1]:
+            raise ValueError(
+                f"observation batch shape {tuple(observation.shape[:-1])} differs from action batch shape "
+                f"{tuple(action.shape[:-1])}."
+            )
+        batch = observation.shape[:-1]
+        obs = observation.to(self.device, self.dtype).reshape(-1, self.observation_dim)
+        act = action.to(self.device, self.dtype).reshape(-1, self.action_dim)
+        return obs, self.normalizer.normalize_input(torch.cat([obs, act], -1)), batch
+
+    def predict(self, observation: torch.Tensor, action: torch.Tensor, *, normalized: bool = False) -> GaussianPrediction:
+        """The ``N`` predicted Gaussians over the next state.
+
+        Args:
+            observation: ``[*batch, obs_dim]``.
+            action: ``[*batch, action_dim]``.
+
+        Keyword Args:
+            normalized: return Gaussians over the normalised ``Δs`` instead of the raw next
+                state (the space the utilities work in).
+
+        Returns:
+            A :class:`GaussianPrediction` with ``loc``/``var`` of shape ``[*batch, N, obs_dim]``.
+        """
+        obs, x, batch = self._inputs(observation, action)
+        mean, var = self._sample_normalized(x)
+        if not normalized:
+            mean = obs.unsqueeze(-2) + self.normalizer.denormalize_target(mean)
+            var = var * self.normalizer.target_scale**2
+        shape = (*batch, mean.shape[-2], self.observation_dim)
+        return GaussianPrediction(loc=mean.reshape(shape), var=var.reshape(shape), batch_size=batch)
+
+    def predict_moments(self, observation: torch.Tensor, action: torch.Tensor, *, normalized: bool = False) -> PredictiveMoments:
+        """A single Gaussian summary of the predictive distribution.
+
+        Closed form for a linearised Laplace model, moment-matched over the ``N`` samples
+        for the others.
+
+        Returns:
+            A :class:`PredictiveMoments` with ``loc [*batch, D]``, ``epistemic_cov
+            [*batch, D, D]`` and ``aleatoric_var [*batch, D]`` (raw next state unless
+            ``normalized``).
+        """
+        obs, x, batch = self._inputs(observation, action)
+        loc, cov, var = self._moments_normalized(x)
+        if not normalized:
+            scale = self.normalizer.target_scale
+            loc = obs + self.normalizer.denormalize_target(loc)
+            cov = cov * scale.unsqueeze(-1) * scale
+            var = var * scale**2
+        d = self.observation_dim
+        return PredictiveMoments(
+            loc=loc.reshape(*batch, d),
+            epistemic_cov=cov.reshape(*batch, d, d),
+            aleatoric_var=var.reshape(*batch, d),
+            batch_size=batch,
+        )
+
+    def normalize_delta(self, observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
+        """The normalised state change ``(s' − s − mean) / std``, the target space of the networks."""
+        delta = next_observation.to(self.device, self.dtype) - observation.to(self.device, self.dtype)
+        return self.normalizer.normalize_target(delta)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        observation = tensordict.get(self.observation_key)
+        action = tensordict.get(self.action_key)
+        obs, x, batch = self._inputs(observation, action)
+        mean, var = self._sample_normalized(x)
+        shape = (*batch, mean.shape[-2], self.observation_dim)
+        keys = self.prediction_keys
+        tensordict.set(keys["delta_loc"], mean.reshape(shape))
+        tensordict.set(keys["delta_var"], var.reshape(shape))
+        tensordict.set(keys["loc"], (obs.unsqueeze(-2) + self.normalizer.denormalize_target(mean)).reshape(shape))
+        tensordict.set(keys["var"], (var * self.normalizer.target_scale**2).reshape(shape))
+        next_obs = tensordict.get(self.next_observation_key, None)
+        if next_obs is not None:
+            tensordict.set(keys["delta_target"], self.normalize_delta(observation, next_obs))
+        return tensordict
+
+    def num_stored_parameters(self) -> int:
+        """Numbers stored to make predictions: network weights plus any posterior factor."""
+        return sum(p.numel() for p in self.parameters())
+
+
+def check_num_samples(n) -> None:
+    if not isinstance(n, int) or isinstance(n, bool) or n < 2:
+        raise ValueError(f"N={n!r} samples/members: expected an integer >= 2 (a spread needs two).")
+
+
+def check_hidden_sizes(hidden_sizes: Sequence[int]) -> tuple[int, ...]:
+    sizes = tuple(hidden_sizes)
+    if not sizes or any(not isinstance(h, int) or h < 1 for h in sizes):
+        raise ValueError(f"hidden_sizes={hidden_sizes!r}: expected a non-empty sequence of positive integers.")
+    return sizes
+
+
+def _as_tensordict(data) -> TensorDictBase:
+    if isinstance(data, TensorDictBase):
+        return data
+    # A TorchRL replay buffer: read its storage in insertion order, without sampling.
+    storage = getattr(data, "storage", None)
+    if storage is not None and hasattr(data, "__len__"):
+        n = len(data)
+        if n == 0:
+            raise ValueError("The replay buffer is empty: expected at least one transition.")
+        return storage[:n]
+    raise ValueError(f"data of type {type(data).__name__}: expected a TensorDict or a TorchRL replay buffer.")
+

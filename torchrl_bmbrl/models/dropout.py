@@ -1,0 +1,93 @@
+"""MC-dropout: a Gaussian MLP whose dropout stays active at prediction time."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from torchrl_bmbrl.models.base import BayesianWorldModel, check_hidden_sizes, check_num_samples, gaussian_nll
+from torchrl_bmbrl.models.networks import GaussianMLP
+
+
+class MCDropout(BayesianWorldModel):
+    """Monte Carlo dropout over the state change ``Δs``.
+
+    One dropout layer sits after hidden layer ``dropout_after``. A prediction draws
+    ``num_samples`` masks in one batched pass: the layers before the dropout are evaluated
+    once, their output is repeated along a sample dim and each copy gets its own mask.
+    As in PyTorch, :meth:`eval` turns dropout off (every sample then equals the
+    deterministic network); a freshly built or fitted model is in training mode, where it
+    samples.
+
+    Args:
+        observation_dim: size of the state.
+        action_dim: size of the action.
+
+    Keyword Args:
+        num_samples: ``N`` masks per prediction (default 32).
+        dropout: drop probability ``p`` (default 0.25).
+        dropout_after: 1-based index of the hidden layer followed by the dropout (default 2).
+        hidden_sizes: hidden widths (default 4 × 512).
+        activation: hidden activation (default SiLU).
+        min_logvar, max_logvar: soft bounds of the log-variance in normalised space.
+        **kwargs: keys, device and dtype, see :class:`BayesianWorldModel`.
+
+    Example:
+        >>> model = MCDropout(3, 1, num_samples=8, hidden_sizes=(16, 16))
+        >>> pred = model.predict(torch.randn(5, 3), torch.randn(5, 1))
+        >>> pred.loc.shape, bool((pred.loc[:, 0] != pred.loc[:, 1]).any())
+        (torch.Size([5, 8, 3]), True)
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        *,
+        num_samples: int = 32,
+        dropout: float = 0.25,
+        dropout_after: int = 2,
+        hidden_sizes: Sequence[int] = (512, 512, 512, 512),
+        activation: str = "silu",
+        min_logvar: float = -5.0,
+        max_logvar: float = -1.0,
+        **kwargs,
+    ):
+        check_num_samples(num_samples)
+        hidden_sizes = check_hidden_sizes(hidden_sizes)
+        if not 0.0 < dropout < 1.0:
+            raise ValueError(f"dropout={dropout!r}: expected a probability in (0, 1).")
+        if not isinstance(dropout_after, int) or not 1 <= dropout_after <= len(hidden_sizes):
+            raise ValueError(f"dropout_after={dropout_after!r}: expected a hidden layer index in [1, {len(hidden_sizes)}].")
+        super().__init__(observation_dim, action_dim, num_samples=num_samples, **kwargs)
+        self.net = GaussianMLP(
+            observation_dim + action_dim,
+            observation_dim,
+            hidden_sizes=hidden_sizes,
+            activation=activation,
+            min_logvar=min_logvar,
+            max_logvar=max_logvar,
+            device=self.device,
+            dtype=self.dtype,
+        )
+        self.dropout = nn.Dropout(dropout)
+        self.dropout_after = dropout_after
+
+    def reset_parameters(self) -> None:
+        self.net.reset_parameters()
+
+    def _forward(self, x: torch.Tensor, num_samples: int | None) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.net.hidden(x, stop=self.dropout_after)
+        if num_samples is not None:
+            h = h.unsqueeze(-2).expand(*h.shape[:-1], num_samples, h.shape[-1])
+        h = self.net.hidden(self.dropout(h), start=self.dropout_after)
+        return self.net.head(h)
+
+    def _sample_normalized(self, x):
+        mean, logvar = self._forward(x, self.num_samples)
+        return mean, logvar.exp()
+
+    def _map_loss(self, x, t):
+        return gaussian_nll(*self._forward(x, None), t)

@@ -1,0 +1,99 @@
+"""Deep ensemble: ``N`` independently initialised networks as one stacked parameter set."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+
+from torchrl_bmbrl.models.base import BayesianWorldModel, check_hidden_sizes, check_num_samples, gaussian_nll
+from torchrl_bmbrl.models.networks import GaussianMLP
+
+
+class DeepEnsemble(BayesianWorldModel):
+    """A deep ensemble of Gaussian MLPs predicting the state change ``Δs``.
+
+    All members live in one set of stacked weights ``(N, in, out)`` per layer, so a forward
+    pass is one batched matmul per layer, never a Python loop over members. Each member is
+    trained on its own permutation of the data, drawn once per :meth:`fit` and kept across
+    epochs (drawing fresh shared batches would make the members see the same data, the
+    mbrl-lib pitfall noted in the reference).
+
+    Args:
+        observation_dim: size of the state.
+        action_dim: size of the action.
+
+    Keyword Args:
+        num_members: ``N`` (default 32).
+        hidden_sizes: hidden widths (default 4 × 512).
+        activation: hidden activation (default SiLU).
+        min_logvar, max_logvar: soft bounds of the log-variance in normalised space.
+        **kwargs: keys, device and dtype, see :class:`BayesianWorldModel`.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> model = DeepEnsemble(3, 1, num_members=4, hidden_sizes=(16, 16))
+        >>> data = TensorDict({"observation": torch.randn(64, 3), "action": torch.randn(64, 1),
+        ...                    ("next", "observation"): torch.randn(64, 3)}, [64])
+        >>> losses = model.fit(data, epochs=2, batch_size=32)
+        >>> model.predict(torch.randn(5, 3), torch.randn(5, 1)).loc.shape
+        torch.Size([5, 4, 3])
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        *,
+        num_members: int = 32,
+        hidden_sizes: Sequence[int] = (512, 512, 512, 512),
+        activation: str = "silu",
+        min_logvar: float = -5.0,
+        max_logvar: float = -1.0,
+        **kwargs,
+    ):
+        check_num_samples(num_members)
+        super().__init__(observation_dim, action_dim, num_samples=num_members, **kwargs)
+        self.net = GaussianMLP(
+            observation_dim + action_dim,
+            observation_dim,
+            hidden_sizes=check_hidden_sizes(hidden_sizes),
+            activation=activation,
+            min_logvar=min_logvar,
+            max_logvar=max_logvar,
+            num_members=num_members,
+            device=self.device,
+            dtype=self.dtype,
+        )
+        self._member_order: torch.Tensor | None = None
+
+    @property
+    def num_members(self) -> int:
+        return self.num_samples
+
+    def reset_parameters(self) -> None:
+        self.net.reset_parameters()
+
+    def _sample_normalized(self, x):
+        mean, logvar = self.net(x)  # [N, B, D]
+        return mean.transpose(0, 1), logvar.exp().transpose(0, 1)
+
+    def _map_loss(self, x, t):
+        mean, logvar = self.net(x)
+        # Summing the members' mean losses gives each member exactly its standalone gradient.
+        return gaussian_nll(mean, logvar, t) * self.num_members
+
+    def _before_fit(self, x, t, *, generator):
+        n = x.shape[0]
+        order = torch.stack([torch.randperm(n, generator=generator) for _ in range(self.num_members)])
+        self._member_order = order.to(x.device)
+
+    def _fit_epoch(self, x, t, *, batch_size, optimizer, grad_clip, generator):
+        n = x.shape[0]
+        num_batches = math.ceil(n / batch_size)
+        total = 0.0
+        for b in torch.randperm(num_batches, generator=generator).tolist():
+            idx = self._member_order[:, b * batch_size : (b + 1) * batch_size]  # [N, batch]
+            total += self._optimizer_step(self._map_loss(x[idx], t[idx]), optimizer, grad_clip)
+        return total / num_batches / self.num_members

@@ -1,0 +1,186 @@
+"""Real environments: one factory for registered environments and gymnasium ids.
+
+:func:`make_env` returns a TorchRL environment ready for the pipeline: float32 observations
+(gymnasium's MuJoCo tasks emit float64), a ``step_count`` entry with optional truncation
+after ``max_episode_steps``, and optional Gaussian observation noise
+(:class:`~torchrl_bmbrl.envs.noise.ObservationNoise`). Users add their own environments with
+:func:`register_env`; everything else is looked up in gymnasium's registry.
+
+Example:
+    >>> from torchrl_bmbrl.envs.real import make_env
+    >>> env = make_env("Pendulum-v1", seed=0, max_episode_steps=10)
+    >>> env.rollout(20)["next", "observation"].shape
+    torch.Size([10, 3])
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import logging
+from typing import Any, Callable
+
+import torch
+from torchrl.envs import DoubleToFloat, EnvBase, GymEnv, GymWrapper, StepCounter, TransformedEnv
+
+from torchrl_bmbrl.envs.noise import ObservationNoise
+
+__all__ = ["make_env", "register_env", "list_envs"]
+
+logger = logging.getLogger(__name__)
+
+EnvFactory = Callable[..., Any]
+
+_FACTORIES: dict[str, EnvFactory] = {}
+
+# Gymnasium ids under this namespace are registered by our own modules on import.
+_OWN_NAMESPACES = {"torchrl_bmbrl/": "torchrl_bmbrl.envs.panda"}
+
+
+def register_env(name: str, factory: EnvFactory, *, overwrite: bool = False) -> EnvFactory:
+    """Registers ``factory`` under ``name`` for :func:`make_env`.
+
+    Args:
+        name: the id users pass to :func:`make_env`. Registered names take precedence over
+            gymnasium ids.
+        factory: ``factory(**kwargs)`` returning a TorchRL :class:`~torchrl.envs.EnvBase` or a
+            ``gymnasium.Env`` (wrapped with TorchRL's ``GymWrapper``). It receives the extra
+            keyword arguments of :func:`make_env`; :func:`make_env` handles device, seed,
+            dtype, step counting and noise itself.
+        overwrite: replace an existing registration instead of failing.
+
+    Returns:
+        ``factory``, so that this can be used as a decorator through ``functools.partial``.
+
+    Raises:
+        ValueError: if ``name`` is already registered and ``overwrite`` is False, or if
+            ``factory`` is not callable.
+
+    Example:
+        >>> from torchrl.envs import GymEnv
+        >>> _ = register_env("my-pendulum", lambda **kw: GymEnv("Pendulum-v1", **kw))
+        >>> make_env("my-pendulum").action_spec.shape
+        torch.Size([1])
+    """
+    if not callable(factory):
+        raise ValueError(f"register_env({name!r}): factory={factory!r} is not callable.")
+    if name in _FACTORIES and not overwrite:
+        raise ValueError(f"An environment named {name!r} is already registered.")
+    _FACTORIES[name] = factory
+    return factory
+
+
+def list_envs() -> list[str]:
+    """Names registered with :func:`register_env` (gymnasium ids are not listed)."""
+    return sorted(_FACTORIES)
+
+
+def make_env(
+    env_id: str,
+    *,
+    device: torch.device | str = "cpu",
+    seed: int | None = None,
+    observation_noise_std: float = 0.0,
+    max_episode_steps: int | None = None,
+    **kwargs,
+) -> EnvBase:
+    """Builds the real environment ``env_id`` as a TorchRL env.
+
+    Args:
+        env_id: a name registered with :func:`register_env`, or a gymnasium id (ids starting
+            with ``torchrl_bmbrl/`` are registered by :mod:`torchrl_bmbrl.envs.panda`, which is
+            imported on demand).
+        device: device of the env's tensors.
+        seed: seeds the env and the observation noise (reproducible episodes).
+        observation_noise_std: std of the Gaussian noise added to every observation the agent
+            sees (0: none; MAX and the authors use 0.02 on HalfCheetah while exploring).
+        max_episode_steps: episodes are truncated after this many steps (``("next",
+            "truncated")``); None keeps the environment's own limit.
+        **kwargs: passed to the registered factory or to ``gymnasium.make``.
+
+    Returns:
+        A :class:`~torchrl.envs.TransformedEnv` with float32 observations and a
+        ``step_count`` entry.
+
+    Raises:
+        ValueError: for an unknown ``env_id`` (the message lists the known ones), a negative
+            ``observation_noise_std`` or a ``max_episode_steps`` below 1.
+
+    Example:
+        >>> env = make_env("HalfCheetah-v5", seed=0, max_episode_steps=100,
+        ...                observation_noise_std=0.02)
+        >>> env.reset()["observation"].dtype
+        torch.float32
+    """
+    if not observation_noise_std >= 0:
+        raise ValueError(
+            f"make_env({env_id!r}): observation_noise_std={observation_noise_std}, expected >= 0."
+        )
+    if max_episode_steps is not None and (
+        not isinstance(max_episode_steps, int) or max_episode_steps < 1
+    ):
+        raise ValueError(
+            f"make_env({env_id!r}): max_episode_steps={max_episode_steps!r}, expected an "
+            "integer >= 1 or None."
+        )
+    device = torch.device(device)
+    base = _make_base_env(env_id, device=device, max_episode_steps=max_episode_steps, **kwargs)
+
+    env = TransformedEnv(base)
+    double_keys = [
+        key
+        for key, spec in base.observation_spec.items(include_nested=True, leaves_only=True)
+        if spec.dtype == torch.float64
+    ]
+    if double_keys:
+        env.append_transform(DoubleToFloat(in_keys=double_keys))
+    if observation_noise_std > 0:
+        observation_keys = [
+            key
+            for key, spec in env.observation_spec.items(include_nested=True, leaves_only=True)
+            if spec.dtype.is_floating_point
+        ]
+        env.append_transform(
+            ObservationNoise(observation_noise_std, in_keys=observation_keys, seed=seed)
+        )
+    env.append_transform(StepCounter(max_steps=max_episode_steps))
+    if seed is not None:
+        env.set_seed(seed)
+    logger.debug("make_env(%r): %s", env_id, env.transform)
+    return env
+
+
+def _make_base_env(
+    env_id: str, *, device: torch.device, max_episode_steps: int | None, **kwargs
+) -> EnvBase:
+    if env_id in _FACTORIES:
+        env = _FACTORIES[env_id](**kwargs)
+        if isinstance(env, EnvBase):
+            return env.to(device)
+        return GymWrapper(env, device=device)
+
+    import gymnasium
+
+    for prefix, module in _OWN_NAMESPACES.items():
+        if env_id.startswith(prefix):
+            try:
+                importlib.import_module(module)
+            except ModuleNotFoundError as err:
+                if err.name != module:
+                    raise
+    if env_id not in gymnasium.registry:
+        raise ValueError(_unknown_env_message(env_id, sorted(gymnasium.registry)))
+    if max_episode_steps is not None:
+        # Gymnasium's own TimeLimit would otherwise cut longer episodes (HalfCheetah: 1000).
+        kwargs["max_episode_steps"] = max_episode_steps
+    return GymEnv(env_id, device=device, **kwargs)
+
+
+def _unknown_env_message(env_id: str, gym_ids: list[str]) -> str:
+    registered = list_envs()
+    close = difflib.get_close_matches(env_id, registered + gym_ids, n=3)
+    hint = f" Did you mean {close}?" if close else ""
+    return (
+        f"Unknown environment {env_id!r}.{hint} Registered with register_env: {registered}; "
+        f"gymnasium ids: {gym_ids}."
+    )

@@ -1,0 +1,219 @@
+"""Real environments and HalfCheetah tasks.
+
+The task rewards are checked term by term against gymnasium's own ``HalfCheetah-v5`` step:
+
+- the control term is bit-identical to ``info["reward_ctrl"]`` (``−0.1‖a‖²``);
+- the velocity terms are MuJoCo's velocities after the step: ``s'[8] == data.qvel[0]``
+  (running) and ``s'[10] == data.qvel[2]`` (flipping, rooty angular velocity).
+
+Measured here (300 random steps, seed 0): ``s'[8]`` (instantaneous x velocity at the end of the
+step) and gymnasium's ``info["x_velocity"]`` (finite difference of the x position over the step,
+``dt = 0.05``) have correlation 0.92, mean absolute difference 0.23 (std of ``x_velocity``
+0.66) and mean difference −0.005: the running task rewards the same motion as gymnasium's
+reward on average, not step by step. The step-averaged variant with the x position in the state
+reproduces gymnasium's reward exactly.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import GymEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from torchrl_bmbrl.envs import halfcheetah
+from torchrl_bmbrl.envs.noise import ObservationNoise
+from torchrl_bmbrl.envs.real import make_env, register_env
+from torchrl_bmbrl.envs.tasks import get_task, list_tasks
+
+
+def _random_steps(n_steps: int, seed: int, **make_kwargs):
+    """Runs gymnasium's HalfCheetah with random actions; yields (s, a, s', info, env)."""
+    env = gym.make(halfcheetah.ENV_ID, **make_kwargs)
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    for _ in range(n_steps):
+        action = env.action_space.sample()
+        next_obs, reward, _, _, info = env.step(action)
+        yield obs, action, next_obs, reward, info, env
+        obs = next_obs
+    env.close()
+
+
+def test_tasks_are_registered():
+    assert {"halfcheetah-running", "halfcheetah-flipping"} <= set(list_tasks())
+    for name in ("halfcheetah-running", "halfcheetah-flipping"):
+        task = get_task(name)
+        assert task.env_id == "HalfCheetah-v5"
+        assert task.episode_length == 100
+        assert task.score == "sum"
+
+
+@pytest.mark.parametrize(
+    "task_name, qvel_index",
+    [("halfcheetah-running", 0), ("halfcheetah-flipping", 2)],
+)
+def test_task_rewards_match_gymnasium_terms(task_name, qvel_index):
+    task = get_task(task_name)
+    for obs, action, next_obs, _, info, env in _random_steps(30, seed=1):
+        assert obs.shape == (17,) and action.shape == (6,)
+        control = halfcheetah.control_reward(action)
+        assert control == info["reward_ctrl"]  # bit-identical, not approximately
+        velocity = env.unwrapped.data.qvel[qvel_index]
+        assert task.reward(obs, action, next_obs) == velocity + info["reward_ctrl"]
+
+
+def test_running_velocity_vs_gymnasium_finite_difference():
+    instantaneous, averaged = [], []
+    for _, _, next_obs, _, info, _ in _random_steps(300, seed=0):
+        instantaneous.append(next_obs[halfcheetah.X_VELOCITY_INDEX])
+        averaged.append(info["x_velocity"])
+    instantaneous, averaged = np.array(instantaneous), np.array(averaged)
+    # Same signal (strongly correlated, no bias) but not the same number step by step.
+    assert np.corrcoef(instantaneous, averaged)[0, 1] > 0.85
+    assert abs((instantaneous - averaged).mean()) < 0.05 * averaged.std()
+    assert np.abs(instantaneous - averaged).mean() > 0.1 * averaged.std()
+
+
+def test_step_averaged_running_reward_is_gymnasium_reward():
+    steps = _random_steps(30, seed=2, exclude_current_positions_from_observation=False)
+    for obs, action, next_obs, reward, info, env in steps:
+        assert obs.shape == (18,)
+        averaged = halfcheetah.running_reward_step_averaged(obs, action, next_obs, dt=env.unwrapped.dt)
+        np.testing.assert_allclose(averaged, reward, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("reward_fn", [halfcheetah.running_reward, halfcheetah.flipping_reward])
+def test_numpy_and_batched_torch_rewards_agree(reward_fn):
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(4, 5, 17)).astype(np.float32)
+    action = rng.uniform(-1, 1, size=(4, 5, 6)).astype(np.float32)
+    next_obs = rng.normal(size=(4, 5, 17)).astype(np.float32)
+    batched = reward_fn(torch.from_numpy(obs), torch.from_numpy(action), torch.from_numpy(next_obs))
+    assert batched.shape == (4, 5)
+    # Unbatched numpy, one transition at a time: the real-step path.
+    for i in range(4):
+        for j in range(5):
+            single = reward_fn(obs[i, j], action[i, j], next_obs[i, j])
+            assert np.ndim(single) == 0
+            np.testing.assert_allclose(batched[i, j].item(), single, rtol=1e-6, atol=1e-6)
+
+
+def test_reward_rejects_wrong_dims():
+    with pytest.raises(ValueError, match="expected"):
+        halfcheetah.running_reward(torch.zeros(3, 17), torch.zeros(3, 5), torch.zeros(3, 17))
+    with pytest.raises(ValueError, match="x position"):
+        halfcheetah.running_reward_step_averaged(np.zeros(17), np.zeros(6), np.zeros(18))
+
+
+def test_make_env_halfcheetah_specs_and_dtype():
+    env = make_env("HalfCheetah-v5", seed=0, max_episode_steps=100, observation_noise_std=0.02)
+    check_env_specs(env)
+    assert env.observation_spec["observation"].dtype == torch.float32
+    assert env.observation_spec["observation"].shape == (17,)
+    assert env.action_spec.shape == (6,)
+    rollout = env.rollout(120, break_when_any_done=True)
+    assert rollout["observation"].dtype == torch.float32
+    # Truncated after exactly max_episode_steps.
+    assert rollout.shape == (100,)
+    assert rollout["next", "truncated"][-1].item()
+    assert rollout["next", "step_count"][-1].item() == 100
+    env.close()
+
+
+def test_make_env_torch_rewards_match_numpy_on_real_steps():
+    env = make_env("HalfCheetah-v5", seed=3, max_episode_steps=20)
+    rollout = env.rollout(20)
+    obs, action = rollout["observation"], rollout["action"]
+    next_obs = rollout["next", "observation"]
+    for name in ("halfcheetah-running", "halfcheetah-flipping"):
+        task = get_task(name)
+        batched = task.reward(obs, action, next_obs)
+        single = [task.reward(o, a, n) for o, a, n in zip(obs.numpy(), action.numpy(), next_obs.numpy())]
+        torch.testing.assert_close(batched, torch.tensor(np.array(single)))
+    env.close()
+
+
+def test_make_env_seed_reproducible():
+    first = make_env("HalfCheetah-v5", seed=5, observation_noise_std=0.02).reset()["observation"]
+    second = make_env("HalfCheetah-v5", seed=5, observation_noise_std=0.02).reset()["observation"]
+    other = make_env("HalfCheetah-v5", seed=6, observation_noise_std=0.02).reset()["observation"]
+    torch.testing.assert_close(first, second, rtol=0, atol=0)
+    assert not torch.equal(first, other)
+
+
+def test_make_env_noise_perturbs_what_the_agent_sees():
+    clean = make_env("HalfCheetah-v5", seed=0)
+    noisy = make_env("HalfCheetah-v5", seed=0, observation_noise_std=0.5)
+    torch.manual_seed(0)
+    actions = torch.rand(10, 6) * 2 - 1
+    observed = {}
+    for name, env in (("clean", clean), ("noisy", noisy)):
+        td = env.reset()
+        seen = [td["observation"]]
+        for a in actions:
+            td["action"] = a
+            td = step_mdp(env.step(td))
+            seen.append(td["observation"])
+        observed[name] = torch.stack(seen)
+    diff = observed["noisy"] - observed["clean"]
+    # The simulator is untouched (same actions, same trajectory), so the difference is the
+    # noise alone: std 0.5, zero mean.
+    assert abs(diff.std().item() - 0.5) < 0.06
+    assert abs(diff.mean().item()) < 0.08
+
+
+def test_observation_noise_reproducible_and_zero_std_identity():
+    td = TensorDict({"observation": torch.arange(6.0).reshape(2, 3)}, [2])
+    a = ObservationNoise(0.1, seed=7)._call(td.clone())["observation"]
+    b = ObservationNoise(0.1, seed=7)._call(td.clone())["observation"]
+    c = ObservationNoise(0.1, seed=8)._call(td.clone())["observation"]
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert not torch.equal(a, c)
+    assert not torch.equal(a, td["observation"])
+    identity = ObservationNoise(0.0, seed=7)._call(td.clone())["observation"]
+    assert torch.equal(identity, td["observation"])
+
+
+def test_observation_noise_on_reset_and_step_in_env():
+    base = GymEnv("Pendulum-v1")
+    env = TransformedEnv(base, ObservationNoise(1.0, seed=0))
+    env.set_seed(0)
+    reset = env.reset()
+    base.set_seed(0)
+    clean_reset = base.reset()
+    assert not torch.allclose(reset["observation"], clean_reset["observation"])
+    step = env.rand_step(reset)
+    assert step["next", "observation"].shape == (3,)
+    with pytest.raises(ValueError, match="std"):
+        ObservationNoise(-0.1)
+    with pytest.raises(ValueError, match="generator and seed"):
+        ObservationNoise(0.1, seed=0, generator=torch.Generator())
+
+
+def test_make_env_unknown_id_and_bad_options():
+    with pytest.raises(ValueError, match="Unknown environment 'HalfCheetah-v99'.*HalfCheetah-v5"):
+        make_env("HalfCheetah-v99")
+    with pytest.raises(ValueError, match="observation_noise_std"):
+        make_env("HalfCheetah-v5", observation_noise_std=-1.0)
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        make_env("HalfCheetah-v5", max_episode_steps=0)
+
+
+def test_registered_factory_takes_precedence_and_gets_transforms():
+    calls = []
+
+    def factory(**kwargs):
+        calls.append(kwargs)
+        return gym.make("Pendulum-v1")
+
+    register_env("test-pendulum-double", factory, overwrite=True)
+    env = make_env("test-pendulum-double", seed=0, max_episode_steps=7, g=9.81)
+    assert calls == [{"g": 9.81}]
+    check_env_specs(env)
+    assert env.rollout(10).shape == (7,)
+    with pytest.raises(ValueError, match="already registered"):
+        register_env("test-pendulum-double", factory)

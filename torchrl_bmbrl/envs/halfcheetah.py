@@ -1,0 +1,164 @@
+"""HalfCheetah tasks: running and flipping on gymnasium ``HalfCheetah-v5``.
+
+Importing this module registers two tasks (see :mod:`torchrl_bmbrl.envs.tasks`):
+
+- ``"halfcheetah-running"``: ``s'[8] − 0.1‖a‖²``, the forward (x) velocity of the torso after
+  the step minus gymnasium's control cost;
+- ``"halfcheetah-flipping"``: ``s'[10] − 0.1‖a‖²``, the angular velocity of the torso about
+  the y axis (the back-flip direction is positive) minus the same control cost.
+
+Both score an episode by the sum of its 100 rewards. The rewards read only ``(s, a, s')``, so
+they score real steps (numpy, unbatched) and imagined rollouts (torch, any batch shape) alike.
+
+Observation layout (17 entries, gymnasium's default ``exclude_current_positions_from_observation
+=True``): ``[0:8]`` = ``qpos[1:]`` (rootz height, rooty angle, 6 joint angles), ``[8:17]`` =
+``qvel`` (x velocity at 8, z velocity at 9, rooty angular velocity at 10, 6 joint velocities).
+
+Caveats:
+
+- ``s'[8]`` is MuJoCo's instantaneous x velocity at the end of the step, not gymnasium's
+  ``info["x_velocity"]`` (the position difference over the 5 physics substeps divided by
+  ``dt = 0.05``), so the running reward is not gymnasium's reward: it equals
+  ``qvel[0] + info["reward_ctrl"]``. The two velocities agree on average but differ step to
+  step (tests/test_real_envs.py measures it). MAX rewarded the step-averaged velocity; it
+  needs the x position in the state: :func:`running_reward_step_averaged` with
+  ``exclude_current_positions_from_observation=False`` (18 entries) reproduces gymnasium's
+  reward exactly.
+- While flipping, the raw body angle ``s[1]`` grows without bound (one turn adds 2π); MAX
+  represented it by its sine and cosine. A world model trained on a few flips has to
+  extrapolate in that coordinate. We keep gymnasium's layout so the tasks run on the stock
+  environment.
+
+Example:
+    >>> import torch
+    >>> from torchrl_bmbrl.envs.tasks import get_task
+    >>> task = get_task("halfcheetah-running")
+    >>> s, a, s_next = torch.zeros(128, 17), torch.zeros(128, 6), torch.ones(128, 17)
+    >>> task.reward(s, a, s_next).shape
+    torch.Size([128])
+"""
+
+from __future__ import annotations
+
+from torchrl_bmbrl.envs.tasks import Task, register_task
+
+__all__ = [
+    "ENV_ID",
+    "OBSERVATION_DIM",
+    "ACTION_DIM",
+    "EPISODE_LENGTH",
+    "EXPLORATION_NOISE_STD",
+    "CTRL_COST_WEIGHT",
+    "DT",
+    "X_VELOCITY_INDEX",
+    "ANGULAR_VELOCITY_INDEX",
+    "control_reward",
+    "running_reward",
+    "flipping_reward",
+    "running_reward_step_averaged",
+]
+
+ENV_ID = "HalfCheetah-v5"
+OBSERVATION_DIM = 17
+ACTION_DIM = 6
+EPISODE_LENGTH = 100
+# MAX and the authors perturb what the agent sees while exploring (not while evaluating).
+EXPLORATION_NOISE_STD = 0.02
+CTRL_COST_WEIGHT = 0.1
+X_VELOCITY_INDEX = 8
+ANGULAR_VELOCITY_INDEX = 10
+# Gymnasium HalfCheetah: 5 substeps of 0.01 s per control step.
+DT = 0.05
+
+
+def _check_dims(observation_dim: int, action, next_observation, name: str) -> None:
+    if next_observation.shape[-1] != observation_dim or action.shape[-1] != ACTION_DIM:
+        raise ValueError(
+            f"{name}: got next_observation shape {tuple(next_observation.shape)} and action "
+            f"shape {tuple(action.shape)}, expected [..., {observation_dim}] and "
+            f"[..., {ACTION_DIM}]."
+        )
+
+
+def control_reward(action):
+    """Gymnasium's control term ``−0.1‖a‖²`` (numpy array or torch tensor, ``[..., 6]``).
+
+    Computed as ``-(0.1 * Σ a²)`` in the action's dtype, which is bit-identical to
+    ``info["reward_ctrl"]`` of a real step.
+    """
+    return -(CTRL_COST_WEIGHT * (action**2).sum(-1))
+
+
+def running_reward(observation, action, next_observation):
+    """Running: ``s'[8] − 0.1‖a‖²`` (x velocity after the step minus the control cost).
+
+    Args:
+        observation: ``[..., 17]`` state before the step (unused; part of the task signature).
+        action: ``[..., 6]``.
+        next_observation: ``[..., 17]`` state after the step.
+
+    Returns:
+        ``[...]`` rewards, numpy or torch like the inputs.
+
+    Example:
+        >>> import numpy as np
+        >>> float(running_reward(np.zeros(17), np.ones(6), np.full(17, 2.0)))
+        1.4
+    """
+    _check_dims(OBSERVATION_DIM, action, next_observation, "running_reward")
+    return next_observation[..., X_VELOCITY_INDEX] + control_reward(action)
+
+
+def flipping_reward(observation, action, next_observation):
+    """Flipping: ``s'[10] − 0.1‖a‖²`` (rooty angular velocity after the step minus control cost).
+
+    Args:
+        observation: ``[..., 17]`` state before the step (unused; part of the task signature).
+        action: ``[..., 6]``.
+        next_observation: ``[..., 17]`` state after the step.
+
+    Returns:
+        ``[...]`` rewards, numpy or torch like the inputs.
+
+    Example:
+        >>> import torch
+        >>> flipping_reward(torch.zeros(2, 17), torch.zeros(2, 6), torch.ones(2, 17))
+        tensor([1., 1.])
+    """
+    _check_dims(OBSERVATION_DIM, action, next_observation, "flipping_reward")
+    return next_observation[..., ANGULAR_VELOCITY_INDEX] + control_reward(action)
+
+
+def running_reward_step_averaged(observation, action, next_observation, *, dt: float = DT):
+    """MAX's running reward: step-averaged x velocity ``(x' − x) / dt − 0.1‖a‖²``.
+
+    Needs the x position in the state, i.e. the environment made with
+    ``exclude_current_positions_from_observation=False`` (18 entries, x at index 0); it then
+    equals gymnasium's own reward. Observation noise of std σ becomes velocity noise of std
+    ``√2 σ / dt`` (0.57 for σ = 0.02), which is why it is not the default. Register it as a
+    task with :func:`torchrl_bmbrl.envs.tasks.register_task` if wanted:
+
+    Example:
+        >>> from torchrl_bmbrl.envs.tasks import Task, register_task
+        >>> _ = register_task(Task(
+        ...     "halfcheetah-running-averaged", env_id=ENV_ID,
+        ...     reward_fn=running_reward_step_averaged,
+        ...     env_kwargs={"exclude_current_positions_from_observation": False}))
+    """
+    _check_dims(OBSERVATION_DIM + 1, action, next_observation, "running_reward_step_averaged")
+    if observation.shape[-1] != OBSERVATION_DIM + 1:
+        raise ValueError(
+            f"running_reward_step_averaged: observation shape {tuple(observation.shape)}, "
+            f"expected [..., {OBSERVATION_DIM + 1}] (x position included)."
+        )
+    return (next_observation[..., 0] - observation[..., 0]) / dt + control_reward(action)
+
+
+for _name, _reward_fn in (
+    ("halfcheetah-running", running_reward),
+    ("halfcheetah-flipping", flipping_reward),
+):
+    register_task(
+        Task(_name, env_id=ENV_ID, reward_fn=_reward_fn, episode_length=EPISODE_LENGTH, score="sum"),
+        overwrite=True,
+    )

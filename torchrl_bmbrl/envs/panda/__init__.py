@@ -1,0 +1,89 @@
+"""Franka Panda tabletop scene on PyBullet: PushButton and MoveBlockToTarget from one buffer.
+
+Importing this package registers the gymnasium id :data:`ENV_ID` and the tasks
+``"panda-push-button"`` and ``"panda-move-block"`` (linear shaping) and
+``"panda-push-button-sigmoid"`` and ``"panda-move-block-sigmoid"`` (the authors' shaping) in
+:mod:`torchrl_bmbrl.envs.tasks`. All four share the one scene, so one exploration buffer
+serves them all. Scores are the best reward of an episode (``score="max"``), as in the paper.
+
+Example:
+    >>> import gymnasium as gym
+    >>> from torchrl_bmbrl.envs.panda import ENV_ID
+    >>> from torchrl_bmbrl.envs.tasks import get_task
+    >>> task = get_task("panda-move-block")
+    >>> env = gym.make(task.env_id, **task.env_kwargs)
+    >>> obs, _ = env.reset(seed=0)
+    >>> next_obs, reward, *_ = env.step(env.action_space.sample() * 0)
+    >>> bool(abs(task.reward(obs, None, next_obs) - reward) < 1e-9)
+    True
+    >>> env.close()
+"""
+
+from __future__ import annotations
+
+import gymnasium
+
+from torchrl_bmbrl.envs.panda.env import PandaTabletopEnv
+from torchrl_bmbrl.envs.panda.layout import OBS_DIM, PANDA_LAYOUT, ROBOT_DIM
+from torchrl_bmbrl.envs.panda.rewards import (
+    move_block_reward,
+    move_block_success,
+    move_block_transition_reward,
+    push_button_reward,
+    push_button_success,
+    push_button_transition_reward,
+    sigmoid_move_block_transition_reward,
+    sigmoid_push_button_transition_reward,
+)
+from torchrl_bmbrl.envs.panda.scripted import ScriptedPandaController
+from torchrl_bmbrl.envs.tasks import Task, register_task
+
+ENV_ID = "torchrl_bmbrl/PandaTabletop-v0"
+EPISODE_LENGTH = 100
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point="torchrl_bmbrl.envs.panda.env:PandaTabletopEnv",
+        max_episode_steps=EPISODE_LENGTH,
+    )
+
+for _name, _fn, _kwargs in (
+    ("panda-push-button", push_button_transition_reward, {"task": "push_button"}),
+    ("panda-move-block", move_block_transition_reward, {"task": "move_block"}),
+    (
+        "panda-push-button-sigmoid",
+        sigmoid_push_button_transition_reward,
+        {"task": "push_button", "shaping": "sigmoid"},
+    ),
+    (
+        "panda-move-block-sigmoid",
+        sigmoid_move_block_transition_reward,
+        {"task": "move_block", "shaping": "sigmoid"},
+    ),
+):
+    register_task(
+        Task(
+            _name,
+            env_id=ENV_ID,
+            reward_fn=_fn,
+            episode_length=EPISODE_LENGTH,
+            score="max",
+            env_kwargs=_kwargs,
+        ),
+        overwrite=True,
+    )
+
+__all__ = [
+    "ENV_ID",
+    "EPISODE_LENGTH",
+    "OBS_DIM",
+    "PANDA_LAYOUT",
+    "ROBOT_DIM",
+    "PandaTabletopEnv",
+    "ScriptedPandaController",
+    "move_block_reward",
+    "move_block_success",
+    "push_button_reward",
+    "push_button_success",
+]

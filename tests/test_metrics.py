@@ -274,3 +274,13 @@ def test_bad_inputs_raise():
         ause(good, good, num_fractions=1)
     with pytest.raises(TypeError, match="list"):
         ause([0.1, 0.2], [0.1, 0.2])
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_metrics_on_cuda(variant):
+    errors, uncertainties = _random_data(500, 13)
+    curves = sparsification_curves(errors.cuda(), uncertainties.cuda(), variant=variant)
+    assert curves.model.device.type == "cuda"
+    assert curves.ause == pytest.approx(ause(errors, uncertainties, variant=variant), abs=1e-12)

@@ -1,0 +1,168 @@
+"""An imagined MDP: a batch of actors stepping through a Bayesian world model."""
+
+from __future__ import annotations
+
+from typing import Callable, Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import ModelBasedEnvBase
+
+from torchrl_bmbrl.models.base import BayesianWorldModel
+
+RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+class ImaginedEnv(ModelBasedEnvBase):
+    """``batch_size`` parallel actors whose transitions are sampled from a world model.
+
+    Reset draws each actor's start state uniformly from ``start_states`` (typically the
+    observations of the real replay buffer). A step asks the model for its ``N`` predicted
+    Gaussians and samples the next state:
+
+    - ``sampling="ts1"``: each actor picks one member/sample at random and draws from its
+      Gaussian (trajectory sampling, TS1);
+    - ``sampling="moments"``: draws from ``N(loc, epistemic_cov + diag(aleatoric_var))``,
+      the moment-matched (or, for linearised Laplace, closed-form) predictive.
+
+    The per-sample predictions the model writes (``("prediction", "delta_loc")``, ...) are
+    part of the observation spec, so utility transforms such as
+    :class:`~torchrl_bmbrl.utilities.UtilityReward` can read them from the step's output.
+    The reward is ``reward_fn(s, a, s')`` (a task reward) or zero; episodes never end by
+    themselves, add a :class:`~torchrl.envs.StepCounter` for a horizon.
+
+    Args:
+        world_model: a fitted :class:`~torchrl_bmbrl.models.BayesianWorldModel`.
+        start_states: ``[M, obs_dim]`` states to start from.
+
+    Keyword Args:
+        action_low, action_high: action bounds, tensors or floats broadcast to ``action_dim``.
+        batch_size: number of parallel actors (default 128).
+        sampling: ``"ts1"`` or ``"moments"``.
+        reward_fn: ``reward_fn(observation, action, next_observation) -> [batch]``.
+        device: where the actors live (the model is moved there).
+        seed: seeds the env's own generator (start states, member choice, noise).
+
+    Example:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(3, 1, num_members=4, hidden_sizes=(8,))
+        >>> env = ImaginedEnv(model, torch.randn(20, 3), action_low=-1.0, action_high=1.0, batch_size=8)
+        >>> check_env_specs(env)
+        >>> env.rollout(5)["next", "prediction", "delta_loc"].shape
+        torch.Size([8, 5, 4, 3])
+    """
+
+    def __init__(
+        self,
+        world_model: BayesianWorldModel,
+        start_states: torch.Tensor,
+        *,
+        action_low: torch.Tensor | float = -1.0,
+        action_high: torch.Tensor | float = 1.0,
+        batch_size: int = 128,
+        sampling: Literal["ts1", "moments"] = "ts1",
+        reward_fn: RewardFn | None = None,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+    ):
+        if sampling not in ("ts1", "moments"):
+            raise ValueError(f"sampling={sampling!r}: expected 'ts1' or 'moments'.")
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
+        super().__init__(world_model, device=device, batch_size=torch.Size([batch_size]))
+        self.sampling = sampling
+        self.reward_fn = reward_fn
+        self._generator = torch.Generator(device=self.device)
+        self._generator.manual_seed(torch.seed() if seed is None else seed)
+        obs_dim, act_dim = world_model.observation_dim, world_model.action_dim
+        self.set_start_states(start_states)
+
+        dtype = world_model.dtype
+        low = torch.as_tensor(action_low, dtype=dtype, device=self.device).expand(act_dim)
+        high = torch.as_tensor(action_high, dtype=dtype, device=self.device).expand(act_dim)
+        if not (low < high).all():
+            raise ValueError(f"action bounds low={low.tolist()} high={high.tolist()}: expected low < high.")
+        b, n = self.batch_size, world_model.num_samples
+        self.action_spec = Bounded(low.expand(*b, act_dim), high.expand(*b, act_dim), shape=(*b, act_dim), dtype=dtype, device=self.device)
+        prediction = {
+            key[-1]: Unbounded((*b, obs_dim, obs_dim) if key[-1] == "delta_epistemic_cov" else (*b, n, obs_dim), dtype=dtype, device=self.device)
+            for key in world_model.out_keys
+        }
+        self.observation_spec = Composite(
+            {
+                "observation": Unbounded((*b, obs_dim), dtype=dtype, device=self.device),
+                world_model.out_keys[0][:-1]: Composite(prediction, shape=b, device=self.device),
+            },
+            shape=b,
+            device=self.device,
+        )
+        self.reward_spec = Unbounded((*b, 1), dtype=dtype, device=self.device)
+        self.done_spec = Composite(
+            {k: Categorical(2, (*b, 1), dtype=torch.bool, device=self.device) for k in ("done", "terminated")},
+            shape=b,
+            device=self.device,
+        )
+
+    def set_start_states(self, start_states: torch.Tensor) -> None:
+        """Replaces the pool of start states (e.g. after new real transitions arrived)."""
+        obs_dim = self.world_model.observation_dim
+        start_states = torch.as_tensor(start_states)
+        if start_states.ndim != 2 or start_states.shape[-1] != obs_dim or start_states.shape[0] == 0:
+            raise ValueError(f"start_states of shape {tuple(start_states.shape)}: expected [M >= 1, {obs_dim}].")
+        self.start_states = start_states.to(self.device, self.world_model.dtype)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._generator.manual_seed(torch.seed() if seed is None else seed)
+
+    def _empty_predictions(self) -> TensorDictBase:
+        return self.observation_spec[self.world_model.out_keys[0][:-1]].zero()
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        idx = torch.randint(len(self.start_states), self.batch_size, generator=self._generator, device=self.device)
+        observation = self.start_states[idx]
+        if tensordict is not None and "_reset" in tensordict.keys() and "observation" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(*self.batch_size, 1)
+            observation = torch.where(mask, observation, tensordict.get("observation"))
+        out = TensorDict(
+            {"observation": observation, "done": torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)},
+            self.batch_size,
+            device=self.device,
+        )
+        out["terminated"] = out["done"].clone()
+        out[self.world_model.out_keys[0][:-1]] = self._empty_predictions()
+        return out
+
+    @torch.no_grad()
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        model = self.world_model
+        observation, action = tensordict.get("observation"), tensordict.get("action")
+        pred = model(TensorDict({model.observation_key: observation, model.action_key: action}, self.batch_size))
+        if self.sampling == "ts1":
+            loc, var = pred.get(model.prediction_keys["loc"]), pred.get(model.prediction_keys["var"])
+            member = torch.randint(loc.shape[-2], self.batch_size, generator=self._generator, device=self.device)
+            pick = member.view(*self.batch_size, 1, 1).expand(*self.batch_size, 1, loc.shape[-1])
+            loc, std = loc.gather(-2, pick).squeeze(-2), var.gather(-2, pick).squeeze(-2).sqrt()
+            noise = torch.randn(loc.shape, generator=self._generator, device=self.device, dtype=loc.dtype)
+            next_observation = loc + std * noise
+        else:
+            moments = model.predict_moments(observation, action)
+            cov = moments.cov
+            eye = torch.eye(cov.shape[-1], device=cov.device, dtype=cov.dtype)
+            chol, _ = torch.linalg.cholesky_ex(cov + 1e-8 * cov.diagonal(dim1=-2, dim2=-1).mean(-1)[..., None, None] * eye)
+            noise = torch.randn(moments.loc.shape, generator=self._generator, device=self.device, dtype=cov.dtype)
+            next_observation = moments.loc + (chol @ noise.unsqueeze(-1)).squeeze(-1)
+        if self.reward_fn is None:
+            reward = torch.zeros(*self.batch_size, 1, device=self.device, dtype=next_observation.dtype)
+        else:
+            reward = torch.as_tensor(self.reward_fn(observation, action, next_observation)).reshape(*self.batch_size, 1)
+        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
+        out = TensorDict(
+            {"observation": next_observation, "reward": reward.to(next_observation.dtype), "done": done, "terminated": done.clone()},
+            self.batch_size,
+            device=self.device,
+        )
+        prefix = model.out_keys[0][:-1]
+        out[prefix] = pred.get(prefix).select(*(k[-1] for k in model.out_keys))
+        return out

@@ -152,7 +152,10 @@ def jensen_renyi_divergence(
     # Pair (i, j) on dims (-3, -2): [*batch, N, N, D].
     diff = loc.unsqueeze(-2) - loc.unsqueeze(-3)
     pair_var = var.unsqueeze(-2) + var.unsqueeze(-3)
-    log_pair = -0.5 * (diff.square() / pair_var + torch.log(2 * math.pi * pair_var)).sum(-1)
+    # Two separate reductions and the 2π constant outside: half the passes over N²·D floats.
+    log_pair = -0.5 * (
+        (diff.square() / pair_var).sum(-1) + pair_var.log().sum(-1) + dim * math.log(2 * math.pi)
+    )
     log_integral = torch.logsumexp(log_pair.flatten(-2), dim=-1) - 2 * math.log(num_members)
     mixture_entropy = -log_integral
     member_entropy = 0.5 * dim * math.log(4 * math.pi) + 0.5 * torch.log(var).sum(-1)

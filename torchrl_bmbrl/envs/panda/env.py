@@ -8,7 +8,7 @@ other task's reward in ``info``. Both rewards are functions of the state alone
 Scene (world frame, metres): PyBullet's ``table/table.urdf`` centred at the origin, its top at
 z = 0.625; the Panda (``franka_panda/panda.urdf``, fixed base) on the table at (-0.6, 0); a
 push button built from primitives (a static housing and a cap on a prismatic joint, 8 mm of
-travel, held up by a preloaded spring); a 4 cm red block; a green target disc (visual only).
+travel down to the housing, held up by a preloaded spring); a 4 cm red block; a green target disc (visual only).
 At every reset the block and the button are placed uniformly at random within
 ``block_xy_range`` and ``button_xy_range`` using the environment's ``np_random``.
 
@@ -87,15 +87,15 @@ BUTTON_HOUSING_RADIUS = 0.035
 BUTTON_HOUSING_HEIGHT = 0.02
 BUTTON_CAP_RADIUS = 0.02
 BUTTON_CAP_HEIGHT = 0.015
-BUTTON_CAP_MASS = 0.02
+BUTTON_CAP_MASS = 0.05
 BUTTON_TRAVEL = 0.008
-"""The cap's prismatic joint runs from -8 mm (fully pressed) to 0 (rest)."""
+"""The cap's prismatic joint runs from -8 mm (fully pressed, on the housing) to 0 (rest)."""
 BUTTON_SPRING_PRELOAD = 2.0
 """N pushing the cap up at rest: a press needs more than this."""
 BUTTON_SPRING_STIFFNESS = 300.0
 """N/m: 2.9 N at the 3 mm success depth, 4.4 N fully pressed."""
 BUTTON_SPRING_DAMPING = 1.0
-"""N·s/m; well below the 2·m/dt = 9.6 N·s/m where the explicit damper would go unstable."""
+"""N·s/m; well below the 2·m/dt = 24 N·s/m where the explicit damper would go unstable."""
 
 DEFAULT_BLOCK_XY_RANGE = ((-0.20, -0.06), (0.00, 0.06))
 DEFAULT_BUTTON_XY_RANGE = ((-0.20, 0.18), (0.00, 0.26))
@@ -215,7 +215,10 @@ class PandaTabletopEnv(gym.Env):
         for j in FINGER_JOINTS:
             p.resetJointState(self._robot, j, FINGER_OPEN, physicsClientId=c)
 
-        # The button: a static housing with the cap on a prismatic joint along +z.
+        # The button: a static housing, and the cap on a prismatic joint along +z of a massless
+        # base that has no shape of its own. The housing is a body of its own because PyBullet
+        # does not collide a body with itself: a fully pressed cap lands on it, a hard stop
+        # that holds whatever the arm's force (the joint limit gives way above ~100 N).
         housing = p.createCollisionShape(
             p.GEOM_CYLINDER, radius=BUTTON_HOUSING_RADIUS, height=BUTTON_HOUSING_HEIGHT,
             physicsClientId=c,
@@ -231,15 +234,23 @@ class PandaTabletopEnv(gym.Env):
             p.GEOM_CYLINDER, radius=BUTTON_CAP_RADIUS, length=BUTTON_CAP_HEIGHT,
             rgbaColor=[0.9, 0.6, 0.1, 1.0], physicsClientId=c,
         )
-        self._button = p.createMultiBody(
+        housing_position, cap_position = self._button_positions(self._button_low)
+        self._housing = p.createMultiBody(
             baseMass=0.0,
             baseCollisionShapeIndex=housing,
             baseVisualShapeIndex=housing_vis,
-            basePosition=self._button_base_position(self._button_low),
+            basePosition=housing_position,
+            physicsClientId=c,
+        )
+        self._button = p.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=-1,
+            baseVisualShapeIndex=-1,
+            basePosition=cap_position,
             linkMasses=[BUTTON_CAP_MASS],
             linkCollisionShapeIndices=[cap],
             linkVisualShapeIndices=[cap_vis],
-            linkPositions=[[0.0, 0.0, 0.5 * (BUTTON_HOUSING_HEIGHT + BUTTON_CAP_HEIGHT)]],
+            linkPositions=[[0.0, 0.0, 0.0]],
             linkOrientations=[[0.0, 0.0, 0.0, 1.0]],
             linkInertialFramePositions=[[0.0, 0.0, 0.0]],
             linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]],
@@ -295,8 +306,14 @@ class PandaTabletopEnv(gym.Env):
         p.changeDynamics(self._block, -1, lateralFriction=0.5, physicsClientId=c)
 
     @staticmethod
-    def _button_base_position(xy) -> list[float]:
-        return [float(xy[0]), float(xy[1]), TABLE_HEIGHT + 0.5 * BUTTON_HOUSING_HEIGHT]
+    def _button_positions(xy) -> tuple[list[float], list[float]]:
+        """Centres of the housing and of the cap at rest, the cap BUTTON_TRAVEL above it."""
+        x, y = float(xy[0]), float(xy[1])
+        housing_top = TABLE_HEIGHT + BUTTON_HOUSING_HEIGHT
+        return (
+            [x, y, housing_top - 0.5 * BUTTON_HOUSING_HEIGHT],
+            [x, y, housing_top + BUTTON_TRAVEL + 0.5 * BUTTON_CAP_HEIGHT],
+        )
 
     @staticmethod
     def _block_position(xy) -> list[float]:
@@ -329,10 +346,11 @@ class PandaTabletopEnv(gym.Env):
             p.resetJointState(self._robot, j, q, 0.0, physicsClientId=c)
         for j in FINGER_JOINTS:
             p.resetJointState(self._robot, j, FINGER_OPEN, 0.0, physicsClientId=c)
-        p.resetBasePositionAndOrientation(
-            self._button, self._button_base_position(button_xy), [0.0, 0.0, 0.0, 1.0],
-            physicsClientId=c,
-        )
+        housing_position, cap_position = self._button_positions(button_xy)
+        for body, position in ((self._housing, housing_position), (self._button, cap_position)):
+            p.resetBasePositionAndOrientation(
+                body, position, [0.0, 0.0, 0.0, 1.0], physicsClientId=c
+            )
         p.resetJointState(self._button, 0, 0.0, 0.0, physicsClientId=c)
         self._spawn_block(block_xy)
         # Nothing has acted yet: no motor torques, no contact forces (PyBullet would report the
@@ -375,6 +393,7 @@ class PandaTabletopEnv(gym.Env):
             p.stepSimulation(physicsClientId=c)
             touched_button = touched_button or bool(
                 p.getContactPoints(self._robot, self._button, physicsClientId=c)
+                or p.getContactPoints(self._robot, self._housing, physicsClientId=c)
             )
             touched_block = touched_block or bool(
                 p.getContactPoints(self._robot, self._block, physicsClientId=c)

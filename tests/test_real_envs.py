@@ -149,7 +149,7 @@ def test_make_env_noise_perturbs_what_the_agent_sees():
     clean = make_env("HalfCheetah-v5", seed=0)
     noisy = make_env("HalfCheetah-v5", seed=0, observation_noise_std=0.5)
     torch.manual_seed(0)
-    actions = torch.rand(10, 6) * 2 - 1
+    actions = torch.rand(60, 6) * 2 - 1
     observed = {}
     for name, env in (("clean", clean), ("noisy", noisy)):
         td = env.reset()
@@ -160,10 +160,13 @@ def test_make_env_noise_perturbs_what_the_agent_sees():
             seen.append(td["observation"])
         observed[name] = torch.stack(seen)
     diff = observed["noisy"] - observed["clean"]
-    # The simulator is untouched (same actions, same trajectory), so the difference is the
-    # noise alone: std 0.5, zero mean.
-    assert abs(diff.std().item() - 0.5) < 0.06
-    assert abs(diff.mean().item()) < 0.08
+    # The simulator is untouched (same actions, same trajectory): the difference is exactly
+    # the transform's noise stream, one 17-vector per reset/step, scaled by the std.
+    (noise,) = [t for t in noisy.transform if isinstance(t, ObservationNoise)]
+    generator = torch.Generator().manual_seed(noise.seed)
+    expected = torch.stack([0.5 * torch.randn(17, generator=generator) for _ in range(len(diff))])
+    torch.testing.assert_close(diff, expected, rtol=0, atol=2e-6)
+    assert noise.seed != 0  # derived from, not equal to, the env seed (see make_env)
 
 
 def test_observation_noise_reproducible_and_zero_std_identity():

@@ -20,6 +20,7 @@ import importlib
 import logging
 from typing import Any, Callable
 
+import numpy as np
 import torch
 from torchrl.envs import DoubleToFloat, EnvBase, GymEnv, GymWrapper, StepCounter, TransformedEnv
 
@@ -141,13 +142,23 @@ def make_env(
             if spec.dtype.is_floating_point
         ]
         env.append_transform(
-            ObservationNoise(observation_noise_std, in_keys=observation_keys, seed=seed)
+            ObservationNoise(
+                observation_noise_std, in_keys=observation_keys, seed=_derived_seed(seed)
+            )
         )
     env.append_transform(StepCounter(max_steps=max_episode_steps))
     if seed is not None:
         env.set_seed(seed)
     logger.debug("make_env(%r): %s", env_id, env.transform)
     return env
+
+
+def _derived_seed(seed: int | None) -> int | None:
+    # A torch generator seeded with `seed` itself would replay the global torch stream of a
+    # user who also called torch.manual_seed(seed): the noise would equal the policy's samples.
+    if seed is None:
+        return None
+    return int(np.random.SeedSequence([seed, 0x0B5]).generate_state(1)[0])
 
 
 def _make_base_env(

@@ -1,0 +1,197 @@
+"""SAC builder and the in-env trainer, on a batched toy env with a closed-form optimum.
+
+``ToyTargetEnv`` (tests/toy_envs.py): ``[64]`` parallel bandits, state ``s ~ U[-1, 1]``,
+``reward = −(a − s/2)²`` (optimum ``a* = s/2``, reward 0), ``alt_reward = −(a + s/2)²``.
+An untrained tanh policy acts near 0 (squared error to the optimum ≈ E[s²/4] = 1/12); a random
+one earns ≈ −0.417 per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Unbounded
+from torchrl.envs.utils import check_env_specs
+from torchrl.record.loggers import CSVLogger
+from toy_envs import ToyTargetEnv, policy_error
+
+from torchrl_bmbrl.objectives import SACConfig, make_sac
+from torchrl_bmbrl.trainers.policy import train_policy_in_env
+
+GAIN = 0.5
+SMALL = dict(hidden_sizes=(32, 32), batch_size=256)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # Tiny matmuls on a shared 2-core machine are 50x slower with thread oversubscription.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _agent(env, **overrides):
+    torch.manual_seed(0)
+    return make_sac(1, env.action_spec, config=SACConfig(**{**SMALL, **overrides}))
+
+
+def test_toy_env_specs():
+    env = ToyTargetEnv(seed=0)
+    check_env_specs(env)
+    assert env.batch_size == (64,)
+
+
+def test_sac_reaches_known_optimum_in_batched_env():
+    env = ToyTargetEnv(batch_size=(64,), gain=GAIN, seed=0)
+    agent = _agent(env)
+    deterministic = agent.policy(deterministic=True)
+    before = policy_error(deterministic, gain=GAIN)
+    stats = train_policy_in_env(env, agent, episodes=10, steps_per_episode=30, warmup_episodes=1)
+    after = policy_error(deterministic, gain=GAIN)
+
+    assert before == pytest.approx(1 / 12, abs=0.02)
+    assert after < 0.005 and after < 0.05 * before
+    # Deployed (deterministic) return per step vs the random warm-up's, and the optimum 0.
+    with torch.no_grad():
+        rollout = env.rollout(20, deterministic)
+    per_step = rollout["next", "reward"].mean().item()
+    random_per_step = stats["warmup_returns"][0] / 30
+    assert random_per_step == pytest.approx(-(1 / 3 + GAIN**2 / 3), abs=0.05)
+    assert per_step > -0.01
+    # Bookkeeping: one update per step of the policy episodes, B transitions per step.
+    assert stats["updates"] == 10 * 30 == agent.num_updates
+    assert stats["env_steps"] == 11 * 30 * 64 == stats["replay_size"]
+    assert len(stats["episode_returns"]) == len(stats["loss_qvalue"]) == 10
+    assert stats["episode_returns"][-1] > stats["episode_returns"][0]
+    assert all(a == pytest.approx(0.02) for a in stats["alpha"])
+
+
+def test_set_keys_trains_on_another_reward_key():
+    env = ToyTargetEnv(gain=GAIN, seed=1)
+    agent = _agent(env)
+    train_policy_in_env(
+        env, agent, episodes=10, steps_per_episode=30, warmup_episodes=1, reward_key="alt_reward"
+    )
+    assert agent.reward_key == "alt_reward"
+    assert agent.loss.value_estimator.tensor_keys.reward == "alt_reward"
+    deterministic = agent.policy(deterministic=True)
+    assert policy_error(deterministic, gain=GAIN, sign=-1.0) < 0.005
+    assert policy_error(deterministic, gain=GAIN, sign=+1.0) > 0.2
+
+
+def test_prefill_and_reactive_updates_learn_without_imagination():
+    env = ToyTargetEnv(gain=GAIN, seed=2)
+    torch.manual_seed(2)
+    data = env.rollout(20)  # random actions: [64, 20] transitions
+    data["next", "utility"] = data["next", "alt_reward"] * 2.0  # a relabelled reward
+    agent = _agent(env)
+    stats = train_policy_in_env(
+        env,
+        agent,
+        episodes=0,
+        steps_per_episode=1,
+        warmup_episodes=0,
+        reward_key="utility",
+        prefill=data,
+        reactive_updates=300,
+    )
+    assert stats["updates"] == 300 and stats["env_steps"] == 0
+    assert stats["replay_size"] == 64 * 20
+    assert set(stats["reactive_losses"]) >= {"loss_actor", "loss_qvalue"}
+    # Trained only on the relabelled prefill: it follows the utility's optimum a = −s/2.
+    assert policy_error(agent.policy(deterministic=True), gain=GAIN, sign=-1.0) < 0.01
+
+
+def test_prefill_then_imagination_keeps_only_sac_entries():
+    env = ToyTargetEnv(batch_size=(8,), seed=3)
+    data = env.rollout(5)
+    agent = _agent(env, batch_size=16)
+    stats = train_policy_in_env(
+        env, agent, episodes=2, steps_per_episode=3, warmup_episodes=1, updates_per_step=2,
+        prefill=data, reactive_updates=4,
+    )
+    assert stats["updates"] == 4 + 2 * 3 * 2
+    assert stats["replay_size"] == 8 * 5 + 3 * 3 * 8
+    stored = agent.replay_buffer.sample().exclude("index")
+    assert set(stored.keys(True, True)) == set(agent.transition_keys)  # no loc/scale/alt_reward
+
+
+def test_policy_modes_and_action_bounds():
+    spec = Bounded(torch.tensor([0.0, -3.0]), torch.tensor([1.0, 5.0]), shape=(2,))
+    torch.manual_seed(0)
+    agent = make_sac(4, spec, config=SACConfig(hidden_sizes=(8,)))
+    td = TensorDict({"observation": torch.randn(1000, 4)}, [1000])
+    deterministic = agent.policy(deterministic=True)
+    first, second = deterministic(td.clone()), deterministic(td.clone())
+    torch.testing.assert_close(first["action"], second["action"], rtol=0, atol=0)
+    # Deterministic = the tanh of the mean, mapped affinely onto [low, high].
+    low, high = spec.space.low, spec.space.high
+    expected = low + (high - low) * (torch.tanh(first["loc"]) + 1) / 2
+    torch.testing.assert_close(first["action"], expected, rtol=1e-5, atol=1e-5)
+    sampled = agent.policy(deterministic=False)(td.clone())["action"]
+    assert not torch.equal(sampled, first["action"])
+    assert (sampled >= low).all() and (sampled <= high).all()
+
+
+def test_auto_tuned_alpha_moves_fixed_alpha_does_not():
+    env = ToyTargetEnv(batch_size=(16,), seed=4)
+    batch = env.rollout(8).reshape(-1)
+    fixed, tuned = _agent(env, batch_size=128), _agent(env, batch_size=128, fixed_alpha=False, alpha=1.0)
+    for _ in range(20):
+        fixed_losses, tuned_losses = fixed.update(batch), tuned.update(batch)
+    assert fixed_losses["alpha"] == pytest.approx(0.02)
+    assert "alpha" in tuned.optimizers and "alpha" not in fixed.optimizers
+    assert not math.isclose(tuned_losses["alpha"], 1.0, rel_tol=1e-3)
+
+
+def test_state_dict_round_trip():
+    env = ToyTargetEnv(batch_size=(16,), seed=5)
+    batch = env.rollout(4).reshape(-1)
+    agent = _agent(env, batch_size=64)
+    for _ in range(3):
+        agent.update(batch)
+    torch.manual_seed(123)
+    clone = make_sac(1, env.action_spec, config=SACConfig(**SMALL))
+    clone.load_state_dict(agent.state_dict())
+    td = TensorDict({"observation": torch.linspace(-1, 1, 11).unsqueeze(-1)}, [11])
+    torch.testing.assert_close(
+        clone.policy(deterministic=True)(td.clone())["action"],
+        agent.policy(deterministic=True)(td.clone())["action"],
+    )
+    assert clone.num_updates == 3
+
+
+def test_logger_receives_episode_scalars(tmp_path):
+    env = ToyTargetEnv(batch_size=(8,), seed=6)
+    agent = _agent(env, batch_size=16)
+    csv = CSVLogger("sac", log_dir=str(tmp_path))
+    train_policy_in_env(env, agent, episodes=2, steps_per_episode=2, warmup_episodes=0, logger=csv)
+    logged = {path.stem for path in tmp_path.rglob("*.csv")}
+    assert {"episode_return", "loss_qvalue", "loss_actor"} <= logged
+
+
+def test_bad_inputs_fail_before_any_step():
+    env = ToyTargetEnv(batch_size=(4,), seed=7)
+    agent = _agent(env, batch_size=8)
+    with pytest.raises(ValueError, match="SACConfig.alpha"):
+        SACConfig(alpha=0.0)
+    with pytest.raises(ValueError, match="SACConfig.activation"):
+        SACConfig(activation="swish!")
+    with pytest.raises(ValueError, match="Bounded"):
+        make_sac(3, Unbounded(shape=(2,)))
+    with pytest.raises(ValueError, match="reward_key='utility'"):
+        train_policy_in_env(env, agent, episodes=1, steps_per_episode=1, reward_key="utility")
+    with pytest.raises(ValueError, match="steps_per_episode=0"):
+        train_policy_in_env(env, agent, episodes=1, steps_per_episode=0)
+    with pytest.raises(ValueError, match="reactive_updates=5"):
+        train_policy_in_env(env, agent, episodes=0, steps_per_episode=1, reactive_updates=5)
+    with pytest.raises(ValueError, match="prefill lacks"):
+        train_policy_in_env(
+            env, agent, episodes=0, steps_per_episode=1, reward_key="alt_reward",
+            prefill=env.rollout(2).exclude(("next", "alt_reward")),
+        )
+    assert len(agent.replay_buffer) == 0 and agent.num_updates == 0

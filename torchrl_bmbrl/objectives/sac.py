@@ -1,0 +1,404 @@
+"""Soft actor-critic, assembled from TorchRL parts with the authors' defaults.
+
+:func:`make_sac` builds a tanh-Gaussian :class:`~torchrl.modules.ProbabilisticActor` scaled to
+the action bounds, a Q network (TorchRL's :class:`~torchrl.objectives.SACLoss` keeps two
+independent copies and their target copies), the loss with a TD(0) value estimator,
+:class:`~torchrl.objectives.SoftUpdate` for the targets, Adam optimisers and a
+``TensorDictReplayBuffer``. Nothing here is specific to imagined environments: the same agent
+trains on any TensorDict of transitions with ``observation``, ``action`` and
+``("next", observation | <reward key> | done | terminated)``.
+
+The reward it learns from is a key, so one agent class serves both jobs of the pipeline: an
+exploration policy on ``("next", "utility")`` and a task policy on ``("next", "reward")``
+(:meth:`SACAgent.set_reward_key`).
+
+Example:
+    >>> import torch
+    >>> from torchrl.data import Bounded
+    >>> from torchrl_bmbrl.objectives.sac import SACConfig, make_sac
+    >>> spec = Bounded(-1.0, 1.0, shape=(6,))
+    >>> agent = make_sac(17, spec, config=SACConfig(hidden_sizes=(32, 32), batch_size=8))
+    >>> from tensordict import TensorDict
+    >>> batch = TensorDict({
+    ...     "observation": torch.randn(8, 17), "action": spec.rand((8,)),
+    ...     ("next", "observation"): torch.randn(8, 17), ("next", "reward"): torch.randn(8, 1),
+    ...     ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
+    ...     ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool)}, [8])
+    >>> sorted(agent.update(batch))
+    ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey, unravel_key
+from torch import nn
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+
+__all__ = ["SACConfig", "SACAgent", "make_sac"]
+
+logger = logging.getLogger(__name__)
+
+_ACTIVATIONS = {
+    "relu": nn.ReLU,
+    "elu": nn.ELU,
+    "tanh": nn.Tanh,
+    "silu": nn.SiLU,
+    "leaky_relu": nn.LeakyReLU,
+}
+
+
+@dataclasses.dataclass
+class SACConfig:
+    """Hyperparameters of :func:`make_sac` (defaults: the authors' SAC, reference.md §3).
+
+    Args:
+        hidden_sizes: widths of the hidden layers of the actor and of each Q network.
+        activation: ``"relu"``, ``"elu"``, ``"tanh"``, ``"silu"`` or ``"leaky_relu"``.
+        lr: Adam learning rate of the actor, the critics and (if tuned) the temperature.
+        alpha: entropy temperature α (its initial value when ``fixed_alpha=False``). The
+            authors use 0.02 for exploration and 0.4 for the task policies on HalfCheetah.
+        fixed_alpha: keep α constant (authors); False tunes it towards ``target_entropy``.
+        target_entropy: ``"auto"`` (−|A|) or a number; used only when α is tuned.
+        gamma: discount factor.
+        tau: target smoothing, ``θ' ← (1 − τ) θ' + τ θ`` after every update.
+        batch_size: transitions per update, sampled with replacement from the replay.
+        utd_ratio: SAC updates per environment step (the trainer's default).
+        replay_capacity: transitions the replay holds (the oldest are overwritten).
+        loss_function: critic regression loss, ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+        device: device of the networks and of the replay storage.
+
+    Raises:
+        ValueError: on an out-of-range value, naming the field.
+    """
+
+    hidden_sizes: Sequence[int] = (256, 256)
+    activation: str = "relu"
+    lr: float = 1e-3
+    alpha: float = 0.02
+    fixed_alpha: bool = True
+    target_entropy: str | float = "auto"
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 4096
+    utd_ratio: int = 1
+    replay_capacity: int = 1_000_000
+    loss_function: str = "l2"
+    device: str | torch.device = "cpu"
+
+    def __post_init__(self):
+        self.hidden_sizes = tuple(self.hidden_sizes)
+        checks = {
+            "hidden_sizes": (
+                all(isinstance(h, int) and h >= 1 for h in self.hidden_sizes),
+                "positive integers",
+            ),
+            "activation": (self.activation in _ACTIVATIONS, f"one of {sorted(_ACTIVATIONS)}"),
+            "lr": (self.lr > 0, "> 0"),
+            "alpha": (self.alpha > 0, "> 0"),
+            "target_entropy": (
+                self.target_entropy == "auto" or isinstance(self.target_entropy, (int, float)),
+                "'auto' or a number",
+            ),
+            "gamma": (0 <= self.gamma <= 1, "in [0, 1]"),
+            "tau": (0 < self.tau <= 1, "in (0, 1]"),
+            "batch_size": (isinstance(self.batch_size, int) and self.batch_size >= 1, ">= 1"),
+            "utd_ratio": (isinstance(self.utd_ratio, int) and self.utd_ratio >= 1, ">= 1"),
+            "replay_capacity": (
+                isinstance(self.replay_capacity, int) and self.replay_capacity >= 1,
+                ">= 1",
+            ),
+            "loss_function": (
+                self.loss_function in ("l2", "l1", "smooth_l1"),
+                "'l2', 'l1' or 'smooth_l1'",
+            ),
+        }
+        for name, (ok, expected) in checks.items():
+            if not ok:
+                raise ValueError(
+                    f"SACConfig.{name}={getattr(self, name)!r}, expected {expected}."
+                )
+
+
+class _FixedExplorationPolicy(TensorDictModuleBase):
+    """Runs ``actor`` under a fixed exploration type, whatever the caller's context."""
+
+    def __init__(self, actor: TensorDictModuleBase, exploration_type: ExplorationType):
+        super().__init__()
+        self.actor = actor
+        self.exploration_type = exploration_type
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = list(actor.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(self.exploration_type):
+            return self.actor(tensordict)
+
+
+class SACAgent:
+    """The pieces of one SAC learner, built by :func:`make_sac`.
+
+    Attributes:
+        config: the :class:`SACConfig` it was built with.
+        actor: ``ProbabilisticActor`` reading ``observation_key``, writing ``action`` (and
+            the ``loc``/``scale`` of its tanh-Gaussian).
+        qvalue: ``ValueOperator`` ``(observation, action) -> state_action_value``; the loss
+            holds two independent parameter sets of it.
+        loss: the TorchRL :class:`~torchrl.objectives.SACLoss`.
+        target_updater: :class:`~torchrl.objectives.SoftUpdate` on the Q targets.
+        optimizers: Adam optimisers, ``{"actor", "qvalue"}`` (+ ``"alpha"`` when tuned).
+        replay_buffer: ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` on
+            ``config.device``, sampling ``config.batch_size`` transitions.
+        num_updates: number of :meth:`update` calls so far.
+    """
+
+    def __init__(
+        self,
+        *,
+        config: SACConfig,
+        actor: ProbabilisticActor,
+        qvalue: ValueOperator,
+        loss: SACLoss,
+        observation_key: NestedKey,
+        reward_key: NestedKey,
+    ):
+        self.config = config
+        self.actor = actor
+        self.qvalue = qvalue
+        self.loss = loss
+        self.observation_key = observation_key
+        self.target_updater = SoftUpdate(loss, eps=1.0 - config.tau)
+        self.optimizers = {
+            "actor": torch.optim.Adam(loss.actor_network_params.values(True, True), lr=config.lr),
+            "qvalue": torch.optim.Adam(
+                loss.qvalue_network_params.values(True, True), lr=config.lr
+            ),
+        }
+        if not config.fixed_alpha:
+            self.optimizers["alpha"] = torch.optim.Adam([loss.log_alpha], lr=config.lr)
+        self.replay_buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(config.replay_capacity, device=torch.device(config.device)),
+            batch_size=config.batch_size,
+        )
+        self.num_updates = 0
+        self.set_reward_key(reward_key)
+
+    @property
+    def device(self) -> torch.device:
+        return torch.device(self.config.device)
+
+    @property
+    def reward_key(self) -> NestedKey:
+        """The key under ``"next"`` that the critic regresses on."""
+        return self.loss.tensor_keys.reward
+
+    def set_reward_key(self, reward_key: NestedKey) -> None:
+        """Trains on ``("next", reward_key)`` from now on (e.g. ``"utility"`` or ``"reward"``)."""
+        self.loss.set_keys(reward=reward_key)
+
+    @property
+    def transition_keys(self) -> list[NestedKey]:
+        """The entries an update reads; the trainer stores only these in the replay."""
+        observation_keys = list(self.actor.in_keys)
+        keys = [
+            *observation_keys,
+            self.loss.tensor_keys.action,
+            *(("next", key) for key in observation_keys),
+            ("next", self.reward_key),
+            ("next", self.loss.tensor_keys.done),
+            ("next", self.loss.tensor_keys.terminated),
+        ]
+        return [unravel_key(key) for key in keys]
+
+    def policy(self, deterministic: bool = False) -> TensorDictModuleBase:
+        """The actor as a policy module for ``env.rollout`` or a collector.
+
+        Args:
+            deterministic: act with the tanh of the Gaussian mean (``ExplorationType
+                .DETERMINISTIC``), as when the trained policy is deployed; otherwise sample.
+        """
+        exploration_type = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        return _FixedExplorationPolicy(self.actor, exploration_type)
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """One gradient step of actor, critics (and α when tuned), then a target update.
+
+        Args:
+            batch: transitions with :attr:`transition_keys`, batch dims first.
+
+        Returns:
+            ``{"loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"}`` as floats.
+        """
+        batch = batch.to(self.device)
+        losses = self.loss(batch)
+        # The three losses touch disjoint parameters (SACLoss detaches the critics inside the
+        # actor loss), so one backward pass serves all optimisers.
+        total = losses["loss_actor"] + losses["loss_qvalue"]
+        if not self.config.fixed_alpha:
+            total = total + losses["loss_alpha"]
+        for optimizer in self.optimizers.values():
+            optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        for optimizer in self.optimizers.values():
+            optimizer.step()
+        self.target_updater.step()
+        self.num_updates += 1
+        return {key: value.item() for key, value in losses.items() if value.numel() == 1}
+
+    def state_dict(self) -> dict:
+        """Networks, targets, α and optimiser states (the replay is saved separately)."""
+        return {
+            "loss": self.loss.state_dict(),
+            "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()},
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores what :meth:`state_dict` returned."""
+        self.loss.load_state_dict(state["loss"])
+        for name, opt in self.optimizers.items():
+            opt.load_state_dict(state["optimizers"][name])
+        self.num_updates = state["num_updates"]
+
+
+def _unbatched_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:
+    if not isinstance(action_spec, Bounded):
+        raise ValueError(
+            f"make_sac: action_spec is a {type(action_spec).__name__}, expected a Bounded "
+            "(continuous, finite low/high) spec: SAC's tanh policy is scaled to the bounds."
+        )
+    low, high = action_spec.space.low, action_spec.space.high
+    dim = action_spec.shape[-1]
+    # A batched env's spec repeats the same bounds for every sub-env.
+    low, high = low.reshape(-1, dim), high.reshape(-1, dim)
+    if not (torch.equal(low, low[:1].expand_as(low)) and torch.equal(high, high[:1].expand_as(high))):
+        raise ValueError("make_sac: action bounds differ across the batch dims of action_spec.")
+    low, high = low[0], high[0]
+    if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (high > low).all()):
+        raise ValueError(
+            f"make_sac: action bounds low={low.tolist()}, high={high.tolist()}, expected "
+            "finite values with high > low."
+        )
+    return low, high
+
+
+def make_sac(
+    observation_dim: int,
+    action_spec: TensorSpec,
+    *,
+    config: SACConfig | None = None,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    reward_key: NestedKey = "reward",
+) -> SACAgent:
+    """Builds a SAC learner for a flat observation and a bounded continuous action.
+
+    Args:
+        observation_dim: size of the (last dim of the) observation.
+        action_spec: the env's action spec (batched or not); must be ``Bounded``.
+        config: hyperparameters; ``SACConfig()`` by default.
+        observation_key: entry the actor and critics read.
+        action_key: entry the actor writes.
+        reward_key: entry under ``"next"`` the critics learn from (changeable later with
+            :meth:`SACAgent.set_reward_key`).
+
+    Returns:
+        A :class:`SACAgent` on ``config.device``.
+
+    Raises:
+        ValueError: for a non-positive ``observation_dim`` or an unbounded action spec.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> agent = make_sac(3, Bounded(-2.0, 2.0, shape=(1,)),
+        ...                  config=SACConfig(hidden_sizes=(16,)), reward_key="utility")
+        >>> agent.reward_key
+        'utility'
+    """
+    config = SACConfig() if config is None else config
+    if not (isinstance(observation_dim, int) and observation_dim >= 1):
+        raise ValueError(f"make_sac: observation_dim={observation_dim!r}, expected an int >= 1.")
+    low, high = _unbatched_bounds(action_spec)
+    device = torch.device(config.device)
+    low, high = low.to(device), high.to(device)
+    action_dim = low.numel()
+    activation = _ACTIVATIONS[config.activation]
+
+    actor_net = nn.Sequential(
+        MLP(
+            in_features=observation_dim,
+            out_features=2 * action_dim,
+            num_cells=list(config.hidden_sizes),
+            activation_class=activation,
+            device=device,
+        ),
+        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
+    )
+    unbatched_spec = Bounded(low, high, shape=(action_dim,), device=device, dtype=low.dtype)
+    actor = ProbabilisticActor(
+        TensorDictModule(actor_net, in_keys=[observation_key], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        out_keys=[action_key],
+        spec=unbatched_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": low, "high": high},
+        return_log_prob=False,
+    )
+    qvalue = ValueOperator(
+        _QNetwork(observation_dim, action_dim, config, activation, device),
+        in_keys=[observation_key, action_key],
+    )
+    loss = SACLoss(
+        actor,
+        qvalue,
+        num_qvalue_nets=2,
+        loss_function=config.loss_function,
+        alpha_init=config.alpha,
+        fixed_alpha=config.fixed_alpha,
+        target_entropy=config.target_entropy,
+        action_spec=unbatched_spec,
+    )
+    loss.set_keys(action=action_key)
+    loss.make_value_estimator(gamma=config.gamma)
+    logger.debug(
+        "make_sac: obs %d, action %d, hidden %s, alpha %g (%s)",
+        observation_dim,
+        action_dim,
+        config.hidden_sizes,
+        config.alpha,
+        "fixed" if config.fixed_alpha else "tuned",
+    )
+    return SACAgent(
+        config=config,
+        actor=actor,
+        qvalue=qvalue,
+        loss=loss,
+        observation_key=observation_key,
+        reward_key=reward_key,
+    )
+
+
+class _QNetwork(nn.Module):
+    """``Q(s, a)``: an MLP on the concatenated observation and action."""
+
+    def __init__(self, observation_dim, action_dim, config, activation, device):
+        super().__init__()
+        self.mlp = MLP(
+            in_features=observation_dim + action_dim,
+            out_features=1,
+            num_cells=list(config.hidden_sizes),
+            activation_class=activation,
+            device=device,
+        )
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.mlp(torch.cat([observation, action], dim=-1))

@@ -308,17 +308,18 @@ def test_scripted_controller_solves_both_tasks(env, task, seed):
 
 def test_random_actions_rarely_touch_the_objects(env):
     # Measured on 200 episodes (docs/panda.md): the robot touches the button or the block in
-    # about 2 % of random episodes. 20 episodes here, a loose bound.
+    # 1.5 % of random 100-step episodes. 20 episodes here, against a loose bound.
     rng = np.random.default_rng(1)
-    touched, best = [], {"push_button": 0.0, "move_block": 0.0}
+    touched, scores = [], {"push_button": [], "move_block": []}
     for episode in range(20):
         actions = rng.uniform(-1, 1, (EPISODE_LENGTH, 8)).astype(np.float32)
         _, _, _, infos = run_episode(env, seed=1000 + episode, actions=actions)
         touched.append(any(i["touched_button"] or i["touched_block"] for i in infos))
-        for task in best:
-            best[task] = max(best[task], max(i[f"reward_{task}"] for i in infos))
+        for task, values in scores.items():
+            values.append(max(i[f"reward_{task}"] for i in infos))
     assert np.mean(touched) <= 0.2, np.mean(touched)
-    assert best["push_button"] < 100.0 and best["move_block"] < 100.0
+    # Sparse for exploration: random play scores far below the scripted controller's 100.
+    assert np.mean(scores["push_button"]) < 40 and np.mean(scores["move_block"]) < 40, scores
 
 
 def test_same_seed_same_actions_bitwise_identical():
@@ -394,3 +395,14 @@ def test_bad_arguments_raise(env):
     with pytest.raises(ValueError, match="task"):
         ScriptedPandaController(env, task="stack")
     assert panda_rewards.PRESS_DEPTH_SUCCESS == 0.003
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_rewards_on_cuda_match_cpu(recorded):
+    observations = torch.as_tensor(recorded[1][0])
+    for fn in (push_button_reward, move_block_reward):
+        for shaping in ("linear", "sigmoid"):
+            on_gpu = fn(observations.cuda(), shaping=shaping)
+            assert on_gpu.device.type == "cuda" and on_gpu.dtype == torch.float32
+            torch.testing.assert_close(on_gpu.cpu(), fn(observations, shaping=shaping))

@@ -8,8 +8,8 @@ other task's reward in ``info``. Both rewards are functions of the state alone
 Scene (world frame, metres): PyBullet's ``table/table.urdf`` centred at the origin, its top at
 z = 0.625; the Panda (``franka_panda/panda.urdf``, fixed base) on the table at (-0.6, 0); a
 push button built from primitives (a static housing and a cap on a prismatic joint, 8 mm of
-travel down to the housing, held up by a preloaded spring); a 4 cm red block; a green target disc (visual only).
-At every reset the block and the button are placed uniformly at random within
+travel down to the housing, held up by a preloaded spring); a 4 cm red block; a green target
+disc (visual only). At every reset the block and the button are placed uniformly at random within
 ``block_xy_range`` and ``button_xy_range`` using the environment's ``np_random``.
 
 Action (``Box(-1, 1, (8,), float32)``): seven arm joint velocities scaled by
@@ -409,8 +409,8 @@ class PandaTabletopEnv(gym.Env):
             return None
         width, height = self.render_size
         view = p.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=[-0.15, 0.0, TABLE_HEIGHT], distance=1.1, yaw=60.0, pitch=-35.0,
-            roll=0.0, upAxisIndex=2, physicsClientId=self._client,
+            cameraTargetPosition=[-0.25, 0.0, TABLE_HEIGHT + 0.2], distance=1.5, yaw=50.0,
+            pitch=-30.0, roll=0.0, upAxisIndex=2, physicsClientId=self._client,
         )
         projection = p.computeProjectionMatrixFOV(
             fov=50.0, aspect=width / height, nearVal=0.05, farVal=5.0, physicsClientId=self._client

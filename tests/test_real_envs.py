@@ -220,3 +220,18 @@ def test_registered_factory_takes_precedence_and_gets_transforms():
     assert env.rollout(10).shape == (7,)
     with pytest.raises(ValueError, match="already registered"):
         register_env("test-pendulum-double", factory)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_make_env_on_cuda_with_noise():
+    env = make_env("HalfCheetah-v5", device="cuda", seed=0, max_episode_steps=5,
+                   observation_noise_std=0.02)
+    check_env_specs(env)
+    rollout = env.rollout(5)
+    assert rollout["next", "observation"].device.type == "cuda"
+    assert rollout["next", "observation"].dtype == torch.float32
+    reward = get_task("halfcheetah-running").reward(
+        rollout["observation"], rollout["action"], rollout["next", "observation"]
+    )
+    assert reward.shape == (5,) and reward.device.type == "cuda"

@@ -195,3 +195,16 @@ def test_bad_inputs_fail_before_any_step():
             prefill=env.rollout(2).exclude(("next", "alt_reward")),
         )
     assert len(agent.replay_buffer) == 0 and agent.num_updates == 0
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_sac_trains_on_cuda():
+    env = ToyTargetEnv(batch_size=(128,), gain=GAIN, seed=0, device="cuda")
+    torch.manual_seed(0)
+    agent = make_sac(1, env.action_spec, config=SACConfig(**SMALL, device="cuda"))
+    stats = train_policy_in_env(env, agent, episodes=10, steps_per_episode=30, warmup_episodes=1)
+    assert agent.replay_buffer.sample()["observation"].device.type == "cuda"
+    assert stats["updates"] == 300
+    error = policy_error(agent.policy(deterministic=True), gain=GAIN, device="cuda")
+    assert error < 0.005

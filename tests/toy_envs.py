@@ -92,8 +92,9 @@ class ToyTargetEnv(EnvBase):
             self.rng.manual_seed(int(np.random.SeedSequence([seed, 1]).generate_state(1)[0]))
 
 
-def policy_error(policy, *, gain: float, sign: float = 1.0, n: int = 201) -> float:
+def policy_error(policy, *, gain: float, sign: float = 1.0, n: int = 201, device="cpu") -> float:
     """Mean squared distance of a policy's actions to the optimum ``sign·gain·s`` on a grid."""
-    states = torch.linspace(-1, 1, n).unsqueeze(-1)
-    td = policy(TensorDict({"observation": states}, [n]))
+    states = torch.linspace(-1, 1, n, device=device).unsqueeze(-1)
+    with torch.no_grad():
+        td = policy(TensorDict({"observation": states}, [n], device=device))
     return ((td["action"] - sign * gain * states) ** 2).mean().item()

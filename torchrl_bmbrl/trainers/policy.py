@@ -221,8 +221,13 @@ def _check_counts(**counts: int) -> None:
             raise ValueError(f"train_policy_in_env: {name}={value!r}, expected an int >= {low}.")
 
 
+def _same_device(a: torch.device, b: torch.device) -> bool:
+    # "cuda" and "cuda:0" name the same device when the current device is 0.
+    return a.type == b.type and (a.index is None or b.index is None or a.index == b.index)
+
+
 def _check_env(env: EnvBase, agent: SACAgent, reward_key: NestedKey) -> None:
-    if env.device is not None and torch.device(env.device) != agent.device:
+    if env.device is not None and not _same_device(torch.device(env.device), agent.device):
         raise ValueError(
             f"train_policy_in_env: env is on {env.device} but the agent on {agent.device}; "
             "build both on the same device."

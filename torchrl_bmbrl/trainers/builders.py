@@ -1,0 +1,153 @@
+"""From config sections to library objects: world model, utility, SAC agent, policy in the model."""
+
+from __future__ import annotations
+
+import logging
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import TensorSpec
+from torchrl.envs import Compose, StepCounter, TransformedEnv
+
+from torchrl_bmbrl.envs.imagined import ImaginedEnv
+from torchrl_bmbrl.models import DeepEnsemble, MCDropout
+from torchrl_bmbrl.models.base import BayesianWorldModel
+from torchrl_bmbrl.models.laplace import SubnetLaplace
+from torchrl_bmbrl.objectives.sac import SACAgent, SACConfig, make_sac
+from torchrl_bmbrl.trainers.config import ModelConfig, PolicyConfig, UtilityConfig
+from torchrl_bmbrl.trainers.policy import train_policy_in_env
+from torchrl_bmbrl.utilities import UtilityReward, make_utility
+
+logger = logging.getLogger(__name__)
+
+
+def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, device="cpu") -> BayesianWorldModel:
+    """Builds the world model described by ``cfg`` (unfitted)."""
+    common = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation, device=device)
+    if cfg.kind == "ensemble":
+        return DeepEnsemble(observation_dim, action_dim, num_members=cfg.num_samples, **common)
+    if cfg.kind == "dropout":
+        return MCDropout(
+            observation_dim, action_dim, num_samples=cfg.num_samples, dropout=cfg.dropout,
+            dropout_after=cfg.dropout_after, **common,
+        )
+    if cfg.kind == "laplace":
+        prior = cfg.prior_precision if cfg.prior_precision in ("marglik", "validation") else float(cfg.prior_precision)
+        return SubnetLaplace(
+            observation_dim, action_dim, num_samples=cfg.num_samples, subnet_size=cfg.subnet_size,
+            subnet_selection=cfg.subnet_selection, prior_precision=prior, predictive=cfg.predictive, **common,
+        )
+    raise ValueError(f"model.kind={cfg.kind!r}: expected 'ensemble', 'dropout' or 'laplace'.")
+
+
+def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int) -> list[float]:
+    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start)."""
+    return model.fit(
+        data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
+        reinitialize=cfg.reinitialize, seed=seed,
+    )
+
+
+def make_utility_module(cfg: UtilityConfig, model: BayesianWorldModel):
+    """The utility module; linearised Laplace entropy uses the closed-form covariance."""
+    kwargs = {"squash": cfg.squash}
+    if cfg.name == "entropy":
+        kwargs["covariance"] = cfg.covariance
+        if "delta_epistemic_cov" in {k[-1] for k in model.out_keys}:
+            kwargs["source"] = "covariance"
+    if cfg.name == "jrd" and cfg.decay is not None:
+        kwargs["decay"] = cfg.decay
+    return make_utility(cfg.name, **kwargs)
+
+
+def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:
+    s = cfg.sac
+    return SACConfig(
+        hidden_sizes=tuple(s.hidden_sizes), lr=s.lr, alpha=s.alpha, fixed_alpha=s.fixed_alpha, gamma=s.gamma,
+        tau=s.tau, batch_size=s.batch_size, replay_capacity=s.replay_capacity, device=str(device),
+    )
+
+
+@torch.no_grad()
+def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, chunk: int = 2048) -> TensorDictBase:
+    """Real transitions with ``("next", "reward")`` replaced by the model's utility.
+
+    Returns a new TensorDict with the keys SAC reads (observation, action, next
+    observation, reward, done, terminated), on the model's device.
+    """
+    device = model.device
+    out = []
+    for start in range(0, transitions.shape[0], chunk):
+        td = transitions[start : start + chunk].to(device)
+        pred = model(td.select(model.observation_key, model.action_key, model.next_observation_key))
+        reward = utility(pred).get(utility.out_keys[0])
+        n = td.shape[0]
+        out.append(
+            TensorDict(
+                {
+                    "observation": td["observation"],
+                    "action": td["action"],
+                    ("next", "observation"): td["next", "observation"],
+                    ("next", "reward"): reward.reshape(n, 1).to(td["observation"].dtype),
+                    # Real episodes are truncated, never terminated: bootstrapping stays on.
+                    ("next", "done"): torch.zeros(n, 1, dtype=torch.bool, device=device),
+                    ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool, device=device),
+                },
+                [n],
+                device=device,
+            )
+        )
+    return torch.cat(out)
+
+
+def make_imagined_env(
+    model: BayesianWorldModel,
+    start_states: torch.Tensor,
+    action_spec: TensorSpec,
+    cfg: PolicyConfig,
+    *,
+    utility=None,
+    reward_fn=None,
+    device="cpu",
+    seed: int | None = None,
+) -> TransformedEnv:
+    """The imagined MDP of ``cfg``: the model, a horizon, and a utility or task reward."""
+    low, high = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0], action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
+    env = ImaginedEnv(
+        model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
+        sampling=cfg.sampling, reward_fn=reward_fn, device=device, seed=seed,
+    )
+    transforms = [StepCounter(cfg.horizon)]
+    if utility is not None:
+        transforms.append(UtilityReward(utility))
+    return TransformedEnv(env, Compose(*transforms))
+
+
+def plan_in_model(
+    model: BayesianWorldModel,
+    start_states: torch.Tensor,
+    action_spec: TensorSpec,
+    cfg: PolicyConfig,
+    *,
+    utility=None,
+    reward_fn=None,
+    prefill: TensorDictBase | None = None,
+    device="cpu",
+    seed: int | None = None,
+    progress: bool = False,
+    agent: SACAgent | None = None,
+) -> tuple[SACAgent, dict]:
+    """Trains a SAC policy inside the model on a utility (exploration) or a task reward.
+
+    Returns:
+        The trained agent and the statistics of :func:`train_policy_in_env`.
+    """
+    env = make_imagined_env(model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn, device=device, seed=seed)
+    if agent is None:
+        agent = make_sac(model.observation_dim, env.action_spec, config=sac_config(cfg, device=device))
+    stats = train_policy_in_env(
+        env, agent, episodes=cfg.episodes, steps_per_episode=cfg.horizon, warmup_episodes=cfg.warmup_episodes,
+        updates_per_step=cfg.updates_per_step, prefill=prefill,
+        reactive_updates=cfg.reactive_updates if prefill is not None else 0, progress=progress,
+    )
+    return agent, stats

@@ -1,0 +1,270 @@
+"""The typed schema of a run, and loading recipes (Hydra YAML) with ``key=value`` overrides.
+
+Every recipe is merged into :class:`RunConfig`, so an unknown key, a value of the wrong type
+or an inconsistent setting fails in :func:`load_config`, naming the key, before any
+environment is built.
+
+Example:
+    >>> cfg = load_config("quickstart", ["exploration.steps=400", "device=cpu"])
+    >>> cfg.exploration.steps
+    400
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Any, List, Optional
+
+from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+RECIPES_DIR = pathlib.Path(__file__).resolve().parent.parent / "recipes"
+
+MODEL_KINDS = ("ensemble", "dropout", "laplace")
+MODES = ("active", "reactive", "random", "model_free")
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    """World model: which kind, its size, and how it is fitted (see :mod:`torchrl_bmbrl.models`)."""
+
+    kind: str = "laplace"
+    num_samples: int = 32
+    hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [512, 512, 512, 512])
+    activation: str = "silu"
+    dropout: float = 0.25
+    dropout_after: int = 2
+    subnet_size: int = 1000
+    subnet_selection: str = "magnitude"
+    prior_precision: str = "marglik"  # "marglik", "validation" or a number
+    predictive: str = "mc"
+    epochs: int = 50
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    reinitialize: bool = True
+
+
+@dataclasses.dataclass
+class UtilityConfig:
+    """Exploration utility (see :func:`torchrl_bmbrl.utilities.make_utility`)."""
+
+    name: str = "entropy"
+    squash: bool = True
+    covariance: str = "diagonal"
+    decay: Optional[float] = None
+
+
+@dataclasses.dataclass
+class SACSettings:
+    """SAC hyper-parameters (see :class:`torchrl_bmbrl.objectives.sac.SACConfig`)."""
+
+    hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [256, 256])
+    lr: float = 1e-3
+    alpha: float = 0.02
+    fixed_alpha: bool = True
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 4096
+    replay_capacity: int = 1_000_000
+
+
+@dataclasses.dataclass
+class PolicyConfig:
+    """Training a policy inside the model (imagined env + SAC)."""
+
+    episodes: int = 50
+    horizon: int = 50
+    num_actors: int = 128
+    warmup_episodes: int = 3
+    updates_per_step: int = 1
+    reactive_updates: int = 100
+    sampling: str = "ts1"
+    sac: SACSettings = dataclasses.field(default_factory=SACSettings)
+
+
+@dataclasses.dataclass
+class ExplorationConfig:
+    """The exploration pipeline: warm-up, then refit / re-plan / act every ``replan_every`` steps."""
+
+    mode: str = "active"
+    steps: int = 20_000
+    warmup_steps: int = 256
+    replan_every: int = 25
+    save_every: int = 1000
+    episode_length: int = 100
+    observation_noise: float = 0.02
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
+    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
+
+
+@dataclasses.dataclass
+class EvaluationConfig:
+    """Offline evaluation of saved buffers: evaluation model, task policies, real episodes."""
+
+    steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
+    tasks: List[str] = dataclasses.field(default_factory=lambda: ["halfcheetah-running", "halfcheetah-flipping"])
+    episodes: int = 3
+    model: ModelConfig = dataclasses.field(default_factory=lambda: ModelConfig(epochs=200))
+    policy: PolicyConfig = dataclasses.field(
+        default_factory=lambda: PolicyConfig(
+            episodes=250, horizon=100, reactive_updates=0, sac=SACSettings(alpha=0.4)
+        )
+    )
+
+
+@dataclasses.dataclass
+class RunConfig:
+    """One run: a method preset on an environment, exploration then evaluation."""
+
+    method: str = MISSING
+    env: str = "HalfCheetah-v5"
+    seed: int = 0
+    device: str = "cpu"
+    run_dir: str = "runs/${method}/seed${seed}"
+    logger: str = "csv"
+    progress: bool = True
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
+    extra: Any = None  # free-form notes carried into the saved config
+
+
+class ConfigError(ValueError):
+    """A recipe or override that does not fit the schema; the message names the key."""
+
+
+def list_recipes() -> list[str]:
+    """Names of the recipes shipped with the package."""
+    return sorted(p.stem for p in RECIPES_DIR.glob("*.yaml") if not p.stem.startswith("_"))
+
+
+def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) -> RunConfig:
+    """Composes a recipe with Hydra, applies ``key=value`` overrides and validates it.
+
+    Args:
+        recipe: a shipped recipe name (see :func:`list_recipes`) or a path to a YAML file.
+        overrides: Hydra overrides such as ``["device=cuda", "exploration.steps=1000"]``.
+
+    Returns:
+        The validated config as a typed :class:`RunConfig` object (an OmegaConf structured
+        config: attribute access, typed fields).
+
+    Raises:
+        ConfigError: unknown recipe or key, wrong type, or an inconsistent setting.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+
+    path = pathlib.Path(recipe)
+    if path.suffix in (".yaml", ".yml"):
+        if not path.exists():
+            raise ConfigError(f"Recipe file {str(path)!r} does not exist.")
+        config_dir, name = path.resolve().parent, path.stem
+    else:
+        if recipe not in list_recipes():
+            raise ConfigError(f"Unknown recipe {recipe!r}; available: {list_recipes()}.")
+        config_dir, name = RECIPES_DIR, str(recipe)
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(config_dir), version_base=None):
+            composed = compose(config_name=name)
+    except (HydraException, OmegaConfBaseException) as err:
+        raise ConfigError(f"Recipe {name!r}: {err}") from None
+    finally:
+        GlobalHydra.instance().clear()
+    # Overrides are merged into the typed schema (not into the recipe), so any schema key can
+    # be overridden and an unknown key or a wrong type is reported with its full name.
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"Override {item!r}: expected key=value.")
+    try:
+        cfg = OmegaConf.merge(OmegaConf.structured(RunConfig), composed)
+        if overrides:
+            cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
+        OmegaConf.resolve(cfg)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None)
+        raise ConfigError(f"Recipe {name!r}, key {key!r}: {getattr(err, 'msg', err)}") from None
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: DictConfig | RunConfig) -> None:
+    """Checks the settings that types alone cannot (ranges, names, consistency).
+
+    Raises:
+        ConfigError: naming the first offending key.
+    """
+    from torchrl_bmbrl.utilities import utility_names
+
+    def fail(key, value, expected):
+        raise ConfigError(f"{key}={value!r}: expected {expected}.")
+
+    if OmegaConf.is_missing(cfg, "method") if isinstance(cfg, DictConfig) else cfg.method is MISSING:
+        fail("method", None, "a method name (the recipe must set it)")
+    ex, ev = cfg.exploration, cfg.evaluation
+    if ex.mode not in MODES:
+        fail("exploration.mode", ex.mode, f"one of {MODES}")
+    if ex.steps < 1:
+        fail("exploration.steps", ex.steps, "a positive number of real steps")
+    if ex.mode != "model_free" and not 0 <= ex.warmup_steps <= ex.steps:
+        fail("exploration.warmup_steps", ex.warmup_steps, f"between 0 and exploration.steps={ex.steps}")
+    if ex.mode in ("active", "reactive") and ex.warmup_steps < 2:
+        fail("exploration.warmup_steps", ex.warmup_steps, "at least 2 random steps before the first model fit")
+    for key, value in (("exploration.replan_every", ex.replan_every), ("exploration.save_every", ex.save_every),
+                       ("exploration.episode_length", ex.episode_length), ("evaluation.episodes", ev.episodes)):
+        if value < 1:
+            fail(key, value, "a positive integer")
+    if ex.observation_noise < 0:
+        fail("exploration.observation_noise", ex.observation_noise, "a non-negative std")
+    if ex.utility.name not in utility_names():
+        fail("exploration.utility.name", ex.utility.name, f"one of {utility_names()}")
+    if ex.utility.name == "prediction_error" and ex.mode == "active":
+        fail("exploration.mode", ex.mode, "'reactive' for the prediction_error utility (it needs the true next state)")
+    for prefix, section in (("exploration", ex), ("evaluation", ev)):
+        model, policy = section.model, section.policy
+        if model.kind not in MODEL_KINDS:
+            fail(f"{prefix}.model.kind", model.kind, f"one of {MODEL_KINDS}")
+        if model.num_samples < 2:
+            fail(f"{prefix}.model.num_samples", model.num_samples, "N >= 2 members/samples")
+        if not model.hidden_sizes or min(model.hidden_sizes) < 1:
+            fail(f"{prefix}.model.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
+        if model.predictive not in ("mc", "linearized"):
+            fail(f"{prefix}.model.predictive", model.predictive, "'mc' or 'linearized'")
+        if model.prior_precision not in ("marglik", "validation"):
+            try:
+                float(model.prior_precision)
+            except ValueError:
+                fail(f"{prefix}.model.prior_precision", model.prior_precision, "'marglik', 'validation' or a number")
+        for key in ("epochs", "batch_size"):
+            if getattr(model, key) < (0 if key == "epochs" else 1):
+                fail(f"{prefix}.model.{key}", getattr(model, key), "a positive integer")
+        if policy.sampling not in ("ts1", "moments"):
+            fail(f"{prefix}.policy.sampling", policy.sampling, "'ts1' or 'moments'")
+        for key in ("horizon", "num_actors"):
+            if getattr(policy, key) < 1:
+                fail(f"{prefix}.policy.{key}", getattr(policy, key), "a positive integer")
+        for key in ("episodes", "warmup_episodes", "updates_per_step", "reactive_updates"):
+            if getattr(policy, key) < 0:
+                fail(f"{prefix}.policy.{key}", getattr(policy, key), "a non-negative integer")
+    if not ev.tasks:
+        fail("evaluation.tasks", list(ev.tasks), "at least one task")
+    from torchrl_bmbrl.envs.tasks import list_tasks
+
+    for task in ev.tasks:
+        if task not in list_tasks():
+            fail("evaluation.tasks", task, f"registered task names {list_tasks()}")
+    bad = [s for s in ev.steps if not 0 < s <= ex.steps]
+    if bad:
+        fail("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
+    if cfg.logger not in ("csv", "tensorboard", "wandb", "none"):
+        fail("logger", cfg.logger, "'csv', 'tensorboard', 'wandb' or 'none'")
+    if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
+        fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
+
+
+def to_yaml(cfg) -> str:
+    return OmegaConf.to_yaml(cfg)

@@ -1,0 +1,154 @@
+"""The evaluation pipeline: for saved buffers, learn task policies in a model, score them for real."""
+
+from __future__ import annotations
+
+import csv
+import logging
+import pathlib
+import time
+
+import torch
+from torchrl.envs.utils import step_mdp
+
+from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.envs.tasks import Task, get_task
+from torchrl_bmbrl.trainers.builders import fit_model, make_model, plan_in_model
+from torchrl_bmbrl.trainers.config import RunConfig
+from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
+
+logger = logging.getLogger(__name__)
+
+CSV_FIELDS = ("step", "method", "task", "episode", "return")
+
+
+@torch.no_grad()
+def run_real_episode(env, policy, task: Task, *, device) -> float:
+    """Runs ``task.episode_length`` real steps with ``policy``; returns the task score.
+
+    The score is the task's reward of each real transition, summed (``score="sum"``) or its
+    best value (``score="max"``, the Panda tasks).
+    """
+    td = env.reset()
+    rewards = []
+    for _ in range(task.episode_length):
+        td["action"] = policy(td.select("observation").to(device))["action"].to(td.device)
+        td = env.step(td)
+        rewards.append(float(task.reward(td["observation"], td["action"], td["next", "observation"])))
+        if td["next", "done"].any():
+            break
+        td = step_mdp(td)
+    return sum(rewards) if task.score == "sum" else max(rewards)
+
+
+def append_rows(path: pathlib.Path, rows: list[dict]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
+
+
+def read_rows(path: pathlib.Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+class EvaluationTrainer:
+    """Scores the exploration buffer of a run at chosen steps on each task.
+
+    For every ``step`` in ``evaluation.steps``: fit the evaluation model (the same class for
+    every method, for fairness) on the first ``step`` real transitions; then per task and
+    for ``evaluation.episodes`` episodes, train a SAC task policy inside the model (reward
+    ``task.reward(s, a, s')``) and run it for one real episode. Rows ``step, method, task,
+    episode, return`` are appended to ``<run_dir>/evaluation.csv`` as they come, and
+    combinations already there are skipped, so an interrupted evaluation resumes.
+
+    Args:
+        cfg: a validated :class:`~torchrl_bmbrl.trainers.config.RunConfig`.
+
+    Keyword Args:
+        run_dir: overrides ``cfg.run_dir``; it must hold the ``buffer`` of an exploration.
+    """
+
+    def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None):
+        self.cfg = cfg
+        self.run_dir = pathlib.Path(run_dir or cfg.run_dir)
+        self.device = torch.device(cfg.device)
+        self.csv_path = self.run_dir / "evaluation.csv"
+        self.tasks = [get_task(name) for name in cfg.evaluation.tasks]
+
+    def run(self) -> list[dict]:
+        """Evaluates every (step, task, episode) not yet in the CSV; returns all rows."""
+        cfg, ev = self.cfg, self.cfg.evaluation
+        buffer_path = self.run_dir / "buffer"
+        if not buffer_path.exists():
+            raise FileNotFoundError(f"{buffer_path} does not exist: run the exploration first (bmbrl explore ...).")
+        buffer = load_buffer(buffer_path, cfg.exploration.steps)
+        done = {(int(r["step"]), r["task"], int(r["episode"])) for r in read_rows(self.csv_path) if r["method"] == cfg.method}
+        metrics = make_logger(cfg, self.run_dir, "evaluate")
+        todo = [(s, t.name, k) for s in ev.steps for t in self.tasks for k in range(ev.episodes) if (s, t.name, k) not in done]
+        bar = progress_bar(total=len(todo), desc=f"evaluate {cfg.method}", enabled=cfg.progress)
+        for step in sorted(set(s for s, _, _ in todo)):
+            if len(buffer) < step:
+                raise ValueError(f"evaluation.steps has {step}, but {buffer_path} holds only {len(buffer)} transitions.")
+            data = transitions(buffer, step)
+            obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
+            torch.manual_seed(cfg.seed * 7919 + step)
+            start = time.perf_counter()
+            model = make_model(ev.model, obs_dim, act_dim, device=self.device)
+            fit_model(model, data, ev.model, seed=cfg.seed + step)
+            logger.info("step %d: evaluation model fitted in %.1f s", step, time.perf_counter() - start)
+            for task in self.tasks:
+                env = make_env(task.env_id, seed=cfg.seed * 100_003 + step, max_episode_steps=task.episode_length, **task.env_kwargs)
+                for episode in range(ev.episodes):
+                    if (step, task.name, episode) not in todo:
+                        continue
+                    agent, stats = plan_in_model(
+                        model, data["observation"], env.action_spec, ev.policy, reward_fn=task.reward,
+                        device=self.device, seed=cfg.seed + step + episode, progress=False,
+                    )
+                    score = run_real_episode(env, agent.policy(deterministic=True), task, device=self.device)
+                    row = {"step": step, "method": cfg.method, "task": task.name, "episode": episode, "return": score}
+                    append_rows(self.csv_path, [row])
+                    metrics.log_scalar(f"evaluate/{task.name}", score, step)
+                    logger.info("step %d, %s, episode %d: return %.2f", step, task.name, episode, score)
+                    bar.update(1)
+        bar.close()
+        rows = read_rows(self.csv_path)
+        write_summary(rows, self.run_dir / "summary.csv")
+        return rows
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Mean, std and count of the returns per (method, task, step)."""
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        groups.setdefault((r["method"], r["task"], int(r["step"])), []).append(float(r["return"]))
+    out = []
+    for (method, task, step), values in sorted(groups.items()):
+        t = torch.tensor(values, dtype=torch.float64)
+        out.append({"method": method, "task": task, "step": step, "mean": t.mean().item(),
+                    "std": t.std(unbiased=False).item(), "n": len(values)})
+    return out
+
+
+def write_summary(rows: list[dict], path: pathlib.Path) -> list[dict]:
+    summary = summarize(rows)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=("method", "task", "step", "mean", "std", "n"))
+        writer.writeheader()
+        writer.writerows(summary)
+    return summary
+
+
+def format_table(summary: list[dict]) -> str:
+    """A plain-text table of the summary, one line per (method, task, step)."""
+    lines = [f"{'method':<14}{'task':<24}{'step':>7}{'return':>12}{'± std':>10}{'n':>4}"]
+    for s in summary:
+        lines.append(f"{s['method']:<14}{s['task']:<24}{s['step']:>7}{s['mean']:>12.2f}{s['std']:>10.2f}{s['n']:>4}")
+    return "\n".join(lines)
+

@@ -1,0 +1,215 @@
+"""The exploration pipeline: random warm-up, then refit → re-plan → act, saving the real buffer."""
+
+from __future__ import annotations
+
+import json
+import logging
+import pathlib
+import time
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel
+from torchrl_bmbrl.trainers.config import RunConfig
+from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
+from torchrl_bmbrl.trainers.policy import train_policy_in_env
+
+logger = logging.getLogger(__name__)
+
+TRANSITION_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+)
+
+
+def new_buffer(capacity: int) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+
+
+def load_buffer(path: pathlib.Path, capacity: int) -> TensorDictReplayBuffer:
+    """Loads a buffer saved by :func:`save_buffer` (``path`` is its folder)."""
+    buffer = new_buffer(capacity)
+    buffer.loads(str(path))
+    return buffer
+
+
+def save_buffer(buffer: TensorDictReplayBuffer, path: pathlib.Path) -> None:
+    # Write beside the old copy and swap, so an interrupted save never leaves a torn buffer.
+    tmp = path.with_name(path.name + ".tmp")
+    if tmp.exists():
+        _rmtree(tmp)
+    buffer.dumps(str(tmp))
+    if path.exists():
+        old = path.with_name(path.name + ".old")
+        path.rename(old)
+        tmp.rename(path)
+        _rmtree(old)
+    else:
+        tmp.rename(path)
+
+
+def _rmtree(path: pathlib.Path) -> None:
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def transitions(buffer: TensorDictReplayBuffer, upto: int | None = None) -> TensorDictBase:
+    """The first ``upto`` real transitions, in the order they were collected."""
+    n = len(buffer) if upto is None else min(upto, len(buffer))
+    return buffer.storage[:n]
+
+
+class ExplorationTrainer:
+    """Explores a real environment with a Bayesian model and an exploration policy.
+
+    The loop (paper, §Pipeline): ``warmup_steps`` uniformly random actions; then every
+    ``replan_every`` steps refit the world model on all real data and re-plan:
+
+    - ``mode="active"``: train SAC inside the model on the utility (the imagined env with a
+      :class:`~torchrl_bmbrl.utilities.UtilityReward`), its replay pre-filled with the real
+      transitions relabelled by the utility;
+    - ``mode="reactive"``: train SAC on the real transitions relabelled by the utility only
+      (PERX's prediction error needs the true next state);
+    - ``mode="random"``: never fit, act uniformly at random.
+
+    The deterministic policy then acts in the real env. The real transitions live in a
+    TorchRL replay buffer saved to ``<run_dir>/buffer`` every ``save_every`` steps and at
+    the end; a run restarted on the same ``run_dir`` resumes writing into that buffer.
+
+    Args:
+        cfg: a validated :class:`~torchrl_bmbrl.trainers.config.RunConfig`.
+
+    Keyword Args:
+        run_dir: overrides ``cfg.run_dir``.
+    """
+
+    def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None):
+        self.cfg = cfg
+        self.run_dir = pathlib.Path(run_dir or cfg.run_dir)
+        self.device = torch.device(cfg.device)
+        ex = cfg.exploration
+        self.env = make_env(
+            cfg.env, seed=cfg.seed, observation_noise_std=ex.observation_noise, max_episode_steps=ex.episode_length
+        )
+        self.observation_dim = self.env.observation_spec["observation"].shape[-1]
+        self.action_dim = self.env.action_spec.shape[-1]
+        self.buffer_path = self.run_dir / "buffer"
+        self.state_path = self.run_dir / "exploration.json"
+        self.timings: dict[str, float] = {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
+
+    def _prepare_run_dir(self) -> int:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        config_path = self.run_dir / "config.yaml"
+        text = OmegaConf.to_yaml(self.cfg)
+        if config_path.exists() and config_path.read_text() != text:
+            old = OmegaConf.load(config_path)
+            same = OmegaConf.to_container(old.exploration) == OmegaConf.to_container(self.cfg.exploration) and old.env == self.cfg.env
+            if not same:
+                raise ValueError(
+                    f"{config_path} holds a different exploration config (method {old.method!r}, env {old.env!r}); "
+                    "use another run_dir or the same config to resume."
+                )
+        config_path.write_text(text)
+        if self.buffer_path.exists():
+            self.buffer = load_buffer(self.buffer_path, self.cfg.exploration.steps)
+            if self.buffer.storage[:1]["observation"].shape[-1] != self.observation_dim:
+                raise ValueError(
+                    f"{self.buffer_path} holds observations of size {self.buffer.storage[:1]['observation'].shape[-1]}; "
+                    f"expected {self.observation_dim} for env {self.cfg.env!r}."
+                )
+            logger.info("Resuming exploration from %s at step %d", self.buffer_path, len(self.buffer))
+        else:
+            self.buffer = new_buffer(self.cfg.exploration.steps)
+        return len(self.buffer)
+
+    def run(self) -> TensorDictReplayBuffer:
+        """Runs (or resumes) the exploration until ``exploration.steps`` real steps.
+
+        Returns:
+            The buffer of real transitions.
+        """
+        cfg, ex = self.cfg, self.cfg.exploration
+        step = self._prepare_run_dir()
+        torch.manual_seed(cfg.seed + step)
+        metrics = make_logger(cfg, self.run_dir, "explore")
+        self.env.set_seed(cfg.seed + step)
+        model = None
+        if ex.mode in ("active", "reactive"):
+            model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
+            utility = make_utility_module(ex.utility, model)
+        agent = None
+        td = self.env.reset()
+        bar = progress_bar(total=ex.steps, initial=step, desc=f"explore {cfg.method}", enabled=cfg.progress)
+        try:
+            while step < ex.steps:
+                policy = None
+                if model is not None and step >= ex.warmup_steps:
+                    if agent is None or (step - ex.warmup_steps) % ex.replan_every == 0:
+                        agent = self._replan(model, utility, agent, step, metrics)
+                    policy = agent.policy(deterministic=True)
+                start = time.perf_counter()
+                if policy is None:
+                    td = self.env.rand_action(td)
+                else:
+                    with torch.no_grad():
+                        td["action"] = policy(td.select("observation").to(self.device))["action"].to(td.device)
+                td, next_root = self.env.step_and_maybe_reset(td)
+                self.buffer.extend(td.select(*TRANSITION_KEYS).unsqueeze(0))
+                td = next_root
+                step += 1
+                self.timings["act_s"] += time.perf_counter() - start
+                bar.update(1)
+                if step % ex.save_every == 0 or step == ex.steps:
+                    self.save(step)
+        finally:
+            bar.close()
+        metrics.log_scalar("explore/steps", step, step)
+        return self.buffer
+
+    def save(self, step: int) -> None:
+        save_buffer(self.buffer, self.buffer_path)
+        self.state_path.write_text(json.dumps({"step": step, "timings": self.timings}))
+        logger.info("Saved %d transitions to %s", step, self.buffer_path)
+
+    def _replan(self, model, utility, agent, step, metrics):
+        cfg, ex = self.cfg, self.cfg.exploration
+        data = transitions(self.buffer)
+        start = time.perf_counter()
+        losses = fit_model(model, data, ex.model, seed=cfg.seed * 1_000_003 + step)
+        self.timings["fit_s"] += time.perf_counter() - start
+        start = time.perf_counter()
+        relabelled = relabel(model, utility, data)
+        if ex.mode == "active":
+            agent, stats = plan_in_model(
+                model, data["observation"], self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
+                device=self.device, seed=cfg.seed + step,
+            )
+        else:
+            if agent is None:
+                from torchrl_bmbrl.objectives.sac import make_sac
+                from torchrl_bmbrl.trainers.builders import sac_config
+
+                agent = make_sac(self.observation_dim, self.env.action_spec, config=sac_config(ex.policy, device=self.device))
+            agent.replay_buffer.empty()
+            stats = train_policy_in_env(
+                self.env, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
+                reactive_updates=max(ex.policy.reactive_updates, 1),
+            )
+        self.timings["plan_s"] += time.perf_counter() - start
+        utility_mean = relabelled["next", "reward"].mean().item()
+        metrics.log_scalar("explore/model_loss", losses[-1] if losses else float("nan"), step)
+        metrics.log_scalar("explore/utility_real_mean", utility_mean, step)
+        if stats.get("episode_returns"):
+            metrics.log_scalar("explore/imagined_return", stats["episode_returns"][-1], step)
+        logger.info("step %d: refit (loss %.3f) and re-plan, mean utility of real data %.4f", step, losses[-1] if losses else float("nan"), utility_mean)
+        return agent

@@ -16,6 +16,10 @@ reproduces gymnasium's reward exactly.
 
 from __future__ import annotations
 
+import importlib.util
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -82,7 +86,9 @@ def test_step_averaged_running_reward_is_gymnasium_reward():
     steps = _random_steps(30, seed=2, exclude_current_positions_from_observation=False)
     for obs, action, next_obs, reward, info, env in steps:
         assert obs.shape == (18,)
-        averaged = halfcheetah.running_reward_step_averaged(obs, action, next_obs, dt=env.unwrapped.dt)
+        averaged = halfcheetah.running_reward_step_averaged(
+            obs, action, next_obs, dt=env.unwrapped.dt
+        )
         np.testing.assert_allclose(averaged, reward, rtol=0, atol=1e-9)
 
 
@@ -132,7 +138,8 @@ def test_make_env_torch_rewards_match_numpy_on_real_steps():
     for name in ("halfcheetah-running", "halfcheetah-flipping"):
         task = get_task(name)
         batched = task.reward(obs, action, next_obs)
-        single = [task.reward(o, a, n) for o, a, n in zip(obs.numpy(), action.numpy(), next_obs.numpy())]
+        rows = zip(obs.numpy(), action.numpy(), next_obs.numpy())
+        single = [task.reward(o, a, n) for o, a, n in rows]
         torch.testing.assert_close(batched, torch.tensor(np.array(single)))
     env.close()
 
@@ -235,3 +242,23 @@ def test_make_env_on_cuda_with_noise():
         rollout["observation"], rollout["action"], rollout["next", "observation"]
     )
     assert reward.shape == (5,) and reward.device.type == "cuda"
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("torchrl_bmbrl.envs.panda") is None, reason="no Panda module"
+)
+def test_own_gymnasium_ids_are_imported_lazily():
+    # A fresh interpreter: in this one another test may already have imported the module.
+    code = (
+        "import sys\n"
+        "from torchrl_bmbrl.envs.real import make_env\n"
+        "assert 'torchrl_bmbrl.envs.panda' not in sys.modules\n"
+        "env = make_env('torchrl_bmbrl/PandaTabletop-v0', seed=0, max_episode_steps=2)\n"
+        "assert 'torchrl_bmbrl.envs.panda' in sys.modules\n"
+        "print(env.rollout(5).shape)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "torch.Size([2])" in result.stdout

@@ -140,7 +140,8 @@ def test_policy_modes_and_action_bounds():
 def test_auto_tuned_alpha_moves_fixed_alpha_does_not():
     env = ToyTargetEnv(batch_size=(16,), seed=4)
     batch = env.rollout(8).reshape(-1)
-    fixed, tuned = _agent(env, batch_size=128), _agent(env, batch_size=128, fixed_alpha=False, alpha=1.0)
+    fixed = _agent(env, batch_size=128)
+    tuned = _agent(env, batch_size=128, fixed_alpha=False, alpha=1.0)
     for _ in range(20):
         fixed_losses, tuned_losses = fixed.update(batch), tuned.update(batch)
     assert fixed_losses["alpha"] == pytest.approx(0.02)

@@ -32,7 +32,9 @@ class ToyTargetEnv(EnvBase):
         seed: seed of the env's private generator.
     """
 
-    def __init__(self, *, batch_size=(64,), gain: float = 0.5, device="cpu", seed: int | None = None):
+    def __init__(
+        self, *, batch_size=(64,), gain: float = 0.5, device="cpu", seed: int | None = None
+    ):
         if not abs(gain) <= 1:
             raise ValueError(f"ToyTargetEnv: gain={gain}, expected |gain| <= 1.")
         super().__init__(device=device, batch_size=torch.Size(batch_size))

@@ -110,7 +110,7 @@ def running_reward(observation, action, next_observation):
 
 
 def flipping_reward(observation, action, next_observation):
-    """Flipping: ``s'[10] − 0.1‖a‖²`` (rooty angular velocity after the step minus control cost).
+    """Flipping: ``s'[10] − 0.1‖a‖²`` (rooty angular velocity after the step, minus control).
 
     Args:
         observation: ``[..., 17]`` state before the step (unused; part of the task signature).
@@ -159,6 +159,12 @@ for _name, _reward_fn in (
     ("halfcheetah-flipping", flipping_reward),
 ):
     register_task(
-        Task(_name, env_id=ENV_ID, reward_fn=_reward_fn, episode_length=EPISODE_LENGTH, score="sum"),
+        Task(
+            _name,
+            env_id=ENV_ID,
+            reward_fn=_reward_fn,
+            episode_length=EPISODE_LENGTH,
+            score="sum",
+        ),
         overwrite=True,
     )

@@ -226,8 +226,9 @@ class SACAgent:
             deterministic: act with the tanh of the Gaussian mean (``ExplorationType
                 .DETERMINISTIC``), as when the trained policy is deployed; otherwise sample.
         """
-        exploration_type = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        return _FixedExplorationPolicy(self.actor, exploration_type)
+        if deterministic:
+            return _FixedExplorationPolicy(self.actor, ExplorationType.DETERMINISTIC)
+        return _FixedExplorationPolicy(self.actor, ExplorationType.RANDOM)
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One gradient step of actor, critics (and α when tuned), then a target update.
@@ -280,7 +281,7 @@ def _unbatched_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tens
     dim = action_spec.shape[-1]
     # A batched env's spec repeats the same bounds for every sub-env.
     low, high = low.reshape(-1, dim), high.reshape(-1, dim)
-    if not (torch.equal(low, low[:1].expand_as(low)) and torch.equal(high, high[:1].expand_as(high))):
+    if not ((low == low[0]).all() and (high == high[0]).all()):
         raise ValueError("make_sac: action bounds differ across the batch dims of action_spec.")
     low, high = low[0], high[0]
     if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (high > low).all()):

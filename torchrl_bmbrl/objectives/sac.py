@@ -253,7 +253,10 @@ class SACAgent:
             optimizer.step()
         self.target_updater.step()
         self.num_updates += 1
-        return {key: value.item() for key, value in losses.items() if value.numel() == 1}
+        scalars = {key: value for key, value in losses.items() if value.numel() == 1}
+        # One device-to-host copy for all scalars (a sync per scalar adds up on CUDA).
+        values = torch.stack([value.detach().reshape(()) for value in scalars.values()]).tolist()
+        return dict(zip(scalars, values))
 
     def state_dict(self) -> dict:
         """Networks, targets, α and optimiser states (the replay is saved separately)."""

@@ -1,0 +1,450 @@
+"""Tests of the subnetwork Laplace world model against brute-force references."""
+
+import io
+import logging
+import math
+import re
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch.func import functional_call
+
+from torchrl_bmbrl.models.laplace import SubnetLaplace, laplace_log_marginal_likelihood
+
+F64 = torch.float64
+
+
+def _data(n, obs_dim=2, act_dim=1, *, seed=0, dtype=torch.float32):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, obs_dim, generator=g, dtype=dtype)
+    act = torch.randn(n, act_dim, generator=g, dtype=dtype)
+    delta = torch.sin(obs.sum(-1, keepdim=True) + act) + 0.1 * torch.randn(n, obs_dim, generator=g, dtype=dtype)
+    return TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + delta}, [n])
+
+
+def _model(**kwargs):
+    torch.manual_seed(kwargs.pop("seed", 0))
+    options = dict(num_samples=4, hidden_sizes=(6, 5), subnet_size=30, dtype=F64)
+    options.update(kwargs)
+    return SubnetLaplace(options.pop("obs_dim", 2), options.pop("act_dim", 1), **options)
+
+
+def _brute_force_jacobian(model, x):
+    """∂μ/∂θ over all parameters by autograd, sliced to the model's subnet: ``[B, D, S]``."""
+    params = dict(model.net.named_parameters())
+    names = list(params)
+
+    def mean(*values):
+        return functional_call(model.net, dict(zip(names, values)), (x,))[0]
+
+    full = torch.autograd.functional.jacobian(mean, tuple(p.detach() for p in params.values()))
+    by_name = {f"net.{n}": j.reshape(*j.shape[:2], -1) for n, j in zip(names, full)}
+    return torch.cat([by_name[name][..., idx] for name, idx in model.subnet_coordinates()], -1)
+
+
+def _normalized_inputs(model, data):
+    return model.normalizer.normalize_input(torch.cat([data["observation"], data["action"]], -1).to(F64))
+
+
+def _normalized_targets(model, data):
+    return model.normalize_delta(data["observation"], data["next", "observation"])
+
+
+# --- Jacobian and curvature ------------------------------------------------------------------
+@pytest.mark.parametrize("activation", ["silu", "tanh", "relu", "elu", "gelu"])
+@pytest.mark.parametrize("selection", ["magnitude", "layer_normalized_magnitude"])
+def test_subnet_jacobian_matches_autograd(activation, selection):
+    model = _model(activation=activation, subnet_selection=selection, prior_precision=1.0)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=3, batch_size=16, seed=0)
+    x = _normalized_inputs(model, data)[:9]
+    jac = model.subnet_jacobian(x)
+    assert jac.shape == (9, 2, 30)
+    torch.testing.assert_close(jac, _brute_force_jacobian(model, x), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("include_biases", [True, False])
+def test_jacobian_of_the_whole_mean_network(include_biases):
+    # Every mean-path parameter in the subnet: weights and biases of every layer, the output
+    # layer's mean rows only.
+    model = _model(subnet_size=1, include_biases=include_biases)
+    size = model.num_mean_path_parameters
+    assert size == (3 + include_biases) * 6 + (6 + include_biases) * 5 + (5 + include_biases) * 2
+    model = _model(subnet_size=size, include_biases=include_biases, prior_precision=1.0)
+    data = _data(30, dtype=F64)
+    model.fit(data, epochs=2, batch_size=16, seed=0)
+    names = [name for name, _ in model.subnet_coordinates()]
+    expected = [f"net.layers.{l}.{k}" for l in range(3) for k in (("weight", "bias") if include_biases else ("weight",))]
+    assert names == expected
+    x = _normalized_inputs(model, data)[:5]
+    torch.testing.assert_close(model.subnet_jacobian(x), _brute_force_jacobian(model, x), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("noise", ["fitted", "predicted"])
+def test_ggn_equals_dense_reference(noise):
+    model = _model(noise=noise, prior_precision=2.5, noise_multiplier=1.7, chunk_size=7, subnet_size=40)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=3, batch_size=16, seed=0)
+    x, t = _normalized_inputs(model, data), _normalized_targets(model, data)
+    jac = _brute_force_jacobian(model, x)  # [n, D, S]
+    if noise == "fitted":
+        sigma = model.fitted_noise_std.item()
+        assert math.isfinite(sigma) and sigma > 0
+        precision = torch.full(t.shape, 1.0 / sigma**2, dtype=F64)
+    else:
+        assert math.isnan(model.fitted_noise_std.item())
+        precision = torch.exp(-model.net(x)[1]).detach()
+    precision = precision / 1.7**2
+    dense = torch.einsum("nds,nd,ndr->sr", jac, precision, jac) + 2.5 * torch.eye(40, dtype=F64)
+    torch.testing.assert_close(model.posterior_precision(), dense, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(model.posterior_covariance(), torch.linalg.inv(dense), rtol=1e-7, atol=1e-9)
+    assert model.fitted_prior_precision.item() == 2.5
+
+
+# --- marginal likelihood -----------------------------------------------------------------------
+def test_log_marginal_likelihood_matches_dense_formula():
+    g = torch.Generator().manual_seed(1)
+    jac = torch.randn(30, 6, generator=g, dtype=F64)
+    residual = torch.randn(30, generator=g, dtype=F64)
+    theta = torch.randn(6, generator=g, dtype=F64)
+    prior, sigma = 0.7, 1.3
+    ggn = jac.T @ jac
+    got = laplace_log_marginal_likelihood(
+        torch.linalg.eigvalsh(ggn), prior_precision=prior, subnet_sq_norm=theta.pow(2).sum(), noise_std=sigma,
+        sum_sq_residuals=residual.pow(2).sum(), num_observations=30,
+    )
+    log_lik = torch.distributions.Normal(torch.zeros((), dtype=F64), torch.tensor(sigma, dtype=F64)).log_prob(residual).sum()
+    log_prior = torch.distributions.Normal(torch.zeros((), dtype=F64), torch.tensor(prior**-0.5, dtype=F64)).log_prob(theta).sum()
+    hessian = ggn / sigma**2 + prior * torch.eye(6, dtype=F64)
+    expected = log_lik + log_prior + 3 * math.log(2 * math.pi) - 0.5 * torch.logdet(hessian)
+    torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-10)
+    got = laplace_log_marginal_likelihood(
+        torch.linalg.eigvalsh(ggn / sigma**2), prior_precision=prior, subnet_sq_norm=theta.pow(2).sum(), log_likelihood=log_lik
+    )
+    torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("noise", ["fitted", "predicted"])
+def test_marglik_fit_increases_the_evidence(noise):
+    model = _model(noise=noise, prior_precision="marglik")
+    data = _data(60, dtype=F64)
+    model.fit(data, epochs=5, batch_size=16, seed=0)
+    history = model.fit_diagnostics["log_marginal_likelihood"]
+    assert len(history) == model.marglik_steps + 1
+    assert history[-1] > history[0]
+    # The reported final value is the evidence at the stored (λ, σ), recomputed densely.
+    x, t = _normalized_inputs(model, data), _normalized_targets(model, data)
+    jac = _brute_force_jacobian(model, x).reshape(-1, 30)
+    mean, logvar = (v.detach().reshape(-1) for v in model.net(x))
+    prior = model.fitted_prior_precision.item()
+    theta = model.posterior_mean
+    if noise == "fitted":
+        sigma = model.fitted_noise_std.item()
+        log_lik = torch.distributions.Normal(mean, torch.tensor(sigma, dtype=F64)).log_prob(t.reshape(-1)).sum()
+        ggn = jac.T @ jac / sigma**2
+    else:
+        log_lik = torch.distributions.Normal(mean, (0.5 * logvar).exp()).log_prob(t.reshape(-1)).sum()
+        ggn = jac.T @ (jac * torch.exp(-logvar).unsqueeze(-1))
+    hessian = ggn + prior * torch.eye(30, dtype=F64)
+    log_prior = torch.distributions.Normal(torch.zeros((), dtype=F64), torch.tensor(prior**-0.5, dtype=F64)).log_prob(theta).sum()
+    expected = log_lik + log_prior + 15 * math.log(2 * math.pi) - 0.5 * torch.logdet(hessian)
+    assert history[-1] == pytest.approx(expected.item(), rel=1e-9)
+
+
+def test_validation_holds_its_share_out_of_the_map_training():
+    seen = []
+
+    class Recording(SubnetLaplace):
+        def _map_loss(self, x, t):
+            seen.append(x.detach())
+            return super()._map_loss(x, t)
+
+    torch.manual_seed(0)
+    model = Recording(2, 1, hidden_sizes=(6, 5), subnet_size=30, prior_precision="validation", dtype=F64)
+    data = _data(50, dtype=F64)
+    model.fit(data, epochs=2, batch_size=8, seed=0)
+    x = _normalized_inputs(model, data)
+    held_out = model.fit_diagnostics["held_out"]
+    assert held_out.numel() == 5
+    rows = torch.cat(seen)
+    matches = (rows.unsqueeze(1) == x.unsqueeze(0)).all(-1)  # [seen, n]
+    assert matches.any(1).all()
+    assert not matches[:, held_out].any()
+    assert matches.any(0).sum() == 45
+
+
+def test_validation_prior_is_the_argmin_of_the_held_out_nll():
+    grid = (0.01, 1.0, 100.0)
+    model = _model(noise="predicted", prior_precision="validation", prior_precision_grid=grid, chunk_size=16)
+    data = _data(50, dtype=F64)
+    model.fit(data, epochs=5, batch_size=16, seed=0)
+    model.fit_posterior(data, seed=3)
+    nll = model.fit_diagnostics["validation_nll"]
+    assert set(nll) == set(grid)
+    assert model.fitted_prior_precision.item() == min(nll, key=nll.get)
+    # Dense reference for every grid value, with the same split.
+    order = torch.randperm(50, generator=torch.Generator().manual_seed(3))
+    val, train = order[:5], order[5:]
+    x, t = _normalized_inputs(model, data), _normalized_targets(model, data)
+    jac = _brute_force_jacobian(model, x)
+    mean, logvar = (v.detach() for v in model.net(x))
+    ggn = torch.einsum("nds,nd,ndr->sr", jac[train], torch.exp(-logvar[train]), jac[train])
+    for prior in grid:
+        cov = jac[val] @ torch.linalg.inv(ggn + prior * torch.eye(30, dtype=F64)) @ jac[val].mT
+        dist = torch.distributions.MultivariateNormal(mean[val], cov + torch.diag_embed(logvar[val].exp()))
+        assert nll[prior] == pytest.approx(-dist.log_prob(t[val]).mean().item(), rel=1e-9)
+
+
+# --- predictive ----------------------------------------------------------------------------------
+def _relative_cov_error(model, obs, act, num_samples, seed):
+    model.predictive = "linearized"
+    linear = model.predict_moments(obs, act, normalized=True)
+    model.predictive = "mc"
+    model.num_samples = num_samples
+    torch.manual_seed(seed)
+    mc = model.predict_moments(obs, act, normalized=True)
+    err = torch.linalg.matrix_norm(mc.epistemic_cov - linear.epistemic_cov)
+    return (err / torch.linalg.matrix_norm(linear.epistemic_cov)).mean().item(), mc, linear
+
+
+def test_mc_covariance_converges_to_linearized():
+    # A strong prior keeps the posterior tight, where the network is close to its linearisation.
+    model = _model(subnet_size=12, prior_precision=1e5, hidden_sizes=(8, 8))
+    data = _data(60, dtype=F64)
+    model.fit(data, epochs=5, batch_size=16, seed=0)
+    obs, act = data["observation"][:6], data["action"][:6]
+    coarse = [_relative_cov_error(model, obs, act, 50, seed)[0] for seed in range(3)]
+    fine, mc, linear = _relative_cov_error(model, obs, act, 20000, 0)
+    assert fine < 0.05
+    assert fine < min(coarse)
+    torch.testing.assert_close(mc.loc, linear.loc, atol=2e-3 * linear.epistemic_cov.diagonal(dim1=-2, dim2=-1).sqrt().max().item() * 50, rtol=0)
+    torch.testing.assert_close(mc.aleatoric_var, linear.aleatoric_var, rtol=1e-12, atol=0)
+
+
+def test_linearized_samples_have_the_linearized_covariance():
+    model = _model(prior_precision=1.0, predictive="linearized", num_samples=20000)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=3, batch_size=16, seed=0)
+    obs, act = data["observation"][:4], data["action"][:4]
+    moments = model.predict_moments(obs, act, normalized=True)
+    torch.manual_seed(0)
+    samples = model.predict(obs, act, normalized=True)
+    dev = samples.loc - samples.loc.mean(-2, keepdim=True)
+    cov = dev.mT @ dev / dev.shape[-2]
+    err = torch.linalg.matrix_norm(cov - moments.epistemic_cov) / torch.linalg.matrix_norm(moments.epistemic_cov)
+    assert err.max() < 0.05
+    torch.testing.assert_close(samples.var[:, 0], moments.aleatoric_var)
+    assert torch.equal(samples.var[:, 0], samples.var[:, -1])
+
+
+def test_mc_samples_carry_the_map_variance_and_differ():
+    model = _model(prior_precision=1.0, num_samples=5)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=3, batch_size=16, seed=0)
+    x = _normalized_inputs(model, data)[:3]
+    pred = model.predict(data["observation"][:3], data["action"][:3], normalized=True)
+    mean, logvar = model.net(x)
+    torch.testing.assert_close(pred.var, logvar.exp().unsqueeze(1).expand(3, 5, 2).detach())
+    assert (pred.loc[:, 0] != pred.loc[:, 1]).all()
+    again = model.predict(data["observation"][:3], data["action"][:3], normalized=True)
+    assert not torch.equal(pred.loc, again.loc)
+
+
+def test_mc_forward_equals_setting_the_sampled_weights():
+    """Each MC sample equals a plain forward pass with the sampled subnet written into the weights."""
+    model = _model(prior_precision=1.0, num_samples=3, subnet_selection="layer_normalized_magnitude")
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=3, batch_size=16, seed=0)
+    x = _normalized_inputs(model, data)[:4]
+    torch.manual_seed(5)
+    offsets = model._posterior_offsets(3)
+    torch.manual_seed(5)
+    mean, var = model._sample_normalized(x)
+    for n in range(3):
+        params = {name: p.detach().clone() for name, p in model.named_parameters()}
+        start = 0
+        for name, idx in model.subnet_coordinates():
+            flat = params[name].view(-1)
+            flat[idx] += offsets[start : start + idx.numel(), n]
+            start += idx.numel()
+        net_params = {k[len("net.") :]: v for k, v in params.items()}
+        sample_mean, _ = functional_call(model.net, net_params, (x,))
+        torch.testing.assert_close(mean[:, n], sample_mean, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(var[:, 0], model.net(x)[1].exp().detach())
+
+
+def test_forward_writes_the_linearized_covariance():
+    model = _model(prior_precision=1.0)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=2, batch_size=16, seed=0)
+    key = ("prediction", "delta_epistemic_cov")
+    assert key not in model.out_keys
+    model.predictive = "linearized"
+    assert key in model.out_keys
+    td = TensorDict({"observation": data["observation"][:6].reshape(2, 3, 2), "action": data["action"][:6].reshape(2, 3, 1)}, [2, 3])
+    model(td)
+    assert td["prediction", "delta_loc"].shape == (2, 3, 4, 2)
+    expected = model.predict_moments(td["observation"], td["action"], normalized=True).epistemic_cov
+    torch.testing.assert_close(td[key], expected)
+    model.predictive = "mc"
+    assert key not in model.out_keys
+
+
+def test_predictions_under_inference_mode():
+    model = _model(prior_precision=1.0, predictive="linearized", dtype=torch.float32)
+    data = _data(40)
+    model.fit(data, epochs=2, batch_size=16, seed=0)
+    with torch.inference_mode():
+        moments = model.predict_moments(data["observation"][:3], data["action"][:3])
+    assert torch.isfinite(moments.epistemic_cov).all()
+
+
+# --- state ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("prior", ["marglik", "validation"])
+def test_state_dict_round_trip_reproduces_predictions(prior):
+    model = _model(prior_precision=prior, num_samples=6)
+    data = _data(50, dtype=F64)
+    model.fit(data, epochs=3, batch_size=16, seed=0)
+    buffer = io.BytesIO()
+    torch.save(model.state_dict(), buffer)
+    buffer.seek(0)
+    fresh = _model(prior_precision=prior, num_samples=6, seed=123)
+    assert not fresh.posterior_fitted
+    fresh.load_state_dict(torch.load(buffer))
+    assert fresh.posterior_fitted
+    obs, act = data["observation"][:5], data["action"][:5]
+    mc = {}
+    for name, m in (("saved", model), ("loaded", fresh)):
+        torch.manual_seed(7)
+        mc[name] = m.predict(obs, act)
+    assert torch.equal(mc["saved"].loc, mc["loaded"].loc) and torch.equal(mc["saved"].var, mc["loaded"].var)
+    model.predictive = fresh.predictive = "linearized"
+    a, b = model.predict_moments(obs, act), fresh.predict_moments(obs, act)
+    assert torch.equal(a.loc, b.loc) and torch.equal(a.epistemic_cov, b.epistemic_cov)
+    assert fresh.fitted_prior_precision.item() == model.fitted_prior_precision.item()
+    s = 30
+    assert fresh.num_stored_parameters() == sum(p.numel() for p in fresh.parameters()) + s + s * (s + 1) // 2
+    # Loading an unfitted state forgets the posterior.
+    fresh.load_state_dict(_model().state_dict())
+    assert not fresh.posterior_fitted
+
+
+def test_reinitialize_forgets_and_refits_the_posterior():
+    model = _model(prior_precision=1.0)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=2, batch_size=16, seed=0)
+    model.reset_parameters()
+    assert not model.posterior_fitted
+    with pytest.raises(RuntimeError, match="no posterior"):
+        model.predict(data["observation"][:2], data["action"][:2])
+    model.fit(data, epochs=1, batch_size=16, reinitialize=True, seed=1)
+    assert model.posterior_fitted
+
+
+# --- subnet choice and errors ----------------------------------------------------------------------
+def test_subnet_larger_than_the_mean_network_is_rejected():
+    with pytest.raises(ValueError, match=r"subnet_size=1000 exceeds the 58 parameters"):
+        SubnetLaplace(2, 1, hidden_sizes=(6, 5), subnet_size=1000, include_biases=False)
+
+
+@pytest.mark.parametrize(
+    "option, message",
+    [
+        ({"predictive": "exact"}, "predictive='exact'"),
+        ({"subnet_selection": "random"}, "subnet_selection='random'"),
+        ({"noise": "learned"}, "noise='learned'"),
+        ({"prior_precision": -1.0}, "prior_precision=-1.0"),
+        ({"prior_precision": "cv"}, "prior_precision='cv'"),
+        ({"subnet_size": 0}, "subnet_size=0"),
+        ({"num_samples": 1}, "N=1"),
+        ({"noise_multiplier": 0.0}, "noise_multiplier=0.0"),
+        ({"prior_precision_grid": ()}, "prior_precision_grid=()"),
+    ],
+)
+def test_bad_options_raise(option, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        _model(**option)
+
+
+def test_predicting_before_the_posterior_raises():
+    model = _model()
+    with pytest.raises(RuntimeError, match="fit"):
+        model.predict(torch.randn(2, 2), torch.randn(2, 1))
+
+
+def _layers_used(model):
+    counts = {}
+    for name, idx in model.subnet_coordinates():
+        layer = name.split(".")[2]
+        counts[layer] = counts.get(layer, 0) + idx.numel()
+    return counts
+
+
+def test_layer_normalized_selection_spreads_over_layers():
+    # Fan-in 2 makes the first layer's initial weights ~4x larger than the others'.
+    data = _data(20, obs_dim=1, act_dim=1)
+    counts = {}
+    for selection in ("magnitude", "layer_normalized_magnitude"):
+        model = _model(obs_dim=1, act_dim=1, hidden_sizes=(32, 32), subnet_size=40, subnet_selection=selection, prior_precision=1.0)
+        model.fit(data, epochs=0)
+        counts[selection] = _layers_used(model)
+    assert counts["magnitude"] == {"0": 40}
+    assert len(counts["layer_normalized_magnitude"]) >= 2
+    assert max(counts["layer_normalized_magnitude"].values()) < 40
+
+
+def _kill_unit(model):
+    """Unit 0 of the first hidden layer: large incoming weights (so they are selected), no outgoing."""
+    with torch.no_grad():
+        model.net.layers[0].weight[0] = 10.0
+        model.net.layers[1].weight[:, 0] = 0.0
+
+
+def test_singular_precision_gets_jitter(caplog):
+    model = _model(prior_precision=0.0, subnet_size=10, include_biases=False)
+    data = _data(30, dtype=F64)
+    _kill_unit(model)
+    with caplog.at_level(logging.WARNING, logger="torchrl_bmbrl.models.laplace"):
+        model.fit(data, epochs=0)
+    assert model.fit_diagnostics["jitter"] > 0
+    assert "not positive definite" in caplog.text
+    assert torch.isfinite(model.posterior_scale_tril).all()
+    assert torch.isfinite(model.predict(data["observation"][:3], data["action"][:3]).loc).all()
+
+
+def test_singular_precision_without_jitter_raises():
+    model = _model(prior_precision=0.0, subnet_size=10, include_biases=False, jitter=0.0)
+    _kill_unit(model)
+    with pytest.raises(RuntimeError, match="positive prior_precision"):
+        model.fit(_data(30, dtype=F64), epochs=0)
+
+
+# --- the toy regression with a gap ---------------------------------------------------------------
+# The linearised predictive with the marginal-likelihood prior; the MC one with a fixed,
+# stronger prior: on 160 points the evidence picks λ ≈ 0.2, which leaves weakly identified
+# weights at a prior std ≈ 2, far outside the linear regime, and their samples then swamp the
+# variance on the data too (the MC/linearised gap of the small-data regime, see docs/laplace.md).
+@pytest.mark.parametrize("predictive, prior", [("linearized", "marglik"), ("mc", 300.0)])
+def test_epistemic_variance_grows_off_the_data(predictive, prior):
+    g = torch.Generator().manual_seed(0)
+    x = torch.cat([torch.rand(80, 1, generator=g) * 1.3 - 2.0, torch.rand(80, 1, generator=g) * 1.3 + 0.7])
+    y = torch.sin(2 * x) + 0.05 * torch.randn(x.shape, generator=g)
+    data = TensorDict({"observation": x, "action": torch.zeros_like(x), ("next", "observation"): x + y}, [160])
+    torch.manual_seed(0)
+    model = SubnetLaplace(
+        1, 1, hidden_sizes=(32, 32), subnet_size=200, num_samples=256, predictive=predictive, prior_precision=prior
+    )
+    losses = model.fit(data, epochs=150, batch_size=32, lr=1e-2, seed=0)
+    assert losses[-1] < -3.0  # the MAP fits the curve
+
+    def epistemic(points):
+        points = points.reshape(-1, 1)
+        torch.manual_seed(1)
+        return model.predict_moments(points, torch.zeros_like(points)).epistemic_cov[:, 0, 0].mean()
+
+    on_data = epistemic(x)
+    gap = epistemic(torch.linspace(-0.3, 0.3, 20))
+    outside = epistemic(torch.cat([torch.linspace(-3.5, -2.7, 10), torch.linspace(2.7, 3.5, 10)]))
+    assert gap > 3 * on_data, (gap, on_data)
+    assert outside > 3 * on_data, (outside, on_data)

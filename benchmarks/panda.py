@@ -28,6 +28,7 @@ from torchrl_bmbrl.envs.panda.env import SUBSTEPS
 
 def raw_substeps_per_second(env: PandaTabletopEnv, substeps: int) -> float:
     env.reset(seed=0)
+    env.step(np.zeros(8, dtype=np.float32))  # motors hold still, the spring is set
     client = env._client  # the benchmark's one look inside: the same world, stepped bare
     start = time.perf_counter()
     for _ in range(substeps):
@@ -70,12 +71,17 @@ def main() -> None:
         env.reset(seed=seed)
     print(f"reset: {(time.perf_counter() - start) / 20 * 1e3:.2f} ms")
 
-    best = lambda f: max(f() for _ in range(args.repeats))  # noqa: E731
-    raw = best(lambda: raw_substeps_per_second(env, args.steps * SUBSTEPS))
-    ceiling = raw / SUBSTEPS
-    random_rate = best(lambda: env_steps_per_second(env, args.steps))
+    # Repeats interleave the three measurements, so that a busy spell of a shared machine
+    # does not fall on one of them only; each keeps its best run.
     controller = ScriptedPandaController(env, task="move_block")
-    scripted_rate = best(lambda: env_steps_per_second(env, args.steps, controller=controller))
+    raw = random_rate = scripted_rate = 0.0
+    for _ in range(args.repeats):
+        raw = max(raw, raw_substeps_per_second(env, args.steps * SUBSTEPS))
+        random_rate = max(random_rate, env_steps_per_second(env, args.steps))
+        scripted_rate = max(
+            scripted_rate, env_steps_per_second(env, args.steps, controller=controller)
+        )
+    ceiling = raw / SUBSTEPS
     print(f"raw stepSimulation: {raw:,.0f} substeps/s = {ceiling:,.0f} control steps/s ceiling")
     print(f"env, random actions: {random_rate:,.0f} control steps/s "
           f"(ratio to ceiling {random_rate / ceiling:.2f})")

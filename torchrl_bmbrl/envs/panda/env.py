@@ -67,7 +67,7 @@ robot's x axis so that its wide side faces neither the block nor the button."""
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
 TIP_LINK = 11
-"""``panda_grasptarget``: the point between the fingertips, 6 mm above their ends."""
+"""``panda_grasptarget``: the point between the fingers, about 8 mm above their ends."""
 
 ARM_MAX_VELOCITY = 1.0
 """rad/s for an arm action of 1 (the URDF allows 2.175–2.61 rad/s)."""

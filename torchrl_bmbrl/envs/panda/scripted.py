@@ -78,7 +78,8 @@ class ScriptedPandaController:
         posture_gain: null-space pull (1/s) toward the start configuration.
 
     Call :meth:`reset` with the first state of every episode, then ``controller(obs)`` for each
-    action. ``phase`` names the current stage of the script.
+    action. ``phase`` names the current stage of the script: ``"approach"``, ``"press"``,
+    ``"hold"`` (button) or ``"approach"``, ``"descend"``, ``"push"``, ``"retreat"`` (block).
     """
 
     def __init__(
@@ -152,9 +153,9 @@ class ScriptedPandaController:
         if self._direction is None or (self.phase != "push" or distance > 0.03):
             self._direction = away / max(distance, 1e-9)
         u = np.array([*self._direction, 0.0])
-        # The closed fingers are wide across the hand's x axis, which lies along world x at the
-        # start: turn the hand so that this flat side faces the push direction (u along +y
-        # needs no turn; the side is symmetric, so a half turn is never needed).
+        # Side by side, the closed fingers make a flat face along the axis they open on, world x
+        # at the start: turn the hand about z so that this face is square to the push (u along
+        # +y needs no turn; the face is symmetric, so no turn exceeds a quarter).
         yaw = float(np.arctan2(u[1], u[0])) - 0.5 * np.pi
         yaw = (yaw + 0.5 * np.pi) % np.pi - 0.5 * np.pi
         orientation = _quaternion_multiply(_yaw_quaternion(yaw), self._orientation)

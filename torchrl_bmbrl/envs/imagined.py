@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Callable, Literal
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -75,7 +76,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         self.sampling = sampling
         self.reward_fn = reward_fn
         self._generator = torch.Generator(device=self.device)
-        self._generator.manual_seed(torch.seed() if seed is None else seed)
+        self._set_seed(seed)
         obs_dim, act_dim = world_model.observation_dim, world_model.action_dim
         self.set_start_states(start_states)
 
@@ -114,7 +115,11 @@ class ImaginedEnv(ModelBasedEnvBase):
         self.start_states = start_states.to(self.device, self.world_model.dtype)
 
     def _set_seed(self, seed: int | None) -> None:
-        self._generator.manual_seed(torch.seed() if seed is None else seed)
+        if seed is None:
+            self._generator.seed()
+        else:
+            # Derived, so that seeding the env and torch with one integer gives independent streams.
+            self._generator.manual_seed(int(np.random.SeedSequence([seed, 0x1A61]).generate_state(1, np.uint64)[0] >> 1))
 
     def _empty_predictions(self) -> TensorDictBase:
         return self.observation_spec[self.world_model.out_keys[0][:-1]].zero()

@@ -1,6 +1,7 @@
 # CPU-sized end-to-end run on HalfCheetah: explore with subnet Laplace + entropy, then evaluate
 # running and flipping. Paper-scale settings are in the method recipes (e.g. LapMCEnt.yaml).
 method: LapMCEnt
+run_dir: runs/quickstart/${method}/seed${seed}
 env: HalfCheetah-v5
 seed: 0
 device: cpu

@@ -95,6 +95,7 @@ class ExplorationConfig:
     save_every: int = 1000
     episode_length: int = 100
     observation_noise: float = 0.02
+    fsync: bool = False  # also survive a power cut (each real step waits for the disk)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
@@ -107,7 +108,8 @@ class EvaluationConfig:
     steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
     tasks: List[str] = dataclasses.field(default_factory=lambda: ["halfcheetah-running", "halfcheetah-flipping"])
     episodes: int = 3
-    model: ModelConfig = dataclasses.field(default_factory=lambda: ModelConfig(epochs=200))
+    # One model class for every method, for fairness (reference.md §3).
+    model: ModelConfig = dataclasses.field(default_factory=lambda: ModelConfig(kind="ensemble", epochs=200))
     policy: PolicyConfig = dataclasses.field(
         default_factory=lambda: PolicyConfig(
             episodes=250, horizon=100, reactive_updates=0, sac=SACSettings(alpha=0.4)
@@ -187,7 +189,7 @@ def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) 
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
-        raise ConfigError(f"Recipe {name!r}, key {key!r}: {getattr(err, 'msg', err)}") from None
+        raise ConfigError(f"Recipe {name!r}, key {key!r}: {str(err).splitlines()[0]}") from None
     validate(cfg)
     return cfg
 

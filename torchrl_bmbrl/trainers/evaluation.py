@@ -84,10 +84,10 @@ class EvaluationTrainer:
     def run(self) -> list[dict]:
         """Evaluates every (step, task, episode) not yet in the CSV; returns all rows."""
         cfg, ev = self.cfg, self.cfg.evaluation
-        buffer_path = self.run_dir / "buffer"
+        buffer_path = self.run_dir / "transitions.bin"
         if not buffer_path.exists():
             raise FileNotFoundError(f"{buffer_path} does not exist: run the exploration first (bmbrl explore ...).")
-        buffer = load_buffer(buffer_path, cfg.exploration.steps)
+        buffer = load_buffer(self.run_dir)
         done = {(int(r["step"]), r["task"], int(r["episode"])) for r in read_rows(self.csv_path) if r["method"] == cfg.method}
         metrics = make_logger(cfg, self.run_dir, "evaluate")
         todo = [(s, t.name, k) for s in ev.steps for t in self.tasks for k in range(ev.episodes) if (s, t.name, k) not in done]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import pathlib
+import shutil
 import time
 
 import torch
@@ -17,6 +18,7 @@ from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
 from torchrl_bmbrl.trainers.policy import train_policy_in_env
+from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
 logger = logging.getLogger(__name__)
 
@@ -32,41 +34,63 @@ TRANSITION_KEYS = (
 
 
 def new_buffer(capacity: int) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(max(int(capacity), 1)))
 
 
-def load_buffer(path: pathlib.Path, capacity: int) -> TensorDictReplayBuffer:
-    """Loads a buffer saved by :func:`save_buffer` (``path`` is its folder)."""
-    buffer = new_buffer(capacity)
-    buffer.loads(str(path))
+def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> TensorDictReplayBuffer:
+    """The real transitions of a run as a TorchRL replay buffer, in collection order.
+
+    Args:
+        path: a run dir (its durable ``transitions.bin`` log is read), a folder holding a
+            transition log, or a buffer snapshot saved with ``ReplayBuffer.dumps``.
+        capacity: the buffer's capacity (default: the number of transitions).
+
+    Raises:
+        FileNotFoundError: if ``path`` holds neither a log nor a snapshot.
+    """
+    path = pathlib.Path(path)
+    for folder in (path, path.parent):
+        if (folder / HEADER).exists():
+            data = TransitionLog.open(folder).read()
+            break
+    else:
+        meta = path / "storage" / "storage_metadata.json"
+        if not meta.exists():
+            raise FileNotFoundError(f"{path} holds no transition log ({HEADER}) and no replay-buffer snapshot.")
+        n = json.loads(meta.read_text())["len"]
+        snapshot = new_buffer(n)
+        snapshot.loads(str(path))
+        data = snapshot.storage[:n]
+    buffer = new_buffer(max(capacity or 0, len(data)))
+    if len(data):
+        buffer.extend(data)
     return buffer
 
 
 def save_buffer(buffer: TensorDictReplayBuffer, path: pathlib.Path) -> None:
-    # Write beside the old copy and swap, so an interrupted save never leaves a torn buffer.
+    """Snapshots ``buffer`` with TorchRL's ``dumps``; the previous snapshot survives a failed save."""
     tmp = path.with_name(path.name + ".tmp")
-    if tmp.exists():
-        _rmtree(tmp)
+    shutil.rmtree(tmp, ignore_errors=True)
     buffer.dumps(str(tmp))
+    old = path.with_name(path.name + ".old")
     if path.exists():
-        old = path.with_name(path.name + ".old")
         path.rename(old)
-        tmp.rename(path)
-        _rmtree(old)
-    else:
-        tmp.rename(path)
-
-
-def _rmtree(path: pathlib.Path) -> None:
-    import shutil
-
-    shutil.rmtree(path, ignore_errors=True)
+    tmp.rename(path)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def transitions(buffer: TensorDictReplayBuffer, upto: int | None = None) -> TensorDictBase:
     """The first ``upto`` real transitions, in the order they were collected."""
     n = len(buffer) if upto is None else min(upto, len(buffer))
     return buffer.storage[:n]
+
+
+def _resumable_part(cfg) -> dict:
+    """The settings a resumed run must share with the original (it may run longer)."""
+    part = {"env": cfg.env, "method": cfg.method, "seed": cfg.seed, **OmegaConf.to_container(cfg.exploration)}
+    part.pop("steps")
+    part.pop("save_every")
+    return part
 
 
 class ExplorationTrainer:
@@ -82,9 +106,11 @@ class ExplorationTrainer:
       (PERX's prediction error needs the true next state);
     - ``mode="random"``: never fit, act uniformly at random.
 
-    The deterministic policy then acts in the real env. The real transitions live in a
-    TorchRL replay buffer saved to ``<run_dir>/buffer`` every ``save_every`` steps and at
-    the end; a run restarted on the same ``run_dir`` resumes writing into that buffer.
+    The deterministic policy then acts in the real env. Every real transition is appended
+    to ``<run_dir>/transitions.bin`` (a :class:`TransitionLog`) before the next step, and
+    lives in a TorchRL replay buffer whose snapshot is saved to ``<run_dir>/buffer`` every
+    ``save_every`` steps and at the end. A run restarted on the same ``run_dir`` (after a
+    kill, or with a larger ``exploration.steps``) resumes from the log's last transition.
 
     Args:
         cfg: a validated :class:`~torchrl_bmbrl.trainers.config.RunConfig`.
@@ -103,7 +129,7 @@ class ExplorationTrainer:
         )
         self.observation_dim = self.env.observation_spec["observation"].shape[-1]
         self.action_dim = self.env.action_spec.shape[-1]
-        self.buffer_path = self.run_dir / "buffer"
+        self.snapshot_path = self.run_dir / "buffer"
         self.state_path = self.run_dir / "exploration.json"
         self.timings: dict[str, float] = {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
 
@@ -113,23 +139,22 @@ class ExplorationTrainer:
         text = OmegaConf.to_yaml(self.cfg)
         if config_path.exists() and config_path.read_text() != text:
             old = OmegaConf.load(config_path)
-            same = OmegaConf.to_container(old.exploration) == OmegaConf.to_container(self.cfg.exploration) and old.env == self.cfg.env
-            if not same:
+            if _resumable_part(old) != _resumable_part(self.cfg):
                 raise ValueError(
-                    f"{config_path} holds a different exploration config (method {old.method!r}, env {old.env!r}); "
-                    "use another run_dir or the same config to resume."
+                    f"{config_path} holds a different run (method {old.method!r}, env {old.env!r}, seed {old.seed}): "
+                    "resuming needs the same env, method, seed and exploration settings (only exploration.steps "
+                    "and save_every may change); use another run_dir."
                 )
         config_path.write_text(text)
-        if self.buffer_path.exists():
-            self.buffer = load_buffer(self.buffer_path, self.cfg.exploration.steps)
-            if self.buffer.storage[:1]["observation"].shape[-1] != self.observation_dim:
-                raise ValueError(
-                    f"{self.buffer_path} holds observations of size {self.buffer.storage[:1]['observation'].shape[-1]}; "
-                    f"expected {self.observation_dim} for env {self.cfg.env!r}."
-                )
-            logger.info("Resuming exploration from %s at step %d", self.buffer_path, len(self.buffer))
+        self.buffer = new_buffer(self.cfg.exploration.steps)
+        if (self.run_dir / HEADER).exists():
+            self.log = TransitionLog.open(self.run_dir, fsync=self.cfg.exploration.fsync)
+            self._check_log_matches_env()
+            if len(self.log):
+                self.buffer.extend(self.log.read().exclude("step"))
+            logger.info("Resuming exploration from %s at step %d", self.run_dir / "transitions.bin", len(self.log))
         else:
-            self.buffer = new_buffer(self.cfg.exploration.steps)
+            self.log = None  # created from the first transition, which fixes the layout
         return len(self.buffer)
 
     def run(self) -> TensorDictReplayBuffer:
@@ -164,7 +189,7 @@ class ExplorationTrainer:
                     with torch.no_grad():
                         td["action"] = policy(td.select("observation").to(self.device))["action"].to(td.device)
                 td, next_root = self.env.step_and_maybe_reset(td)
-                self.buffer.extend(td.select(*TRANSITION_KEYS).unsqueeze(0))
+                self._record(td.select(*TRANSITION_KEYS))
                 td = next_root
                 step += 1
                 self.timings["act_s"] += time.perf_counter() - start
@@ -176,10 +201,28 @@ class ExplorationTrainer:
         metrics.log_scalar("explore/steps", step, step)
         return self.buffer
 
+    def _check_log_matches_env(self) -> None:
+        meta = self.log.meta
+        expected = {"env": self.cfg.env, "observation_dim": self.observation_dim, "action_dim": self.action_dim}
+        found = {k: meta.get(k) for k in expected}
+        if found != expected:
+            raise ValueError(
+                f"{self.run_dir / HEADER} was written for {found}; this run expects {expected}. "
+                "Use another run_dir for another environment."
+            )
+
+    def _record(self, transition: TensorDictBase) -> None:
+        # The log first: once it returns, the transition survives a kill of this process.
+        if self.log is None:
+            meta = {"env": self.cfg.env, "observation_dim": self.observation_dim, "action_dim": self.action_dim}
+            self.log = TransitionLog.create(self.run_dir, transition, meta=meta, fsync=self.cfg.exploration.fsync)
+        self.log.append(transition)
+        self.buffer.extend(transition.unsqueeze(0))
+
     def save(self, step: int) -> None:
-        save_buffer(self.buffer, self.buffer_path)
+        save_buffer(self.buffer, self.snapshot_path)
         self.state_path.write_text(json.dumps({"step": step, "timings": self.timings}))
-        logger.info("Saved %d transitions to %s", step, self.buffer_path)
+        logger.info("Saved a snapshot of %d transitions to %s", step, self.snapshot_path)
 
     def _replan(self, model, utility, agent, step, metrics):
         cfg, ex = self.cfg, self.cfg.exploration

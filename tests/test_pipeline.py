@@ -1,0 +1,134 @@
+"""The exploration / evaluation pipeline: config errors, resume, CSV, active vs random coverage."""
+
+import csv
+import pathlib
+
+import pytest
+import torch
+
+import corridor  # noqa: F401  (registers "toy-corridor")
+from torchrl_bmbrl.trainers.config import ConfigError, load_config
+from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
+from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, load_buffer, transitions
+
+TINY_MODEL = ["hidden_sizes=[16,16]", "num_samples=4", "epochs=5", "batch_size=64"]
+TINY_POLICY = ["episodes=1", "horizon=5", "num_actors=8", "warmup_episodes=1", "reactive_updates=2", "sac.hidden_sizes=[16]", "sac.batch_size=32"]
+
+
+def tiny(tmp_path, *extra, kind="ensemble", steps=40):
+    overrides = [
+        f"run_dir={tmp_path}", "progress=false", "logger=none", f"exploration.steps={steps}",
+        "exploration.warmup_steps=20", "exploration.replan_every=10", "exploration.save_every=10",
+        "exploration.episode_length=25", f"exploration.model.kind={kind}", "exploration.model.subnet_size=20",
+        f"evaluation.steps=[{steps}]", "evaluation.episodes=2", "evaluation.model.kind=ensemble",
+        "evaluation.tasks=[halfcheetah-running,halfcheetah-flipping]",
+        *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.model.{o}" for o in TINY_MODEL),
+        *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
+        *extra,
+    ]
+    return load_config("quickstart", overrides)
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("exploration.stepz=10", "exploration.stepz"),
+        ("exploration.steps=many", "exploration.steps"),
+        ("exploration.warmup_steps=900", "exploration.warmup_steps"),
+        ("exploration.model.num_samples=1", "exploration.model.num_samples"),
+        ("evaluation.model.kind=gp", "evaluation.model.kind"),
+        ("exploration.utility.name=curiosity", "exploration.utility.name"),
+        ("evaluation.tasks=[halfcheetah-jumping]", "evaluation.tasks"),
+        ("evaluation.steps=[100000]", "evaluation.steps"),
+    ],
+)
+def test_config_errors_name_the_key(override, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load_config("quickstart", ["exploration.steps=600", override])
+
+
+def test_recipe_without_method_and_unknown_recipe(tmp_path):
+    recipe = tmp_path / "nomethod.yaml"
+    recipe.write_text("env: HalfCheetah-v5\n")
+    with pytest.raises(ConfigError, match="method"):
+        load_config(recipe)
+    with pytest.raises(ConfigError, match="Unknown recipe 'LapMCEnd'"):
+        load_config("LapMCEnd")
+
+
+@pytest.mark.parametrize("name", ["LapMCEnt", "LapMCRenyi", "MCDropEnt", "MCDropRenyi", "MAX", "EnsEnt", "PERX", "Random", "SAC", "SAC_200k", "quickstart"])
+def test_every_preset_loads(name):
+    cfg = load_config(name, ["device=cuda"])  # device is a value: nothing is built here
+    assert cfg.method == name.replace("quickstart", "LapMCEnt") and cfg.device == "cuda"
+
+
+def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_per_episode(tmp_path):
+    torch.manual_seed(0)
+    ExplorationTrainer(tiny(tmp_path, steps=30)).run()
+    first = transitions(load_buffer(tmp_path)).clone()
+    assert first.shape == (30,)
+    # A longer run on the same dir continues the buffer: the first 30 transitions are kept.
+    ExplorationTrainer(tiny(tmp_path, steps=50)).run()
+    buffer = transitions(load_buffer(tmp_path))
+    assert buffer.shape == (50,)
+    assert torch.equal(buffer[:30]["observation"], first["observation"])
+    assert torch.equal(buffer[:30]["action"], first["action"])
+    assert torch.isfinite(buffer["next", "observation"]).all()
+    # Consecutive transitions chain within an episode.
+    done = buffer["next", "done"].squeeze(-1)
+    chained = (buffer["observation"][1:] == buffer["next", "observation"][:-1]).all(-1)
+    inside = [i for i in range(49) if not done[i] and i != 29]  # 29 -> 30 crosses the resume
+    assert chained[inside].all() and not chained[done[:-1]].any()
+    # A different run may not reuse the dir.
+    with pytest.raises(ValueError, match="different run"):
+        ExplorationTrainer(tiny(tmp_path, "seed=3", steps=50)).run()
+
+    cfg = tiny(tmp_path, steps=50)
+    rows = EvaluationTrainer(cfg).run()
+    assert len(rows) == 1 * 2 * 2  # steps x tasks x episodes
+    keys = {(r["step"], r["method"], r["task"], r["episode"]) for r in rows}
+    assert len(keys) == len(rows)
+    with open(tmp_path / "evaluation.csv") as f:
+        assert next(csv.reader(f)) == ["step", "method", "task", "episode", "return"]
+    # Re-running skips what is done.
+    assert len(EvaluationTrainer(cfg).run()) == 4
+
+
+@pytest.mark.parametrize("kind", ["laplace", "dropout"])
+def test_exploration_runs_with_each_model(tmp_path, kind):
+    ExplorationTrainer(tiny(tmp_path, kind=kind, steps=30)).run()
+    assert len(load_buffer(tmp_path)) == 30
+
+
+def test_reactive_and_random_modes(tmp_path):
+    ExplorationTrainer(tiny(tmp_path / "perx", "exploration.mode=reactive", "exploration.utility.name=prediction_error", steps=30)).run()
+    ExplorationTrainer(tiny(tmp_path / "random", "exploration.mode=random", steps=30)).run()
+    a = transitions(load_buffer(tmp_path / "random"))
+    assert (a["action"].abs() <= 1).all() and a["action"].std() > 0.3
+
+
+def coverage(positions: torch.Tensor) -> float:
+    """Fraction of the corridor's 20 cells of length 0.5 that were visited."""
+    cells = (positions.clamp(0, 9.999) / 0.5).long().unique()
+    return len(cells) / 20
+
+
+def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path):
+    common = [
+        "env=toy-corridor", "evaluation.tasks=[halfcheetah-running]", "exploration.steps=200",
+        "exploration.warmup_steps=40", "exploration.replan_every=40", "exploration.episode_length=40",
+        "exploration.observation_noise=0.0", "evaluation.steps=[200]", "seed=0",
+    ]
+    model = ["exploration.model.kind=ensemble", "exploration.model.num_samples=5", "exploration.model.hidden_sizes=[32,32]",
+             "exploration.model.epochs=30", "exploration.model.batch_size=32", "exploration.model.lr=3e-3"]
+    policy = ["exploration.policy.episodes=8", "exploration.policy.horizon=15", "exploration.policy.num_actors=32",
+              "exploration.policy.warmup_episodes=1", "exploration.policy.reactive_updates=20",
+              "exploration.policy.sac.hidden_sizes=[32,32]", "exploration.policy.sac.batch_size=128"]
+    base = ["progress=false", "logger=none"]
+    active = load_config("quickstart", [*base, f"run_dir={tmp_path / 'active'}", *common, *model, *policy,
+                                        "exploration.utility.name=jrd", "exploration.utility.squash=false"])
+    random = load_config("quickstart", [*base, f"run_dir={tmp_path / 'random'}", *common, "exploration.mode=random"])
+    torch.manual_seed(0)
+    cov_active = coverage(transitions(ExplorationTrainer(active).run())["next", "observation"])
+    cov_random = coverage(transitions(ExplorationTrainer(random).run())["next", "observation"])
+    assert cov_active >= cov_random + 0.25, (cov_active, cov_random)

@@ -1,0 +1,122 @@
+"""Command line: ``bmbrl explore|evaluate|run|plot|calibrate|recipes``.
+
+Examples::
+
+    bmbrl run quickstart                       # explore, evaluate, print the table, plot
+    bmbrl explore MAX seed=1 device=cuda       # a paper-scale recipe with overrides
+    bmbrl evaluate MAX seed=1 evaluation.steps=[2000,4000]
+    bmbrl plot runs/ --out runs/returns.png
+    bmbrl calibrate calibration_quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pathlib
+import sys
+import time
+
+logger = logging.getLogger("torchrl_bmbrl")
+
+
+def _load(args):
+    from torchrl_bmbrl.trainers.config import load_config
+
+    return load_config(args.recipe, args.overrides)
+
+
+def explore(cfg):
+    if cfg.exploration.mode == "model_free":
+        from torchrl_bmbrl.trainers.model_free import ModelFreeTrainer
+
+        return ModelFreeTrainer(cfg).run()
+    from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+
+    return ExplorationTrainer(cfg).run()
+
+
+def evaluate(cfg):
+    if cfg.exploration.mode == "model_free":
+        logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
+        from torchrl_bmbrl.trainers.evaluation import read_rows
+
+        return read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv")
+    from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
+
+    return EvaluationTrainer(cfg).run()
+
+
+def run(cfg) -> str:
+    """Explores, evaluates, plots; returns the printed report."""
+    from torchrl_bmbrl.trainers.evaluation import format_table, summarize
+    from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
+
+    start = time.perf_counter()
+    explore(cfg)
+    rows = evaluate(cfg)
+    run_dir = pathlib.Path(cfg.run_dir)
+    figure = plot_returns(collect_rows([run_dir]), run_dir / "returns.png")
+    return (
+        f"{format_table(summarize(rows))}\n\n"
+        f"run dir: {run_dir}\nevaluation: {run_dir / 'evaluation.csv'} (summary: {run_dir / 'summary.csv'})\n"
+        f"figure:  {figure}\nlogs:    {run_dir / 'logs'}\nwall time: {time.perf_counter() - start:.0f} s"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bmbrl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, help_ in (
+        ("explore", "collect real transitions with a method preset"),
+        ("evaluate", "score saved buffers on the tasks"),
+        ("run", "explore, evaluate, print the table and draw the figure"),
+    ):
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("recipe", help="recipe name (bmbrl recipes) or path to a YAML file")
+        p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. device=cuda seed=1")
+    p = sub.add_parser("plot", help="task return vs real steps from run dirs")
+    p.add_argument("paths", nargs="+", help="run dirs (searched for evaluation.csv) or CSV files")
+    p.add_argument("--out", default="returns.png")
+    p = sub.add_parser("calibrate", help="AUSE, training/inference time and storage per model")
+    p.add_argument("recipe")
+    p.add_argument("overrides", nargs="*")
+    sub.add_parser("recipes", help="list the shipped recipes")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+
+    from torchrl_bmbrl.trainers.config import ConfigError
+
+    try:
+        if args.command == "recipes":
+            from torchrl_bmbrl.trainers.config import list_recipes
+
+            print("\n".join(list_recipes()))
+        elif args.command == "plot":
+            from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
+
+            print(f"figure: {plot_returns(collect_rows(args.paths), args.out)}")
+        elif args.command == "calibrate":
+            from torchrl_bmbrl.metrics.calibration import main as calibrate
+
+            return calibrate([args.recipe, *args.overrides])
+        else:
+            cfg = _load(args)
+            if args.command == "explore":
+                explore(cfg)
+                print(f"buffer: {pathlib.Path(cfg.run_dir) / 'buffer'}")
+            elif args.command == "evaluate":
+                from torchrl_bmbrl.trainers.evaluation import format_table, summarize
+
+                print(format_table(summarize(evaluate(cfg))))
+            else:
+                print(run(cfg))
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"bmbrl: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,8 @@
+# MC-dropout + Jensen-Renyi divergence — paper-scale HalfCheetah recipe (reference.md §3): 20k real steps, 256 warm-up, re-plan every 25,
+# 32 members/samples of 4x512, SAC 50 episodes x 50 steps x 128 actors; evaluation every 2000 steps.
+# Sized for a GPU: `bmbrl run MCDropRenyi device=cuda seed=0`.
+method: MCDropRenyi
+env: HalfCheetah-v5
+exploration:
+  model: {kind: dropout}
+  utility: {name: jrd, squash: false}

@@ -1,0 +1,88 @@
+"""The model-free baseline: SAC trained on the real environment, one policy per task."""
+
+from __future__ import annotations
+
+import logging
+import pathlib
+
+import torch
+from torchrl.envs.utils import step_mdp
+
+from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.envs.tasks import get_task
+from torchrl_bmbrl.objectives.sac import make_sac
+from torchrl_bmbrl.trainers.builders import sac_config
+from torchrl_bmbrl.trainers.config import RunConfig
+from torchrl_bmbrl.trainers.evaluation import append_rows, read_rows, run_real_episode, write_summary
+from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
+
+logger = logging.getLogger(__name__)
+
+
+class ModelFreeTrainer:
+    """SAC on the real env with the task reward, for ``exploration.steps`` real steps per task.
+
+    This is the paper's model-free reference: it spends ``n_tasks × steps`` real steps where
+    the model-based pipeline spends ``steps`` once. At each of ``evaluation.steps`` the
+    deterministic policy runs ``evaluation.episodes`` real episodes on a separate env; rows
+    go to ``<run_dir>/evaluation.csv`` in the evaluation pipeline's format. SAC settings are
+    ``evaluation.policy.sac``; the first ``exploration.warmup_steps`` actions are random, and
+    each later real step is followed by ``evaluation.policy.updates_per_step`` updates.
+    """
+
+    def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None):
+        self.cfg = cfg
+        self.run_dir = pathlib.Path(run_dir or cfg.run_dir)
+        self.device = torch.device(cfg.device)
+        self.csv_path = self.run_dir / "evaluation.csv"
+
+    def run(self) -> list[dict]:
+        cfg, ex, ev = self.cfg, self.cfg.exploration, self.cfg.evaluation
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        metrics = make_logger(cfg, self.run_dir, "model_free")
+        done = {(int(r["step"]), r["task"]) for r in read_rows(self.csv_path) if r["method"] == cfg.method}
+        for task_name in ev.tasks:
+            task = get_task(task_name)
+            if all((s, task.name) in done for s in ev.steps):
+                continue
+            torch.manual_seed(cfg.seed)
+            env = make_env(task.env_id, seed=cfg.seed, max_episode_steps=task.episode_length, **task.env_kwargs)
+            eval_env = make_env(task.env_id, seed=cfg.seed + 1, max_episode_steps=task.episode_length, **task.env_kwargs)
+            sac = sac_config(ev.policy, device=self.device)
+            sac.replay_capacity = min(sac.replay_capacity, ex.steps)
+            agent = make_sac(env.observation_spec["observation"].shape[-1], env.action_spec, config=sac)
+            policy, greedy = agent.policy(deterministic=False), agent.policy(deterministic=True)
+            td = env.reset()
+            bar = progress_bar(total=ex.steps, desc=f"SAC {task.name}", enabled=cfg.progress)
+            for step in range(1, ex.steps + 1):
+                if step <= ex.warmup_steps:
+                    td = env.rand_action(td)
+                else:
+                    with torch.no_grad():
+                        td["action"] = policy(td.select("observation").to(self.device))["action"].to(td.device)
+                td = env.step(td)
+                transition = td.select("observation", "action", ("next", "observation"), ("next", "done"), ("next", "terminated"))
+                reward = task.reward(td["observation"], td["action"], td["next", "observation"])
+                transition["next", "reward"] = torch.as_tensor(reward, dtype=torch.float32).reshape(1)
+                agent.replay_buffer.extend(transition.unsqueeze(0))
+                td = step_mdp(td)
+                if td["done"].any():
+                    td = env.reset()
+                if step > ex.warmup_steps and len(agent.replay_buffer) >= 2:
+                    for _ in range(ev.policy.updates_per_step):
+                        agent.update(agent.replay_buffer.sample())
+                bar.update(1)
+                if step in ev.steps and (step, task.name) not in done:
+                    rows = [
+                        {"step": step, "method": cfg.method, "task": task.name, "episode": k,
+                         "return": run_real_episode(eval_env, greedy, task, device=self.device)}
+                        for k in range(ev.episodes)
+                    ]
+                    append_rows(self.csv_path, rows)
+                    mean = sum(r["return"] for r in rows) / len(rows)
+                    metrics.log_scalar(f"evaluate/{task.name}", mean, step)
+                    logger.info("SAC %s, step %d: mean return %.2f", task.name, step, mean)
+            bar.close()
+        rows = read_rows(self.csv_path)
+        write_summary(rows, self.run_dir / "summary.csv")
+        return rows

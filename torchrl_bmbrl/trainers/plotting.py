@@ -1,0 +1,67 @@
+"""The paper-style figure: task return vs real steps, mean ± std over seeds, one line per method."""
+
+from __future__ import annotations
+
+import pathlib
+from collections import defaultdict
+
+from torchrl_bmbrl.trainers.evaluation import read_rows
+
+
+def collect_rows(paths: list[str | pathlib.Path]) -> list[dict]:
+    """Rows of every ``evaluation.csv`` found in or under ``paths`` (run dirs or CSV files).
+
+    A ``seed`` field is added from the run dir (its ``config.yaml``) or the folder name.
+    """
+    rows = []
+    for path in map(pathlib.Path, paths):
+        files = [path] if path.suffix == ".csv" else sorted(path.rglob("evaluation.csv"))
+        for f in files:
+            for r in read_rows(f):
+                rows.append({**r, "seed": str(f.parent)})
+    return rows
+
+
+def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
+    """Draws one panel per task: for each method, the mean over seeds of the per-seed mean
+    return at each step, with a ± std band across seeds. Writes a PNG and returns its path.
+
+    Raises:
+        ValueError: if there is nothing to plot.
+    """
+    if not rows:
+        raise ValueError("No evaluation rows to plot: expected run dirs holding evaluation.csv.")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    per_seed: dict[tuple, list[float]] = defaultdict(list)
+    for r in rows:
+        per_seed[(r["task"], r["method"], int(r["step"]), r["seed"])].append(float(r["return"]))
+    curves: dict[tuple, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for (task, method, step, _), values in per_seed.items():
+        curves[(task, method)][step].append(float(np.mean(values)))
+    tasks = sorted({t for t, _ in curves})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for (t, method), by_step in sorted(curves.items()):
+            if t != task:
+                continue
+            steps = sorted(by_step)
+            mean = np.array([np.mean(by_step[s]) for s in steps])
+            std = np.array([np.std(by_step[s]) for s in steps])
+            (line,) = ax.plot(steps, mean, marker="o", label=method)
+            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+        ax.set_title(task)
+        ax.set_xlabel("real steps")
+        ax.set_ylabel("task return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = pathlib.Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

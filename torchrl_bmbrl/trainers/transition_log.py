@@ -1,0 +1,176 @@
+"""An append-only, checksummed log of real transitions: the durable copy of a run's data.
+
+Real-robot steps are the most expensive thing a run has. Every transition is appended to
+``transitions.bin`` (fixed-size binary records: the fields, a step index and a CRC32) and
+handed to the kernel before the next real step, so killing the process at any moment loses
+at most the step in flight; ``fsync=True`` also survives a power cut, at ~1 ms a step.
+A torn last record (a kill mid-write) is dropped on opening; a corrupt record elsewhere,
+a missing header or a log of another shape raises an error naming the file.
+
+Example:
+    >>> import tempfile, torch
+    >>> from tensordict import TensorDict
+    >>> path = tempfile.mkdtemp()
+    >>> td = TensorDict({"observation": torch.zeros(3), ("next", "done"): torch.zeros(1, dtype=torch.bool)}, [])
+    >>> log = TransitionLog.create(path, td, meta={"env": "toy"})
+    >>> log.append(td); log.append(td)
+    >>> TransitionLog.open(path).read().shape
+    torch.Size([2])
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import pathlib
+import zlib
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+logger = logging.getLogger(__name__)
+
+HEADER, DATA = "transitions.json", "transitions.bin"
+_VERSION = 1
+
+
+class CorruptLogError(ValueError):
+    """The log cannot be read as written; the message names the file and the record."""
+
+
+def _field_name(key) -> str:
+    return "/".join(key) if isinstance(key, tuple) else key
+
+
+def _key(name: str):
+    parts = tuple(name.split("/"))
+    return parts if len(parts) > 1 else parts[0]
+
+
+class TransitionLog:
+    """Append-only log of transitions with one fixed layout (see the module docstring).
+
+    Build one with :meth:`create` (new run) or :meth:`open` (resume / read).
+    """
+
+    def __init__(self, path: pathlib.Path, fields: list[tuple[str, str, tuple[int, ...]]], meta: dict, *, fsync: bool, count: int):
+        self.path = pathlib.Path(path)
+        self.meta = meta
+        self.fsync = fsync
+        self._fields = fields
+        self._payload = np.dtype([(name, np.dtype(dtype), shape) for name, dtype, shape in fields])
+        self._record = np.dtype([("payload", self._payload), ("step", "<i8"), ("crc", "<u4")])
+        self._count = count
+        self._file = None
+
+    # --- construction --------------------------------------------------------------
+    @classmethod
+    def create(cls, path, example: TensorDictBase, *, meta: dict | None = None, fsync: bool = False) -> "TransitionLog":
+        """Starts a new log in folder ``path`` with the layout of one transition ``example``.
+
+        Raises:
+            FileExistsError: if ``path`` already holds a log.
+        """
+        path = pathlib.Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        if (path / HEADER).exists():
+            raise FileExistsError(f"{path / HEADER} already exists: open it to resume instead.")
+        fields = []
+        for key in sorted(example.keys(include_nested=True, leaves_only=True), key=_field_name):
+            value = example.get(key)
+            fields.append((_field_name(key), np.dtype(_numpy_dtype(value.dtype)).str, tuple(value.shape)))
+        header = {"version": _VERSION, "fields": fields, "meta": meta or {}}
+        tmp = path / (HEADER + ".tmp")
+        tmp.write_text(json.dumps(header, indent=1))
+        os.replace(tmp, path / HEADER)
+        (path / DATA).touch()
+        return cls(path, [(n, d, tuple(s)) for n, d, s in fields], meta or {}, fsync=fsync, count=0)
+
+    @classmethod
+    def open(cls, path, *, fsync: bool = False) -> "TransitionLog":
+        """Opens an existing log, dropping a torn last record (and truncating the file to it).
+
+        Raises:
+            FileNotFoundError: if there is no log in ``path``.
+            CorruptLogError: unreadable header, or a record whose checksum or step index is wrong.
+        """
+        path = pathlib.Path(path)
+        header_path = path / HEADER
+        if not header_path.exists():
+            raise FileNotFoundError(f"{header_path} does not exist: no transition log in {path}.")
+        try:
+            header = json.loads(header_path.read_text())
+            fields = [(n, d, tuple(s)) for n, d, s in header["fields"]]
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+            raise CorruptLogError(f"{header_path} is not a transition-log header ({err}).") from None
+        log = cls(path, fields, header.get("meta", {}), fsync=fsync, count=0)
+        data_path = path / DATA
+        size = data_path.stat().st_size if data_path.exists() else 0
+        whole, torn = divmod(size, log._record.itemsize)
+        if torn:
+            logger.warning("%s: dropping a torn last record (%d stray bytes, a kill mid-write).", data_path, torn)
+            with open(data_path, "r+b") as f:
+                f.truncate(whole * log._record.itemsize)
+        log._count = whole
+        log._verify(log._records())
+        return log
+
+    # --- writing ---------------------------------------------------------------------
+    def append(self, transition: TensorDictBase) -> None:
+        """Appends one transition (same keys, shapes and dtypes as the example) and flushes it."""
+        record = np.zeros((), self._record)
+        for name, dtype, shape in self._fields:
+            value = transition.get(_key(name))
+            if tuple(value.shape) != shape:
+                raise ValueError(f"{self.path / DATA}: field {name!r} has shape {tuple(value.shape)}, expected {shape}.")
+            record["payload"][name] = value.detach().cpu().numpy()
+        record["step"] = self._count
+        record["crc"] = zlib.crc32(record["payload"].tobytes() + record["step"].tobytes())
+        if self._file is None:
+            self._file = open(self.path / DATA, "ab", buffering=0)
+        self._file.write(record.tobytes())
+        if self.fsync:
+            os.fsync(self._file.fileno())
+        self._count += 1
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __del__(self):
+        self.close()
+
+    # --- reading ---------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._count
+
+    def _records(self) -> np.ndarray:
+        if self._count == 0:
+            return np.zeros(0, self._record)
+        return np.fromfile(self.path / DATA, dtype=self._record, count=self._count)
+
+    def _verify(self, records: np.ndarray) -> None:
+        steps = records["step"]
+        expected = np.arange(len(records))
+        if not np.array_equal(steps, expected):
+            bad = int(np.nonzero(steps != expected)[0][0])
+            raise CorruptLogError(f"{self.path / DATA}: record {bad} has step index {int(steps[bad])}, expected {bad}.")
+        for i, rec in enumerate(records):
+            if zlib.crc32(rec["payload"].tobytes() + rec["step"].tobytes()) != rec["crc"]:
+                raise CorruptLogError(f"{self.path / DATA}: record {i} fails its checksum (corrupted on disk).")
+
+    def read(self, upto: int | None = None) -> TensorDict:
+        """The first ``upto`` (default: all) transitions as a TensorDict ``[n]``, with ``step``."""
+        records = self._records()[: upto if upto is not None else self._count]
+        out = TensorDict({}, [len(records)])
+        for name, _, _ in self._fields:
+            out.set(_key(name), torch.from_numpy(np.ascontiguousarray(records["payload"][name])))
+        out.set("step", torch.from_numpy(records["step"].copy()))
+        return out
+
+
+def _numpy_dtype(dtype: torch.dtype):
+    return torch.empty((), dtype=dtype).numpy().dtype

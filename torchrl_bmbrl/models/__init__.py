@@ -3,6 +3,7 @@
 from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
 from torchrl_bmbrl.models.dropout import MCDropout
 from torchrl_bmbrl.models.ensemble import DeepEnsemble
+from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.models.networks import EnsembleLinear, GaussianMLP
 from torchrl_bmbrl.models.normalizer import Normalizer
 
@@ -15,4 +16,5 @@ __all__ = [
     "MCDropout",
     "Normalizer",
     "PredictiveMoments",
+    "SubnetLaplace",
 ]

@@ -505,7 +505,7 @@ class SubnetLaplace(BayesianWorldModel):
                 grad = (w_next_t @ grad.reshape(grad.shape[0], -1)).reshape(-1, batch, d) * deriv.unsqueeze(-1)
             w_idx, b_idx = (ls.weight_units, ls.bias_units) if restrict else (ls.weight_rows, ls.bias_rows)
             if ls.weight_rows.numel():
-                jac[ls.weight_slice] = grad[w_idx] * inputs[l][ls.weight_cols].unsqueeze(-1)
+                torch.mul(grad[w_idx], inputs[l][ls.weight_cols].unsqueeze(-1), out=jac[ls.weight_slice])
             if ls.bias_rows.numel():
                 jac[ls.bias_slice] = grad[b_idx]
         return jac, mean, logvar
@@ -630,11 +630,10 @@ class SubnetLaplace(BayesianWorldModel):
             log_lik -= 0.5 * (residual.pow(2) * torch.exp(-logvar.double()) + logvar.double() + _LOG_2PI).sum()
             weighted = jac * torch.exp(-0.5 * logvar) if self.noise == "predicted" else jac
             weighted = weighted.reshape(size, -1).double()
-            ggn.addmm_(weighted, weighted.T)
+            _add_gram_upper(ggn, weighted)
             if keep:
                 kept.append((jac, mean, logvar.exp(), tc))
-        # A Gram matrix from gemm is symmetric only up to rounding; Cholesky and eigh want it exact.
-        ggn = 0.5 * (ggn + ggn.T)
+        ggn = ggn.triu() + ggn.triu(1).T
         curv = _Curvature(ggn, ssr, log_lik, x.shape[0] * self.observation_dim)
         if keep:
             curv.jacobian = torch.cat([k[0] for k in kept], 1)
@@ -863,6 +862,19 @@ def _activation_and_derivative(activation: nn.Module, z: torch.Tensor) -> tuple[
         # Elementwise, so the gradient of the sum is the derivative at every entry.
         (deriv,) = torch.autograd.grad(y, z, torch.ones_like(y))
     return y.detach(), deriv
+
+
+def _add_gram_upper(gram: torch.Tensor, rows: torch.Tensor, *, blocks: int = 4) -> None:
+    """``gram += rows @ rows.T`` on (a block trapezoid containing) the upper triangle.
+
+    The Gram matrix is symmetric: computing block rows from the diagonal on saves ~40% of
+    the flops of the full product, the dominant cost of the GGN. Read only the upper triangle.
+    """
+    size = rows.shape[0]
+    step = -(-size // blocks)
+    for start in range(0, size, step):
+        stop = min(start + step, size)
+        gram[start:stop, start:].addmm_(rows[start:stop], rows[start:].T)
 
 
 def _cholesky_with_jitter(matrix: torch.Tensor, jitter: float) -> tuple[torch.Tensor, float]:

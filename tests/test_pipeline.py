@@ -132,3 +132,18 @@ def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path):
     cov_active = coverage(transitions(ExplorationTrainer(active).run())["next", "observation"])
     cov_random = coverage(transitions(ExplorationTrainer(random).run())["next", "observation"])
     assert cov_active >= cov_random + 0.25, (cov_active, cov_random)
+
+
+def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_path):
+    cfg = load_config("panda_quickstart", [
+        f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=30", "exploration.warmup_steps=20",
+        "exploration.replan_every=10", "evaluation.steps=[30]", "evaluation.episodes=1", "evaluation.model.kind=ensemble",
+        *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.model.{o}" for o in TINY_MODEL),
+        *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
+    ])
+    ExplorationTrainer(cfg).run()
+    rows = EvaluationTrainer(cfg).run()
+    assert sorted(r["task"] for r in rows) == ["panda-move-block", "panda-push-button"]
+    # The paper's Panda score is the best reward of the episode, within the rewards' range.
+    assert all(0.0 <= float(r["return"]) <= 100.0 for r in rows)
+    assert transitions(load_buffer(tmp_path))["observation"].shape == (30, 47)

@@ -1,0 +1,279 @@
+"""Calibration run: CSV/table/figure, per-transition errors and scores against brute force,
+stored parameters against their closed forms, config errors before any training."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_bmbrl.metrics import ause
+from torchrl_bmbrl.metrics.calibration import (
+    CalibrationConfig,
+    CalibrationModelConfig,
+    CalibrationUtilityConfig,
+    ConfigError,
+    collect_random_transitions,
+    load_calibration_config,
+    main,
+    run_calibration,
+)
+from torchrl_bmbrl.trainers.builders import make_model
+from torchrl_bmbrl.trainers.exploration import load_buffer, new_buffer, save_buffer, transitions
+from torchrl_bmbrl.utilities import functional as UF
+
+OBS, ACT = 3, 2
+N_TRAIN, N_TEST, N_BUFFER = 200, 60, 260
+
+RECIPE = f"""
+train_size: {N_TRAIN}
+test_size: {N_TEST}
+inference_repeats: 3
+models:
+  Ens:
+    kind: ensemble
+    num_samples: 3
+    hidden_sizes: [8]
+    epochs: 3
+    batch_size: 64
+    utilities: [{{name: jrd, decay: 0.1}}, {{name: predictive_std}}]
+  Lap:
+    kind: laplace
+    num_samples: 4
+    hidden_sizes: [8]
+    subnet_size: 20
+    epochs: 3
+    batch_size: 64
+    utilities: [{{name: entropy}}]
+  Drop:
+    kind: dropout
+    num_samples: 4
+    hidden_sizes: [8, 8]
+    dropout_after: 1
+    epochs: 3
+    batch_size: 64
+    utilities: [{{name: jrd}}, {{name: disagreement}}]
+"""
+EXPECTED_ROWS = [("Ens", "jrd"), ("Ens", "predictive_std"), ("Lap", "entropy"), ("Drop", "jrd"), ("Drop", "disagreement")]
+
+
+def synthetic_transitions(n: int, seed: int = 0) -> TensorDict:
+    """Linear dynamics whose noise grows with |s_0|, so errors vary across transitions."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, OBS, generator=g)
+    act = torch.rand(n, ACT, generator=g) * 2 - 1
+    a = torch.randn(OBS, OBS, generator=g) * 0.1
+    b = torch.randn(ACT, OBS, generator=g) * 0.3
+    noise = torch.randn(n, OBS, generator=g) * (0.01 + 0.2 * obs[:, :1].abs())
+    return TensorDict(
+        {"observation": obs, "action": act, ("next", "observation"): obs + obs @ a + act @ b + noise}, [n]
+    )
+
+
+def mlp_weights(sizes: list[int]) -> int:
+    return sum((i + 1) * o for i, o in zip(sizes[:-1], sizes[1:]))
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("run")
+    buffer = new_buffer(N_BUFFER)
+    buffer.extend(synthetic_transitions(N_BUFFER))
+    save_buffer(buffer, run_dir / "buffer")
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def recipe(tmp_path_factory):
+    path = tmp_path_factory.mktemp("recipe") / "tiny.yaml"
+    path.write_text(RECIPE)
+    return path
+
+
+@pytest.fixture(scope="module")
+def result(recipe, data_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    cfg = load_calibration_config(recipe, [f"data={data_dir}", f"output_dir={out}"])
+    return run_calibration(cfg)
+
+
+def test_csv_has_one_row_per_model_and_utility_with_ause_in_range(result):
+    with open(result.csv_path) as handle:
+        rows = list(csv.DictReader(handle))
+    assert [(r["model"], r["utility"]) for r in rows] == EXPECTED_ROWS
+    for r in rows:
+        errors = result.errors[r["model"]]
+        unc = result.uncertainties[r["model"], r["utility"]]
+        assert errors.shape == unc.shape == (N_TEST,)
+        for variant in ("gustafsson", "authors"):
+            value = float(r[f"ause_{variant}"])
+            assert math.isfinite(value)
+            # 0 is the oracle; removing the smallest errors first is the worst ranking.
+            worst = ause(errors, -errors, variant=variant)
+            assert 0.0 <= value <= worst + 1e-12
+            assert value == pytest.approx(ause(errors, unc, variant=variant), abs=1e-12)
+        assert float(r["ause_authors"]) < 0.5
+        assert float(r["train_time_s"]) > 0 and float(r["inference_time_s"]) > 0
+        assert int(r["inference_batch"]) == N_TEST  # fewer test points than the default 128
+        assert (int(r["num_train"]), int(r["num_test"]), r["error_space"]) == (N_TRAIN, N_TEST, "normalized")
+        assert float(r["mean_error"]) == pytest.approx(float(errors.mean()))
+    assert result.figure_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("Ens", "Lap", "Drop", "AUSE gustafsson", "AUSE authors", "Stored parameters"):
+        assert name in result.table
+    assert (result.output_dir / "table.txt").read_text().strip() == result.table.strip()
+
+
+def test_rows_share_the_training_time_of_their_model(result):
+    times = {}
+    for row in result.rows:
+        times.setdefault(row.model, set()).add(row.train_time_s)
+    assert all(len(t) == 1 for t in times.values())
+
+
+def test_errors_and_scores_match_brute_force_for_the_ensemble(result):
+    # The ensemble is deterministic, so its scores can be recomputed from its members.
+    model = result.models["Ens"]
+    test = synthetic_transitions(N_BUFFER)[N_TRAIN:]
+    with torch.no_grad():
+        pred = model.predict(test["observation"], test["action"], normalized=True)
+        target = model.normalize_delta(test["observation"], test["next", "observation"])
+    mean = pred.loc.mean(-2)
+    torch.testing.assert_close(result.errors["Ens"], (mean - target).abs().mean(-1))
+    total_var = pred.loc.var(-2, unbiased=False) + pred.var.mean(-2)
+    torch.testing.assert_close(result.uncertainties["Ens", "predictive_std"], total_var.sqrt().mean(-1))
+    jrd = UF.jensen_renyi_divergence(pred.loc, pred.var, decay=0.1)
+    torch.testing.assert_close(result.uncertainties["Ens", "jrd"], jrd)
+
+
+def test_raw_error_space_is_the_mae_of_the_mean_next_state(recipe, data_dir, tmp_path):
+    cfg = load_calibration_config(
+        recipe, [f"data={data_dir}", f"output_dir={tmp_path}", "error_space=raw", "select=[Ens]"]
+    )
+    result = run_calibration(cfg)
+    assert [(r.model, r.utility, r.error_space) for r in result.rows] == [
+        ("Ens", "jrd", "raw"), ("Ens", "predictive_std", "raw")
+    ]
+    model = result.models["Ens"]
+    test = synthetic_transitions(N_BUFFER)[N_TRAIN:]
+    with torch.no_grad():
+        pred = model.predict(test["observation"], test["action"])  # raw next state
+        moments = model.predict_moments(test["observation"], test["action"])
+    expected = (pred.loc.mean(-2) - test["next", "observation"]).abs().mean(-1)
+    torch.testing.assert_close(result.errors["Ens"], expected)
+    std = (torch.diagonal(moments.epistemic_cov, dim1=-2, dim2=-1) + moments.aleatoric_var).sqrt().mean(-1)
+    torch.testing.assert_close(result.uncertainties["Ens", "predictive_std"], std)
+
+
+def test_stored_parameters_match_the_closed_forms(result):
+    stored = {row.model: row.stored_parameters for row in result.rows}
+    one_mlp = mlp_weights([OBS + ACT, 8, 2 * OBS])  # output: mean and log-variance
+    assert stored["Ens"] == 3 * one_mlp  # E · n_weights
+    assert stored["Drop"] == mlp_weights([OBS + ACT, 8, 8, 2 * OBS])  # one network
+    s = 20
+    assert stored["Lap"] == one_mlp + s + s * (s + 1) // 2  # weights + θ_MAP + Cholesky factor
+    assert stored["Lap"] == result.models["Lap"].num_stored_parameters()
+    fresh = make_model(CalibrationModelConfig(kind="laplace", hidden_sizes=[8], subnet_size=s), OBS, ACT)
+    assert fresh.num_stored_parameters() == stored["Lap"]
+
+
+def test_collect_random_transitions_truncates_and_resets():
+    td = collect_random_transitions("HalfCheetah-v5", 130, seed=3, episode_length=100)
+    assert td["observation"].shape == (130, 17) and td["action"].shape == (130, 6)
+    truncated = td["next", "truncated"].squeeze(-1)
+    assert truncated.nonzero().flatten().tolist() == [99]
+    continues = (td["observation"][1:] == td["next", "observation"][:-1]).all(-1)
+    assert (~continues).nonzero().flatten().tolist() == [99]  # a reset only after the truncation
+    assert bool((td["action"].abs() <= 1).all())
+    again = collect_random_transitions("HalfCheetah-v5", 130, seed=3, episode_length=100)
+    torch.testing.assert_close(again["action"], td["action"])
+
+
+def test_generated_data_is_saved_and_reusable(recipe, tmp_path):
+    overrides = [f"output_dir={tmp_path}", "train_size=80", "test_size=20", "select=[Ens]",
+                 "models.Ens.utilities=[{name: predictive_std}]", "env=HalfCheetah-v5"]
+    result = run_calibration(load_calibration_config(recipe, overrides))
+    assert "random-action" in result.data_source
+    saved = transitions(load_buffer(tmp_path / "buffer", 100))
+    assert saved["observation"].shape == (100, 17)
+    # Reusing the saved buffer reproduces the errors (the ensemble is deterministic).
+    again = run_calibration(load_calibration_config(recipe, [*overrides, f"data={tmp_path / 'buffer'}",
+                                                             f"output_dir={tmp_path / 'again'}"]))
+    torch.testing.assert_close(again.errors["Ens"], result.errors["Ens"])
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("models.Ens.epoch=3", "models.Ens.epoch"),
+        ("colour=red", "colour"),
+        ("test_size=1", "test_size"),
+        ("train_size=1", "train_size"),
+        ("train_size=250", "train_size"),  # 250 + 60 > 260 transitions in the buffer
+        ("models.Ens.utilities.0.name=jrdx", "models.Ens.utilities.0.name"),
+        ("models.Ens.utilities.0.name=prediction_error", "models.Ens.utilities.0.name"),
+        ("models.Drop.utilities.1.name=jrd", "models.Drop.utilities.1.label"),
+        ("models.Lap.kind=gp", "models.Lap.kind"),
+        ("error_space=log", "error_space"),
+        ("select=[Nope]", "select"),
+        ("inference_batch=abc", "inference_batch"),
+    ],
+)
+def test_config_errors_name_the_key(recipe, data_dir, override, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load_calibration_config(recipe, [f"data={data_dir}", override])
+
+
+def test_bad_data_path_is_a_config_error(recipe, tmp_path):
+    with pytest.raises(ConfigError, match="data="):
+        load_calibration_config(recipe, [f"data={tmp_path / 'missing'}"])
+
+
+def test_run_fails_before_training(monkeypatch, data_dir, tmp_path):
+    import torchrl_bmbrl.trainers.builders as builders
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(builders, "fit_model", no_fit)
+    small = CalibrationModelConfig(kind="laplace", hidden_sizes=[4], epochs=1,
+                                   utilities=[CalibrationUtilityConfig(name="entropy")])
+    too_short = CalibrationConfig(data=str(data_dir), train_size=250, test_size=60, models={"L": small},
+                                  output_dir=str(tmp_path))
+    with pytest.raises(ConfigError, match="train_size"):
+        run_calibration(too_short)
+    # The subnet is larger than the network: found when the models are built, before any fit.
+    too_big = CalibrationConfig(data=str(data_dir), train_size=100, test_size=60, output_dir=str(tmp_path),
+                                models={"L": CalibrationModelConfig(kind="laplace", hidden_sizes=[4], subnet_size=10_000)})
+    with pytest.raises(ConfigError, match="models.L.*subnet_size"):
+        run_calibration(too_big)
+
+
+def test_main_prints_the_table_and_outputs(recipe, data_dir, tmp_path, capsys):
+    rc = main([str(recipe), f"data={data_dir}", f"output_dir={tmp_path}", "select=[Drop]"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "Drop" in out and "disagreement" in out and "Ens" not in out
+    assert str(tmp_path / "calibration.csv") in out and str(tmp_path / "sparsification.png") in out
+    assert main([str(recipe), "test_size=1"]) == 2
+    assert "test_size=1" in capsys.readouterr().err
+
+
+def test_shipped_recipes_load():
+    paper = load_calibration_config("calibration_paper", ["device=cpu"])
+    assert (paper.train_size, paper.test_size) == (18_000, 2_000)
+    kinds = {name: (m.kind, m.num_samples, list(m.hidden_sizes), [u.name for u in m.utilities])
+             for name, m in paper.models.items()}
+    assert kinds == {
+        "MAX": ("ensemble", 32, [512] * 4, ["jrd", "predictive_std"]),
+        "LapMCEnt": ("laplace", 32, [512] * 4, ["entropy", "predictive_std"]),
+        "MCDropRenyi": ("dropout", 32, [512] * 4, ["jrd", "predictive_std"]),
+    }
+    assert paper.models.LapMCEnt.subnet_size == 1000
+    quick = load_calibration_config("calibration_quick")
+    assert quick.device == "cpu" and quick.data is None
+    assert quick.train_size + quick.test_size <= 5000
+    with pytest.raises(ConfigError, match="Unknown calibration recipe"):
+        load_calibration_config("quickstart")

@@ -1,0 +1,691 @@
+"""Calibration and cost of world models: AUSE, training and inference time, stored parameters.
+
+The paper's table (``docs/calibration.md``, reference §5) compares Bayesian world models on
+one buffer of transitions: each model is trained on the first ``train_size`` transitions and
+tested on the next ``test_size``. Per test transition the *error* is the mean absolute error
+of the model's mean prediction, ``mean_d |μ̂_d − y_d|`` (normalised ``Δs`` by default, raw
+next-state units with ``error_space="raw"``), and the *uncertainty* is an exploration utility
+(JRD, entropy, ...) or the predictive standard deviation. Both enter
+:func:`~torchrl_bmbrl.metrics.ause` in both variants; the table adds the training time, the
+inference time of one batch and the numbers each model stores to predict.
+
+Data: a buffer saved by the exploration pipeline (``data=<run_dir>`` or its ``buffer``
+folder), or, when ``data`` is unset, ``train_size + test_size`` random-action steps of
+``env`` in episodes of ``episode_length`` steps (saved to ``<output_dir>/buffer`` so later
+runs can reuse them with ``data=``).
+
+Example:
+    >>> cfg = load_calibration_config("calibration_quick", ["train_size=300", "test_size=100"])
+    >>> result = run_calibration(cfg)  # doctest: +SKIP
+    >>> print(result.table)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import logging
+import pathlib
+import statistics
+import sys
+import time
+from typing import Callable, Dict, List, Optional
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+from tensordict import TensorDictBase
+
+from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
+from torchrl_bmbrl.trainers.config import MODEL_KINDS, RECIPES_DIR, ConfigError, ModelConfig
+
+__all__ = [
+    "CalibrationConfig",
+    "CalibrationModelConfig",
+    "CalibrationResult",
+    "CalibrationRow",
+    "CalibrationUtilityConfig",
+    "ConfigError",
+    "collect_random_transitions",
+    "format_calibration_table",
+    "load_calibration_config",
+    "main",
+    "run_calibration",
+]
+
+logger = logging.getLogger(__name__)
+
+PREDICTIVE_STD = "predictive_std"
+ERROR_SPACES = ("normalized", "raw")
+VARIANTS = ("gustafsson", "authors")
+_EVAL_CHUNK = 4096
+
+
+# --- schema ------------------------------------------------------------------------------
+@dataclasses.dataclass
+class CalibrationUtilityConfig:
+    """One uncertainty score of a model.
+
+    ``name`` is a utility of :func:`~torchrl_bmbrl.utilities.make_utility` (``jrd``,
+    ``entropy``, ``disagreement``) or ``predictive_std``: ``mean_d sqrt(Σ_dd)`` of the total
+    predictive covariance ``Σ = epistemic_cov + diag(aleatoric_var)``, in the error's space.
+    ``squash`` is off by default: it is monotone, so it cannot change the ranking, but a
+    saturated sigmoid would turn distinct values into ties.
+    """
+
+    name: str = "entropy"
+    label: Optional[str] = None  # column name in the table; defaults to ``name``
+    squash: bool = False
+    covariance: str = "diagonal"
+    decay: Optional[float] = None
+
+
+@dataclasses.dataclass
+class CalibrationModelConfig(ModelConfig):
+    """A world model (the fields of :class:`~torchrl_bmbrl.trainers.config.ModelConfig`) and its scores."""
+
+    utilities: List[CalibrationUtilityConfig] = dataclasses.field(
+        default_factory=lambda: [CalibrationUtilityConfig()]
+    )
+
+
+@dataclasses.dataclass
+class CalibrationConfig:
+    """A calibration run: data, split, models with their utilities, timing and outputs."""
+
+    data: Optional[str] = None  # a run dir or a buffer dir; None: generate random transitions
+    env: str = "HalfCheetah-v5"  # the env of generated data
+    episode_length: int = 100
+    train_size: int = 18_000
+    test_size: int = 2_000
+    models: Dict[str, CalibrationModelConfig] = dataclasses.field(default_factory=dict)
+    select: List[str] = dataclasses.field(default_factory=list)  # run only these models; [] = all
+    error_space: str = "normalized"
+    num_fractions: int = 100
+    inference_batch: int = 128
+    inference_repeats: int = 20
+    seed: int = 0
+    device: str = "cpu"
+    output_dir: str = "runs/calibration"
+
+
+def load_calibration_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) -> DictConfig:
+    """Composes a calibration recipe with Hydra, applies ``key=value`` overrides, validates it.
+
+    Args:
+        recipe: a shipped recipe name (``calibration_quick``, ``calibration_paper``) or a path
+            to a YAML file.
+        overrides: e.g. ``["device=cuda", "data=runs/MAX/seed0", "models.MAX.epochs=10"]``.
+
+    Returns:
+        The validated config, typed by :class:`CalibrationConfig` (an OmegaConf structured
+        config).
+
+    Raises:
+        ConfigError: unknown recipe or key, wrong type, or a bad value (the message names
+            the key); also a ``data`` buffer too short for ``train_size + test_size``.
+
+    Example:
+        >>> cfg = load_calibration_config("calibration_quick", ["test_size=300"])
+        >>> cfg.test_size, sorted(cfg.models)
+        (300, ['LapMCEnt', 'MAX', 'MCDropRenyi'])
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+
+    path = pathlib.Path(recipe)
+    if path.suffix in (".yaml", ".yml"):
+        if not path.exists():
+            raise ConfigError(f"Recipe file {str(path)!r} does not exist.")
+        config_dir, name = path.resolve().parent, path.stem
+    else:
+        shipped = sorted(p.stem for p in RECIPES_DIR.glob("calibration*.yaml"))
+        if str(recipe) not in shipped:
+            raise ConfigError(f"Unknown calibration recipe {str(recipe)!r}; available: {shipped}.")
+        config_dir, name = RECIPES_DIR, str(recipe)
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"Override {item!r}: expected key=value.")
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(config_dir), version_base=None):
+            composed = compose(config_name=name)
+    except (HydraException, OmegaConfBaseException) as err:
+        raise ConfigError(f"Recipe {name!r}: {err}") from None
+    finally:
+        GlobalHydra.instance().clear()
+    # Merged into the typed schema (not into the recipe): any schema key can be overridden,
+    # and an unknown key or a wrong type is reported with its full name.
+    # A plain copy drops Hydra's struct flag, which would also lock the ``models`` dict against
+    # new names; the schema still rejects unknown fields of every dataclass node.
+    composed = OmegaConf.create(OmegaConf.to_container(composed))
+    try:
+        cfg = OmegaConf.merge(OmegaConf.structured(CalibrationConfig), composed)
+        for item in overrides or []:
+            key = item.split("=", 1)[0]
+            if any(part.isdigit() for part in key.split(".")):
+                # A list element (models.MAX.utilities.0.name=jrd): merging a dotlist would
+                # turn the index into a dict key, so update the element in place.
+                value = OmegaConf.from_dotlist([f"value={item.split('=', 1)[1]}"])["value"]
+                OmegaConf.update(cfg, key, value, merge=True)
+            else:
+                # Merging keeps the schema's defaults for new entries (models.NEW.kind=...).
+                cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
+        OmegaConf.resolve(cfg)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None)
+        message = str(getattr(err, "msg", err)).splitlines()[0]
+        raise ConfigError(f"Recipe {name!r}, key {key!r}: {message}") from None
+    validate_calibration_config(cfg)
+    return cfg
+
+
+def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
+    """Checks what types alone cannot: ranges, names, the buffer's length, the device.
+
+    Reads only a saved buffer's metadata, never its data.
+
+    Raises:
+        ConfigError: naming the first offending key.
+    """
+    from torchrl_bmbrl.utilities import utility_names
+
+    def fail(key, value, expected):
+        raise ConfigError(f"{key}={value!r}: expected {expected}.")
+
+    for key in ("train_size", "test_size"):
+        if getattr(cfg, key) < 2:
+            fail(key, getattr(cfg, key), "at least 2 transitions")
+    if cfg.episode_length < 1:
+        fail("episode_length", cfg.episode_length, "a positive number of steps")
+    if cfg.error_space not in ERROR_SPACES:
+        fail("error_space", cfg.error_space, f"one of {ERROR_SPACES}")
+    if cfg.num_fractions < 2:
+        fail("num_fractions", cfg.num_fractions, "an integer >= 2")
+    for key in ("inference_batch", "inference_repeats"):
+        if getattr(cfg, key) < 1:
+            fail(key, getattr(cfg, key), "a positive integer")
+    if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
+        fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        fail("device", cfg.device, "'cpu' on this machine (CUDA is not available)")
+    if not cfg.models:
+        fail("models", {}, "at least one named model, e.g. models.MAX.kind=ensemble")
+    for name in cfg.select:
+        if name not in cfg.models:
+            fail("select", list(cfg.select), f"names among models {sorted(cfg.models)}")
+    utilities = utility_names()
+    for name, model in cfg.models.items():
+        prefix = f"models.{name}"
+        if model.kind not in MODEL_KINDS:
+            fail(f"{prefix}.kind", model.kind, f"one of {MODEL_KINDS}")
+        if model.num_samples < 2:
+            fail(f"{prefix}.num_samples", model.num_samples, "N >= 2 members/samples")
+        if not model.hidden_sizes or min(model.hidden_sizes) < 1:
+            fail(f"{prefix}.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
+        if model.predictive not in ("mc", "linearized"):
+            fail(f"{prefix}.predictive", model.predictive, "'mc' or 'linearized'")
+        if model.prior_precision not in ("marglik", "validation"):
+            try:
+                float(model.prior_precision)
+            except ValueError:
+                fail(f"{prefix}.prior_precision", model.prior_precision, "'marglik', 'validation' or a number")
+        if model.epochs < 0:
+            fail(f"{prefix}.epochs", model.epochs, "a non-negative integer")
+        if model.batch_size < 1:
+            fail(f"{prefix}.batch_size", model.batch_size, "a positive integer")
+        if not model.lr > 0:
+            fail(f"{prefix}.lr", model.lr, "a positive learning rate")
+        if not model.utilities:
+            fail(f"{prefix}.utilities", [], "at least one utility, e.g. [{name: jrd}]")
+        labels = set()
+        for i, utility in enumerate(model.utilities):
+            key = f"{prefix}.utilities.{i}"
+            if utility.name == "prediction_error":
+                fail(f"{key}.name", utility.name, "an uncertainty that does not read the true next state "
+                     "(prediction_error is the error itself)")
+            if utility.name not in (*utilities, PREDICTIVE_STD):
+                fail(f"{key}.name", utility.name,
+                     f"one of {[u for u in utilities if u != 'prediction_error'] + [PREDICTIVE_STD]}")
+            if utility.covariance not in ("diagonal", "full"):
+                fail(f"{key}.covariance", utility.covariance, "'diagonal' or 'full'")
+            if utility.decay is not None and not 0.0 <= utility.decay <= 1.0:
+                fail(f"{key}.decay", utility.decay, "a value in [0, 1] or null")
+            label = utility.label or utility.name
+            if label in labels:
+                fail(f"{key}.label", utility.label, f"a label distinct from the other utilities of {name} "
+                     f"({label!r} is taken)")
+            labels.add(label)
+    if cfg.data is not None:
+        _, length = _buffer_metadata(cfg.data)
+        needed = cfg.train_size + cfg.test_size
+        if needed > length:
+            raise ConfigError(
+                f"train_size={cfg.train_size} + test_size={cfg.test_size} = {needed}: expected at most the "
+                f"{length} transitions of data={cfg.data!r}."
+            )
+
+
+def _resolve_buffer_dir(data: str) -> pathlib.Path:
+    path = pathlib.Path(data)
+    # A run dir holds the buffer in its ``buffer`` folder; accept either.
+    return path / "buffer" if (path / "buffer").is_dir() else path
+
+
+def _buffer_metadata(data: str) -> tuple[int, int]:
+    """``(capacity, length)`` of a buffer saved with ``dumps``, from its metadata files."""
+    path = _resolve_buffer_dir(data)
+    try:
+        capacity = json.loads((path / "storage" / "meta.json").read_text())["shape"][0]
+        length = json.loads((path / "storage" / "storage_metadata.json").read_text())["len"]
+    except (OSError, KeyError, IndexError, ValueError) as err:
+        raise ConfigError(
+            f"data={data!r}: expected a run dir holding buffer/ or a replay-buffer folder saved with "
+            f"dumps (storage/meta.json, storage/storage_metadata.json); reading {path} failed: {err}."
+        ) from None
+    return int(capacity), int(length)
+
+
+# --- data ----------------------------------------------------------------------------------
+def collect_random_transitions(
+    env_id: str, num_steps: int, *, seed: int, episode_length: int = 100, device: torch.device | str = "cpu"
+) -> TensorDictBase:
+    """``num_steps`` transitions of uniformly random actions, in collection order.
+
+    Episodes are truncated after ``episode_length`` steps and the env resets itself, so the
+    transitions are consecutive within each episode.
+
+    Args:
+        env_id: any id :func:`~torchrl_bmbrl.envs.real.make_env` accepts.
+        num_steps: number of transitions.
+
+    Keyword Args:
+        seed: seeds the env and the actions (the global RNG is left as it was).
+        episode_length: steps per episode.
+        device: device of the returned TensorDict.
+
+    Returns:
+        A TensorDict ``[num_steps]`` with the keys the exploration buffers hold
+        (``observation``, ``action``, ``("next", "observation")``, reward and done flags).
+
+    Example:
+        >>> td = collect_random_transitions("HalfCheetah-v5", 150, seed=0)
+        >>> td["observation"].shape, td["next", "truncated"].sum().item()
+        (torch.Size([150, 17]), 1)
+    """
+    from torchrl_bmbrl.envs.real import make_env
+    from torchrl_bmbrl.trainers.exploration import TRANSITION_KEYS
+
+    env = make_env(env_id, seed=seed, max_episode_steps=episode_length, device=device)
+    try:
+        devices = [torch.device(device)] if torch.device(device).type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):
+            torch.manual_seed(seed)
+            rollout = env.rollout(num_steps, break_when_any_done=False)
+    finally:
+        env.close()
+    keys = [k for k in TRANSITION_KEYS if k in rollout.keys(include_nested=True)]
+    return rollout.select(*keys)
+
+
+def _load_data(cfg, output_dir: pathlib.Path) -> tuple[TensorDictBase, str]:
+    from torchrl_bmbrl.trainers.exploration import load_buffer, new_buffer, save_buffer, transitions
+
+    needed = cfg.train_size + cfg.test_size
+    if cfg.data is not None:
+        path = _resolve_buffer_dir(cfg.data)
+        capacity, _ = _buffer_metadata(cfg.data)
+        data = transitions(load_buffer(path, capacity), upto=needed)
+        return data, str(path)
+    logger.info("No data given: collecting %d random-action steps of %s.", needed, cfg.env)
+    data = collect_random_transitions(cfg.env, needed, seed=cfg.seed, episode_length=cfg.episode_length)
+    buffer = new_buffer(needed)
+    buffer.extend(data)
+    path = output_dir / "buffer"
+    save_buffer(buffer, path)
+    return data, f"{needed} random-action steps of {cfg.env} (saved to {path})"
+
+
+# --- results ---------------------------------------------------------------------------------
+@dataclasses.dataclass
+class CalibrationRow:
+    """One line of the table: a model scored by one utility."""
+
+    model: str
+    kind: str
+    utility: str
+    ause_gustafsson: float
+    ause_authors: float
+    train_time_s: float
+    inference_time_s: float
+    inference_batch: int
+    stored_parameters: int
+    mean_error: float
+    error_space: str
+    num_train: int
+    num_test: int
+
+
+@dataclasses.dataclass
+class CalibrationResult:
+    """What :func:`run_calibration` measured and wrote.
+
+    Attributes:
+        rows: one :class:`CalibrationRow` per model × utility, in config order.
+        errors: per model, the per-test-transition errors ``[test_size]``.
+        uncertainties: per ``(model, utility)``, the per-test-transition scores.
+        curves: per ``(model, utility)``, the sparsification curves of both variants.
+        models: the fitted world models, by name.
+        table: the plain-text table.
+        csv_path, figure_path, output_dir: where the outputs are.
+        data_source: where the transitions came from.
+    """
+
+    rows: list[CalibrationRow]
+    errors: dict[str, torch.Tensor]
+    uncertainties: dict[tuple[str, str], torch.Tensor]
+    curves: dict[tuple[str, str], dict[str, SparsificationCurves]]
+    models: dict
+    table: str
+    csv_path: pathlib.Path
+    figure_path: pathlib.Path
+    output_dir: pathlib.Path
+    data_source: str
+
+
+# --- measuring ----------------------------------------------------------------------------
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _median_time(fn: Callable[[], object], *, repeats: int, device: torch.device) -> float:
+    # Two untimed calls absorb lazy initialisation, allocator growth and CUDA kernel loading.
+    for _ in range(2):
+        fn()
+    times = []
+    for _ in range(repeats):
+        _synchronize(device)
+        start = time.perf_counter()
+        fn()
+        _synchronize(device)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _scorers(model, utilities) -> dict:
+    """Per utility label, its module: it reads a forward pass of the model (normalised ``Δs``
+    per sample) and writes ``"utility"`` ``[B, 1]``. ``predictive_std`` has none (see :func:`_moments`)."""
+    from torchrl_bmbrl.trainers.builders import make_utility_module
+
+    out = {}
+    for ucfg in utilities:
+        if ucfg.name == PREDICTIVE_STD:
+            continue
+        module = make_utility_module(ucfg, model)
+        out[ucfg.label or ucfg.name] = module
+    return out
+
+
+@torch.no_grad()
+def _moments(model, td: TensorDictBase, error_space: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(error [B], predictive std [B])`` of the model's mean prediction, in ``error_space``."""
+    obs, act, next_obs = td["observation"], td["action"], td["next", "observation"]
+    moments = model.predict_moments(obs, act, normalized=True)
+    target = model.normalize_delta(obs, next_obs)
+    abs_err = (moments.loc - target).abs()
+    var = torch.diagonal(moments.epistemic_cov, dim1=-2, dim2=-1) + moments.aleatoric_var
+    std = var.clamp_min(0).sqrt()
+    if error_space == "raw":
+        # Δs is standardised per dim, so raw units are the normalised ones times the target std.
+        scale = model.normalizer.target_scale
+        abs_err, std = abs_err * scale, std * scale
+    return abs_err.mean(-1), std.mean(-1)
+
+
+@torch.no_grad()
+def _score_test_set(model, ucfgs, test: TensorDictBase, *, error_space: str) -> tuple[torch.Tensor, dict]:
+    scorers = _scorers(model, ucfgs)
+    errors, stds, scores = [], [], {label: [] for label in scorers}
+    for start in range(0, test.shape[0], _EVAL_CHUNK):
+        chunk = test[start : start + _EVAL_CHUNK]
+        err, std = _moments(model, chunk, error_space)
+        errors.append(err)
+        stds.append(std)
+        if scorers:
+            pred = model(chunk.select("observation", "action"))
+            for label, module in scorers.items():
+                scores[label].append(module(pred)["utility"].squeeze(-1))
+    out = {}
+    for ucfg in ucfgs:
+        label = ucfg.label or ucfg.name
+        out[label] = torch.cat(stds) if ucfg.name == PREDICTIVE_STD else torch.cat(scores[label])
+    return torch.cat(errors), out
+
+
+def _inference_time(model, ucfg, batch: TensorDictBase, *, cfg, device) -> float:
+    """Median seconds to score one batch: model prediction plus the utility."""
+    if ucfg.name == PREDICTIVE_STD:
+        def fn():
+            return _moments(model, batch, cfg.error_space)
+    else:
+        module = next(iter(_scorers(model, [ucfg]).values()))
+
+        @torch.no_grad()
+        def fn():
+            return module(model(batch.select("observation", "action")))["utility"]
+    return _median_time(fn, repeats=cfg.inference_repeats, device=device)
+
+
+def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
+    """Trains each model on the first ``train_size`` transitions and scores the next ``test_size``.
+
+    Per model × utility it measures AUSE in both variants (``gustafsson``, ``authors``), the
+    training time (``fit``, including a Laplace posterior), the median time to score a batch of
+    ``inference_batch`` test inputs (prediction + utility) and ``num_stored_parameters()``, and
+    writes ``calibration.csv``, ``sparsification.png``, ``table.txt`` and ``config.yaml`` to
+    ``output_dir``.
+
+    Args:
+        cfg: a config from :func:`load_calibration_config` (validated again here).
+
+    Returns:
+        A :class:`CalibrationResult`.
+
+    Raises:
+        ConfigError: an invalid config, before any training.
+
+    Example:
+        >>> cfg = load_calibration_config("calibration_quick", ["train_size=300", "test_size=100",
+        ...                                                  "output_dir=/tmp/cal"])
+        >>> [r.model for r in run_calibration(cfg).rows]  # doctest: +SKIP
+        ['MAX', 'MAX', 'LapMCEnt', 'LapMCEnt', 'MCDropRenyi', 'MCDropRenyi']
+    """
+    from torchrl_bmbrl.trainers.builders import fit_model, make_model
+
+    if not isinstance(cfg, DictConfig):
+        cfg = OmegaConf.structured(cfg)
+    validate_calibration_config(cfg)
+    device = torch.device(cfg.device)
+    output_dir = pathlib.Path(cfg.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+
+    names = list(cfg.select) or list(cfg.models)
+    data, source = _load_data(cfg, output_dir)
+    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
+    # Built before any training, so a bad model setting fails in seconds, not after a fit.
+    models = {}
+    for name in names:
+        try:
+            models[name] = make_model(cfg.models[name], obs_dim, act_dim, device=device)
+        except ValueError as err:
+            raise ConfigError(f"models.{name}: {err}") from None
+    train = data[: cfg.train_size].to(device)
+    test = data[cfg.train_size : cfg.train_size + cfg.test_size].to(device)
+    timing_batch = test[: cfg.inference_batch]
+
+    rows, errors, uncertainties, curves = [], {}, {}, {}
+    for name in names:
+        mcfg, model = cfg.models[name], models[name]
+        logger.info("%s (%s): training on %d transitions.", name, mcfg.kind, cfg.train_size)
+        torch.manual_seed(cfg.seed)
+        _synchronize(device)
+        start = time.perf_counter()
+        fit_model(model, train, mcfg, seed=cfg.seed)
+        _synchronize(device)
+        train_time = time.perf_counter() - start
+        # Dropout masks and posterior samples come from the global RNG: seed the test draw.
+        torch.manual_seed(cfg.seed + 1)
+        err, scores = _score_test_set(model, mcfg.utilities, test, error_space=cfg.error_space)
+        errors[name] = err.cpu()
+        for ucfg in mcfg.utilities:
+            label = ucfg.label or ucfg.name
+            unc = scores[label].cpu()
+            uncertainties[name, label] = unc
+            curves[name, label] = {
+                "gustafsson": sparsification_curves(err, unc, variant="gustafsson", num_fractions=cfg.num_fractions),
+                "authors": sparsification_curves(err, unc, variant="authors"),
+            }
+            rows.append(
+                CalibrationRow(
+                    model=name, kind=mcfg.kind, utility=label,
+                    ause_gustafsson=curves[name, label]["gustafsson"].ause,
+                    ause_authors=curves[name, label]["authors"].ause,
+                    train_time_s=train_time,
+                    inference_time_s=_inference_time(model, ucfg, timing_batch, cfg=cfg, device=device),
+                    inference_batch=timing_batch.shape[0],
+                    stored_parameters=model.num_stored_parameters(),
+                    mean_error=float(err.mean()),
+                    error_space=cfg.error_space,
+                    num_train=cfg.train_size,
+                    num_test=cfg.test_size,
+                )
+            )
+            logger.info("%s / %s: AUSE %.4f (gustafsson), %.4f (authors).", name, label,
+                        rows[-1].ause_gustafsson, rows[-1].ause_authors)
+
+    table = format_calibration_table(rows, source=source)
+    csv_path = write_csv(rows, output_dir / "calibration.csv")
+    figure_path = plot_sparsification(curves, output_dir / "sparsification.png")
+    (output_dir / "table.txt").write_text(table + "\n")
+    return CalibrationResult(
+        rows=rows, errors=errors, uncertainties=uncertainties, curves=curves, models=models, table=table,
+        csv_path=csv_path, figure_path=figure_path, output_dir=output_dir, data_source=source,
+    )
+
+
+# --- outputs -----------------------------------------------------------------------------------
+def write_csv(rows: list[CalibrationRow], path: pathlib.Path) -> pathlib.Path:
+    """Writes one line per row, columns named as the :class:`CalibrationRow` fields."""
+    fields = [f.name for f in dataclasses.fields(CalibrationRow)]
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(dataclasses.asdict(row))
+    return path
+
+
+def _count(n: int) -> str:
+    return f"{n / 1e6:.2f}M" if n >= 1e6 else f"{n / 1e3:.1f}k" if n >= 1e3 else str(n)
+
+
+def format_calibration_table(rows: list[CalibrationRow], *, source: str = "") -> str:
+    """The paper's table as plain text: AUSE (both variants), times, stored parameters.
+
+    Example:
+        >>> row = CalibrationRow("MAX", "ensemble", "jrd", 0.1, 0.05, 12.0, 6e-3, 128, 2_000_000,
+        ...                      0.3, "normalized", 18000, 2000)
+        >>> print(format_calibration_table([row]).splitlines()[2])  # doctest: +NORMALIZE_WHITESPACE
+        MAX  jrd  0.1000  0.0500  12.00  6.00e-03  2.00M (2000000)
+    """
+    if not rows:
+        return "(no rows)"
+    first = rows[0]
+    header = ["Method", "Utility", "AUSE gustafsson", "AUSE authors", "Training (s)",
+              f"Inference (s/{first.inference_batch})", "Stored parameters"]
+    body = [
+        [r.model, r.utility, f"{r.ause_gustafsson:.4f}", f"{r.ause_authors:.4f}", f"{r.train_time_s:.2f}",
+         f"{r.inference_time_s:.2e}", f"{_count(r.stored_parameters)} ({r.stored_parameters})"]
+        for r in rows
+    ]
+    widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
+    fmt = lambda line: "  ".join(cell.ljust(w) for cell, w in zip(line, widths)).rstrip()  # noqa: E731
+    lines = [fmt(header), "  ".join("-" * w for w in widths), *map(fmt, body)]
+    notes = [
+        f"error: per-transition MAE of the mean prediction ({first.error_space} units), "
+        f"train {first.num_train} / test {first.num_test} transitions",
+    ]
+    if source:
+        notes.append(f"data: {source}")
+    return "\n".join(lines + [""] + notes)
+
+
+def plot_sparsification(curves: dict, path: pathlib.Path) -> pathlib.Path:
+    """One panel per AUSE variant: each model × utility curve (solid) and its model's oracle (dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(VARIANTS), figsize=(6 * len(VARIANTS), 4.5), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    models = list(dict.fromkeys(model for model, _ in curves))
+    styles = ["-", "-.", ":", (0, (5, 1, 1, 1, 1, 1))]
+    for ax, variant in zip(axes[0], VARIANTS):
+        for m, model in enumerate(models):
+            # One colour per model; its utilities differ by line style, its oracle is dashed
+            # (the oracle depends on the model's errors only).
+            color = colors[m % len(colors)]
+            own = [(u, by_variant[variant]) for (name, u), by_variant in curves.items() if name == model]
+            for k, (utility, c) in enumerate(own):
+                ax.plot(c.fractions.cpu(), c.model.cpu(), color=color, linestyle=styles[k % len(styles)],
+                        label=f"{model} / {utility} (AUSE {c.ause:.3f})")
+            oracle = own[0][1]
+            ax.plot(oracle.fractions.cpu(), oracle.oracle.cpu(), color=color, linestyle="--", alpha=0.7,
+                    label=f"{model} oracle")
+        ax.set_title({"gustafsson": "Gustafsson et al. (normalised RMSE of the kept points)",
+                      "authors": "authors' variant (share of the total error left)"}[variant], fontsize=10)
+        ax.set_xlabel("fraction of the most uncertain test transitions removed")
+        ax.set_ylabel("normalised RMSE" if variant == "gustafsson" else "remaining error share")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+# --- command line --------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    """``bmbrl calibrate <recipe> key=value ...``: runs, prints the table and the output paths.
+
+    Returns:
+        0 on success, 2 on a config error (printed to stderr).
+
+    Example:
+        >>> main(["calibration_quick", "train_size=300", "test_size=100"])  # doctest: +SKIP
+        0
+    """
+    parser = argparse.ArgumentParser(prog="bmbrl calibrate", description="AUSE, training/inference time and storage per model.")
+    parser.add_argument("recipe", help="calibration_quick, calibration_paper or a YAML file")
+    parser.add_argument("overrides", nargs="*", help="key=value, e.g. data=runs/MAX/seed0 device=cuda")
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    start = time.perf_counter()
+    try:
+        cfg = load_calibration_config(args.recipe, args.overrides)
+        result = run_calibration(cfg)
+    except ConfigError as err:
+        print(f"bmbrl calibrate: error: {err}", file=sys.stderr)
+        return 2
+    print(result.table)
+    print(f"\ncsv:    {result.csv_path}\nfigure: {result.figure_path}\nwall time: {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

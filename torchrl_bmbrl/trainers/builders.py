@@ -81,6 +81,10 @@ def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, 
         td = transitions[start : start + chunk].to(device)
         pred = model(td.select(model.observation_key, model.action_key, model.next_observation_key))
         reward = utility(pred).get(utility.out_keys[0])
+        bad = ~torch.isfinite(reward)
+        if bad.any():
+            logger.warning("relabel: %d non-finite utility values replaced by 0.", int(bad.sum()))
+            reward = torch.where(bad, torch.zeros_like(reward), reward)
         n = td.shape[0]
         out.append(
             TensorDict(
@@ -150,4 +154,12 @@ def plan_in_model(
         updates_per_step=cfg.updates_per_step, prefill=prefill,
         reactive_updates=cfg.reactive_updates if prefill is not None else 0, progress=progress,
     )
+    check_finite_agent(agent)
     return agent, stats
+
+
+def check_finite_agent(agent: SACAgent) -> None:
+    """Raises FloatingPointError if SAC training left a non-finite parameter."""
+    for name, value in agent.loss.named_parameters():
+        if not torch.isfinite(value).all():
+            raise FloatingPointError(f"SAC training produced non-finite values in {name!r}.")

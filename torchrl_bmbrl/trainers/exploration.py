@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
+import os
 import pathlib
 import shutil
 import time
@@ -85,6 +87,10 @@ def transitions(buffer: TensorDictReplayBuffer, upto: int | None = None) -> Tens
     return buffer.storage[:n]
 
 
+class EnvironmentStepError(RuntimeError):
+    """The real environment failed during a step; the collected data is intact."""
+
+
 def _resumable_part(cfg) -> dict:
     """The settings a resumed run must share with the original (it may run longer)."""
     part = {"env": cfg.env, "method": cfg.method, "seed": cfg.seed, **OmegaConf.to_container(cfg.exploration)}
@@ -131,6 +137,7 @@ class ExplorationTrainer:
         self.action_dim = self.env.action_spec.shape[-1]
         self.snapshot_path = self.run_dir / "buffer"
         self.state_path = self.run_dir / "exploration.json"
+        self.checkpoint_path = self.run_dir / "checkpoint.pt"
         self.timings: dict[str, float] = {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
 
     def _prepare_run_dir(self) -> int:
@@ -162,17 +169,21 @@ class ExplorationTrainer:
 
         Returns:
             The buffer of real transitions.
+
+        Raises:
+            EnvironmentStepError: the real env raised or returned non-finite values; every
+                transition before it is in the log, nothing of the failed step is.
         """
         cfg, ex = self.cfg, self.cfg.exploration
         step = self._prepare_run_dir()
         torch.manual_seed(cfg.seed + step)
         metrics = make_logger(cfg, self.run_dir, "explore")
         self.env.set_seed(cfg.seed + step)
-        model = None
+        model = agent = None
         if ex.mode in ("active", "reactive"):
             model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
             utility = make_utility_module(ex.utility, model)
-        agent = None
+            agent = self._load_checkpoint(model, step)
         td = self.env.reset()
         bar = progress_bar(total=ex.steps, initial=step, desc=f"explore {cfg.method}", enabled=cfg.progress)
         try:
@@ -181,6 +192,7 @@ class ExplorationTrainer:
                 if model is not None and step >= ex.warmup_steps:
                     if agent is None or (step - ex.warmup_steps) % ex.replan_every == 0:
                         agent = self._replan(model, utility, agent, step, metrics)
+                        self._save_checkpoint(model, agent, step)
                     policy = agent.policy(deterministic=True)
                 start = time.perf_counter()
                 if policy is None:
@@ -188,7 +200,7 @@ class ExplorationTrainer:
                 else:
                     with torch.no_grad():
                         td["action"] = policy(td.select("observation").to(self.device))["action"].to(td.device)
-                td, next_root = self.env.step_and_maybe_reset(td)
+                td, next_root = self._step_env(td, step)
                 self._record(td.select(*TRANSITION_KEYS))
                 td = next_root
                 step += 1
@@ -198,8 +210,53 @@ class ExplorationTrainer:
                     self.save(step)
         finally:
             bar.close()
+            if self.log is not None:
+                self.log.close()
         metrics.log_scalar("explore/steps", step, step)
         return self.buffer
+
+    def _step_env(self, td, step):
+        try:
+            td, next_root = self.env.step_and_maybe_reset(td)
+        except Exception as err:
+            raise EnvironmentStepError(
+                f"The real env {self.cfg.env!r} raised at step {step}: {err!r}. The {step} transitions "
+                f"before it are in {self.run_dir / 'transitions.bin'}; rerun the same command to resume."
+            ) from err
+        bad = [k for k in TRANSITION_KEYS if not torch.isfinite(td.get(k).float()).all()]
+        if bad:
+            raise EnvironmentStepError(
+                f"The real env {self.cfg.env!r} returned non-finite {bad} at step {step}; nothing of that step "
+                f"was written. The {step} transitions before it are in {self.run_dir / 'transitions.bin'}."
+            )
+        return td, next_root
+
+    def _save_checkpoint(self, model, agent, step: int) -> None:
+        state = {"step": step, "model": model.state_dict(), "agent": agent.state_dict()}
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.checkpoint_path)
+
+    def _load_checkpoint(self, model, step: int):
+        """The model and policy of the last re-plan, or None (then the run refits)."""
+        if not self.checkpoint_path.exists() or step < self.cfg.exploration.warmup_steps:
+            return None
+        try:
+            state = torch.load(self.checkpoint_path, map_location=self.device, weights_only=False)
+            model.load_state_dict(state["model"])
+            from torchrl_bmbrl.objectives.sac import make_sac
+            from torchrl_bmbrl.trainers.builders import sac_config
+
+            agent = make_sac(self.observation_dim, self.env.action_spec, config=sac_config(self.cfg.exploration.policy, device=self.device))
+            agent.load_state_dict(state["agent"])
+        except Exception as err:  # a torn or foreign file must not cost the collected data
+            logger.warning(
+                "%s is unreadable (%s: %s); expected a checkpoint of this run. Refitting from the %d logged transitions.",
+                self.checkpoint_path, type(err).__name__, err, step,
+            )
+            return None
+        logger.info("Restored the model and policy of step %d from %s", state["step"], self.checkpoint_path)
+        return agent
 
     def _check_log_matches_env(self) -> None:
         meta = self.log.meta
@@ -224,30 +281,67 @@ class ExplorationTrainer:
         self.state_path.write_text(json.dumps({"step": step, "timings": self.timings}))
         logger.info("Saved a snapshot of %d transitions to %s", step, self.snapshot_path)
 
+    def _reactive_update(self, agent, relabelled):
+        """PERX-style: SAC updates on the real transitions relabelled by the utility only."""
+        from torchrl_bmbrl.objectives.sac import make_sac
+        from torchrl_bmbrl.trainers.builders import check_finite_agent, sac_config
+
+        ex = self.cfg.exploration
+        if agent is None:
+            agent = make_sac(self.observation_dim, self.env.action_spec, config=sac_config(ex.policy, device=self.device))
+        agent.replay_buffer.empty()
+        stats = train_policy_in_env(
+            self.env, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
+            reactive_updates=max(ex.policy.reactive_updates, 1),
+        )
+        check_finite_agent(agent)
+        return agent, stats
+
+    def _refit(self, model, data, step) -> list[float]:
+        """Fits the model; on non-finite numbers retries from fresh weights, then keeps the last good model."""
+        cfg, ex = self.cfg, self.cfg.exploration
+        last_good = copy.deepcopy(model.state_dict()) if model.normalizer.fitted else None
+        probe = data[: min(len(data), 256)]
+        for attempt, reinit in enumerate((ex.model.reinitialize, True)):
+            try:
+                losses = model.fit(
+                    data, epochs=ex.model.epochs, batch_size=ex.model.batch_size, lr=ex.model.lr,
+                    weight_decay=ex.model.weight_decay, reinitialize=reinit, seed=cfg.seed * 1_000_003 + step + attempt,
+                )
+                with torch.no_grad():
+                    pred = model.predict(probe["observation"], probe["action"])
+                if not (torch.isfinite(pred.loc).all() and torch.isfinite(pred.var).all()):
+                    raise FloatingPointError("non-finite predictions after the fit")
+                return losses
+            except (FloatingPointError, torch.linalg.LinAlgError, RuntimeError) as err:
+                logger.warning("step %d: model fit failed (%s)%s", step, err, "; retrying from fresh weights" if attempt == 0 else "")
+        if last_good is None:
+            raise FloatingPointError(f"step {step}: the world model could not be fitted to finite values, even from fresh weights.")
+        model.load_state_dict(last_good)
+        logger.warning("step %d: keeping the last good model (skipping this refit).", step)
+        return []
+
     def _replan(self, model, utility, agent, step, metrics):
         cfg, ex = self.cfg, self.cfg.exploration
         data = transitions(self.buffer)
         start = time.perf_counter()
-        losses = fit_model(model, data, ex.model, seed=cfg.seed * 1_000_003 + step)
+        losses = self._refit(model, data, step)
         self.timings["fit_s"] += time.perf_counter() - start
         start = time.perf_counter()
         relabelled = relabel(model, utility, data)
-        if ex.mode == "active":
-            agent, stats = plan_in_model(
-                model, data["observation"], self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
-                device=self.device, seed=cfg.seed + step,
-            )
-        else:
+        try:
+            if ex.mode == "active":
+                agent, stats = plan_in_model(
+                    model, data["observation"], self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
+                    device=self.device, seed=cfg.seed + step,
+                )
+            else:
+                agent, stats = self._reactive_update(agent, relabelled)
+        except FloatingPointError as err:
             if agent is None:
-                from torchrl_bmbrl.objectives.sac import make_sac
-                from torchrl_bmbrl.trainers.builders import sac_config
-
-                agent = make_sac(self.observation_dim, self.env.action_spec, config=sac_config(ex.policy, device=self.device))
-            agent.replay_buffer.empty()
-            stats = train_policy_in_env(
-                self.env, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
-                reactive_updates=max(ex.policy.reactive_updates, 1),
-            )
+                raise
+            logger.warning("step %d: re-planning failed (%s); acting with the previous policy.", step, err)
+            stats = {}
         self.timings["plan_s"] += time.perf_counter() - start
         utility_mean = relabelled["next", "reward"].mean().item()
         metrics.log_scalar("explore/model_loss", losses[-1] if losses else float("nan"), step)

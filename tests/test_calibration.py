@@ -167,6 +167,23 @@ def test_raw_error_space_is_the_mae_of_the_mean_next_state(recipe, data_dir, tmp
     torch.testing.assert_close(result.uncertainties["Ens", "predictive_std"], std)
 
 
+def test_a_run_dir_with_a_transition_log_gives_the_same_result(recipe, result, tmp_path):
+    from torchrl_bmbrl.trainers.transition_log import TransitionLog
+
+    data = synthetic_transitions(N_BUFFER)
+    log = TransitionLog.create(tmp_path / "run", data[0], meta={"env": "synthetic"})
+    for t in range(N_BUFFER):
+        log.append(data[t])
+    log.close()
+    cfg = load_calibration_config(recipe, [f"data={tmp_path / 'run'}", f"output_dir={tmp_path / 'out'}", "select=[Ens]"])
+    again = run_calibration(cfg)
+    # Same transitions, same seed, a deterministic model: the same errors and scores.
+    torch.testing.assert_close(again.errors["Ens"], result.errors["Ens"])
+    torch.testing.assert_close(again.uncertainties["Ens", "jrd"], result.uncertainties["Ens", "jrd"])
+    with pytest.raises(ConfigError, match="train_size=300"):
+        load_calibration_config(recipe, [f"data={tmp_path / 'run'}", "train_size=300"])
+
+
 def test_stored_parameters_match_the_closed_forms(result):
     stored = {row.model: row.stored_parameters for row in result.rows}
     one_mlp = mlp_weights([OBS + ACT, 8, 2 * OBS])  # output: mean and log-variance
@@ -219,6 +236,7 @@ def test_generated_data_is_saved_and_reusable(recipe, tmp_path):
         ("error_space=log", "error_space"),
         ("select=[Nope]", "select"),
         ("inference_batch=abc", "inference_batch"),
+        ("num_threads=0", "num_threads"),
     ],
 )
 def test_config_errors_name_the_key(recipe, data_dir, override, key):
@@ -252,9 +270,11 @@ def test_run_fails_before_training(monkeypatch, data_dir, tmp_path):
 
 
 def test_main_prints_the_table_and_outputs(recipe, data_dir, tmp_path, capsys):
-    rc = main([str(recipe), f"data={data_dir}", f"output_dir={tmp_path}", "select=[Drop]"])
+    threads = torch.get_num_threads()
+    rc = main([str(recipe), f"data={data_dir}", f"output_dir={tmp_path}", "select=[Drop]", "num_threads=1"])
     out = capsys.readouterr().out
     assert rc == 0
+    assert torch.get_num_threads() == threads  # restored after the run
     assert "Drop" in out and "disagreement" in out and "Ens" not in out
     assert str(tmp_path / "calibration.csv") in out and str(tmp_path / "sparsification.png") in out
     assert main([str(recipe), "test_size=1"]) == 2
@@ -277,3 +297,14 @@ def test_shipped_recipes_load():
     assert quick.train_size + quick.test_size <= 5000
     with pytest.raises(ConfigError, match="Unknown calibration recipe"):
         load_calibration_config("quickstart")
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_run_on_cuda(recipe, data_dir, tmp_path):
+    cfg = load_calibration_config(recipe, [f"data={data_dir}", f"output_dir={tmp_path}", "device=cuda"])
+    result = run_calibration(cfg)
+    assert [(r.model, r.utility) for r in result.rows] == EXPECTED_ROWS
+    assert all(m.device.type == "cuda" for m in result.models.values())
+    assert all(math.isfinite(r.ause_gustafsson) and math.isfinite(r.ause_authors) for r in result.rows)
+    assert all(r.inference_time_s > 0 for r in result.rows)

@@ -9,8 +9,9 @@ next-state units with ``error_space="raw"``), and the *uncertainty* is an explor
 :func:`~torchrl_bmbrl.metrics.ause` in both variants; the table adds the training time, the
 inference time of one batch and the numbers each model stores to predict.
 
-Data: a buffer saved by the exploration pipeline (``data=<run_dir>`` or its ``buffer``
-folder), or, when ``data`` is unset, ``train_size + test_size`` random-action steps of
+Data: the transitions saved by the exploration pipeline (``data=<run_dir>``: its durable
+transition log, or its ``buffer`` snapshot; any path
+:func:`~torchrl_bmbrl.trainers.exploration.load_buffer` reads), or, when ``data`` is unset, ``train_size + test_size`` random-action steps of
 ``env`` in episodes of ``episode_length`` steps (saved to ``<output_dir>/buffer`` so later
 runs can reuse them with ``data=``).
 
@@ -25,7 +26,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import json
 import logging
 import pathlib
 import statistics
@@ -108,6 +108,9 @@ class CalibrationConfig:
     inference_repeats: int = 20
     seed: int = 0
     device: str = "cpu"
+    # CPU threads of torch during the run (None: leave torch's setting). On a shared CPU, one
+    # thread keeps small-op timings from being inflated by threads waiting on each other.
+    num_threads: Optional[int] = None
     output_dir: str = "runs/calibration"
 
 
@@ -208,6 +211,8 @@ def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
     for key in ("inference_batch", "inference_repeats"):
         if getattr(cfg, key) < 1:
             fail(key, getattr(cfg, key), "a positive integer")
+    if cfg.num_threads is not None and cfg.num_threads < 1:
+        fail("num_threads", cfg.num_threads, "a positive number of threads or null")
     if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
         fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -260,7 +265,7 @@ def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
                      f"({label!r} is taken)")
             labels.add(label)
     if cfg.data is not None:
-        _, length = _buffer_metadata(cfg.data)
+        length = len(_read_saved(cfg.data))
         needed = cfg.train_size + cfg.test_size
         if needed > length:
             raise ConfigError(
@@ -269,24 +274,25 @@ def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
             )
 
 
-def _resolve_buffer_dir(data: str) -> pathlib.Path:
+def _read_saved(data: str) -> TensorDictBase:
+    """The transitions saved at ``data``, in collection order (a few MB even at paper scale)."""
+    from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+    from torchrl_bmbrl.trainers.transition_log import CorruptLogError
+
     path = pathlib.Path(data)
-    # A run dir holds the buffer in its ``buffer`` folder; accept either.
-    return path / "buffer" if (path / "buffer").is_dir() else path
-
-
-def _buffer_metadata(data: str) -> tuple[int, int]:
-    """``(capacity, length)`` of a buffer saved with ``dumps``, from its metadata files."""
-    path = _resolve_buffer_dir(data)
     try:
-        capacity = json.loads((path / "storage" / "meta.json").read_text())["shape"][0]
-        length = json.loads((path / "storage" / "storage_metadata.json").read_text())["len"]
-    except (OSError, KeyError, IndexError, ValueError) as err:
+        try:
+            buffer = load_buffer(path)
+        except FileNotFoundError:
+            # A run dir that kept only its buffer/ snapshot.
+            if not (path / "buffer").is_dir():
+                raise
+            buffer = load_buffer(path / "buffer")
+    except (FileNotFoundError, CorruptLogError) as err:
         raise ConfigError(
-            f"data={data!r}: expected a run dir holding buffer/ or a replay-buffer folder saved with "
-            f"dumps (storage/meta.json, storage/storage_metadata.json); reading {path} failed: {err}."
+            f"data={data!r}: expected a run dir, a transition log or a replay-buffer snapshot ({err})"
         ) from None
-    return int(capacity), int(length)
+    return transitions(buffer)
 
 
 # --- data ----------------------------------------------------------------------------------
@@ -332,14 +338,12 @@ def collect_random_transitions(
 
 
 def _load_data(cfg, output_dir: pathlib.Path) -> tuple[TensorDictBase, str]:
-    from torchrl_bmbrl.trainers.exploration import load_buffer, new_buffer, save_buffer, transitions
+    from torchrl_bmbrl.trainers.exploration import new_buffer, save_buffer
 
     needed = cfg.train_size + cfg.test_size
     if cfg.data is not None:
-        path = _resolve_buffer_dir(cfg.data)
-        capacity, _ = _buffer_metadata(cfg.data)
-        data = transitions(load_buffer(path, capacity), upto=needed)
-        return data, str(path)
+        data = _read_saved(cfg.data)
+        return data[:needed], f"{cfg.data} (first {needed} of {len(data)} transitions)"
     logger.info("No data given: collecting %d random-action steps of %s.", needed, cfg.env)
     data = collect_random_transitions(cfg.env, needed, seed=cfg.seed, episode_length=cfg.episode_length)
     buffer = new_buffer(needed)
@@ -504,11 +508,21 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
         >>> [r.model for r in run_calibration(cfg).rows]  # doctest: +SKIP
         ['MAX', 'MAX', 'LapMCEnt', 'LapMCEnt', 'MCDropRenyi', 'MCDropRenyi']
     """
-    from torchrl_bmbrl.trainers.builders import fit_model, make_model
-
     if not isinstance(cfg, DictConfig):
         cfg = OmegaConf.structured(cfg)
     validate_calibration_config(cfg)
+    threads = torch.get_num_threads()
+    if cfg.num_threads is not None:
+        torch.set_num_threads(cfg.num_threads)
+    try:
+        return _run(cfg)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(cfg: DictConfig) -> CalibrationResult:
+    from torchrl_bmbrl.trainers.builders import fit_model, make_model
+
     device = torch.device(cfg.device)
     output_dir = pathlib.Path(cfg.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -547,8 +561,10 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
             unc = scores[label].cpu()
             uncertainties[name, label] = unc
             curves[name, label] = {
-                "gustafsson": sparsification_curves(err, unc, variant="gustafsson", num_fractions=cfg.num_fractions),
-                "authors": sparsification_curves(err, unc, variant="authors"),
+                "gustafsson": sparsification_curves(
+                    errors[name], unc, variant="gustafsson", num_fractions=cfg.num_fractions
+                ),
+                "authors": sparsification_curves(errors[name], unc, variant="authors"),
             }
             rows.append(
                 CalibrationRow(
@@ -559,7 +575,7 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
                     inference_time_s=_inference_time(model, ucfg, timing_batch, cfg=cfg, device=device),
                     inference_batch=timing_batch.shape[0],
                     stored_parameters=model.num_stored_parameters(),
-                    mean_error=float(err.mean()),
+                    mean_error=float(errors[name].mean()),
                     error_space=cfg.error_space,
                     num_train=cfg.train_size,
                     num_test=cfg.test_size,

@@ -1,6 +1,7 @@
-# CPU-sized calibration run (docs/calibration.md): the three models of the paper's table, small
-# nets and few epochs, on 3000 + 500 random-action HalfCheetah steps collected on the fly (or on
-# a saved buffer: data=runs/<method>/seed0). About a minute on 2 cores.
+# CPU-sized calibration run (docs/calibration.md): the three models of the paper's table at a
+# quarter of its size (16 members/samples of 4x256 instead of 32 of 4x512, 50 epochs), on
+# 3000 + 500 random-action HalfCheetah steps collected on the fly, or on a saved buffer.
+# About 1.5 minutes on one core.
 #   bmbrl calibrate calibration_quick
 #   bmbrl calibrate calibration_quick data=runs/LapMCEnt/seed0 output_dir=runs/calibration_quick
 data: null
@@ -11,31 +12,32 @@ test_size: 500
 error_space: normalized
 seed: 0
 device: cpu
+num_threads: 1  # robust timings on a shared CPU; null uses all of torch's threads
 output_dir: runs/calibration_quick
 models:
   MAX:
     kind: ensemble
-    num_samples: 8
-    hidden_sizes: [64, 64]
-    epochs: 30
+    num_samples: 16
+    hidden_sizes: [256, 256, 256, 256]
+    epochs: 50
     utilities:
       - {name: jrd, decay: 0.1}
       - {name: predictive_std}
   LapMCEnt:
     kind: laplace
-    num_samples: 8
-    hidden_sizes: [64, 64]
-    subnet_size: 200
-    epochs: 30
+    num_samples: 16
+    hidden_sizes: [256, 256, 256, 256]
+    subnet_size: 1000
+    epochs: 50
     utilities:
       - {name: entropy}
       - {name: predictive_std}
   MCDropRenyi:
     kind: dropout
-    num_samples: 8
-    hidden_sizes: [64, 64]
-    dropout_after: 1
-    epochs: 30
+    num_samples: 16
+    hidden_sizes: [256, 256, 256, 256]
+    dropout_after: 2
+    epochs: 50
     utilities:
       - {name: jrd}
       - {name: predictive_std}

@@ -418,6 +418,7 @@ def test_singular_precision_without_jitter_raises():
     _kill_unit(model)
     with pytest.raises(RuntimeError, match="positive prior_precision"):
         model.fit(_data(30, dtype=F64), epochs=0)
+    assert not model.posterior_fitted  # no half-written posterior left behind
 
 
 # --- the toy regression with a gap ---------------------------------------------------------------

@@ -356,6 +356,9 @@ class SubnetLaplace(BayesianWorldModel):
 
     def reset_parameters(self) -> None:
         self.net.reset_parameters()
+        self._forget_posterior()
+
+    def _forget_posterior(self) -> None:
         self.subnet_index = self.subnet_index.new_empty(0)
         self.posterior_mean = self.posterior_mean.new_empty(0)
         self.posterior_scale_tril = self.posterior_scale_tril.new_empty(0, 0)
@@ -502,12 +505,15 @@ class SubnetLaplace(BayesianWorldModel):
             if l + 1 == last:
                 grad = w_next_t[:, :d].unsqueeze(1) * deriv.unsqueeze(-1)
             else:
-                grad = (w_next_t @ grad.reshape(grad.shape[0], -1)).reshape(-1, batch, d) * deriv.unsqueeze(-1)
+                grad = (w_next_t @ grad.reshape(grad.shape[0], -1)).reshape(-1, batch, d)
+                grad.mul_(deriv.unsqueeze(-1))
             w_idx, b_idx = (ls.weight_units, ls.bias_units) if restrict else (ls.weight_rows, ls.bias_rows)
+            # Gathered straight into the Jacobian: these memory-bound steps are a third of its cost.
             if ls.weight_rows.numel():
-                torch.mul(grad[w_idx], inputs[l][ls.weight_cols].unsqueeze(-1), out=jac[ls.weight_slice])
+                block = torch.index_select(grad, 0, w_idx, out=jac[ls.weight_slice])
+                block.mul_(inputs[l][ls.weight_cols].unsqueeze(-1))
             if ls.bias_rows.numel():
-                jac[ls.bias_slice] = grad[b_idx]
+                torch.index_select(grad, 0, b_idx, out=jac[ls.bias_slice])
         return jac, mean, logvar
 
     def subnet_jacobian(self, x: torch.Tensor) -> torch.Tensor:
@@ -535,7 +541,7 @@ class SubnetLaplace(BayesianWorldModel):
 
     def _after_fit(self, x, t, *, generator):
         try:
-            self._fit_posterior(x, t, generator=generator, split=self._split)
+            self._fit_posterior(x, t, split=self._split)
         finally:
             self._split = None
 
@@ -569,10 +575,18 @@ class SubnetLaplace(BayesianWorldModel):
         generator = torch.Generator()
         generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
         split = self._validation_split(x.shape[0], generator) if self.prior_precision == "validation" else None
-        self._fit_posterior(x, t, generator=generator, split=split)
+        self._fit_posterior(x, t, split=split)
+
+    def _fit_posterior(self, x: torch.Tensor, t: torch.Tensor, *, split=None) -> None:
+        try:
+            self._fit_posterior_unguarded(x, t, split=split)
+        except BaseException:
+            # Never leave a half-written posterior (a new subnet with the old factor) behind.
+            self._forget_posterior()
+            raise
 
     @torch.no_grad()
-    def _fit_posterior(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator, split=None) -> None:
+    def _fit_posterior_unguarded(self, x: torch.Tensor, t: torch.Tensor, *, split) -> None:
         self.subnet_index = self._select_subnet()
         theta = self._current_subnet()
         sq_norm = theta.pow(2).sum()
@@ -628,7 +642,11 @@ class SubnetLaplace(BayesianWorldModel):
             residual = (mean - tc).double()
             ssr += residual.pow(2).sum()
             log_lik -= 0.5 * (residual.pow(2) * torch.exp(-logvar.double()) + logvar.double() + _LOG_2PI).sum()
-            weighted = jac * torch.exp(-0.5 * logvar) if self.noise == "predicted" else jac
+            if self.noise == "predicted":
+                scale = torch.exp(-0.5 * logvar)
+                weighted = jac * scale if keep else jac.mul_(scale)
+            else:
+                weighted = jac
             weighted = weighted.reshape(size, -1).double()
             _add_gram_upper(ggn, weighted)
             if keep:

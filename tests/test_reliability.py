@@ -137,6 +137,8 @@ def test_corrupt_or_truncated_log(tmp_path, caplog):
     record = len(raw) // 30
     # A torn last record (a kill mid-write) is dropped, and the run resumes without a gap.
     path.write_bytes(bytes(raw[: 29 * record + record // 2]))
+    # Readers (evaluation, calibration) may open a log that is still being written: no repair.
+    assert len(load_buffer(tmp_path)) == 29 and path.stat().st_size == 29 * record + record // 2
     with caplog.at_level(logging.WARNING):
         assert len(TransitionLog.open(tmp_path)) == 29
     assert "torn last record" in caplog.text

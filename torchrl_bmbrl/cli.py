@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "recipes":
             from torchrl_bmbrl.trainers.config import list_recipes
 
-            print("\n".join(list_recipes()))
+            print("explore / evaluate / run:\n  " + "\n  ".join(list_recipes()))
+            print("calibrate:\n  " + "\n  ".join(list_recipes("calibration")))
         elif args.command == "plot":
             from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
 

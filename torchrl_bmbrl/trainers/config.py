@@ -137,9 +137,10 @@ class ConfigError(ValueError):
     """A recipe or override that does not fit the schema; the message names the key."""
 
 
-def list_recipes() -> list[str]:
-    """Names of the recipes shipped with the package."""
-    return sorted(p.stem for p in RECIPES_DIR.glob("*.yaml") if not p.stem.startswith("_"))
+def list_recipes(kind: str = "run") -> list[str]:
+    """Names of the shipped recipes of ``kind``: ``"run"`` (explore/evaluate) or ``"calibration"``."""
+    names = [p.stem for p in RECIPES_DIR.glob("*.yaml") if not p.stem.startswith("_")]
+    return sorted(n for n in names if n.startswith("calibration") == (kind == "calibration"))
 
 
 def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) -> RunConfig:

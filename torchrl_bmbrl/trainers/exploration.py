@@ -53,7 +53,7 @@ def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> Tensor
     path = pathlib.Path(path)
     for folder in (path, path.parent):
         if (folder / HEADER).exists():
-            data = TransitionLog.open(folder).read()
+            data = TransitionLog.open(folder, repair=False).read()
             break
     else:
         meta = path / "storage" / "storage_metadata.json"

@@ -89,8 +89,17 @@ class TransitionLog:
         return cls(path, [(n, d, tuple(s)) for n, d, s in fields], meta or {}, fsync=fsync, count=0)
 
     @classmethod
-    def open(cls, path, *, fsync: bool = False) -> "TransitionLog":
-        """Opens an existing log, dropping a torn last record (and truncating the file to it).
+    def open(cls, path, *, fsync: bool = False, repair: bool = True) -> "TransitionLog":
+        """Opens an existing log, dropping a torn last record.
+
+        Args:
+            path: the folder holding the log.
+
+        Keyword Args:
+            fsync: see the module docstring.
+            repair: truncate the file to its whole records (to append after a kill). With
+                ``repair=False`` the file is only read, so a log that another process is still
+                writing can be opened safely.
 
         Raises:
             FileNotFoundError: if there is no log in ``path``.
@@ -109,7 +118,7 @@ class TransitionLog:
         data_path = path / DATA
         size = data_path.stat().st_size if data_path.exists() else 0
         whole, torn = divmod(size, log._record.itemsize)
-        if torn:
+        if torn and repair:
             logger.warning("%s: dropping a torn last record (%d stray bytes, a kill mid-write).", data_path, torn)
             with open(data_path, "r+b") as f:
                 f.truncate(whole * log._record.itemsize)

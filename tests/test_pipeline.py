@@ -90,8 +90,12 @@ def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_
     assert len(keys) == len(rows)
     with open(tmp_path / "evaluation.csv") as f:
         assert next(csv.reader(f)) == ["step", "method", "task", "episode", "return"]
-    # Re-running skips what is done.
+    # Re-running skips what is done; an interrupted evaluation computes only what is missing.
     assert len(EvaluationTrainer(cfg).run()) == 4
+    lines = (tmp_path / "evaluation.csv").read_text().splitlines()
+    (tmp_path / "evaluation.csv").write_text("\n".join(lines[:-1]) + "\n")
+    rows = EvaluationTrainer(cfg).run()
+    assert len(rows) == 4 and len({(r["task"], r["episode"]) for r in rows}) == 4
 
 
 @pytest.mark.parametrize("kind", ["laplace", "dropout"])

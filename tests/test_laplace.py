@@ -43,6 +43,11 @@ def _brute_force_jacobian(model, x):
     return torch.cat([by_name[name][..., idx] for name, idx in model.subnet_coordinates()], -1)
 
 
+def _normal_log_prob(value, loc, scale):
+    scale = torch.as_tensor(scale, dtype=F64)
+    return -0.5 * ((value - loc) / scale) ** 2 - 0.5 * math.log(2 * math.pi) - torch.log(scale)
+
+
 def _normalized_inputs(model, data):
     return model.normalizer.normalize_input(torch.cat([data["observation"], data["action"]], -1).to(F64))
 
@@ -75,7 +80,8 @@ def test_jacobian_of_the_whole_mean_network(include_biases):
     data = _data(30, dtype=F64)
     model.fit(data, epochs=2, batch_size=16, seed=0)
     names = [name for name, _ in model.subnet_coordinates()]
-    expected = [f"net.layers.{l}.{k}" for l in range(3) for k in (("weight", "bias") if include_biases else ("weight",))]
+    kinds = ("weight", "bias") if include_biases else ("weight",)
+    expected = [f"net.layers.{l}.{k}" for l in range(3) for k in kinds]
     assert names == expected
     x = _normalized_inputs(model, data)[:5]
     torch.testing.assert_close(model.subnet_jacobian(x), _brute_force_jacobian(model, x), rtol=1e-10, atol=1e-12)
@@ -114,13 +120,16 @@ def test_log_marginal_likelihood_matches_dense_formula():
         torch.linalg.eigvalsh(ggn), prior_precision=prior, subnet_sq_norm=theta.pow(2).sum(), noise_std=sigma,
         sum_sq_residuals=residual.pow(2).sum(), num_observations=30,
     )
-    log_lik = torch.distributions.Normal(torch.zeros((), dtype=F64), torch.tensor(sigma, dtype=F64)).log_prob(residual).sum()
-    log_prior = torch.distributions.Normal(torch.zeros((), dtype=F64), torch.tensor(prior**-0.5, dtype=F64)).log_prob(theta).sum()
+    log_lik = _normal_log_prob(residual, 0.0, sigma).sum()
+    log_prior = _normal_log_prob(theta, 0.0, prior**-0.5).sum()
     hessian = ggn / sigma**2 + prior * torch.eye(6, dtype=F64)
     expected = log_lik + log_prior + 3 * math.log(2 * math.pi) - 0.5 * torch.logdet(hessian)
     torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-10)
     got = laplace_log_marginal_likelihood(
-        torch.linalg.eigvalsh(ggn / sigma**2), prior_precision=prior, subnet_sq_norm=theta.pow(2).sum(), log_likelihood=log_lik
+        torch.linalg.eigvalsh(ggn / sigma**2),
+        prior_precision=prior,
+        subnet_sq_norm=theta.pow(2).sum(),
+        log_likelihood=log_lik,
     )
     torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-10)
 
@@ -141,13 +150,13 @@ def test_marglik_fit_increases_the_evidence(noise):
     theta = model.posterior_mean
     if noise == "fitted":
         sigma = model.fitted_noise_std.item()
-        log_lik = torch.distributions.Normal(mean, torch.tensor(sigma, dtype=F64)).log_prob(t.reshape(-1)).sum()
+        log_lik = _normal_log_prob(t.reshape(-1), mean, sigma).sum()
         ggn = jac.T @ jac / sigma**2
     else:
-        log_lik = torch.distributions.Normal(mean, (0.5 * logvar).exp()).log_prob(t.reshape(-1)).sum()
+        log_lik = _normal_log_prob(t.reshape(-1), mean, (0.5 * logvar).exp()).sum()
         ggn = jac.T @ (jac * torch.exp(-logvar).unsqueeze(-1))
     hessian = ggn + prior * torch.eye(30, dtype=F64)
-    log_prior = torch.distributions.Normal(torch.zeros((), dtype=F64), torch.tensor(prior**-0.5, dtype=F64)).log_prob(theta).sum()
+    log_prior = _normal_log_prob(theta, 0.0, prior**-0.5).sum()
     expected = log_lik + log_prior + 15 * math.log(2 * math.pi) - 0.5 * torch.logdet(hessian)
     assert history[-1] == pytest.approx(expected.item(), rel=1e-9)
 
@@ -218,7 +227,9 @@ def test_mc_covariance_converges_to_linearized():
     fine, mc, linear = _relative_cov_error(model, obs, act, 20000, 0)
     assert fine < 0.05
     assert fine < min(coarse)
-    torch.testing.assert_close(mc.loc, linear.loc, atol=2e-3 * linear.epistemic_cov.diagonal(dim1=-2, dim2=-1).sqrt().max().item() * 50, rtol=0)
+    # The MC mean stays at the MAP mean, well within the predictive spread.
+    spread = linear.epistemic_cov.diagonal(dim1=-2, dim2=-1).sqrt().max().item()
+    torch.testing.assert_close(mc.loc, linear.loc, atol=0.05 * spread, rtol=0)
     torch.testing.assert_close(mc.aleatoric_var, linear.aleatoric_var, rtol=1e-12, atol=0)
 
 
@@ -282,7 +293,8 @@ def test_forward_writes_the_linearized_covariance():
     assert key not in model.out_keys
     model.predictive = "linearized"
     assert key in model.out_keys
-    td = TensorDict({"observation": data["observation"][:6].reshape(2, 3, 2), "action": data["action"][:6].reshape(2, 3, 1)}, [2, 3])
+    obs, act = data["observation"][:6].reshape(2, 3, 2), data["action"][:6].reshape(2, 3, 1)
+    td = TensorDict({"observation": obs, "action": act}, [2, 3])
     model(td)
     assert td["prediction", "delta_loc"].shape == (2, 3, 4, 2)
     expected = model.predict_moments(td["observation"], td["action"], normalized=True).epistemic_cov
@@ -386,7 +398,9 @@ def test_layer_normalized_selection_spreads_over_layers():
     data = _data(20, obs_dim=1, act_dim=1)
     counts = {}
     for selection in ("magnitude", "layer_normalized_magnitude"):
-        model = _model(obs_dim=1, act_dim=1, hidden_sizes=(32, 32), subnet_size=40, subnet_selection=selection, prior_precision=1.0)
+        model = _model(
+            obs_dim=1, act_dim=1, hidden_sizes=(32, 32), subnet_size=40, subnet_selection=selection, prior_precision=1.0
+        )
         model.fit(data, epochs=0)
         counts[selection] = _layers_used(model)
     assert counts["magnitude"] == {"0": 40}

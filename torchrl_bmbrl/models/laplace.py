@@ -269,12 +269,17 @@ class SubnetLaplace(BayesianWorldModel):
             raise ValueError(f"noise={noise!r}: expected one of {_NOISES}.")
         if isinstance(prior_precision, str):
             if prior_precision not in _PRIOR_MODES:
-                raise ValueError(f"prior_precision={prior_precision!r}: expected a float >= 0 or one of {_PRIOR_MODES}.")
+                raise ValueError(
+                    f"prior_precision={prior_precision!r}: expected a float >= 0 or one of {_PRIOR_MODES}."
+                )
         elif isinstance(prior_precision, bool) or not (
             isinstance(prior_precision, (int, float)) and math.isfinite(prior_precision) and prior_precision >= 0
         ):
-            raise ValueError(f"prior_precision={prior_precision!r}: expected a finite float >= 0 or one of {_PRIOR_MODES}.")
-        if not (isinstance(noise_multiplier, (int, float)) and math.isfinite(noise_multiplier) and noise_multiplier > 0):
+            raise ValueError(
+                f"prior_precision={prior_precision!r}: expected a finite float >= 0 or one of {_PRIOR_MODES}."
+            )
+        finite = isinstance(noise_multiplier, (int, float)) and math.isfinite(noise_multiplier)
+        if not finite or noise_multiplier <= 0:
             raise ValueError(f"noise_multiplier={noise_multiplier!r}: expected a finite float > 0.")
         if not (isinstance(jitter, (int, float)) and math.isfinite(jitter) and jitter >= 0):
             raise ValueError(f"jitter={jitter!r}: expected a finite float >= 0.")
@@ -284,7 +289,9 @@ class SubnetLaplace(BayesianWorldModel):
             raise ValueError(f"marglik_lr={marglik_lr!r}: expected a positive learning rate.")
         grid = tuple(float(v) for v in prior_precision_grid)
         if not grid or any(not (math.isfinite(v) and v > 0) for v in grid):
-            raise ValueError(f"prior_precision_grid={prior_precision_grid!r}: expected a non-empty sequence of floats > 0.")
+            raise ValueError(
+                f"prior_precision_grid={prior_precision_grid!r}: expected a non-empty sequence of floats > 0."
+            )
         if not 0.0 < validation_fraction < 1.0:
             raise ValueError(f"validation_fraction={validation_fraction!r}: expected a fraction in (0, 1).")
         if not isinstance(chunk_size, int) or chunk_size < 1:
@@ -325,8 +332,8 @@ class SubnetLaplace(BayesianWorldModel):
         self.register_buffer("subnet_index", torch.empty(0, dtype=torch.long, device=self.device))
         self.register_buffer("posterior_mean", torch.empty(0, dtype=torch.float64, device=self.device))
         self.register_buffer("posterior_scale_tril", torch.empty(0, 0, dtype=torch.float64, device=self.device))
-        self.register_buffer("fitted_prior_precision", torch.full((), math.nan, dtype=torch.float64, device=self.device))
-        self.register_buffer("fitted_noise_std", torch.full((), math.nan, dtype=torch.float64, device=self.device))
+        for name in ("fitted_prior_precision", "fitted_noise_std"):
+            self.register_buffer(name, torch.full((), math.nan, dtype=torch.float64, device=self.device))
         #: Diagnostics of the last posterior fit: marginal-likelihood history, validation NLLs, jitter.
         self.fit_diagnostics: dict = {}
         prefix = self.prediction_keys["loc"][:-1]
@@ -415,7 +422,8 @@ class SubnetLaplace(BayesianWorldModel):
             return self._layout_cache[1]
         num_layers = len(self.net.layers)
         empty = index.new_empty(0)
-        per_layer = {l: {"weight": (slice(0, 0), empty, empty), "bias": (slice(0, 0), empty)} for l in range(num_layers)}
+        none = {"weight": (slice(0, 0), empty, empty), "bias": (slice(0, 0), empty)}
+        per_layer = {l: dict(none) for l in range(num_layers)}
         offset = 0
         for l, kind, values in self._blocks():
             size = values.numel()
@@ -432,11 +440,8 @@ class SubnetLaplace(BayesianWorldModel):
             w_slice, w_rows, w_cols = per_layer[l]["weight"]
             b_slice, b_rows = per_layer[l]["bias"]
             units, inverse = torch.unique(torch.cat([w_rows, b_rows]), return_inverse=True)
-            layers.append(
-                _LayerSubnet(
-                    w_slice, w_rows, w_cols, b_slice, b_rows, units, inverse[: w_rows.numel()], inverse[w_rows.numel() :]
-                )
-            )
+            w_units, b_units = inverse[: w_rows.numel()], inverse[w_rows.numel() :]
+            layers.append(_LayerSubnet(w_slice, w_rows, w_cols, b_slice, b_rows, units, w_units, b_units))
         lowest = min(l for l, ls in enumerate(layers) if not ls.empty)
         layout = _Layout(size=index.numel(), layers=layers, lowest=lowest)
         self._layout_cache = (key, layout)
@@ -487,7 +492,8 @@ class SubnetLaplace(BayesianWorldModel):
         jac = x.new_empty(layout.size, batch, d)
         # Output layer: ∂μ_k/∂W_ij = [k = i] h_j and ∂μ_k/∂b_i = [k = i].
         ls = layout.layers[last]
-        for rows, values, sl in ((ls.weight_rows, inputs[last][ls.weight_cols], ls.weight_slice), (ls.bias_rows, 1.0, ls.bias_slice)):
+        entries = ((ls.weight_rows, inputs[last][ls.weight_cols], ls.weight_slice), (ls.bias_rows, 1.0, ls.bias_slice))
+        for rows, values, sl in entries:
             if rows.numel():
                 block = jac[sl]
                 block.zero_()
@@ -676,8 +682,9 @@ class SubnetLaplace(BayesianWorldModel):
                 "num_observations": curv.num_observations,
                 "log_likelihood": curv.log_likelihood.clone(),
             }
-            log_prior = torch.tensor(_LOG_INIT if prior is None else math.log(prior), dtype=torch.float64, device=eig.device)
-            log_sigma = torch.tensor(_LOG_INIT, dtype=torch.float64, device=eig.device)
+            factory = {"dtype": torch.float64, "device": eig.device}
+            log_prior = torch.tensor(_LOG_INIT if prior is None else math.log(prior), **factory)
+            log_sigma = torch.tensor(_LOG_INIT, **factory)
             free = ([log_prior] if prior is None else []) + ([log_sigma] if fitted_noise else [])
             for p in free:
                 p.requires_grad_(True)
@@ -861,14 +868,14 @@ class SubnetLaplace(BayesianWorldModel):
         return tensordict
 
     # --- state ---------------------------------------------------------------------------
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # The posterior's size is only known once fitted: take the incoming shapes.
         for name in _POSTERIOR_BUFFERS:
             incoming = state_dict.get(prefix + name)
             current = getattr(self, name)
             if isinstance(incoming, torch.Tensor) and incoming.shape != current.shape:
                 setattr(self, name, current.new_empty(incoming.shape))
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
 def _activation_and_derivative(activation: nn.Module, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

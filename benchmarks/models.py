@@ -6,7 +6,8 @@ Prints:
 - ensemble forward+backward: stacked weights (one batched matmul per layer) vs a Python
   loop over per-member MLPs, and the achieved GFLOP/s of the stacked version against a
   plain matmul of the same size;
-- MC-dropout: ``N`` masks in one batched pass vs ``N`` looped passes;
+- MC-dropout: ``N`` masks in one batched pass vs ``N`` looped passes, at the paper's batch
+  and at imagination/acting sizes, with the FLOP-ratio bound of the batched pass;
 - subnetwork Laplace: GGN (posterior) fit time on 18k transitions, predictive time for 128
   inputs (MC and linearised), relative to one MAP epoch on the same data.
 """
@@ -93,22 +94,29 @@ def bench_ensemble(args, obs_dim, act_dim):
 
 def bench_dropout(args, obs_dim, act_dim):
     model = MCDropout(obs_dim, act_dim, num_samples=args.members, hidden_sizes=(args.width,) * 4, device=args.device)
-    obs = torch.randn(args.batch, obs_dim, device=args.device)
-    act = torch.randn(args.batch, act_dim, device=args.device)
-    x = torch.randn(args.batch, obs_dim + act_dim, device=args.device)
+    sizes = [args.width] * 4
+    # FLOPs per input and sample: looped runs every layer N times, batched the layers before
+    # the dropout once; their ratio bounds the speed-up when both passes are compute-bound.
+    layer = [i * o for i, o in zip([obs_dim + act_dim, *sizes], [*sizes, 2 * obs_dim])]
+    k = model.dropout_after
+    bound = sum(layer) / (sum(layer[:k]) / args.members + sum(layer[k:]))
+    for batch in (args.batch, 32, 1):
+        obs = torch.randn(batch, obs_dim, device=args.device)
+        act = torch.randn(batch, act_dim, device=args.device)
+        x = torch.randn(batch, obs_dim + act_dim, device=args.device)
 
-    @torch.no_grad()
-    def batched():
-        model.predict(obs, act)
+        @torch.no_grad()
+        def batched():
+            model.predict(obs, act)
 
-    @torch.no_grad()
-    def looped():
-        for _ in range(args.members):
-            model._forward(x, None)
+        @torch.no_grad()
+        def looped():
+            for _ in range(args.members):
+                model._forward(x, None)
 
-    t_b, t_l = timeit(batched, device=args.device), timeit(looped, device=args.device)
-    print(f"MC-dropout predict ({args.members} samples x {args.batch} inputs): batched {t_b * 1e3:.1f} ms, "
-          f"looped {t_l * 1e3:.1f} ms -> speed-up x{t_l / t_b:.2f}")
+        t_b, t_l = timeit(batched, device=args.device), timeit(looped, device=args.device)
+        print(f"MC-dropout predict ({args.members} samples x {batch} inputs): batched {t_b * 1e3:.2f} ms, "
+              f"looped {t_l * 1e3:.2f} ms -> speed-up x{t_l / t_b:.2f} (FLOP-ratio bound x{bound:.2f})")
 
 
 def bench_laplace(args, obs_dim, act_dim):

@@ -35,7 +35,8 @@ def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, devic
         prior = cfg.prior_precision if cfg.prior_precision in ("marglik", "validation") else float(cfg.prior_precision)
         return SubnetLaplace(
             observation_dim, action_dim, num_samples=cfg.num_samples, subnet_size=cfg.subnet_size,
-            subnet_selection=cfg.subnet_selection, prior_precision=prior, predictive=cfg.predictive, **common,
+            subnet_selection=cfg.subnet_selection, prior_precision=prior, predictive=cfg.predictive,
+            noise_multiplier=cfg.noise_multiplier, **common,
         )
     raise ValueError(f"model.kind={cfg.kind!r}: expected 'ensemble', 'dropout' or 'laplace'.")
 

@@ -38,6 +38,7 @@ class ModelConfig:
     subnet_size: int = 1000
     subnet_selection: str = "magnitude"
     prior_precision: str = "marglik"  # "marglik", "validation" or a number
+    noise_multiplier: float = 1.0  # the authors' code widens the Laplace posterior with 5.0
     predictive: str = "mc"
     epochs: int = 50
     batch_size: int = 256

@@ -1,5 +1,6 @@
-# CPU-sized end-to-end run on HalfCheetah: explore with subnet Laplace + entropy, then evaluate
-# running and flipping. Paper-scale settings are in the method recipes (e.g. LapMCEnt.yaml).
+# CPU-sized end-to-end run on HalfCheetah (a few minutes on 2 cores): explore 1000 real steps with
+# subnetwork Laplace + entropy, then train running and flipping policies inside an evaluation
+# model and score each on 2 real episodes. Paper-scale settings: the method recipes (LapMCEnt.yaml).
 method: LapMCEnt
 run_dir: runs/quickstart/${method}/seed${seed}
 env: HalfCheetah-v5
@@ -7,7 +8,7 @@ seed: 0
 device: cpu
 exploration:
   mode: active
-  steps: 600
+  steps: 1000
   warmup_steps: 200
   replan_every: 100
   save_every: 200
@@ -28,19 +29,19 @@ exploration:
       hidden_sizes: [64, 64]
       batch_size: 256
 evaluation:
-  steps: [600]
-  episodes: 1
+  steps: [1000]
+  episodes: 2
   model:
-    kind: laplace
-    hidden_sizes: [64, 64]
-    subnet_size: 200
-    epochs: 40
+    kind: ensemble
+    num_samples: 5
+    hidden_sizes: [128, 128]
+    epochs: 60
   policy:
-    episodes: 10
+    episodes: 30
     horizon: 50
     num_actors: 32
     warmup_episodes: 1
     sac:
       hidden_sizes: [64, 64]
       batch_size: 256
-      alpha: 0.2
+      alpha: 0.1

@@ -1,7 +1,6 @@
 """The exploration / evaluation pipeline: config errors, resume, CSV, active vs random coverage."""
 
 import csv
-import pathlib
 
 import pytest
 import torch

@@ -25,15 +25,6 @@ GAIN = 0.5
 SMALL = dict(hidden_sizes=(32, 32), batch_size=256)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Tiny matmuls on a shared 2-core machine are 50x slower with thread oversubscription.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _agent(env, **overrides):
     torch.manual_seed(0)
     return make_sac(1, env.action_spec, config=SACConfig(**{**SMALL, **overrides}))

@@ -39,7 +39,7 @@ from omegaconf.errors import OmegaConfBaseException
 from tensordict import TensorDictBase
 
 from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
-from torchrl_bmbrl.trainers.config import MODEL_KINDS, RECIPES_DIR, ConfigError, ModelConfig
+from torchrl_bmbrl.trainers.config import RECIPES_DIR, ConfigError, ModelConfig, fail, validate_model
 
 __all__ = [
     "CalibrationConfig",
@@ -196,9 +196,6 @@ def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
     """
     from torchrl_bmbrl.utilities import utility_names
 
-    def fail(key, value, expected):
-        raise ConfigError(f"{key}={value!r}: expected {expected}.")
-
     for key in ("train_size", "test_size"):
         if getattr(cfg, key) < 2:
             fail(key, getattr(cfg, key), "at least 2 transitions")
@@ -225,25 +222,7 @@ def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
     utilities = utility_names()
     for name, model in cfg.models.items():
         prefix = f"models.{name}"
-        if model.kind not in MODEL_KINDS:
-            fail(f"{prefix}.kind", model.kind, f"one of {MODEL_KINDS}")
-        if model.num_samples < 2:
-            fail(f"{prefix}.num_samples", model.num_samples, "N >= 2 members/samples")
-        if not model.hidden_sizes or min(model.hidden_sizes) < 1:
-            fail(f"{prefix}.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
-        if model.predictive not in ("mc", "linearized"):
-            fail(f"{prefix}.predictive", model.predictive, "'mc' or 'linearized'")
-        if model.prior_precision not in ("marglik", "validation"):
-            try:
-                float(model.prior_precision)
-            except ValueError:
-                fail(f"{prefix}.prior_precision", model.prior_precision, "'marglik', 'validation' or a number")
-        if model.epochs < 0:
-            fail(f"{prefix}.epochs", model.epochs, "a non-negative integer")
-        if model.batch_size < 1:
-            fail(f"{prefix}.batch_size", model.batch_size, "a positive integer")
-        if not model.lr > 0:
-            fail(f"{prefix}.lr", model.lr, "a positive learning rate")
+        validate_model(model, prefix)
         if not model.utilities:
             fail(f"{prefix}.utilities", [], "at least one utility, e.g. [{name: jrd}]")
         labels = set()

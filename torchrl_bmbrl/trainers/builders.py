@@ -41,11 +41,11 @@ def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, devic
     raise ValueError(f"model.kind={cfg.kind!r}: expected 'ensemble', 'dropout' or 'laplace'.")
 
 
-def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int) -> list[float]:
-    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start)."""
+def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, reinitialize: bool | None = None) -> list[float]:
+    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start, unless overridden)."""
     return model.fit(
         data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
-        reinitialize=cfg.reinitialize, seed=seed,
+        reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,
     )
 
 

@@ -204,9 +204,6 @@ def validate(cfg: DictConfig | RunConfig) -> None:
     """
     from torchrl_bmbrl.utilities import utility_names
 
-    def fail(key, value, expected):
-        raise ConfigError(f"{key}={value!r}: expected {expected}.")
-
     if OmegaConf.is_missing(cfg, "method") if isinstance(cfg, DictConfig) else cfg.method is MISSING:
         fail("method", None, "a method name (the recipe must set it)")
     ex, ev = cfg.exploration, cfg.evaluation
@@ -230,22 +227,7 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("exploration.mode", ex.mode, "'reactive' for the prediction_error utility (it needs the true next state)")
     for prefix, section in (("exploration", ex), ("evaluation", ev)):
         model, policy = section.model, section.policy
-        if model.kind not in MODEL_KINDS:
-            fail(f"{prefix}.model.kind", model.kind, f"one of {MODEL_KINDS}")
-        if model.num_samples < 2:
-            fail(f"{prefix}.model.num_samples", model.num_samples, "N >= 2 members/samples")
-        if not model.hidden_sizes or min(model.hidden_sizes) < 1:
-            fail(f"{prefix}.model.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
-        if model.predictive not in ("mc", "linearized"):
-            fail(f"{prefix}.model.predictive", model.predictive, "'mc' or 'linearized'")
-        if model.prior_precision not in ("marglik", "validation"):
-            try:
-                float(model.prior_precision)
-            except ValueError:
-                fail(f"{prefix}.model.prior_precision", model.prior_precision, "'marglik', 'validation' or a number")
-        for key in ("epochs", "batch_size"):
-            if getattr(model, key) < (0 if key == "epochs" else 1):
-                fail(f"{prefix}.model.{key}", getattr(model, key), "a positive integer")
+        validate_model(model, f"{prefix}.model")
         if policy.sampling not in ("ts1", "moments"):
             fail(f"{prefix}.policy.sampling", policy.sampling, "'ts1' or 'moments'")
         for key in ("horizon", "num_actors"):
@@ -268,6 +250,34 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("logger", cfg.logger, "'csv', 'tensorboard', 'wandb' or 'none'")
     if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
         fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
+
+
+def fail(key: str, value, expected: str):
+    """Raises the :class:`ConfigError` of one bad setting."""
+    raise ConfigError(f"{key}={value!r}: expected {expected}.")
+
+
+def validate_model(model: ModelConfig, prefix: str) -> None:
+    """Checks one world-model section; ``prefix`` is its key (e.g. ``exploration.model``)."""
+    if model.kind not in MODEL_KINDS:
+        fail(f"{prefix}.kind", model.kind, f"one of {MODEL_KINDS}")
+    if model.num_samples < 2:
+        fail(f"{prefix}.num_samples", model.num_samples, "N >= 2 members/samples")
+    if not model.hidden_sizes or min(model.hidden_sizes) < 1:
+        fail(f"{prefix}.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
+    if model.predictive not in ("mc", "linearized"):
+        fail(f"{prefix}.predictive", model.predictive, "'mc' or 'linearized'")
+    if model.prior_precision not in ("marglik", "validation"):
+        try:
+            float(model.prior_precision)
+        except ValueError:
+            fail(f"{prefix}.prior_precision", model.prior_precision, "'marglik', 'validation' or a number")
+    if model.epochs < 0:
+        fail(f"{prefix}.epochs", model.epochs, "a non-negative integer")
+    if model.batch_size < 1:
+        fail(f"{prefix}.batch_size", model.batch_size, "a positive integer")
+    if not model.lr > 0:
+        fail(f"{prefix}.lr", model.lr, "a positive learning rate")
 
 
 def to_yaml(cfg) -> str:

@@ -12,7 +12,7 @@ import time
 
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_bmbrl.envs.real import make_env
@@ -304,10 +304,7 @@ class ExplorationTrainer:
         probe = data[: min(len(data), 256)]
         for attempt, reinit in enumerate((ex.model.reinitialize, True)):
             try:
-                losses = model.fit(
-                    data, epochs=ex.model.epochs, batch_size=ex.model.batch_size, lr=ex.model.lr,
-                    weight_decay=ex.model.weight_decay, reinitialize=reinit, seed=cfg.seed * 1_000_003 + step + attempt,
-                )
+                losses = fit_model(model, data, ex.model, seed=cfg.seed * 1_000_003 + step + attempt, reinitialize=reinit)
                 with torch.no_grad():
                     pred = model.predict(probe["observation"], probe["action"])
                 if not (torch.isfinite(pred.loc).all() and torch.isfinite(pred.var).all()):

@@ -150,3 +150,16 @@ def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_pa
     # The paper's Panda score is the best reward of the episode, within the rewards' range.
     assert all(0.0 <= float(r["return"]) <= 100.0 for r in rows)
     assert transitions(load_buffer(tmp_path))["observation"].shape == (30, 47)
+
+
+def test_model_free_sac_baseline_writes_the_evaluation_csv(tmp_path):
+    from torchrl_bmbrl.trainers.model_free import ModelFreeTrainer
+
+    cfg = load_config("SAC", [
+        f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=60", "exploration.warmup_steps=20",
+        "evaluation.steps=[30,60]", "evaluation.episodes=1", "evaluation.tasks=[halfcheetah-running]",
+        "evaluation.policy.sac.hidden_sizes=[16]", "evaluation.policy.sac.batch_size=16",
+    ])
+    rows = ModelFreeTrainer(cfg).run()
+    assert [(int(r["step"]), r["task"], r["method"]) for r in rows] == [(30, "halfcheetah-running", "SAC"), (60, "halfcheetah-running", "SAC")]
+    assert len(ModelFreeTrainer(cfg).run()) == 2  # done steps are not trained again

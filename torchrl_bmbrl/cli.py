@@ -104,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
             return calibrate([args.recipe, *args.overrides])
         else:
             cfg = _load(args)
+            if cfg.threads is not None:
+                import torch
+
+                torch.set_num_threads(cfg.threads)
             if args.command == "explore":
                 explore(cfg)
                 print(f"buffer: {pathlib.Path(cfg.run_dir) / 'buffer'}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import torch
@@ -149,7 +150,11 @@ def plan_in_model(
     """
     env = make_imagined_env(model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn, device=device, seed=seed)
     if agent is None:
-        agent = make_sac(model.observation_dim, env.action_spec, config=sac_config(cfg, device=device))
+        sac = sac_config(cfg, device=device)
+        # The replay never holds more than this run adds: allocate only that.
+        needed = (cfg.warmup_episodes + cfg.episodes) * cfg.horizon * cfg.num_actors + (len(prefill) if prefill is not None else 0)
+        sac = dataclasses.replace(sac, replay_capacity=max(1, min(sac.replay_capacity, needed)))
+        agent = make_sac(model.observation_dim, env.action_spec, config=sac)
     stats = train_policy_in_env(
         env, agent, episodes=cfg.episodes, steps_per_episode=cfg.horizon, warmup_episodes=cfg.warmup_episodes,
         updates_per_step=cfg.updates_per_step, prefill=prefill,

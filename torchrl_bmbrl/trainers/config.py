@@ -126,6 +126,7 @@ class RunConfig:
     env: str = "HalfCheetah-v5"
     seed: int = 0
     device: str = "cpu"
+    threads: Optional[int] = None  # torch CPU threads (None: torch's default)
     run_dir: str = "runs/${method}/seed${seed}"
     logger: str = "csv"
     progress: bool = True
@@ -248,6 +249,8 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
     if cfg.logger not in ("csv", "tensorboard", "wandb", "none"):
         fail("logger", cfg.logger, "'csv', 'tensorboard', 'wandb' or 'none'")
+    if cfg.threads is not None and cfg.threads < 1:
+        fail("threads", cfg.threads, "a positive number of CPU threads or null")
     if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
         fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import pathlib
 
@@ -49,7 +50,7 @@ class ModelFreeTrainer:
             env = make_env(task.env_id, seed=cfg.seed, max_episode_steps=task.episode_length, **task.env_kwargs)
             eval_env = make_env(task.env_id, seed=cfg.seed + 1, max_episode_steps=task.episode_length, **task.env_kwargs)
             sac = sac_config(ev.policy, device=self.device)
-            sac.replay_capacity = min(sac.replay_capacity, ex.steps)
+            sac = dataclasses.replace(sac, replay_capacity=min(sac.replay_capacity, ex.steps))
             agent = make_sac(env.observation_spec["observation"].shape[-1], env.action_spec, config=sac)
             policy, greedy = agent.policy(deterministic=False), agent.policy(deterministic=True)
             td = env.reset()

@@ -1,6 +1,7 @@
 # CPU-sized end-to-end run on HalfCheetah (a few minutes on 2 cores): explore 1000 real steps with
-# subnetwork Laplace + entropy, then train running and flipping policies inside an evaluation
-# model and score each on 2 real episodes. Paper-scale settings: the method recipes (LapMCEnt.yaml).
+# subnetwork Laplace + entropy; then, from the buffer at 500 and at 1000 steps, train running and
+# flipping policies inside an evaluation model and score each on 2 real episodes.
+# Paper-scale settings: the method recipes (e.g. LapMCEnt.yaml).
 method: LapMCEnt
 run_dir: runs/quickstart/${method}/seed${seed}
 env: HalfCheetah-v5
@@ -29,7 +30,7 @@ exploration:
       hidden_sizes: [64, 64]
       batch_size: 256
 evaluation:
-  steps: [1000]
+  steps: [500, 1000]
   episodes: 2
   model:
     kind: ensemble

@@ -24,7 +24,8 @@ def collect_rows(paths: list[str | pathlib.Path]) -> list[dict]:
 
 def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
     """Draws one panel per task: for each method, the mean over seeds of the per-seed mean
-    return at each step, with a ± std band across seeds. Writes a PNG and returns its path.
+    return at each step, with a ± std band across seeds (across the episodes when a method
+    has a single seed). Writes a PNG and returns its path.
 
     Raises:
         ValueError: if there is nothing to plot.
@@ -41,8 +42,14 @@ def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
     for r in rows:
         per_seed[(r["task"], r["method"], int(r["step"]), r["seed"])].append(float(r["return"]))
     curves: dict[tuple, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    seeds: dict[tuple, set] = defaultdict(set)
+    for (task, method, step, seed), values in per_seed.items():
+        seeds[(task, method)].add(seed)
     for (task, method, step, _), values in per_seed.items():
-        curves[(task, method)][step].append(float(np.mean(values)))
+        if len(seeds[(task, method)]) > 1:
+            curves[(task, method)][step].append(float(np.mean(values)))
+        else:
+            curves[(task, method)][step].extend(values)
     tasks = sorted({t for t, _ in curves})
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks):
@@ -52,7 +59,8 @@ def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
             steps = sorted(by_step)
             mean = np.array([np.mean(by_step[s]) for s in steps])
             std = np.array([np.std(by_step[s]) for s in steps])
-            (line,) = ax.plot(steps, mean, marker="o", label=method)
+            spread = "seeds" if len(seeds[(t, method)]) > 1 else "episodes"
+            (line,) = ax.plot(steps, mean, marker="o", label=f"{method} (± std over {spread})")
             ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
         ax.set_title(task)
         ax.set_xlabel("real steps")

@@ -85,6 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("recipes", help="list the shipped recipes")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    if not args.verbose:
+        # TorchRL announces every storage it allocates on stdout; keep the report readable.
+        import torchrl  # noqa: F401  (it sets its logger's level on import)
+
+        logging.getLogger("torchrl").setLevel(logging.WARNING)
 
     from torchrl_bmbrl.trainers.config import ConfigError
 

@@ -35,11 +35,10 @@ from typing import Callable, Dict, List, Optional
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
 from tensordict import TensorDictBase
 
 from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
-from torchrl_bmbrl.trainers.config import RECIPES_DIR, ConfigError, ModelConfig, fail, validate_model
+from torchrl_bmbrl.trainers.config import ConfigError, ModelConfig, compose_recipe, fail, validate_model
 
 __all__ = [
     "CalibrationConfig",
@@ -135,53 +134,7 @@ def load_calibration_config(recipe: str | pathlib.Path, overrides: list[str] | N
         >>> cfg.test_size, sorted(cfg.models)
         (300, ['LapMCEnt', 'MAX', 'MCDropRenyi'])
     """
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.errors import HydraException
-
-    path = pathlib.Path(recipe)
-    if path.suffix in (".yaml", ".yml"):
-        if not path.exists():
-            raise ConfigError(f"Recipe file {str(path)!r} does not exist.")
-        config_dir, name = path.resolve().parent, path.stem
-    else:
-        shipped = sorted(p.stem for p in RECIPES_DIR.glob("calibration*.yaml"))
-        if str(recipe) not in shipped:
-            raise ConfigError(f"Unknown calibration recipe {str(recipe)!r}; available: {shipped}.")
-        config_dir, name = RECIPES_DIR, str(recipe)
-    for item in overrides or []:
-        if "=" not in item:
-            raise ConfigError(f"Override {item!r}: expected key=value.")
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(config_dir), version_base=None):
-            composed = compose(config_name=name)
-    except (HydraException, OmegaConfBaseException) as err:
-        raise ConfigError(f"Recipe {name!r}: {err}") from None
-    finally:
-        GlobalHydra.instance().clear()
-    # Merged into the typed schema (not into the recipe): any schema key can be overridden,
-    # and an unknown key or a wrong type is reported with its full name.
-    # A plain copy drops Hydra's struct flag, which would also lock the ``models`` dict against
-    # new names; the schema still rejects unknown fields of every dataclass node.
-    composed = OmegaConf.create(OmegaConf.to_container(composed))
-    try:
-        cfg = OmegaConf.merge(OmegaConf.structured(CalibrationConfig), composed)
-        for item in overrides or []:
-            key = item.split("=", 1)[0]
-            if any(part.isdigit() for part in key.split(".")):
-                # A list element (models.MAX.utilities.0.name=jrd): merging a dotlist would
-                # turn the index into a dict key, so update the element in place.
-                value = OmegaConf.from_dotlist([f"value={item.split('=', 1)[1]}"])["value"]
-                OmegaConf.update(cfg, key, value, merge=True)
-            else:
-                # Merging keeps the schema's defaults for new entries (models.NEW.kind=...).
-                cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
-        OmegaConf.resolve(cfg)
-    except OmegaConfBaseException as err:
-        key = getattr(err, "full_key", None)
-        message = str(getattr(err, "msg", err)).splitlines()[0]
-        raise ConfigError(f"Recipe {name!r}, key {key!r}: {message}") from None
+    cfg = compose_recipe(recipe, overrides, CalibrationConfig, kind="calibration")
     validate_calibration_config(cfg)
     return cfg
 

@@ -145,19 +145,20 @@ def list_recipes(kind: str = "run") -> list[str]:
     return sorted(n for n in names if n.startswith("calibration") == (kind == "calibration"))
 
 
-def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) -> RunConfig:
-    """Composes a recipe with Hydra, applies ``key=value`` overrides and validates it.
+def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, schema, *, kind: str = "run") -> DictConfig:
+    """Composes a recipe with Hydra and merges it and ``key=value`` overrides into ``schema``.
+
+    Overrides are merged into the typed schema (not into the recipe), so any schema key can be
+    overridden and an unknown key or a wrong type is reported with its full name; a list
+    element is addressed by its index (``models.MAX.utilities.0.name=jrd``).
 
     Args:
-        recipe: a shipped recipe name (see :func:`list_recipes`) or a path to a YAML file.
-        overrides: Hydra overrides such as ``["device=cuda", "exploration.steps=1000"]``.
-
-    Returns:
-        The validated config as a typed :class:`RunConfig` object (an OmegaConf structured
-        config: attribute access, typed fields).
+        recipe: a shipped recipe name of ``kind`` (see :func:`list_recipes`) or a YAML path.
+        overrides: ``key=value`` strings.
+        schema: the dataclass the result must fit (e.g. :class:`RunConfig`).
 
     Raises:
-        ConfigError: unknown recipe or key, wrong type, or an inconsistent setting.
+        ConfigError: unknown recipe or key, wrong type, or a malformed override.
     """
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
@@ -169,9 +170,13 @@ def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) 
             raise ConfigError(f"Recipe file {str(path)!r} does not exist.")
         config_dir, name = path.resolve().parent, path.stem
     else:
-        if recipe not in list_recipes():
-            raise ConfigError(f"Unknown recipe {recipe!r}; available: {list_recipes()}.")
+        shipped = list_recipes(kind)
+        if str(recipe) not in shipped:
+            raise ConfigError(f"Unknown {'calibration ' if kind == 'calibration' else ''}recipe {str(recipe)!r}; available: {shipped}.")
         config_dir, name = RECIPES_DIR, str(recipe)
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"Override {item!r}: expected key=value.")
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config_dir), version_base=None):
@@ -180,19 +185,40 @@ def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) 
         raise ConfigError(f"Recipe {name!r}: {err}") from None
     finally:
         GlobalHydra.instance().clear()
-    # Overrides are merged into the typed schema (not into the recipe), so any schema key can
-    # be overridden and an unknown key or a wrong type is reported with its full name.
-    for item in overrides or []:
-        if "=" not in item:
-            raise ConfigError(f"Override {item!r}: expected key=value.")
+    # A plain copy drops Hydra's struct flag, which would also lock free-form dicts (e.g. the
+    # calibration ``models``) against new names; the schema still rejects unknown fields.
+    composed = OmegaConf.create(OmegaConf.to_container(composed))
     try:
-        cfg = OmegaConf.merge(OmegaConf.structured(RunConfig), composed)
-        if overrides:
-            cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
+        cfg = OmegaConf.merge(OmegaConf.structured(schema), composed)
+        for item in overrides or []:
+            key, value = item.split("=", 1)
+            if any(part.isdigit() for part in key.split(".")):
+                # Merging a dotlist would turn a list index into a dict key: update in place.
+                OmegaConf.update(cfg, key, OmegaConf.from_dotlist([f"value={value}"])["value"], merge=True)
+            else:
+                cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
         raise ConfigError(f"Recipe {name!r}, key {key!r}: {str(err).splitlines()[0]}") from None
+    return cfg
+
+
+def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) -> RunConfig:
+    """Composes a run recipe with Hydra, applies ``key=value`` overrides and validates it.
+
+    Args:
+        recipe: a shipped recipe name (see :func:`list_recipes`) or a path to a YAML file.
+        overrides: overrides such as ``["device=cuda", "exploration.steps=1000"]``.
+
+    Returns:
+        The validated config as a typed :class:`RunConfig` object (an OmegaConf structured
+        config: attribute access, typed fields).
+
+    Raises:
+        ConfigError: unknown recipe or key, wrong type, or an inconsistent setting.
+    """
+    cfg = compose_recipe(recipe, overrides, RunConfig)
     validate(cfg)
     return cfg
 

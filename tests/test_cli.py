@@ -1,0 +1,30 @@
+"""The console script: errors exit 2 with the key named; recipes and plot work."""
+
+import csv
+
+from torchrl_bmbrl.cli import main
+
+
+def test_bad_override_exits_2_naming_the_key(capsys):
+    assert main(["explore", "quickstart", "exploration.model.num_samples=1"]) == 2
+    assert "exploration.model.num_samples=1" in capsys.readouterr().err
+    assert main(["run", "quickstart", "exploration.stepz=3"]) == 2
+    assert "exploration.stepz" in capsys.readouterr().err
+    assert main(["evaluate", "LapMCEnd"]) == 2
+
+
+def test_recipes_and_plot(tmp_path, capsys):
+    assert main(["recipes"]) == 0
+    listed = capsys.readouterr().out
+    assert "quickstart" in listed and "calibration_quick" in listed
+    for seed in (0, 1):
+        run = tmp_path / f"seed{seed}"
+        run.mkdir()
+        with open(run / "evaluation.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["step", "method", "task", "episode", "return"])
+            for step in (100, 200):
+                w.writerow([step, "Random", "halfcheetah-running", 0, step / 100 + seed])
+    out = tmp_path / "fig.png"
+    assert main(["plot", str(tmp_path), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

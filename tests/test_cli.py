@@ -28,3 +28,8 @@ def test_recipes_and_plot(tmp_path, capsys):
     out = tmp_path / "fig.png"
     assert main(["plot", str(tmp_path), "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_without_rows_is_a_clear_error(tmp_path, capsys):
+    assert main(["plot", str(tmp_path)]) == 2
+    assert "No evaluation rows" in capsys.readouterr().err

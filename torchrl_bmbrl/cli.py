@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
 
         logging.getLogger("torchrl").setLevel(logging.WARNING)
 
-    from torchrl_bmbrl.trainers.config import ConfigError
+    from torchrl_bmbrl.trainers.exploration import EnvironmentStepError
 
     try:
         if args.command == "recipes":
@@ -122,9 +122,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(format_table(summarize(evaluate(cfg))))
             else:
                 print(run(cfg))
-    except (ConfigError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError) as err:  # bad config, data or run dir: the message says which
         print(f"bmbrl: error: {err}", file=sys.stderr)
         return 2
+    except EnvironmentStepError as err:
+        print(f"bmbrl: error: {err}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_bmbrl.models.networks import GaussianMLP
 from torchrl_bmbrl.models.normalizer import Normalizer
 
 logger = logging.getLogger(__name__)
@@ -161,6 +162,20 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         """Hook run after the MAP epochs, on the full normalised data set."""
 
     # --- shared machinery -------------------------------------------------------------
+    def _gaussian_mlp(self, hidden_sizes, activation, min_logvar, max_logvar, *, num_members=None) -> GaussianMLP:
+        """The ``(s, a) -> (mean, logvar)`` network of ``Δs``, on the model's device and dtype."""
+        return GaussianMLP(
+            self.observation_dim + self.action_dim,
+            self.observation_dim,
+            hidden_sizes=check_hidden_sizes(hidden_sizes),
+            activation=activation,
+            min_logvar=min_logvar,
+            max_logvar=max_logvar,
+            num_members=num_members,
+            device=self.device,
+            dtype=self.dtype,
+        )
+
     @property
     def device(self) -> torch.device:
         return self.normalizer.inputs.mean.device

@@ -8,7 +8,6 @@ import torch
 from torch import nn
 
 from torchrl_bmbrl.models.base import BayesianWorldModel, check_hidden_sizes, check_num_samples, gaussian_nll
-from torchrl_bmbrl.models.networks import GaussianMLP
 
 
 class MCDropout(BayesianWorldModel):
@@ -62,16 +61,7 @@ class MCDropout(BayesianWorldModel):
         if not isinstance(dropout_after, int) or not 1 <= dropout_after <= len(hidden_sizes):
             raise ValueError(f"dropout_after={dropout_after!r}: expected a hidden layer index in [1, {len(hidden_sizes)}].")
         super().__init__(observation_dim, action_dim, num_samples=num_samples, **kwargs)
-        self.net = GaussianMLP(
-            observation_dim + action_dim,
-            observation_dim,
-            hidden_sizes=hidden_sizes,
-            activation=activation,
-            min_logvar=min_logvar,
-            max_logvar=max_logvar,
-            device=self.device,
-            dtype=self.dtype,
-        )
+        self.net = self._gaussian_mlp(hidden_sizes, activation, min_logvar, max_logvar)
         self.dropout = nn.Dropout(dropout)
         self.dropout_after = dropout_after
 

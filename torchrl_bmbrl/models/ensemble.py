@@ -7,8 +7,7 @@ from typing import Sequence
 
 import torch
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, check_hidden_sizes, check_num_samples, gaussian_nll
-from torchrl_bmbrl.models.networks import GaussianMLP
+from torchrl_bmbrl.models.base import BayesianWorldModel, check_num_samples, gaussian_nll
 
 
 class DeepEnsemble(BayesianWorldModel):
@@ -55,17 +54,7 @@ class DeepEnsemble(BayesianWorldModel):
     ):
         check_num_samples(num_members)
         super().__init__(observation_dim, action_dim, num_samples=num_members, **kwargs)
-        self.net = GaussianMLP(
-            observation_dim + action_dim,
-            observation_dim,
-            hidden_sizes=check_hidden_sizes(hidden_sizes),
-            activation=activation,
-            min_logvar=min_logvar,
-            max_logvar=max_logvar,
-            num_members=num_members,
-            device=self.device,
-            dtype=self.dtype,
-        )
+        self.net = self._gaussian_mlp(hidden_sizes, activation, min_logvar, max_logvar, num_members=num_members)
         self._member_order: torch.Tensor | None = None
 
     @property

@@ -24,7 +24,6 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from torchrl_bmbrl.models.base import BayesianWorldModel, check_hidden_sizes, check_num_samples, gaussian_nll
-from torchrl_bmbrl.models.networks import GaussianMLP
 
 logger = logging.getLogger(__name__)
 
@@ -305,16 +304,7 @@ class SubnetLaplace(BayesianWorldModel):
                 f"subnet_size={subnet_size} exceeds the {mean_path} parameters of the mean network "
                 f"(include_biases={include_biases}); expected subnet_size <= {mean_path}."
             )
-        self.net = GaussianMLP(
-            observation_dim + action_dim,
-            observation_dim,
-            hidden_sizes=hidden_sizes,
-            activation=activation,
-            min_logvar=min_logvar,
-            max_logvar=max_logvar,
-            device=self.device,
-            dtype=self.dtype,
-        )
+        self.net = self._gaussian_mlp(hidden_sizes, activation, min_logvar, max_logvar)
         self.subnet_size = subnet_size
         self.subnet_selection = subnet_selection
         self.include_biases = include_biases

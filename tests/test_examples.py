@@ -1,6 +1,7 @@
 """The hand-written loop in examples/ runs on the library pieces alone."""
 
 import importlib.util
+import math
 import pathlib
 
 EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "custom_loop.py"
@@ -12,4 +13,4 @@ def test_custom_loop_runs_at_tiny_sizes():
     spec.loader.exec_module(module)
     result = module.main(["--tiny"])
     assert result["transitions"] == 50 + 2 * 20  # warm-up + rounds × real steps
-    assert result["model_loss"] == result["model_loss"]  # finite, not NaN
+    assert math.isfinite(result["model_loss"])

@@ -127,7 +127,6 @@ def test_save_load_reproduces_predictions_exactly(kind):
 def test_moments_match_samples_and_forward_writes_keys(kind):
     torch.manual_seed(0)
     model = make(kind)
-    model.eval() if kind == "ensemble" else None
     data = transitions()
     model.fit(data, epochs=1, batch_size=16, seed=0)
     obs, act = data["observation"][:4], data["action"][:4]

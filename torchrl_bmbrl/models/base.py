@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import abc
 import logging
+import math
 from typing import Sequence
 
 import torch
@@ -83,7 +84,10 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         prediction_key: prefix of the output keys: ``(prefix, "loc")`` and
             ``(prefix, "var")`` hold the raw next state per sample; ``(prefix, "delta_loc")``
             and ``(prefix, "delta_var")`` the normalised ``Δs`` per sample, read by the
-            utilities; ``(prefix, "delta_target")`` the normalised true ``Δs``.
+            utilities; ``(prefix, "delta_target")`` the normalised true ``Δs``; with a true
+            next state also ``(prefix, "state_loc")`` and ``(prefix, "state_target")``, the
+            predicted and true next states standardised with the input normaliser's state
+            statistics (the authors' PERX error space).
         device, dtype: where the parameters live.
 
     Forward:
@@ -118,10 +122,12 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         self.next_observation_key = next_observation_key
         prefix = prediction_key if isinstance(prediction_key, tuple) else (prediction_key,)
         self.prediction_keys = {
-            name: (*prefix, name) for name in ("loc", "var", "delta_loc", "delta_var", "delta_target")
+            name: (*prefix, name)
+            for name in ("loc", "var", "delta_loc", "delta_var", "delta_target", "state_loc", "state_target")
         }
         self.in_keys = [observation_key, action_key]
         self.out_keys = [self.prediction_keys[k] for k in ("loc", "var", "delta_loc", "delta_var")]
+        self._train_noise = (0.0, 0.0, 0.0)
 
     # --- to implement ---------------------------------------------------------------
     @abc.abstractmethod
@@ -151,9 +157,20 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         total, batches = 0.0, 0
         for start in range(0, n, batch_size):
             idx = order[start : start + batch_size]
-            total += self._optimizer_step(self._map_loss(x[idx], t[idx]), optimizer, grad_clip)
+            total += self._optimizer_step(self._training_loss(x[idx], t[idx]), optimizer, grad_clip)
             batches += 1
         return total / batches
+
+    def _training_loss(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """:meth:`_map_loss` on a minibatch perturbed by the ``train_noise`` of :meth:`fit`."""
+        state, action, target = self._train_noise
+        if state or action:
+            d = self.observation_dim
+            scale = torch.cat([x.new_full((d,), state), x.new_full((x.shape[-1] - d,), action)])
+            x = x + scale * torch.randn_like(x)
+        if target:
+            t = t + target * torch.randn_like(t)
+        return self._map_loss(x, t)
 
     def _before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> None:
         """Hook run before the MAP epochs, on the full normalised data set."""
@@ -205,6 +222,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         grad_clip: float | None = 5.0,
         reinitialize: bool = False,
         seed: int | None = None,
+        train_noise: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> list[float]:
         """Fits the normaliser and the model on transitions.
 
@@ -221,6 +239,8 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             reinitialize: start from fresh weights (the authors' choice at every refit)
                 instead of warm-starting from the current ones.
             seed: seeds the minibatch order (and the re-initialisation).
+            train_noise: stds ``(state, action, target)`` of Gaussian noise added to every
+                minibatch in normalised units, a regulariser (the authors' Panda runs: 0.002).
 
         Returns:
             The mean training loss of each epoch.
@@ -235,7 +255,11 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
         if lr <= 0:
             raise ValueError(f"lr={lr!r}: expected a positive learning rate.")
+        noise = tuple(float(v) for v in train_noise)
+        if len(noise) != 3 or not all(math.isfinite(v) and v >= 0 for v in noise):
+            raise ValueError(f"train_noise={tuple(train_noise)!r}: expected three finite stds >= 0 (state, action, target).")
         obs, act, next_obs = self._training_tensors(data)
+        self._train_noise = noise
         generator = torch.Generator()
         generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
         if reinitialize:
@@ -367,6 +391,10 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         next_obs = tensordict.get(self.next_observation_key, None)
         if next_obs is not None:
             tensordict.set(keys["delta_target"], self.normalize_delta(observation, next_obs))
+            d = self.observation_dim
+            mean, std = self.normalizer.inputs.mean[:d], self.normalizer.inputs.std[:d]
+            tensordict.set(keys["state_loc"], (tensordict.get(keys["loc"]) - mean) / std)
+            tensordict.set(keys["state_target"], (next_obs.to(self.device, self.dtype) - mean) / std)
         return tensordict
 
     def num_stored_parameters(self) -> int:

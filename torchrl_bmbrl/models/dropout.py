@@ -27,7 +27,9 @@ class MCDropout(BayesianWorldModel):
     Keyword Args:
         num_samples: ``N`` masks per prediction (default 32).
         dropout: drop probability ``p`` (default 0.25).
-        dropout_after: 1-based index of the hidden layer followed by the dropout (default 2).
+        dropout_after: 1-based index of the hidden layer followed by the dropout (default:
+            the third, the authors' 0-based ``dropout_layer = 2`` of four, or the last of
+            fewer layers).
         hidden_sizes: hidden widths (default 4 × 512).
         activation: hidden activation (default SiLU).
         min_logvar, max_logvar: soft bounds of the log-variance in normalised space.
@@ -47,7 +49,7 @@ class MCDropout(BayesianWorldModel):
         *,
         num_samples: int = 32,
         dropout: float = 0.25,
-        dropout_after: int = 2,
+        dropout_after: int | None = None,
         hidden_sizes: Sequence[int] = (512, 512, 512, 512),
         activation: str = "silu",
         min_logvar: float = -5.0,
@@ -58,6 +60,8 @@ class MCDropout(BayesianWorldModel):
         hidden_sizes = check_hidden_sizes(hidden_sizes)
         if not 0.0 < dropout < 1.0:
             raise ValueError(f"dropout={dropout!r}: expected a probability in (0, 1).")
+        if dropout_after is None:
+            dropout_after = min(3, len(hidden_sizes))
         if not isinstance(dropout_after, int) or not 1 <= dropout_after <= len(hidden_sizes):
             raise ValueError(f"dropout_after={dropout_after!r}: expected a hidden layer index in [1, {len(hidden_sizes)}].")
         super().__init__(observation_dim, action_dim, num_samples=num_samples, **kwargs)

@@ -84,5 +84,5 @@ class DeepEnsemble(BayesianWorldModel):
         total = 0.0
         for b in torch.randperm(num_batches, generator=generator).tolist():
             idx = self._member_order[:, b * batch_size : (b + 1) * batch_size]  # [N, batch]
-            total += self._optimizer_step(self._map_loss(x[idx], t[idx]), optimizer, grad_clip)
+            total += self._optimizer_step(self._training_loss(x[idx], t[idx]), optimizer, grad_clip)
         return total / num_batches / self.num_members

@@ -31,8 +31,7 @@ _SELECTIONS = ("magnitude", "layer_normalized_magnitude")
 _PREDICTIVES = ("mc", "linearized")
 _NOISES = ("fitted", "predicted")
 _PRIOR_MODES = ("marglik", "validation")
-# The authors' (laplace-torch's) starting point of the marginal-likelihood fit: log λ = log σ = 1.
-_LOG_INIT = 1.0
+_OBJECTIVES = ("nll", "map")
 _LOG_2PI = math.log(2 * math.pi)
 # Progressive Cholesky jitter: ``jitter · mean(diag H) · 10^k`` for k = 0 .. _JITTER_TRIES - 1.
 _JITTER_TRIES = 8
@@ -170,8 +169,10 @@ class SubnetLaplace(BayesianWorldModel):
     ``σ`` by 5, which widens the posterior.
 
     Prior precision ``λ``: a float (fixed), ``"marglik"`` (Adam on ``log λ``, ``log σ`` for
-    ``marglik_steps`` steps at ``marglik_lr`` from ``log λ = log σ = 1``, each step ``O(S)``
-    given the GGN eigenvalues), or ``"validation"``: :meth:`fit` holds a random
+    ``marglik_steps`` steps at ``marglik_lr``, each step ``O(S)`` given the GGN eigenvalues,
+    starting from ``marglik_init = (λ₀, σ₀)``, the authors' ``(5, 1)``; with
+    ``marglik_carry_over`` every later fit starts from the values the previous one found, as
+    the authors' refits do), or ``"validation"``: :meth:`fit` holds a random
     ``validation_fraction`` of the data out of the MAP training, builds the GGN on the rest,
     and keeps the value of ``prior_precision_grid`` with the lowest held-out linearised
     predictive NLL (``N(μ_MAP, J H⁻¹ Jᵀ + diag σ²_MAP)``; one eigendecomposition serves the
@@ -190,6 +191,11 @@ class SubnetLaplace(BayesianWorldModel):
     ``μ_MAP + J (θ_sub − θ_MAP)``, whose marginals are exactly ``N(μ_MAP, J H⁻¹ Jᵀ)``;
     :meth:`forward` then also writes ``(prediction_key, "delta_epistemic_cov")``. The
     predictive can be switched on a fitted model (``model.predictive = "linearized"``).
+
+    Objective: ``"nll"`` (default) trains the MAP network with the mean Gaussian NLL of every
+    model; ``"map"`` with the log joint of the authors' LapMCRenyi, per minibatch of ``B`` out
+    of ``n`` transitions ``Σ_batch ½((μ − t)²/σ² + log σ²) + (B/n) · λ/2 · ‖θ‖²``, with ``λ``
+    the current prior precision (the carried-over fitted value, or ``λ₀`` before any fit).
 
     Predictions before a posterior exists raise a ``RuntimeError`` rather than silently
     returning a MAP network with no epistemic uncertainty. Predictions do not track gradients.
@@ -215,6 +221,9 @@ class SubnetLaplace(BayesianWorldModel):
         jitter: relative diagonal jitter tried when the Cholesky of ``H`` fails, grown ×10
             per attempt; 0 disables the retries.
         marglik_steps, marglik_lr: the Adam schedule of the marginal-likelihood fit.
+        marglik_init: ``(λ₀, σ₀)``, where the marginal-likelihood fit starts (default ``(5, 1)``).
+        marglik_carry_over: start each later fit from the last fitted ``(λ, σ)`` (default True).
+        objective: ``"nll"`` or ``"map"``, the MAP training loss (see above).
         prior_precision_grid: the candidates of ``prior_precision="validation"``.
         validation_fraction: the held-out share of ``prior_precision="validation"``.
         chunk_size: inputs per Jacobian chunk (bounds the memory, ``S · chunk · D`` floats).
@@ -253,6 +262,9 @@ class SubnetLaplace(BayesianWorldModel):
         jitter: float = 1e-10,
         marglik_steps: int = 50,
         marglik_lr: float = 0.1,
+        marglik_init: Sequence[float] = (5.0, 1.0),
+        marglik_carry_over: bool = True,
+        objective: str = "nll",
         prior_precision_grid: Sequence[float] = tuple(10.0 ** (k / 2) for k in range(-6, 11)),
         validation_fraction: float = 0.1,
         chunk_size: int = 1024,
@@ -286,6 +298,11 @@ class SubnetLaplace(BayesianWorldModel):
             raise ValueError(f"marglik_steps={marglik_steps!r}: expected a non-negative integer.")
         if not marglik_lr > 0:
             raise ValueError(f"marglik_lr={marglik_lr!r}: expected a positive learning rate.")
+        init = tuple(float(v) for v in marglik_init)
+        if len(init) != 2 or not all(math.isfinite(v) and v > 0 for v in init):
+            raise ValueError(f"marglik_init={tuple(marglik_init)!r}: expected (prior precision, noise std), both finite and > 0.")
+        if objective not in _OBJECTIVES:
+            raise ValueError(f"objective={objective!r}: expected one of {_OBJECTIVES}.")
         grid = tuple(float(v) for v in prior_precision_grid)
         if not grid or any(not (math.isfinite(v) and v > 0) for v in grid):
             raise ValueError(
@@ -314,6 +331,8 @@ class SubnetLaplace(BayesianWorldModel):
         self.jitter = float(jitter)
         self.marglik_steps = marglik_steps
         self.marglik_lr = float(marglik_lr)
+        self.marglik_carry_over = bool(marglik_carry_over)
+        self.objective = objective
         self.prior_precision_grid = grid
         self.validation_fraction = float(validation_fraction)
         self.chunk_size = chunk_size
@@ -324,6 +343,9 @@ class SubnetLaplace(BayesianWorldModel):
         self.register_buffer("posterior_scale_tril", torch.empty(0, 0, dtype=torch.float64, device=self.device))
         for name in ("fitted_prior_precision", "fitted_noise_std"):
             self.register_buffer(name, torch.full((), math.nan, dtype=torch.float64, device=self.device))
+        # (λ, σ) the next marginal-likelihood fit starts from; survives re-initialisation.
+        self.register_buffer("marglik_start", torch.tensor(init, dtype=torch.float64, device=self.device))
+        self._num_train = 1
         #: Diagnostics of the last posterior fit: marginal-likelihood history, validation NLLs, jitter.
         self.fit_diagnostics: dict = {}
         prefix = self.prediction_keys["loc"][:-1]
@@ -521,14 +543,27 @@ class SubnetLaplace(BayesianWorldModel):
         return self._jacobian_t(x.to(self.device, self.dtype))[0].permute(1, 2, 0)
 
     # --- fitting -----------------------------------------------------------------------
+    @property
+    def current_prior_precision(self) -> float:
+        """``λ`` of the MAP objective: the last fitted prior precision, or the marglik start."""
+        if isinstance(self.prior_precision, float):
+            return self.prior_precision
+        return float(self.marglik_start[0])
+
     def _map_loss(self, x, t):
-        return gaussian_nll(*self.net(x), t)
+        mean, logvar = self.net(x)
+        if self.objective == "nll":
+            return gaussian_nll(mean, logvar, t)
+        nll = 0.5 * ((mean - t) ** 2 * torch.exp(-logvar) + logvar).sum()
+        sq_norm = sum(p.pow(2).sum() for p in self.net.parameters())
+        return nll + x.shape[0] / self._num_train * 0.5 * self.current_prior_precision * sq_norm
 
     def _before_fit(self, x, t, *, generator):
         # "validation" holds its share out of the MAP training: residuals of points the
         # network was fitted to are as small as its variance head expects, and would always
         # favour the strongest prior.
         self._split = self._validation_split(x.shape[0], generator) if self.prior_precision == "validation" else None
+        self._num_train = x.shape[0] if self._split is None else self._split[0].numel()
 
     def _fit_epoch(self, x, t, **kwargs):
         if self._split is not None:
@@ -616,6 +651,11 @@ class SubnetLaplace(BayesianWorldModel):
         self.posterior_scale_tril = scale_tril
         self.fitted_prior_precision.fill_(prior)
         self.fitted_noise_std.fill_(math.nan if noise_std is None else noise_std)
+        if self.marglik_carry_over:
+            if self.prior_precision == "marglik" and prior > 0:
+                self.marglik_start[0] = prior
+            if noise_std is not None and noise_std > 0:
+                self.marglik_start[1] = noise_std
         self.fit_diagnostics = diagnostics
         logger.debug(
             "SubnetLaplace posterior: S=%d, prior precision %.4g, noise std %s, jitter %g",
@@ -673,8 +713,9 @@ class SubnetLaplace(BayesianWorldModel):
                 "log_likelihood": curv.log_likelihood.clone(),
             }
             factory = {"dtype": torch.float64, "device": eig.device}
-            log_prior = torch.tensor(_LOG_INIT if prior is None else math.log(prior), **factory)
-            log_sigma = torch.tensor(_LOG_INIT, **factory)
+            start_prior, start_noise = self.marglik_start.tolist()
+            log_prior = torch.tensor(math.log(start_prior if prior is None else prior), **factory)
+            log_sigma = torch.tensor(math.log(start_noise), **factory)
             free = ([log_prior] if prior is None else []) + ([log_sigma] if fitted_noise else [])
             for p in free:
                 p.requires_grad_(True)

@@ -61,6 +61,24 @@ def test_sac_reaches_known_optimum_in_batched_env():
     assert all(a == pytest.approx(0.02) for a in stats["alpha"])
 
 
+def test_sac_v1_with_a_value_network_reaches_the_optimum_too():
+    # The authors' SAC (a fork of MAX) is the original version with a state-value network.
+    env = ToyTargetEnv(batch_size=(64,), gain=GAIN, seed=0)
+    agent = _agent(env, version=1)
+    assert agent.loss.value_network_params is not None and "value" in agent.optimizers
+    value_before = [p.clone() for p in agent.loss.value_network_params.values(True, True)]
+    deterministic = agent.policy(deterministic=True)
+    before = policy_error(deterministic, gain=GAIN)
+    train_policy_in_env(env, agent, episodes=10, steps_per_episode=30, warmup_episodes=1)
+    after = policy_error(deterministic, gain=GAIN)
+    assert after < 0.01 and after < 0.1 * before
+    assert "loss_value" in agent.update(env.rollout(2).reshape(-1))
+    value_after = list(agent.loss.value_network_params.values(True, True))
+    assert any(not torch.equal(a, b) for a, b in zip(value_before, value_after))
+    with pytest.raises(ValueError, match="SACConfig.version=3"):
+        SACConfig(version=3)
+
+
 def test_set_keys_trains_on_another_reward_key():
     env = ToyTargetEnv(gain=GAIN, seed=1)
     agent = _agent(env)

@@ -40,6 +40,7 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModu
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
+from torchrl.envs import Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
@@ -75,6 +76,9 @@ class SACConfig:
         utd_ratio: SAC updates per environment step (the trainer's default).
         replay_capacity: transitions the replay holds (the oldest are overwritten).
         loss_function: critic regression loss, ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+        version: ``2`` (default, twin Q networks only) or ``1``, the original SAC with a state
+            value network ``V(s)`` and its target (TorchRL's ``SACLoss(value_network=...)``),
+            which the authors' code (a fork of MAX) uses.
         device: device of the networks and of the replay storage.
 
     Raises:
@@ -93,6 +97,7 @@ class SACConfig:
     utd_ratio: int = 1
     replay_capacity: int = 1_000_000
     loss_function: str = "l2"
+    version: int = 2
     device: str | torch.device = "cpu"
 
     def __post_init__(self):
@@ -121,6 +126,7 @@ class SACConfig:
                 self.loss_function in ("l2", "l1", "smooth_l1"),
                 "'l2', 'l1' or 'smooth_l1'",
             ),
+            "version": (self.version in (1, 2), "1 or 2"),
         }
         for name, (ok, expected) in checks.items():
             if not ok:
@@ -130,16 +136,26 @@ class SACConfig:
 
 
 class _FixedExplorationPolicy(TensorDictModuleBase):
-    """Runs ``actor`` under a fixed exploration type, whatever the caller's context."""
+    """Runs ``actor`` under a fixed exploration type, whatever the caller's context, after the
+    optional ``observation_transform`` (a TorchRL transform writing the actor's input)."""
 
-    def __init__(self, actor: TensorDictModuleBase, exploration_type: ExplorationType):
+    def __init__(
+        self,
+        actor: TensorDictModuleBase,
+        exploration_type: ExplorationType,
+        observation_transform: Transform | None = None,
+    ):
         super().__init__()
         self.actor = actor
         self.exploration_type = exploration_type
-        self.in_keys = list(actor.in_keys)
+        self.observation_transform = observation_transform
+        source = actor if observation_transform is None else observation_transform
+        self.in_keys = list(source.in_keys)
         self.out_keys = list(actor.out_keys)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.observation_transform is not None:
+            tensordict = self.observation_transform(tensordict)
         with set_exploration_type(self.exploration_type):
             return self.actor(tensordict)
 
@@ -158,6 +174,9 @@ class SACAgent:
         optimizers: Adam optimisers, ``{"actor", "qvalue"}`` (+ ``"alpha"`` when tuned).
         replay_buffer: ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` on
             ``config.device``, sampling ``config.batch_size`` transitions.
+        observation_transform: a TorchRL transform that writes ``observation_key`` from what
+            an env emits (e.g. an ``ObservationNorm``), applied by :meth:`policy`; ``None``
+            when the actor reads the env's observation directly.
         num_updates: number of :meth:`update` calls so far.
     """
 
@@ -170,8 +189,10 @@ class SACAgent:
         loss: SACLoss,
         observation_key: NestedKey,
         reward_key: NestedKey,
+        observation_transform: Transform | None = None,
     ):
         self.config = config
+        self.observation_transform = observation_transform
         self.actor = actor
         self.qvalue = qvalue
         self.loss = loss
@@ -183,6 +204,8 @@ class SACAgent:
                 loss.qvalue_network_params.values(True, True), lr=config.lr
             ),
         }
+        if loss.value_network_params is not None:
+            self.optimizers["value"] = torch.optim.Adam(loss.value_network_params.values(True, True), lr=config.lr)
         if not config.fixed_alpha:
             self.optimizers["alpha"] = torch.optim.Adam([loss.log_alpha], lr=config.lr)
         self.replay_buffer = TensorDictReplayBuffer(
@@ -226,9 +249,8 @@ class SACAgent:
             deterministic: act with the tanh of the Gaussian mean (``ExplorationType
                 .DETERMINISTIC``), as when the trained policy is deployed; otherwise sample.
         """
-        if deterministic:
-            return _FixedExplorationPolicy(self.actor, ExplorationType.DETERMINISTIC)
-        return _FixedExplorationPolicy(self.actor, ExplorationType.RANDOM)
+        kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        return _FixedExplorationPolicy(self.actor, kind, self.observation_transform)
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One gradient step of actor, critics (and α when tuned), then a target update.
@@ -244,6 +266,8 @@ class SACAgent:
         # The three losses touch disjoint parameters (SACLoss detaches the critics inside the
         # actor loss), so one backward pass serves all optimisers.
         total = losses["loss_actor"] + losses["loss_qvalue"]
+        if "loss_value" in losses.keys():
+            total = total + losses["loss_value"]
         if not self.config.fixed_alpha:
             total = total + losses["loss_alpha"]
         for optimizer in self.optimizers.values():
@@ -259,16 +283,22 @@ class SACAgent:
         return dict(zip(scalars, values))
 
     def state_dict(self) -> dict:
-        """Networks, targets, α and optimiser states (the replay is saved separately)."""
-        return {
+        """Networks, targets, α, optimiser states and the observation transform's statistics
+        (the replay is saved separately)."""
+        state = {
             "loss": self.loss.state_dict(),
             "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()},
             "num_updates": self.num_updates,
         }
+        if self.observation_transform is not None:
+            state["observation_transform"] = self.observation_transform.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         """Restores what :meth:`state_dict` returned."""
         self.loss.load_state_dict(state["loss"])
+        if self.observation_transform is not None:
+            self.observation_transform.load_state_dict(state["observation_transform"])
         for name, opt in self.optimizers.items():
             opt.load_state_dict(state["optimizers"][name])
         self.num_updates = state["num_updates"]
@@ -303,6 +333,7 @@ def make_sac(
     observation_key: NestedKey = "observation",
     action_key: NestedKey = "action",
     reward_key: NestedKey = "reward",
+    observation_transform: Transform | None = None,
 ) -> SACAgent:
     """Builds a SAC learner for a flat observation and a bounded continuous action.
 
@@ -314,6 +345,9 @@ def make_sac(
         action_key: entry the actor writes.
         reward_key: entry under ``"next"`` the critics learn from (changeable later with
             :meth:`SACAgent.set_reward_key`).
+        observation_transform: a TorchRL transform that writes ``observation_key`` from an
+            env's output (e.g. ``ObservationNorm(..., out_keys=[observation_key])``); the
+            agent's :meth:`~SACAgent.policy` applies it before the actor.
 
     Returns:
         A :class:`SACAgent` on ``config.device``.
@@ -361,9 +395,17 @@ def make_sac(
         _QNetwork(observation_dim, action_dim, config, activation, device),
         in_keys=[observation_key, action_key],
     )
+    value = None
+    if config.version == 1:
+        value = ValueOperator(
+            MLP(in_features=observation_dim, out_features=1, num_cells=list(config.hidden_sizes),
+                activation_class=activation, device=device),
+            in_keys=[observation_key],
+        )
     loss = SACLoss(
         actor,
         qvalue,
+        value,
         num_qvalue_nets=2,
         loss_function=config.loss_function,
         alpha_init=config.alpha,
@@ -388,6 +430,7 @@ def make_sac(
         loss=loss,
         observation_key=observation_key,
         reward_key=reward_key,
+        observation_transform=observation_transform,
     )
 
 

@@ -24,8 +24,10 @@ class ImaginedEnv(ModelBasedEnvBase):
 
     - ``sampling="ts1"``: each actor picks one member/sample at random and draws from its
       Gaussian (trajectory sampling, TS1);
-    - ``sampling="moments"``: draws from ``N(loc, epistemic_cov + diag(aleatoric_var))``,
-      the moment-matched (or, for linearised Laplace, closed-form) predictive.
+    - ``sampling="moments"``: draws from the moment-matched (or, for linearised Laplace,
+      closed-form) predictive ``N(loc, diag(epistemic_var + aleatoric_var))``, diagonal as in
+      the authors' code; ``moments_covariance="full"`` keeps the epistemic correlations,
+      ``N(loc, epistemic_cov + diag(aleatoric_var))``.
 
     The per-sample predictions the model writes (``("prediction", "delta_loc")``, ...) are
     part of the observation spec, so utility transforms such as
@@ -41,6 +43,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         action_low, action_high: action bounds, tensors or floats broadcast to ``action_dim``.
         batch_size: number of parallel actors (default 128).
         sampling: ``"ts1"`` or ``"moments"``.
+        moments_covariance: ``"diagonal"`` (default) or ``"full"``, for ``sampling="moments"``.
         reward_fn: ``reward_fn(observation, action, next_observation) -> [batch]``.
         device: where the actors live (the model is moved there).
         seed: seeds the env's own generator (start states, member choice, noise).
@@ -64,16 +67,20 @@ class ImaginedEnv(ModelBasedEnvBase):
         action_high: torch.Tensor | float = 1.0,
         batch_size: int = 128,
         sampling: Literal["ts1", "moments"] = "ts1",
+        moments_covariance: Literal["diagonal", "full"] = "diagonal",
         reward_fn: RewardFn | None = None,
         device: torch.device | str = "cpu",
         seed: int | None = None,
     ):
         if sampling not in ("ts1", "moments"):
             raise ValueError(f"sampling={sampling!r}: expected 'ts1' or 'moments'.")
+        if moments_covariance not in ("diagonal", "full"):
+            raise ValueError(f"moments_covariance={moments_covariance!r}: expected 'diagonal' or 'full'.")
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
         super().__init__(world_model, device=device, batch_size=torch.Size([batch_size]))
         self.sampling = sampling
+        self.moments_covariance = moments_covariance
         self.reward_fn = reward_fn
         self._generator = torch.Generator(device=self.device)
         self._set_seed(seed)
@@ -151,6 +158,11 @@ class ImaginedEnv(ModelBasedEnvBase):
             loc, std = loc.gather(-2, pick).squeeze(-2), var.gather(-2, pick).squeeze(-2).sqrt()
             noise = torch.randn(loc.shape, generator=self._generator, device=self.device, dtype=loc.dtype)
             next_observation = loc + std * noise
+        elif self.moments_covariance == "diagonal":
+            moments = model.predict_moments(observation, action)
+            std = (moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) + moments.aleatoric_var).clamp_min(0).sqrt()
+            noise = torch.randn(moments.loc.shape, generator=self._generator, device=self.device, dtype=std.dtype)
+            next_observation = moments.loc + std * noise
         else:
             moments = model.predict_moments(observation, action)
             cov = moments.cov

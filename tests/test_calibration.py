@@ -1,17 +1,21 @@
-"""Calibration run: CSV/table/figure, per-transition errors and scores against brute force,
-stored parameters against their closed forms, config errors before any training."""
+"""Calibration run: CSV/table/figure, per-transition errors and scores against brute force and
+hand computations, per-model data, whole-test-set inference timing, stored parameters and
+trapezoid areas against their closed forms, config errors before any training."""
 
 from __future__ import annotations
 
+import collections
 import csv
 import math
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_bmbrl.metrics import ause
+from torchrl_bmbrl.metrics import SparsificationCurves, ause
 from torchrl_bmbrl.metrics.calibration import (
+    WARMUP_CALLS,
     CalibrationConfig,
     CalibrationModelConfig,
     CalibrationUtilityConfig,
@@ -31,6 +35,7 @@ N_TRAIN, N_TEST, N_BUFFER = 200, 60, 260
 RECIPE = f"""
 train_size: {N_TRAIN}
 test_size: {N_TEST}
+error_space: normalized
 inference_repeats: 3
 models:
   Ens:
@@ -77,13 +82,30 @@ def mlp_weights(sizes: list[int]) -> int:
     return sum((i + 1) * o for i, o in zip(sizes[:-1], sizes[1:]))
 
 
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("run")
-    buffer = new_buffer(N_BUFFER)
-    buffer.extend(synthetic_transitions(N_BUFFER))
+def save_run(run_dir, data: TensorDict):
+    """A run dir that kept only its ``buffer/`` snapshot."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    buffer = new_buffer(data.shape[0])
+    buffer.extend(data)
     save_buffer(buffer, run_dir / "buffer")
     return run_dir
+
+
+def trapz(y, x):
+    """NumPy's trapezoid rule (``np.trapz``, renamed ``np.trapezoid`` in NumPy 2)."""
+    rule = getattr(np, "trapezoid", None) or getattr(np, "trapz")
+    return float(rule(np.asarray(y, dtype=np.float64), np.asarray(x, dtype=np.float64)))
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    return save_run(tmp_path_factory.mktemp("run"), synthetic_transitions(N_BUFFER))
+
+
+@pytest.fixture(scope="module")
+def other_data_dir(tmp_path_factory):
+    """A second run: other dynamics, and a longer buffer than the split needs."""
+    return save_run(tmp_path_factory.mktemp("other_run"), synthetic_transitions(N_BUFFER + 40, seed=1))
 
 
 @pytest.fixture(scope="module")
@@ -113,15 +135,22 @@ def test_csv_has_one_row_per_model_and_utility_with_ause_in_range(result):
             assert math.isfinite(value)
             # 0 is the oracle; removing the smallest errors first is the worst ranking.
             worst = ause(errors, -errors, variant=variant)
-            assert 0.0 <= value <= worst + 1e-12
-            assert value == pytest.approx(ause(errors, unc, variant=variant), abs=1e-12)
+            assert -1e-12 <= value <= worst + 1e-12
+            # The table's area is the curves' (trapezoid rule over the curve points).
+            c = result.curves[r["model"], r["utility"]][variant]
+            assert value == pytest.approx(c.ause, abs=1e-12)
+            assert value == pytest.approx(ause(errors, unc, variant=variant), abs=1e-9)
         assert float(r["ause_authors"]) < 0.5
         assert float(r["train_time_s"]) > 0 and float(r["inference_time_s"]) > 0
+        assert float(r["batch_inference_time_s"]) > 0
+        assert int(r["inference_transitions"]) == N_TEST  # the whole test set
         assert int(r["inference_batch"]) == N_TEST  # fewer test points than the default 128
         assert (int(r["num_train"]), int(r["num_test"]), r["error_space"]) == (N_TRAIN, N_TEST, "normalized")
         assert float(r["mean_error"]) == pytest.approx(float(errors.mean()))
+        assert r["data"].startswith(str(result.data_sources[r["model"]])) and "first 260 of 260" in r["data"]
     assert result.figure_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for name in ("Ens", "Lap", "Drop", "AUSE gustafsson", "AUSE authors", "Stored parameters"):
+    for name in ("Ens", "Lap", "Drop", "AUSE gustafsson", "AUSE authors", "Stored (authors)", "Stored (ours)",
+                 f"Inference (s/{N_TEST} test)"):
         assert name in result.table
     assert (result.output_dir / "table.txt").read_text().strip() == result.table.strip()
 
@@ -186,14 +215,137 @@ def test_a_run_dir_with_a_transition_log_gives_the_same_result(recipe, result, t
 
 def test_stored_parameters_match_the_closed_forms(result):
     stored = {row.model: row.stored_parameters for row in result.rows}
+    authors = {row.model: row.stored_parameters_authors for row in result.rows}
     one_mlp = mlp_weights([OBS + ACT, 8, 2 * OBS])  # output: mean and log-variance
-    assert stored["Ens"] == 3 * one_mlp  # E · n_weights
-    assert stored["Drop"] == mlp_weights([OBS + ACT, 8, 8, 2 * OBS])  # one network
+    assert stored["Ens"] == authors["Ens"] == 3 * one_mlp  # E · n_weights
+    assert stored["Drop"] == authors["Drop"] == mlp_weights([OBS + ACT, 8, 8, 2 * OBS])  # one network
     s = 20
     assert stored["Lap"] == one_mlp + s + s * (s + 1) // 2  # weights + θ_MAP + Cholesky factor
+    assert authors["Lap"] == one_mlp + s * s  # weights + the full S × S covariance
     assert stored["Lap"] == result.models["Lap"].num_stored_parameters()
     fresh = make_model(CalibrationModelConfig(kind="laplace", hidden_sizes=[8], subnet_size=s), OBS, ACT)
     assert fresh.num_stored_parameters() == stored["Lap"]
+    with open(result.csv_path) as handle:
+        rows = {r["model"]: r for r in csv.DictReader(handle)}
+    assert (int(rows["Lap"]["stored_parameters_authors"]), int(rows["Lap"]["stored_parameters"])) == (
+        one_mlp + s * s, one_mlp + s + s * (s + 1) // 2)
+
+
+def test_trapezoid_ause_matches_numpy_on_a_hand_made_curve():
+    n = 5
+    fractions = torch.arange(n, dtype=torch.float64) / n
+    model = torch.tensor([1.0, 0.9, 0.6, 0.45, 0.1], dtype=torch.float64)
+    oracle = torch.tensor([1.0, 0.55, 0.3, 0.12, 0.02], dtype=torch.float64)
+    authors = SparsificationCurves(fractions=fractions, model=model, oracle=oracle, variant="authors")
+    expected = abs(trapz(oracle, fractions) - trapz(model, fractions))
+    # By hand: dx · (Σ y − (y_0 + y_{n−1}) / 2) per curve, dx = 1/5.
+    by_hand = abs(0.2 * (1.99 - 0.51) - 0.2 * (3.05 - 0.55))
+    assert authors.ause == pytest.approx(expected, abs=1e-15) == pytest.approx(by_hand, abs=1e-15)
+    assert authors.ause != pytest.approx(0.2 * (3.05 - 1.99))  # not the left Riemann sums
+    gustafsson = SparsificationCurves(fractions=fractions, model=model, oracle=oracle, variant="gustafsson")
+    assert gustafsson.ause == pytest.approx(trapz(model - oracle, fractions), abs=1e-15)
+
+
+def test_each_model_uses_its_own_data(recipe, data_dir, other_data_dir, result, tmp_path):
+    # No global data: Ens reads the other run, Drop the first; nothing is generated.
+    cfg = load_calibration_config(recipe, [f"models.Ens.data={other_data_dir}", f"models.Drop.data={data_dir}",
+                                           f"output_dir={tmp_path}", "select=[Ens,Drop]"])
+    own = run_calibration(cfg)
+    assert not (tmp_path / "buffer").exists()
+    assert str(other_data_dir) in own.data_sources["Ens"] and "first 260 of 300" in own.data_sources["Ens"]
+    assert own.data_sources["Drop"] == result.data_sources["Drop"]
+    with open(own.csv_path) as handle:
+        data = {r["model"]: r["data"] for r in csv.DictReader(handle)}
+    assert data == own.data_sources
+    assert f"data of Ens: {own.data_sources['Ens']}" in own.table
+    # The deterministic ensemble: errors recomputed on the other run's test transitions, unlike
+    # those of the shared run; Drop, on the shared run's data, repeats the shared result.
+    model = own.models["Ens"]
+    test = synthetic_transitions(N_BUFFER + 40, seed=1)[N_TRAIN:N_BUFFER]
+    with torch.no_grad():
+        pred = model.predict(test["observation"], test["action"], normalized=True)
+        target = model.normalize_delta(test["observation"], test["next", "observation"])
+    torch.testing.assert_close(own.errors["Ens"], (pred.loc.mean(-2) - target).abs().mean(-1))
+    assert not torch.allclose(own.errors["Ens"], result.errors["Ens"])
+    torch.testing.assert_close(own.errors["Drop"], result.errors["Drop"])
+    # The global data is only the default: a model's own data wins over it.
+    mixed = run_calibration(load_calibration_config(
+        recipe, [f"data={data_dir}", f"models.Ens.data={other_data_dir}", f"output_dir={tmp_path / 'mixed'}",
+                 "select=[Ens]", "models.Ens.utilities=[{name: predictive_std}]"]))
+    torch.testing.assert_close(mixed.errors["Ens"], own.errors["Ens"])
+
+
+def test_missing_or_short_model_data_names_its_key(recipe, data_dir, tmp_path):
+    with pytest.raises(ConfigError, match=r"models\.Lap\.data="):
+        load_calibration_config(recipe, [f"data={data_dir}", f"models.Lap.data={tmp_path / 'missing'}"])
+    short = save_run(tmp_path / "short", synthetic_transitions(100))
+    with pytest.raises(ConfigError, match=r"train_size=200 .*models\.Drop\.data="):
+        load_calibration_config(recipe, [f"models.Drop.data={short}"])
+    # A model that does not run is not read.
+    cfg = load_calibration_config(recipe, [f"data={data_dir}", f"models.Lap.data={tmp_path / 'missing'}",
+                                           "select=[Ens]"])
+    assert cfg.models.Lap.data == str(tmp_path / "missing")
+
+
+@pytest.mark.filterwarnings("ignore:uncertainties are constant")
+def test_raw_error_is_a_hand_computed_mae(recipe, data_dir, tmp_path, monkeypatch):
+    import torchrl_bmbrl.trainers.builders as builders
+
+    real_fit = builders.fit_model
+
+    def fit_then_zero(model, data, cfg, **kwargs):
+        out = real_fit(model, data, cfg, **kwargs)
+        with torch.no_grad():
+            for p in model.parameters():
+                p.zero_()
+        return out
+
+    monkeypatch.setattr(builders, "fit_model", fit_then_zero)
+    # An all-zero network predicts the normalised Δs 0, i.e. the training mean of Δs: raw
+    # next state ŝ' = s + mean(Δs_train), for every member.
+    cfg = load_calibration_config(recipe, [f"data={data_dir}", f"output_dir={tmp_path}", "error_space=raw",
+                                           "select=[Ens]", "models.Ens.utilities=[{name: predictive_std}]"])
+    result = run_calibration(cfg)
+    data = synthetic_transitions(N_BUFFER).to(torch.float64)
+    delta = data["next", "observation"] - data["observation"]
+    mean_delta = delta[:N_TRAIN].mean(0)
+    test = data[N_TRAIN:]
+    expected = (test["observation"] + mean_delta - test["next", "observation"]).abs().mean(-1)
+    torch.testing.assert_close(result.errors["Ens"].to(torch.float64), expected, atol=1e-5, rtol=1e-5)
+    assert result.rows[0].mean_error == pytest.approx(float(expected.mean()), rel=1e-5)
+
+
+def test_inference_time_covers_the_whole_test_set(recipe, data_dir, tmp_path, monkeypatch):
+    import torchrl_bmbrl.trainers.builders as builders
+
+    calls = {"model": [], "utility": []}
+    real_make_model, real_make_utility = builders.make_model, builders.make_utility_module
+
+    def recorded(module, log):
+        forward = module.forward
+
+        def wrapper(td, *args, **kwargs):
+            log.append(td.batch_size[0])
+            return forward(td, *args, **kwargs)
+
+        module.forward = wrapper
+        return module
+
+    monkeypatch.setattr(builders, "make_model", lambda *a, **k: recorded(real_make_model(*a, **k), calls["model"]))
+    monkeypatch.setattr(builders, "make_utility_module",
+                        lambda *a, **k: recorded(real_make_utility(*a, **k), calls["utility"]))
+    repeats, batch = 3, 7
+    cfg = load_calibration_config(recipe, [f"data={data_dir}", f"output_dir={tmp_path}", "select=[Ens]",
+                                           "models.Ens.utilities=[{name: jrd, decay: 0.1}]",
+                                           f"inference_repeats={repeats}", f"inference_batch={batch}"])
+    (row,) = run_calibration(cfg).rows
+    assert (row.inference_transitions, row.inference_batch) == (N_TEST, batch)
+    timed = repeats + WARMUP_CALLS
+    # One scoring pass, then every timed (and warm-up) call of the inference column predicts
+    # and scores all test transitions; the per-batch figure, `batch` of them.
+    expected = collections.Counter({N_TEST: 1 + timed, batch: timed})
+    assert collections.Counter(calls["model"]) == expected
+    assert collections.Counter(calls["utility"]) == expected
 
 
 def test_collect_random_transitions_truncates_and_resets():
@@ -267,6 +419,11 @@ def test_run_fails_before_training(monkeypatch, data_dir, tmp_path):
                                 models={"L": CalibrationModelConfig(kind="laplace", hidden_sizes=[4], subnet_size=10_000)})
     with pytest.raises(ConfigError, match="models.L.*subnet_size"):
         run_calibration(too_big)
+    # A missing per-model run dir, when the global data exists.
+    missing = CalibrationConfig(data=str(data_dir), train_size=100, test_size=60, output_dir=str(tmp_path),
+                                models={"L": small, "M": CalibrationModelConfig(data=str(tmp_path / "nope"))})
+    with pytest.raises(ConfigError, match=r"models\.M\.data="):
+        run_calibration(missing)
 
 
 def test_main_prints_the_table_and_outputs(recipe, data_dir, tmp_path, capsys):
@@ -282,8 +439,9 @@ def test_main_prints_the_table_and_outputs(recipe, data_dir, tmp_path, capsys):
 
 
 def test_shipped_recipes_load():
+    assert CalibrationConfig().error_space == "raw"
     paper = load_calibration_config("calibration_paper", ["device=cpu"])
-    assert (paper.train_size, paper.test_size) == (18_000, 2_000)
+    assert (paper.train_size, paper.test_size, paper.error_space) == (18_000, 2_000, "raw")
     kinds = {name: (m.kind, m.num_samples, list(m.hidden_sizes), [u.name for u in m.utilities])
              for name, m in paper.models.items()}
     assert kinds == {
@@ -292,9 +450,16 @@ def test_shipped_recipes_load():
         "MCDropRenyi": ("dropout", 32, [512] * 4, ["jrd", "predictive_std"]),
     }
     assert paper.models.LapMCEnt.subnet_size == 1000
+    assert all(m.epochs == 200 and m.data is None for m in paper.models.values())
     quick = load_calibration_config("calibration_quick")
-    assert quick.device == "cpu" and quick.data is None
+    assert quick.device == "cpu" and quick.data is None and quick.error_space == "raw"
     assert quick.train_size + quick.test_size <= 5000
+    for recipe in (paper, quick):
+        # The method recipes' settings (reference §3).
+        assert [u.decay for m in recipe.models.values() for u in m.utilities if u.name == "jrd"] == [0.1, 0.1]
+        assert recipe.models.LapMCEnt.noise_multiplier == 5.0
+        assert recipe.models.MCDropRenyi.dropout_after is None  # after the third hidden layer
+        assert make_model(recipe.models.MCDropRenyi, 17, 6).dropout_after == 3
     with pytest.raises(ConfigError, match="Unknown calibration recipe"):
         load_calibration_config("quickstart")
 

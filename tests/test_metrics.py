@@ -50,17 +50,20 @@ def _brute_force_gustafsson(errors, uncertainties, num_fractions=100, *, keep_fl
 def test_five_point_example_authors():
     # Σ e = 1.5, so w = [1, 4, 2, 5, 3] / 15.
     # Model (remove by uncertainty: points 3, 4, 0, 2, 1, i.e. w = 5, 3, 1, 2, 4 fifteenths):
-    #   S_k = 15, 10, 7, 6, 4 (/15)  ->  area = (42/15) / 5 = 42/75.
+    #   S_k = 15, 10, 7, 6, 4 (/15)  ->  trapezoid area = (42 − (15 + 4)/2)/15 / 5 = 32.5/75.
     # Oracle (remove by error: w = 5, 4, 3, 2, 1):
-    #   S_k = 15, 10, 6, 3, 1 (/15)  ->  area = (35/15) / 5 = 35/75.
-    # AUSE = |35/75 − 42/75| = 7/75.
+    #   S_k = 15, 10, 6, 3, 1 (/15)  ->  trapezoid area = (35 − (15 + 1)/2)/15 / 5 = 27/75.
+    # AUSE = |27/75 − 32.5/75| = 11/150, as np.trapz computes it.
     curves = sparsification_curves(
         E5, U5, variant="authors"
     )
     torch.testing.assert_close(curves.fractions, torch.tensor([0, 0.2, 0.4, 0.6, 0.8], dtype=F64))
     torch.testing.assert_close(curves.model, torch.tensor([15, 10, 7, 6, 4], dtype=F64) / 15)
     torch.testing.assert_close(curves.oracle, torch.tensor([15, 10, 6, 3, 1], dtype=F64) / 15)
-    assert ause(E5, U5, variant="authors") == pytest.approx(7 / 75, abs=1e-12)
+    assert ause(E5, U5, variant="authors") == pytest.approx(11 / 150, abs=1e-12)
+    dx = 1 / 5
+    expected = abs(np.trapezoid(curves.oracle.numpy(), dx=dx) - np.trapezoid(curves.model.numpy(), dx=dx))
+    assert ause(E5, U5, variant="authors") == pytest.approx(expected, abs=1e-12)
 
 
 def test_five_point_example_gustafsson_five_fractions():
@@ -128,8 +131,8 @@ def test_zero_for_a_perfect_ranking(variant):
 
 def test_random_ranking_authors_expectation():
     # Removing k random points keeps on average (n − k)/n of the total error, so
-    # E[model area] = (1/n) Σ_{k=0}^{n−1} (n − k)/n = (n + 1)/(2n), and since the oracle curve
-    # is never above the model's, E[AUSE] = (n + 1)/(2n) − area(oracle).
+    # E[model area] = (1/n) (Σ_{k=0}^{n−1} (n − k)/n − (1 + 1/n)/2) (trapezoid rule), and since
+    # the oracle curve is never above the model's, E[AUSE] = E[model area] − area(oracle).
     n, trials = 60, 3000
     errors, _ = _random_data(n, 4)
     gen = torch.Generator().manual_seed(5)
@@ -140,8 +143,8 @@ def test_random_ranking_authors_expectation():
         )
         values.append(curves.ause)
         model_curves.append(curves.model)
-    oracle_area = float(curves.oracle.sum()) / n
-    expected = (n + 1) / (2 * n) - oracle_area
+    oracle_area = float(np.trapezoid(curves.oracle.numpy(), dx=1 / n))
+    expected = (n + 1) / (2 * n) - (1 + 1 / n) / (2 * n) - oracle_area
     values = np.array(values)
     standard_error = values.std() / math.sqrt(trials)
     assert abs(values.mean() - expected) < 4 * standard_error

@@ -1,19 +1,24 @@
 """Calibration and cost of world models: AUSE, training and inference time, stored parameters.
 
 The paper's table (``docs/calibration.md``, reference §5) compares Bayesian world models on
-one buffer of transitions: each model is trained on the first ``train_size`` transitions and
-tested on the next ``test_size``. Per test transition the *error* is the mean absolute error
-of the model's mean prediction, ``mean_d |μ̂_d − y_d|`` (normalised ``Δs`` by default, raw
-next-state units with ``error_space="raw"``), and the *uncertainty* is an exploration utility
-(JRD, entropy, ...) or the predictive standard deviation. Both enter
-:func:`~torchrl_bmbrl.metrics.ause` in both variants; the table adds the training time, the
-inference time of one batch and the numbers each model stores to predict.
+the buffers of their exploration runs: each model is trained on the first ``train_size``
+transitions of its data and tested on the next ``test_size`` (the paper: 18k, then the last
+2k of a 20k buffer). Per test transition the *error* is the mean absolute error of the
+model's mean prediction, ``mean_d |ŝ'_d − s'_d|`` in raw next-state units (the default,
+``error_space="raw"``) or ``mean_d |μ̂_d − y_d|`` in the normalised ``Δs`` space
+(``error_space="normalized"``), and the *uncertainty* is an exploration utility (JRD,
+entropy, ...) or the predictive standard deviation. Both enter the sparsification curves of
+:mod:`~torchrl_bmbrl.metrics.sparsification` in both variants, whose areas are taken by the
+trapezoid rule (:attr:`~torchrl_bmbrl.metrics.SparsificationCurves.ause`); the table adds the training time, the time to
+predict and score the whole test set, and the numbers each model stores to predict, counted
+as the authors count them and as this library stores them.
 
-Data: the transitions saved by the exploration pipeline (``data=<run_dir>``: its durable
-transition log, or its ``buffer`` snapshot; any path
-:func:`~torchrl_bmbrl.trainers.exploration.load_buffer` reads), or, when ``data`` is unset, ``train_size + test_size`` random-action steps of
-``env`` in episodes of ``episode_length`` steps (saved to ``<output_dir>/buffer`` so later
-runs can reuse them with ``data=``).
+Data, per model: its own ``models.<name>.data`` (the run dir of that method's exploration),
+else the global ``data``; both are any path
+:func:`~torchrl_bmbrl.trainers.exploration.load_buffer` reads (a run dir's durable transition
+log or its ``buffer`` snapshot). Models with neither use ``train_size + test_size``
+random-action steps of ``env`` in episodes of ``episode_length`` steps, collected once and
+saved to ``<output_dir>/buffer`` so later runs can reuse them with ``data=``.
 
 Example:
     >>> cfg = load_calibration_config("calibration_quick", ["train_size=300", "test_size=100"])
@@ -48,10 +53,12 @@ __all__ = [
     "CalibrationUtilityConfig",
     "ConfigError",
     "collect_random_transitions",
+    "data_of",
     "format_calibration_table",
     "load_calibration_config",
     "main",
     "run_calibration",
+    "stored_parameter_counts",
 ]
 
 logger = logging.getLogger(__name__)
@@ -60,6 +67,8 @@ PREDICTIVE_STD = "predictive_std"
 ERROR_SPACES = ("normalized", "raw")
 VARIANTS = ("gustafsson", "authors")
 _EVAL_CHUNK = 4096
+# Untimed calls before each timing: lazy initialisation, allocator growth, CUDA kernel loading.
+WARMUP_CALLS = 2
 
 
 # --- schema ------------------------------------------------------------------------------
@@ -83,8 +92,14 @@ class CalibrationUtilityConfig:
 
 @dataclasses.dataclass
 class CalibrationModelConfig(ModelConfig):
-    """A world model (the fields of :class:`~torchrl_bmbrl.trainers.config.ModelConfig`) and its scores."""
+    """A world model (the fields of :class:`~torchrl_bmbrl.trainers.config.ModelConfig`), its data and scores.
 
+    ``data`` is the run dir (or buffer dir) this model is trained and tested on, e.g. the
+    exploration run of its own method (``models.MAX.data=runs/MAX/seed0``); ``None`` uses the
+    global ``data`` of :class:`CalibrationConfig`.
+    """
+
+    data: Optional[str] = None
     utilities: List[CalibrationUtilityConfig] = dataclasses.field(
         default_factory=lambda: [CalibrationUtilityConfig()]
     )
@@ -94,15 +109,19 @@ class CalibrationModelConfig(ModelConfig):
 class CalibrationConfig:
     """A calibration run: data, split, models with their utilities, timing and outputs."""
 
-    data: Optional[str] = None  # a run dir or a buffer dir; None: generate random transitions
+    # A run dir or a buffer dir, for the models without their own ``models.<name>.data``;
+    # None: those models use generated random transitions.
+    data: Optional[str] = None
     env: str = "HalfCheetah-v5"  # the env of generated data
     episode_length: int = 100
     train_size: int = 18_000
     test_size: int = 2_000
     models: Dict[str, CalibrationModelConfig] = dataclasses.field(default_factory=dict)
     select: List[str] = dataclasses.field(default_factory=list)  # run only these models; [] = all
-    error_space: str = "normalized"
+    error_space: str = "raw"
     num_fractions: int = 100
+    # The inference column times the whole test set; this batch size gives a second,
+    # per-batch figure.
     inference_batch: int = 128
     inference_repeats: int = 20
     seed: int = 0
@@ -119,7 +138,7 @@ def load_calibration_config(recipe: str | pathlib.Path, overrides: list[str] | N
     Args:
         recipe: a shipped recipe name (``calibration_quick``, ``calibration_paper``) or a path
             to a YAML file.
-        overrides: e.g. ``["device=cuda", "data=runs/MAX/seed0", "models.MAX.epochs=10"]``.
+        overrides: e.g. ``["device=cuda", "models.MAX.data=runs/MAX/seed0", "models.MAX.epochs=10"]``.
 
     Returns:
         The validated config, typed by :class:`CalibrationConfig` (an OmegaConf structured
@@ -127,7 +146,8 @@ def load_calibration_config(recipe: str | pathlib.Path, overrides: list[str] | N
 
     Raises:
         ConfigError: unknown recipe or key, wrong type, or a bad value (the message names
-            the key); also a ``data`` buffer too short for ``train_size + test_size``.
+            the key); also a missing ``data`` / ``models.<name>.data`` or one too short for
+            ``train_size + test_size``.
 
     Example:
         >>> cfg = load_calibration_config("calibration_quick", ["test_size=300"])
@@ -140,12 +160,15 @@ def load_calibration_config(recipe: str | pathlib.Path, overrides: list[str] | N
 
 
 def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
-    """Checks what types alone cannot: ranges, names, the buffer's length, the device.
+    """Checks what types alone cannot: ranges, names, the data of each model, the device.
 
-    Reads only a saved buffer's metadata, never its data.
+    The data of every model that will run (``select``, or all) is read once to count its
+    transitions (a few MB at paper scale), so a missing or short run dir fails here, before
+    any fitting.
 
     Raises:
-        ConfigError: naming the first offending key.
+        ConfigError: naming the first offending key (``data`` or ``models.<name>.data`` for
+            the data).
     """
     from torchrl_bmbrl.utilities import utility_names
 
@@ -196,18 +219,42 @@ def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
                 fail(f"{key}.label", utility.label, f"a label distinct from the other utilities of {name} "
                      f"({label!r} is taken)")
             labels.add(label)
-    if cfg.data is not None:
-        length = len(_read_saved(cfg.data))
-        needed = cfg.train_size + cfg.test_size
-        if needed > length:
+    needed = cfg.train_size + cfg.test_size
+    lengths: dict[str, int] = {}
+    for name in list(cfg.select) or list(cfg.models):
+        path, key = data_of(cfg, name)
+        if path is None:
+            continue
+        if path not in lengths:
+            lengths[path] = len(_read_saved(path, key=key))
+        if needed > lengths[path]:
             raise ConfigError(
                 f"train_size={cfg.train_size} + test_size={cfg.test_size} = {needed}: expected at most the "
-                f"{length} transitions of data={cfg.data!r}."
+                f"{lengths[path]} transitions of {key}={path!r}."
             )
 
 
-def _read_saved(data: str) -> TensorDictBase:
-    """The transitions saved at ``data``, in collection order (a few MB even at paper scale)."""
+def data_of(cfg: DictConfig | CalibrationConfig, name: str) -> tuple[Optional[str], Optional[str]]:
+    """Where model ``name`` takes its transitions from, and the config key that says so.
+
+    Returns:
+        ``(models.<name>.data, "models.<name>.data")`` when the model has its own data, else
+        ``(data, "data")`` when the global one is set, else ``(None, None)`` (random
+        transitions).
+    """
+    own = cfg.models[name].data
+    if own is not None:
+        return own, f"models.{name}.data"
+    if cfg.data is not None:
+        return cfg.data, "data"
+    return None, None
+
+
+def _read_saved(data: str, *, key: str = "data") -> TensorDictBase:
+    """The transitions saved at ``data``, in collection order (a few MB even at paper scale).
+
+    ``key`` names the config key in the error of a missing or unreadable path.
+    """
     from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
     from torchrl_bmbrl.trainers.transition_log import CorruptLogError
 
@@ -222,7 +269,7 @@ def _read_saved(data: str) -> TensorDictBase:
             buffer = load_buffer(path / "buffer")
     except (FileNotFoundError, CorruptLogError) as err:
         raise ConfigError(
-            f"data={data!r}: expected a run dir, a transition log or a replay-buffer snapshot ({err})"
+            f"{key}={data!r}: expected a run dir, a transition log or a replay-buffer snapshot ({err})"
         ) from None
     return transitions(buffer)
 
@@ -269,35 +316,74 @@ def collect_random_transitions(
     return rollout.select(*keys)
 
 
-def _load_data(cfg, output_dir: pathlib.Path) -> tuple[TensorDictBase, str]:
+def _load_data(cfg, names: list[str], output_dir: pathlib.Path) -> tuple[dict, dict]:
+    """Per model name, its ``train_size + test_size`` transitions and a description of them.
+
+    Each distinct path is read once; random transitions are collected (once) only for the
+    models without any data.
+    """
     from torchrl_bmbrl.trainers.exploration import new_buffer, save_buffer
 
     needed = cfg.train_size + cfg.test_size
-    if cfg.data is not None:
-        data = _read_saved(cfg.data)
-        return data[:needed], f"{cfg.data} (first {needed} of {len(data)} transitions)"
-    logger.info("No data given: collecting %d random-action steps of %s.", needed, cfg.env)
-    data = collect_random_transitions(cfg.env, needed, seed=cfg.seed, episode_length=cfg.episode_length)
-    buffer = new_buffer(needed)
-    buffer.extend(data)
-    path = output_dir / "buffer"
-    save_buffer(buffer, path)
-    return data, f"{needed} random-action steps of {cfg.env} (saved to {path})"
+    loaded: dict = {}
+    data, sources = {}, {}
+    for name in names:
+        path, key = data_of(cfg, name)
+        if path not in loaded:
+            if path is not None:
+                saved = _read_saved(path, key=key)
+                loaded[path] = saved[:needed], f"{path} (first {needed} of {len(saved)} transitions)"
+            else:
+                logger.info("No data for %s: collecting %d random-action steps of %s.", name, needed, cfg.env)
+                generated = collect_random_transitions(
+                    cfg.env, needed, seed=cfg.seed, episode_length=cfg.episode_length
+                )
+                buffer = new_buffer(needed)
+                buffer.extend(generated)
+                saved_to = output_dir / "buffer"
+                save_buffer(buffer, saved_to)
+                loaded[path] = generated, f"{needed} random-action steps of {cfg.env} (saved to {saved_to})"
+        data[name], sources[name] = loaded[path]
+    return data, sources
 
 
 # --- results ---------------------------------------------------------------------------------
 @dataclasses.dataclass
 class CalibrationRow:
-    """One line of the table: a model scored by one utility."""
+    """One line of the table: a model scored by one utility.
+
+    Attributes:
+        model, kind, utility: the model's name and kind, the utility's label.
+        data: where the model's transitions came from (:func:`data_of`).
+        ause_gustafsson, ause_authors: :attr:`~torchrl_bmbrl.metrics.SparsificationCurves.ause` of both variants.
+        train_time_s: seconds of ``fit`` (shared by the rows of a model).
+        inference_time_s: median seconds to predict and score all ``inference_transitions``
+            test transitions (the paper's inference column).
+        inference_transitions: the test transitions of one timed call (``test_size``).
+        batch_inference_time_s: median seconds for one batch of ``inference_batch`` test
+            transitions.
+        inference_batch: the size of that batch (``min(inference_batch, test_size)``).
+        stored_parameters_authors: the numbers stored as the authors count them (subnet
+            Laplace: weights + ``S²``, the full posterior covariance).
+        stored_parameters: ``model.num_stored_parameters()`` (subnet Laplace: weights +
+            ``S + S(S+1)/2``, ``θ_MAP`` over the subnet and the Cholesky triangle).
+        mean_error: the mean of the per-transition errors, in ``error_space`` units.
+        error_space: ``raw`` or ``normalized``.
+        num_train, num_test: the split.
+    """
 
     model: str
     kind: str
     utility: str
+    data: str
     ause_gustafsson: float
     ause_authors: float
     train_time_s: float
     inference_time_s: float
+    inference_transitions: int
+    batch_inference_time_s: float
     inference_batch: int
+    stored_parameters_authors: int
     stored_parameters: int
     mean_error: float
     error_space: str
@@ -313,11 +399,13 @@ class CalibrationResult:
         rows: one :class:`CalibrationRow` per model × utility, in config order.
         errors: per model, the per-test-transition errors ``[test_size]``.
         uncertainties: per ``(model, utility)``, the per-test-transition scores.
-        curves: per ``(model, utility)``, the sparsification curves of both variants.
+        curves: per ``(model, utility)``, the sparsification curves of both variants (their
+            table AUSE is :attr:`~torchrl_bmbrl.metrics.SparsificationCurves.ause` of them).
         models: the fitted world models, by name.
         table: the plain-text table.
         csv_path, figure_path, output_dir: where the outputs are.
-        data_source: where the transitions came from.
+        data_source: the distinct data sources, ``"; "``-joined.
+        data_sources: per model, where its transitions came from.
     """
 
     rows: list[CalibrationRow]
@@ -330,6 +418,31 @@ class CalibrationResult:
     figure_path: pathlib.Path
     output_dir: pathlib.Path
     data_source: str
+    data_sources: dict[str, str] = dataclasses.field(default_factory=dict)
+
+
+def stored_parameter_counts(model) -> tuple[int, int]:
+    """The numbers ``model`` stores to predict: ``(as the authors count them, as stored here)``.
+
+    For a subnet Laplace model with ``S`` subnet weights and ``w`` network weights, the
+    authors' count is ``w + S²`` (laplace-torch keeps the full ``S × S`` posterior matrix;
+    ``θ_MAP`` is part of the weights) and ours ``w + S + S(S+1)/2``
+    (``num_stored_parameters()``: ``θ_MAP`` over the subnet and the Cholesky triangle).
+    Ensembles and MC-dropout store only their weights, so both counts are equal.
+
+    Args:
+        model: a :class:`~torchrl_bmbrl.models.base.BayesianWorldModel`.
+
+    Returns:
+        ``(authors, ours)``.
+    """
+    from torchrl_bmbrl.models.laplace import SubnetLaplace
+
+    ours = model.num_stored_parameters()
+    if not isinstance(model, SubnetLaplace):
+        return ours, ours
+    s = model.subnet_index.numel() if model.posterior_fitted else model.subnet_size
+    return sum(p.numel() for p in model.parameters()) + s * s, ours
 
 
 # --- measuring ----------------------------------------------------------------------------
@@ -339,8 +452,7 @@ def _synchronize(device: torch.device) -> None:
 
 
 def _median_time(fn: Callable[[], object], *, repeats: int, device: torch.device) -> float:
-    # Two untimed calls absorb lazy initialisation, allocator growth and CUDA kernel loading.
-    for _ in range(2):
+    for _ in range(WARMUP_CALLS):
         fn()
     times = []
     for _ in range(repeats):
@@ -366,6 +478,11 @@ def _scorers(model, utilities) -> dict:
     return out
 
 
+def _chunks(td: TensorDictBase):
+    for start in range(0, td.shape[0], _EVAL_CHUNK):
+        yield td[start : start + _EVAL_CHUNK]
+
+
 @torch.no_grad()
 def _moments(model, td: TensorDictBase, error_space: str) -> tuple[torch.Tensor, torch.Tensor]:
     """``(error [B], predictive std [B])`` of the model's mean prediction, in ``error_space``."""
@@ -376,7 +493,8 @@ def _moments(model, td: TensorDictBase, error_space: str) -> tuple[torch.Tensor,
     var = torch.diagonal(moments.epistemic_cov, dim1=-2, dim2=-1) + moments.aleatoric_var
     std = var.clamp_min(0).sqrt()
     if error_space == "raw":
-        # Δs is standardised per dim, so raw units are the normalised ones times the target std.
+        # Δs is standardised per dim, so raw units are the normalised ones times the target
+        # std: |Δŝ − Δs| · σ = |ŝ' − s'|.
         scale = model.normalizer.target_scale
         abs_err, std = abs_err * scale, std * scale
     return abs_err.mean(-1), std.mean(-1)
@@ -386,8 +504,7 @@ def _moments(model, td: TensorDictBase, error_space: str) -> tuple[torch.Tensor,
 def _score_test_set(model, ucfgs, test: TensorDictBase, *, error_space: str) -> tuple[torch.Tensor, dict]:
     scorers = _scorers(model, ucfgs)
     errors, stds, scores = [], [], {label: [] for label in scorers}
-    for start in range(0, test.shape[0], _EVAL_CHUNK):
-        chunk = test[start : start + _EVAL_CHUNK]
+    for chunk in _chunks(test):
         err, std = _moments(model, chunk, error_space)
         errors.append(err)
         stds.append(std)
@@ -402,28 +519,33 @@ def _score_test_set(model, ucfgs, test: TensorDictBase, *, error_space: str) -> 
     return torch.cat(errors), out
 
 
-def _inference_time(model, ucfg, batch: TensorDictBase, *, cfg, device) -> float:
-    """Median seconds to score one batch: model prediction plus the utility."""
+def _inference_time(model, ucfg, inputs: TensorDictBase, *, cfg, device) -> float:
+    """Median seconds to score every transition of ``inputs``: model prediction plus the utility.
+
+    ``inputs`` is scored in chunks of at most ``_EVAL_CHUNK`` transitions (one call for the
+    paper's 2000), as :func:`_score_test_set` does.
+    """
     if ucfg.name == PREDICTIVE_STD:
         def fn():
-            return _moments(model, batch, cfg.error_space)
+            return [_moments(model, chunk, cfg.error_space) for chunk in _chunks(inputs)]
     else:
         module = next(iter(_scorers(model, [ucfg]).values()))
 
         @torch.no_grad()
         def fn():
-            return module(model(batch.select("observation", "action")))["utility"]
+            return [module(model(chunk.select("observation", "action")))["utility"] for chunk in _chunks(inputs)]
     return _median_time(fn, repeats=cfg.inference_repeats, device=device)
 
 
 def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
-    """Trains each model on the first ``train_size`` transitions and scores the next ``test_size``.
+    """Trains each model on the first ``train_size`` transitions of its data and scores the next ``test_size``.
 
-    Per model × utility it measures AUSE in both variants (``gustafsson``, ``authors``), the
-    training time (``fit``, including a Laplace posterior), the median time to score a batch of
-    ``inference_batch`` test inputs (prediction + utility) and ``num_stored_parameters()``, and
-    writes ``calibration.csv``, ``sparsification.png``, ``table.txt`` and ``config.yaml`` to
-    ``output_dir``.
+    Per model × utility it measures AUSE in both variants (``gustafsson``, ``authors``; by
+    :attr:`~torchrl_bmbrl.metrics.SparsificationCurves.ause`), the training time (``fit``, including a Laplace posterior), the
+    median time to predict and score the whole test set (and, beside it, one batch of
+    ``inference_batch``), and the stored parameters counted both ways
+    (:func:`stored_parameter_counts`); it writes ``calibration.csv``, ``sparsification.png``,
+    ``table.txt`` and ``config.yaml`` to ``output_dir``.
 
     Args:
         cfg: a config from :func:`load_calibration_config` (validated again here).
@@ -432,7 +554,8 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
         A :class:`CalibrationResult`.
 
     Raises:
-        ConfigError: an invalid config, before any training.
+        ConfigError: an invalid config (including missing or short data), before any
+            training.
 
     Example:
         >>> cfg = load_calibration_config("calibration_quick", ["train_size=300", "test_size=100",
@@ -461,23 +584,23 @@ def _run(cfg: DictConfig) -> CalibrationResult:
     (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
 
     names = list(cfg.select) or list(cfg.models)
-    data, source = _load_data(cfg, output_dir)
-    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
+    data, sources = _load_data(cfg, names, output_dir)
     # Built before any training, so a bad model setting fails in seconds, not after a fit.
     models = {}
     for name in names:
+        obs_dim, act_dim = data[name]["observation"].shape[-1], data[name]["action"].shape[-1]
         try:
             models[name] = make_model(cfg.models[name], obs_dim, act_dim, device=device)
         except ValueError as err:
             raise ConfigError(f"models.{name}: {err}") from None
-    train = data[: cfg.train_size].to(device)
-    test = data[cfg.train_size : cfg.train_size + cfg.test_size].to(device)
-    timing_batch = test[: cfg.inference_batch]
 
     rows, errors, uncertainties, curves = [], {}, {}, {}
     for name in names:
         mcfg, model = cfg.models[name], models[name]
-        logger.info("%s (%s): training on %d transitions.", name, mcfg.kind, cfg.train_size)
+        train = data[name][: cfg.train_size].to(device)
+        test = data[name][cfg.train_size : cfg.train_size + cfg.test_size].to(device)
+        timing_batch = test[: cfg.inference_batch]
+        logger.info("%s (%s): training on %d transitions of %s.", name, mcfg.kind, cfg.train_size, sources[name])
         torch.manual_seed(cfg.seed)
         _synchronize(device)
         start = time.perf_counter()
@@ -488,6 +611,7 @@ def _run(cfg: DictConfig) -> CalibrationResult:
         torch.manual_seed(cfg.seed + 1)
         err, scores = _score_test_set(model, mcfg.utilities, test, error_space=cfg.error_space)
         errors[name] = err.cpu()
+        stored_authors, stored = stored_parameter_counts(model)
         for ucfg in mcfg.utilities:
             label = ucfg.label or ucfg.name
             unc = scores[label].cpu()
@@ -500,13 +624,16 @@ def _run(cfg: DictConfig) -> CalibrationResult:
             }
             rows.append(
                 CalibrationRow(
-                    model=name, kind=mcfg.kind, utility=label,
+                    model=name, kind=mcfg.kind, utility=label, data=sources[name],
                     ause_gustafsson=curves[name, label]["gustafsson"].ause,
                     ause_authors=curves[name, label]["authors"].ause,
                     train_time_s=train_time,
-                    inference_time_s=_inference_time(model, ucfg, timing_batch, cfg=cfg, device=device),
+                    inference_time_s=_inference_time(model, ucfg, test, cfg=cfg, device=device),
+                    inference_transitions=test.shape[0],
+                    batch_inference_time_s=_inference_time(model, ucfg, timing_batch, cfg=cfg, device=device),
                     inference_batch=timing_batch.shape[0],
-                    stored_parameters=model.num_stored_parameters(),
+                    stored_parameters_authors=stored_authors,
+                    stored_parameters=stored,
                     mean_error=float(errors[name].mean()),
                     error_space=cfg.error_space,
                     num_train=cfg.train_size,
@@ -516,13 +643,15 @@ def _run(cfg: DictConfig) -> CalibrationResult:
             logger.info("%s / %s: AUSE %.4f (gustafsson), %.4f (authors).", name, label,
                         rows[-1].ause_gustafsson, rows[-1].ause_authors)
 
-    table = format_calibration_table(rows, source=source)
+    source = "; ".join(dict.fromkeys(sources.values()))
+    table = format_calibration_table(rows)
     csv_path = write_csv(rows, output_dir / "calibration.csv")
     figure_path = plot_sparsification(curves, output_dir / "sparsification.png")
     (output_dir / "table.txt").write_text(table + "\n")
     return CalibrationResult(
         rows=rows, errors=errors, uncertainties=uncertainties, curves=curves, models=models, table=table,
         csv_path=csv_path, figure_path=figure_path, output_dir=output_dir, data_source=source,
+        data_sources=sources,
     )
 
 
@@ -543,22 +672,31 @@ def _count(n: int) -> str:
 
 
 def format_calibration_table(rows: list[CalibrationRow], *, source: str = "") -> str:
-    """The paper's table as plain text: AUSE (both variants), times, stored parameters.
+    """The paper's table as plain text: AUSE (both variants), times, stored parameters (both counts).
+
+    The notes under the table name the error space, the split, what the inference columns
+    time, and the data of each model (``source``, when given, replaces that last note).
 
     Example:
-        >>> row = CalibrationRow("MAX", "ensemble", "jrd", 0.1, 0.05, 12.0, 6e-3, 128, 2_000_000,
-        ...                      0.3, "normalized", 18000, 2000)
+        >>> row = CalibrationRow(model="MAX", kind="ensemble", utility="jrd", data="runs/MAX/seed0",
+        ...     ause_gustafsson=0.1, ause_authors=0.05, train_time_s=12.0, inference_time_s=6e-3,
+        ...     inference_transitions=2000, batch_inference_time_s=1e-3, inference_batch=128,
+        ...     stored_parameters_authors=2_000_000, stored_parameters=2_000_000, mean_error=0.3,
+        ...     error_space="raw", num_train=18000, num_test=2000)
         >>> print(format_calibration_table([row]).splitlines()[2])  # doctest: +NORMALIZE_WHITESPACE
-        MAX  jrd  0.1000  0.0500  12.00  6.00e-03  2.00M (2000000)
+        MAX  jrd  0.1000  0.0500  12.00  6.00e-03  1.00e-03  2.00M (2000000)  2.00M (2000000)
     """
     if not rows:
         return "(no rows)"
     first = rows[0]
     header = ["Method", "Utility", "AUSE gustafsson", "AUSE authors", "Training (s)",
-              f"Inference (s/{first.inference_batch})", "Stored parameters"]
+              f"Inference (s/{first.inference_transitions} test)", f"Inference (s/{first.inference_batch})",
+              "Stored (authors)", "Stored (ours)"]
     body = [
         [r.model, r.utility, f"{r.ause_gustafsson:.4f}", f"{r.ause_authors:.4f}", f"{r.train_time_s:.2f}",
-         f"{r.inference_time_s:.2e}", f"{_count(r.stored_parameters)} ({r.stored_parameters})"]
+         f"{r.inference_time_s:.2e}", f"{r.batch_inference_time_s:.2e}",
+         f"{_count(r.stored_parameters_authors)} ({r.stored_parameters_authors})",
+         f"{_count(r.stored_parameters)} ({r.stored_parameters})"]
         for r in rows
     ]
     widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
@@ -567,9 +705,24 @@ def format_calibration_table(rows: list[CalibrationRow], *, source: str = "") ->
     notes = [
         f"error: per-transition MAE of the mean prediction ({first.error_space} units), "
         f"train {first.num_train} / test {first.num_test} transitions",
+        "AUSE: trapezoid areas over the curve points (np.trapz); 'authors' = the authors' variant",
+        f"inference: median s to predict and score all {first.inference_transitions} test transitions "
+        f"(the paper's column); s/{first.inference_batch}: one batch",
+        "stored: authors = weights + S^2 (full subnet covariance); ours = weights + S + S(S+1)/2 "
+        "(subnet MAP and Cholesky factor); equal for ensembles and dropout",
     ]
     if source:
         notes.append(f"data: {source}")
+    else:
+        by_data: dict[str, list[str]] = {}
+        for r in rows:
+            models = by_data.setdefault(r.data, [])
+            if r.model not in models:
+                models.append(r.model)
+        if len(by_data) == 1:
+            notes.append(f"data: {first.data}")
+        else:
+            notes.extend(f"data of {', '.join(models)}: {data}" for data, models in by_data.items())
     return "\n".join(lines + [""] + notes)
 
 
@@ -621,7 +774,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = argparse.ArgumentParser(prog="bmbrl calibrate", description="AUSE, training/inference time and storage per model.")
     parser.add_argument("recipe", help="calibration_quick, calibration_paper or a YAML file")
-    parser.add_argument("overrides", nargs="*", help="key=value, e.g. data=runs/MAX/seed0 device=cuda")
+    parser.add_argument("overrides", nargs="*", help="key=value, e.g. models.MAX.data=runs/MAX/seed0 device=cuda")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     start = time.perf_counter()
     try:

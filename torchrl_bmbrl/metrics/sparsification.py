@@ -21,8 +21,9 @@ at least one point for any ``n``.)
 
 ``"authors"`` (the code behind the paper's table): rescale the errors to sum 1,
 ``w_i = e_i / Σ_j e_j``; for every ``k = 0..n−1`` the curve is the weight left after removing
-the ``k`` most uncertain points, ``S_k = Σ_{kept} w_i``; the area is the Riemann sum with
-``dx = 1/n``, ``A = (1/n) Σ_k S_k``, and ``AUSE = |A_oracle − A_model|``.
+the ``k`` most uncertain points, ``S_k = Σ_{kept} w_i``; the area is taken as their code's
+``np.trapz(S, dx=1/n)`` does, by the trapezoid rule, ``A = (1/n) (Σ_k S_k − (S_0 + S_{n−1})/2)``,
+and ``AUSE = |A_oracle − A_model|``.
 
 Ties are broken deterministically by a stable sort: among points of equal uncertainty (or
 equal error, for the oracle) the one listed first is removed first. Ties in the error do not
@@ -37,7 +38,7 @@ Example:
     >>> ause(errors, errors)  # uncertainty ranks exactly like the error
     0.0
     >>> round(ause(errors, torch.tensor([0.3, 0.1, 0.2, 0.5, 0.4]), variant="authors"), 6)
-    0.093333
+    0.073333
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ class SparsificationCurves:
         if self.variant == "gustafsson":
             return float(torch.trapezoid(self.model - self.oracle, self.fractions))
         dx = 1.0 / self.fractions.numel()
-        return float(abs(self.oracle.sum() * dx - self.model.sum() * dx))
+        return float(abs(torch.trapezoid(self.oracle, dx=dx) - torch.trapezoid(self.model, dx=dx)))
 
 
 def _as_1d(name: str, values) -> torch.Tensor:
@@ -226,8 +227,9 @@ def ause(
 
     ``"gustafsson"``: ``∫ (RMSE_model(f) − RMSE_oracle(f)) / RMSE_0 df`` over
     ``f = 0, 1/K, …, (K−1)/K`` by the trapezoid rule (``K = num_fractions``, default 100).
-    ``"authors"``: ``|Σ_k S_oracle(k) − Σ_k S_model(k)| / n`` with ``S(k)`` the share of the
-    total error left after removing ``k`` points, ``k = 0..n−1``. Details and tie-breaking:
+    ``"authors"``: ``|area(S_oracle) − area(S_model)|`` by the trapezoid rule with ``dx = 1/n``
+    (``np.trapz``), with ``S(k)`` the share of the total error left after removing ``k``
+    points, ``k = 0..n−1``. Details and tie-breaking:
     :mod:`torchrl_bmbrl.metrics.sparsification`; arguments and errors:
     :func:`sparsification_curves`.
 
@@ -237,7 +239,7 @@ def ause(
     Example:
         >>> round(ause(torch.tensor([1.0, 2.0, 3.0]), torch.tensor([3.0, 2.0, 1.0]),
         ...            variant="authors"), 6)
-        0.222222
+        0.166667
     """
     return sparsification_curves(
         errors, uncertainties, variant=variant, num_fractions=num_fractions

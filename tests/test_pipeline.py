@@ -19,9 +19,9 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40):
         f"run_dir={tmp_path}", "progress=false", "logger=none", f"exploration.steps={steps}",
         "exploration.warmup_steps=20", "exploration.replan_every=10", "exploration.save_every=10",
         "exploration.episode_length=25", f"exploration.model.kind={kind}", "exploration.model.subnet_size=20",
-        f"evaluation.steps=[{steps}]", "evaluation.episodes=2", "evaluation.model.kind=ensemble",
+        f"evaluation.steps=[{steps}]", "evaluation.episodes=2", "evaluation.model=ensemble", "evaluation.epochs=5",
         "evaluation.tasks=[halfcheetah-running,halfcheetah-flipping]",
-        *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.model.{o}" for o in TINY_MODEL),
+        *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.ensemble.{o}" for o in TINY_MODEL),
         *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
         *extra,
     ]
@@ -35,7 +35,13 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40):
         ("exploration.steps=many", "exploration.steps"),
         ("exploration.warmup_steps=900", "exploration.warmup_steps"),
         ("exploration.model.num_samples=1", "exploration.model.num_samples"),
-        ("evaluation.model.kind=gp", "evaluation.model.kind"),
+        ("evaluation.ensemble.kind=gp", "evaluation.ensemble.kind"),
+        ("evaluation.model=gp", "evaluation.model"),
+        ("exploration.policy.start_states=random", "exploration.policy.start_states"),
+        ("exploration.model.objective=mle", "exploration.model.objective"),
+        ("exploration.model.train_noise.state=-1", "exploration.model.train_noise.state"),
+        ("evaluation.policy.sac.version=3", "evaluation.policy.sac.version"),
+        ("exploration.policy.moments_covariance=dense", "exploration.policy.moments_covariance"),
         ("exploration.utility.name=curiosity", "exploration.utility.name"),
         ("evaluation.tasks=[halfcheetah-jumping]", "evaluation.tasks"),
         ("evaluation.steps=[100000]", "evaluation.steps"),
@@ -140,8 +146,8 @@ def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path):
 def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_path):
     cfg = load_config("panda_quickstart", [
         f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=30", "exploration.warmup_steps=20",
-        "exploration.replan_every=10", "evaluation.steps=[30]", "evaluation.episodes=1", "evaluation.model.kind=ensemble",
-        *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.model.{o}" for o in TINY_MODEL),
+        "exploration.replan_every=10", "evaluation.steps=[30]", "evaluation.episodes=1", "evaluation.model=ensemble", "evaluation.epochs=5",
+        *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.ensemble.{o}" for o in TINY_MODEL),
         *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
     ])
     ExplorationTrainer(cfg).run()

@@ -1,7 +1,8 @@
-"""Command line: ``bmbrl explore|evaluate|run|plot|calibrate|recipes``.
+"""Command line: ``bmbrl explore|evaluate|run|config|plot|calibrate|recipes``.
 
 Examples::
 
+    bmbrl config LapMCEnt                      # every setting a run will use, as YAML
     bmbrl run quickstart                       # explore, evaluate, print the table, plot
     bmbrl explore MAX seed=1 device=cuda       # a paper-scale recipe with overrides
     bmbrl evaluate MAX seed=1 evaluation.steps=[2000,4000]
@@ -58,7 +59,7 @@ def run(cfg) -> str:
     run_dir = pathlib.Path(cfg.run_dir)
     figure = plot_returns(collect_rows([run_dir]), run_dir / "returns.png")
     return (
-        f"{format_table(summarize(rows))}\n\n"
+        f"{format_table(summarize(rows), score=cfg.evaluation.score)}\n\n"
         f"run dir: {run_dir}\nevaluation: {run_dir / 'evaluation.csv'} (summary: {run_dir / 'summary.csv'})\n"
         f"figure:  {figure}\nlogs:    {run_dir / 'logs'}\nwall time: {time.perf_counter() - start:.0f} s"
     )
@@ -76,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=help_)
         p.add_argument("recipe", help="recipe name (bmbrl recipes) or path to a YAML file")
         p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. device=cuda seed=1")
+    p = sub.add_parser("config", help="print the fully resolved, validated config of a recipe as YAML")
+    p.add_argument("recipe", help="recipe name (bmbrl recipes) or path to a YAML file")
+    p.add_argument("overrides", nargs="*", help="key=value overrides")
     p = sub.add_parser("plot", help="task return vs real steps from run dirs")
     p.add_argument("paths", nargs="+", help="run dirs (searched for evaluation.csv) or CSV files")
     p.add_argument("--out", default="returns.png")
@@ -103,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
             from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
 
             print(f"figure: {plot_returns(collect_rows(args.paths), args.out)}")
+        elif args.command == "config":
+            from torchrl_bmbrl.trainers.config import to_yaml
+
+            print(to_yaml(_load(args)), end="")
         elif args.command == "calibrate":
             from torchrl_bmbrl.metrics.calibration import main as calibrate
 
@@ -119,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             elif args.command == "evaluate":
                 from torchrl_bmbrl.trainers.evaluation import format_table, summarize
 
-                print(format_table(summarize(evaluate(cfg))))
+                print(format_table(summarize(evaluate(cfg)), score=cfg.evaluation.score))
             else:
                 print(run(cfg))
     except (ValueError, FileNotFoundError) as err:  # bad config, data or run dir: the message says which

@@ -1,8 +1,11 @@
-# Subnetwork Laplace (MC predictive) + Gaussian entropy — paper-scale HalfCheetah recipe (reference.md §3): 20k real steps, 256 warm-up, re-plan every 25,
-# 32 members/samples of 4x512, SAC 50 episodes x 50 steps x 128 actors; evaluation every 2000 steps.
-# Sized for a GPU: `bmbrl run LapMCEnt device=cuda seed=0`.
+# Subnetwork Laplace (MC predictive) + Gaussian entropy (the paper's method) — paper-scale HalfCheetah recipe (reference.md §3, docs/fidelity.md): 20k real steps, 256 warm-up, refit every 25,
+# a fresh SAC agent per refit and per real episode (100 reactive updates, then 3 random + 47 imagined episodes x 50 steps x
+# 128 actors from the current real state); evaluation every 2000 steps with the method's own model. Sized for a GPU.
+# Authors' settings: SiLU network by maximum likelihood, posterior noise x5, marglik from prior 5 / noise 1 carried
+# over between refits, moment-matched imagination.   bmbrl run LapMCEnt device=cuda seed=0
 method: LapMCEnt
 env: HalfCheetah-v5
 exploration:
-  model: {kind: laplace}
+  model: {kind: laplace, noise_multiplier: 5.0}
   utility: {name: entropy, squash: true}
+  policy: {sampling: moments}

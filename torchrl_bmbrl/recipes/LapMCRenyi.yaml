@@ -1,8 +1,11 @@
-# Subnetwork Laplace (MC predictive) + Jensen-Renyi divergence — paper-scale HalfCheetah recipe (reference.md §3): 20k real steps, 256 warm-up, re-plan every 25,
-# 32 members/samples of 4x512, SAC 50 episodes x 50 steps x 128 actors; evaluation every 2000 steps.
-# Sized for a GPU: `bmbrl run LapMCRenyi device=cuda seed=0`.
+# Subnetwork Laplace (MC predictive) + Jensen-Renyi divergence — paper-scale HalfCheetah recipe (reference.md §3, docs/fidelity.md): 20k real steps, 256 warm-up, refit every 25,
+# a fresh SAC agent per refit and per real episode (100 reactive updates, then 3 random + 47 imagined episodes x 50 steps x
+# 128 actors from the current real state); evaluation every 2000 steps with the method's own model. Sized for a GPU.
+# Authors' settings: a ReLU network trained with the MAP objective (summed NLL + Gaussian prior at the current prior
+# precision), posterior noise x5, JRD decay 0.1, TS1 imagination.   bmbrl run LapMCRenyi device=cuda seed=0
 method: LapMCRenyi
 env: HalfCheetah-v5
 exploration:
-  model: {kind: laplace}
-  utility: {name: jrd, squash: false}
+  model: {kind: laplace, activation: relu, objective: map, noise_multiplier: 5.0}
+  utility: {name: jrd, squash: false, decay: 0.1}
+  policy: {sampling: ts1}

@@ -1,8 +1,11 @@
-# MAX (Shyam et al. 2019): deep ensemble + Jensen-Renyi divergence with variance decay — paper-scale HalfCheetah recipe (reference.md §3): 20k real steps, 256 warm-up, re-plan every 25,
-# 32 members/samples of 4x512, SAC 50 episodes x 50 steps x 128 actors; evaluation every 2000 steps.
-# Sized for a GPU: `bmbrl run MAX device=cuda seed=0`.
+# MAX (Shyam et al. 2019): deep ensemble + Jensen-Renyi divergence — paper-scale HalfCheetah recipe (reference.md §3, docs/fidelity.md): 20k real steps, 256 warm-up, refit every 25,
+# a fresh SAC agent per refit and per real episode (100 reactive updates, then 3 random + 47 imagined episodes x 50 steps x
+# 128 actors from the current real state); evaluation every 2000 steps with the method's own model. Sized for a GPU.
+# Authors' settings: 32 members on their own permutations, JRD decay 0.1, TS1 imagination.
+#   bmbrl run MAX device=cuda seed=0
 method: MAX
 env: HalfCheetah-v5
 exploration:
   model: {kind: ensemble}
   utility: {name: jrd, squash: false, decay: 0.1}
+  policy: {sampling: ts1}

@@ -1,8 +1,11 @@
-# MC-dropout + Gaussian entropy — paper-scale HalfCheetah recipe (reference.md §3): 20k real steps, 256 warm-up, re-plan every 25,
-# 32 members/samples of 4x512, SAC 50 episodes x 50 steps x 128 actors; evaluation every 2000 steps.
-# Sized for a GPU: `bmbrl run MCDropEnt device=cuda seed=0`.
+# MC-dropout + Gaussian entropy — paper-scale HalfCheetah recipe (reference.md §3, docs/fidelity.md): 20k real steps, 256 warm-up, refit every 25,
+# a fresh SAC agent per refit and per real episode (100 reactive updates, then 3 random + 47 imagined episodes x 50 steps x
+# 128 actors from the current real state); evaluation every 2000 steps with the method's own model. Sized for a GPU.
+# Authors' settings: dropout p=0.25 after the third hidden layer, moment-matched imagination.
+#   bmbrl run MCDropEnt device=cuda seed=0
 method: MCDropEnt
 env: HalfCheetah-v5
 exploration:
-  model: {kind: dropout}
+  model: {kind: dropout, dropout: 0.25, dropout_after: 3}
   utility: {name: entropy, squash: true}
+  policy: {sampling: moments}

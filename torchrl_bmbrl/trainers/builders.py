@@ -8,7 +8,7 @@ import logging
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorSpec
-from torchrl.envs import Compose, StepCounter, TransformedEnv
+from torchrl.envs import Compose, ObservationNorm, StepCounter, TransformedEnv
 
 from torchrl_bmbrl.envs.imagined import ImaginedEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
@@ -20,6 +20,9 @@ from torchrl_bmbrl.trainers.policy import train_policy_in_env
 from torchrl_bmbrl.utilities import UtilityReward, make_utility
 
 logger = logging.getLogger(__name__)
+
+#: Where the policy reads the normalised state (the raw ``"observation"`` feeds the model).
+NORMALIZED_OBSERVATION_KEY = "observation_norm"
 
 
 def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, device="cpu") -> BayesianWorldModel:
@@ -37,7 +40,8 @@ def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, devic
         return SubnetLaplace(
             observation_dim, action_dim, num_samples=cfg.num_samples, subnet_size=cfg.subnet_size,
             subnet_selection=cfg.subnet_selection, prior_precision=prior, predictive=cfg.predictive,
-            noise_multiplier=cfg.noise_multiplier, **common,
+            noise_multiplier=cfg.noise_multiplier, marglik_init=(cfg.marglik_prior_init, cfg.marglik_noise_init),
+            marglik_carry_over=cfg.marglik_carry_over, objective=cfg.objective, **common,
         )
     raise ValueError(f"model.kind={cfg.kind!r}: expected 'ensemble', 'dropout' or 'laplace'.")
 
@@ -47,6 +51,7 @@ def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, r
     return model.fit(
         data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
         reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,
+        train_noise=(cfg.train_noise.state, cfg.train_noise.action, cfg.train_noise.target),
     )
 
 
@@ -59,6 +64,9 @@ def make_utility_module(cfg: UtilityConfig, model: BayesianWorldModel):
             kwargs["source"] = "covariance"
     if cfg.name == "jrd" and cfg.decay is not None:
         kwargs["decay"] = cfg.decay
+    if cfg.name == "prediction_error" and cfg.error_space == "state":
+        kwargs["loc_key"] = model.prediction_keys["state_loc"]
+        kwargs["target_key"] = model.prediction_keys["state_target"]
     return make_utility(cfg.name, **kwargs)
 
 
@@ -66,7 +74,7 @@ def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:
     s = cfg.sac
     return SACConfig(
         hidden_sizes=tuple(s.hidden_sizes), lr=s.lr, alpha=s.alpha, fixed_alpha=s.fixed_alpha, gamma=s.gamma,
-        tau=s.tau, batch_size=s.batch_size, replay_capacity=s.replay_capacity, device=str(device),
+        tau=s.tau, batch_size=s.batch_size, replay_capacity=s.replay_capacity, version=s.version, device=str(device),
     )
 
 
@@ -106,6 +114,77 @@ def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, 
     return torch.cat(out)
 
 
+def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> TensorDictBase:
+    """Real transitions rewarded by a task's ``reward_fn(s, a, s')``, with the keys SAC reads.
+
+    The evaluation's task agent starts from these (reference.md §3), as the exploration
+    agent starts from the transitions relabelled by the utility (:func:`relabel`).
+    """
+    td = transitions.to(device)
+    n = td.shape[0]
+    reward = torch.as_tensor(reward_fn(td["observation"], td["action"], td["next", "observation"]))
+    return TensorDict(
+        {
+            "observation": td["observation"],
+            "action": td["action"],
+            ("next", "observation"): td["next", "observation"],
+            ("next", "reward"): reward.reshape(n, 1).to(device, td["observation"].dtype),
+            ("next", "done"): torch.zeros(n, 1, dtype=torch.bool, device=device),
+            ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool, device=device),
+        },
+        [n],
+        device=device,
+    )
+
+
+def observation_norm(model: BayesianWorldModel) -> ObservationNorm:
+    """The policy-input transform: states standardised with the model's input normaliser.
+
+    It writes ``"observation_norm"`` beside the raw ``"observation"`` (which the world model
+    keeps reading). The statistics are copied, so a later refit does not change what an
+    existing policy sees.
+    """
+    d = model.observation_dim
+    return ObservationNorm(
+        loc=model.normalizer.inputs.mean[:d].detach().clone(),
+        scale=model.normalizer.inputs.std[:d].detach().clone(),
+        in_keys=["observation"],
+        out_keys=[NORMALIZED_OBSERVATION_KEY],
+        standard_normal=True,
+    )
+
+
+def normalize_transitions(transitions: TensorDictBase, transform: ObservationNorm) -> TensorDictBase:
+    """Applies ``transform`` to the root and ``"next"`` observations of a batch of transitions."""
+    out = transform(transitions.clone(False))
+    out.set("next", transform(out.get("next").clone(False)))
+    return out
+
+
+def make_agent(
+    model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, *, device="cpu", capacity: int | None = None
+) -> SACAgent:
+    """A fresh SAC agent for a policy trained in ``model`` (see :class:`PolicyConfig`).
+
+    With ``cfg.normalize_observations`` the agent reads ``"observation_norm"`` and carries the
+    :func:`observation_norm` transform of the model as its policy input, so its deterministic
+    policy acts on raw real observations.
+
+    Args:
+        capacity: transitions the replay must hold without overwriting (default: the
+            configured ``replay_capacity``); the storage is sized to ``min`` of both.
+    """
+    sac = sac_config(cfg, device=device)
+    if capacity is not None:
+        sac = dataclasses.replace(sac, replay_capacity=max(1, min(sac.replay_capacity, capacity)))
+    if not cfg.normalize_observations:
+        return make_sac(model.observation_dim, action_spec, config=sac)
+    return make_sac(
+        model.observation_dim, action_spec, config=sac, observation_key=NORMALIZED_OBSERVATION_KEY,
+        observation_transform=observation_norm(model).to(device),
+    )
+
+
 def make_imagined_env(
     model: BayesianWorldModel,
     start_states: torch.Tensor,
@@ -114,18 +193,22 @@ def make_imagined_env(
     *,
     utility=None,
     reward_fn=None,
+    observation_transform: ObservationNorm | None = None,
     device="cpu",
     seed: int | None = None,
 ) -> TransformedEnv:
-    """The imagined MDP of ``cfg``: the model, a horizon, and a utility or task reward."""
+    """The imagined MDP of ``cfg``: the model, a horizon, a utility or task reward, and the
+    policy's observation transform."""
     low, high = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0], action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
     env = ImaginedEnv(
         model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
-        sampling=cfg.sampling, reward_fn=reward_fn, device=device, seed=seed,
+        sampling=cfg.sampling, moments_covariance=cfg.moments_covariance, reward_fn=reward_fn, device=device, seed=seed,
     )
     transforms = [StepCounter(cfg.horizon)]
     if utility is not None:
         transforms.append(UtilityReward(utility))
+    if observation_transform is not None:
+        transforms.append(observation_transform.clone())
     return TransformedEnv(env, Compose(*transforms))
 
 
@@ -141,24 +224,53 @@ def plan_in_model(
     device="cpu",
     seed: int | None = None,
     progress: bool = False,
-    agent: SACAgent | None = None,
 ) -> tuple[SACAgent, dict]:
-    """Trains a SAC policy inside the model on a utility (exploration) or a task reward.
+    """Trains a fresh SAC policy inside the model on a utility (exploration) or a task reward.
+
+    The authors' schedule (reference.md §3): the replay is pre-filled with ``prefill`` (real
+    transitions rewarded by the utility or the task), ``cfg.reactive_updates`` SAC updates run
+    on it, the replay is emptied if ``cfg.reset_replay`` (exploration), then
+    ``cfg.warmup_episodes`` random and ``cfg.episodes`` policy episodes of ``cfg.horizon``
+    imagined steps run from ``start_states`` (the current real state, or a pool of states).
+
+    Args:
+        start_states: ``[M, obs_dim]`` states the imagined actors start from.
 
     Returns:
         The trained agent and the statistics of :func:`train_policy_in_env`.
     """
-    env = make_imagined_env(model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn, device=device, seed=seed)
-    if agent is None:
-        sac = sac_config(cfg, device=device)
-        # The replay never holds more than this run adds: allocate only that.
-        needed = (cfg.warmup_episodes + cfg.episodes) * cfg.horizon * cfg.num_actors + (len(prefill) if prefill is not None else 0)
-        sac = dataclasses.replace(sac, replay_capacity=max(1, min(sac.replay_capacity, needed)))
-        agent = make_sac(model.observation_dim, env.action_spec, config=sac)
+    # The replay never holds more than this run adds, so it never overwrites: allocate only that.
+    needed = (cfg.warmup_episodes + cfg.episodes) * cfg.horizon * cfg.num_actors
+    if not cfg.reset_replay:
+        needed += len(prefill) if prefill is not None else 0
+    agent = make_agent(model, action_spec, cfg, device=device, capacity=max(needed, len(prefill) if prefill is not None else 0))
+    env = make_imagined_env(
+        model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn,
+        observation_transform=agent.observation_transform, device=device, seed=seed,
+    )
+    if prefill is not None and agent.observation_transform is not None:
+        prefill = normalize_transitions(prefill.to(device), agent.observation_transform)
     stats = train_policy_in_env(
         env, agent, episodes=cfg.episodes, steps_per_episode=cfg.horizon, warmup_episodes=cfg.warmup_episodes,
         updates_per_step=cfg.updates_per_step, prefill=prefill,
-        reactive_updates=cfg.reactive_updates if prefill is not None else 0, progress=progress,
+        reactive_updates=cfg.reactive_updates if prefill is not None else 0, reset_replay=cfg.reset_replay,
+        progress=progress,
+    )
+    check_finite_agent(agent)
+    return agent, stats
+
+
+def train_reactive(
+    model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, relabelled: TensorDictBase, *, device="cpu"
+) -> tuple[SACAgent, dict]:
+    """A fresh agent trained only by ``cfg.reactive_updates`` SAC updates on relabelled real
+    transitions: the reactive mode (PERX), whose utility needs the true next state."""
+    agent = make_agent(model, action_spec, cfg, device=device, capacity=len(relabelled))
+    if agent.observation_transform is not None:
+        relabelled = normalize_transitions(relabelled.to(device), agent.observation_transform)
+    stats = train_policy_in_env(
+        None, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
+        reactive_updates=max(cfg.reactive_updates, 1),
     )
     check_finite_agent(agent)
     return agent, stats

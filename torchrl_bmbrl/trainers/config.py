@@ -23,6 +23,19 @@ RECIPES_DIR = pathlib.Path(__file__).resolve().parent.parent / "recipes"
 
 MODEL_KINDS = ("ensemble", "dropout", "laplace")
 MODES = ("active", "reactive", "random", "model_free")
+START_STATES = ("current", "buffer")
+EVALUATION_MODELS = ("method", "ensemble")
+SCORES = ("mean", "sum_of_best")
+OBJECTIVES = ("nll", "map")
+
+
+@dataclasses.dataclass
+class TrainingNoise:
+    """Gaussian noise added to each training minibatch, in normalised units (authors' Panda: 0.002)."""
+
+    state: float = 0.0
+    action: float = 0.0
+    target: float = 0.0
 
 
 @dataclasses.dataclass
@@ -34,17 +47,28 @@ class ModelConfig:
     hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [512, 512, 512, 512])
     activation: str = "silu"
     dropout: float = 0.25
-    dropout_after: int = 2
+    # 1-based hidden layer the dropout follows; null: the third (the authors' 0-based index 2
+    # of four layers), or the last of fewer.
+    dropout_after: Optional[int] = None
     subnet_size: int = 1000
     subnet_selection: str = "magnitude"
     prior_precision: str = "marglik"  # "marglik", "validation" or a number
-    noise_multiplier: float = 1.0  # the authors' code widens the Laplace posterior with 5.0
+    noise_multiplier: float = 1.0  # the authors' Laplace recipes widen the posterior with 5.0
+    # Where the marginal-likelihood fit starts (authors: prior 5, noise 1) and whether each
+    # refit starts from the values the previous one found.
+    marglik_prior_init: float = 5.0
+    marglik_noise_init: float = 1.0
+    marglik_carry_over: bool = True
+    # "nll": mean Gaussian NLL; "map" (Laplace only): summed NLL + Gaussian prior at the current
+    # prior precision, the authors' LapMCRenyi objective.
+    objective: str = "nll"
     predictive: str = "mc"
     epochs: int = 50
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 0.0
     reinitialize: bool = True
+    train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
 
 
 @dataclasses.dataclass
@@ -55,6 +79,9 @@ class UtilityConfig:
     squash: bool = True
     covariance: str = "diagonal"
     decay: Optional[float] = None
+    # prediction_error only: "state" is the authors' PERX error (next state normalised with the
+    # state std); "delta" normalises the state change as the models' targets are.
+    error_space: str = "state"
 
 
 @dataclasses.dataclass
@@ -68,20 +95,34 @@ class SACSettings:
     gamma: float = 0.99
     tau: float = 0.005
     batch_size: int = 4096
-    replay_capacity: int = 1_000_000
+    # The authors' 1e7 never overwrites; the storage is sized to what a re-plan adds.
+    replay_capacity: int = 10_000_000
+    # 2: twin Q networks (TorchRL's default); 1: with a state-value network, as the authors' code.
+    version: int = 2
 
 
 @dataclasses.dataclass
 class PolicyConfig:
     """Training a policy inside the model (imagined env + SAC)."""
 
-    episodes: int = 50
+    episodes: int = 47  # + 3 random warm-up episodes: the authors' 50, the first 3 random
     horizon: int = 50
     num_actors: int = 128
     warmup_episodes: int = 3
     updates_per_step: int = 1
     reactive_updates: int = 100
+    # "current": every imagined actor starts from the real state the policy is about to act
+    # in (exploration) or the real episode's reset state (evaluation), as the authors do;
+    # "buffer": from states drawn from the real buffer.
+    start_states: str = "current"
+    # Empty the replay after the reactive updates, so only imagined data trains the policy
+    # (the authors' exploration); evaluation keeps the real transitions.
+    reset_replay: bool = True
+    # SAC reads states standardised with the world model's input normaliser.
+    normalize_observations: bool = True
     sampling: str = "ts1"
+    # sampling="moments": the authors' diagonal predictive, or "full" epistemic covariance.
+    moments_covariance: str = "diagonal"
     sac: SACSettings = dataclasses.field(default_factory=SACSettings)
 
 
@@ -109,12 +150,18 @@ class EvaluationConfig:
     steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
     tasks: List[str] = dataclasses.field(default_factory=lambda: ["halfcheetah-running", "halfcheetah-flipping"])
     episodes: int = 3
-    # One model class for every method, for fairness (reference.md §3).
-    model: ModelConfig = dataclasses.field(default_factory=lambda: ModelConfig(kind="ensemble", epochs=200))
+    # "method": the exploration's own model class (the authors' code; a method without a model,
+    # e.g. Random, uses ``ensemble``); "ensemble": ``ensemble`` for every method (the paper's text).
+    model: str = "method"
+    ensemble: ModelConfig = dataclasses.field(default_factory=lambda: ModelConfig(kind="ensemble"))
+    epochs: int = 200  # the evaluation model's epochs, whichever model it is
+    # The headline score per (task, step): "mean" over episodes, or the authors' Panda score
+    # "sum_of_best" (each episode's score summed over the episodes); summary.csv holds both.
+    score: str = "mean"
+    # The authors keep HalfCheetah's exploration noise while evaluating; the Panda uses none.
+    observation_noise: float = 0.02
     policy: PolicyConfig = dataclasses.field(
-        default_factory=lambda: PolicyConfig(
-            episodes=250, horizon=100, reactive_updates=0, sac=SACSettings(alpha=0.4)
-        )
+        default_factory=lambda: PolicyConfig(episodes=250, horizon=100, reset_replay=False, sac=SACSettings(alpha=0.4))
     )
 
 
@@ -248,15 +295,32 @@ def validate(cfg: DictConfig | RunConfig) -> None:
             fail(key, value, "a positive integer")
     if ex.observation_noise < 0:
         fail("exploration.observation_noise", ex.observation_noise, "a non-negative std")
+    if ev.observation_noise < 0:
+        fail("evaluation.observation_noise", ev.observation_noise, "a non-negative std")
     if ex.utility.name not in utility_names():
         fail("exploration.utility.name", ex.utility.name, f"one of {utility_names()}")
     if ex.utility.name == "prediction_error" and ex.mode == "active":
         fail("exploration.mode", ex.mode, "'reactive' for the prediction_error utility (it needs the true next state)")
+    if ex.utility.error_space not in ("state", "delta"):
+        fail("exploration.utility.error_space", ex.utility.error_space, "'state' or 'delta'")
+    if ev.model not in EVALUATION_MODELS:
+        fail("evaluation.model", ev.model, f"one of {EVALUATION_MODELS}")
+    if ev.score not in SCORES:
+        fail("evaluation.score", ev.score, f"one of {SCORES}")
+    if ev.epochs < 0:
+        fail("evaluation.epochs", ev.epochs, "a non-negative integer")
+    validate_model(ex.model, "exploration.model")
+    validate_model(ev.ensemble, "evaluation.ensemble")
     for prefix, section in (("exploration", ex), ("evaluation", ev)):
-        model, policy = section.model, section.policy
-        validate_model(model, f"{prefix}.model")
+        policy = section.policy
         if policy.sampling not in ("ts1", "moments"):
             fail(f"{prefix}.policy.sampling", policy.sampling, "'ts1' or 'moments'")
+        if policy.sac.version not in (1, 2):
+            fail(f"{prefix}.policy.sac.version", policy.sac.version, "1 (with a value network, the authors') or 2")
+        if policy.moments_covariance not in ("diagonal", "full"):
+            fail(f"{prefix}.policy.moments_covariance", policy.moments_covariance, "'diagonal' or 'full'")
+        if policy.start_states not in START_STATES:
+            fail(f"{prefix}.policy.start_states", policy.start_states, f"one of {START_STATES}")
         for key in ("horizon", "num_actors"):
             if getattr(policy, key) < 1:
                 fail(f"{prefix}.policy.{key}", getattr(policy, key), "a positive integer")
@@ -307,6 +371,15 @@ def validate_model(model: ModelConfig, prefix: str) -> None:
         fail(f"{prefix}.batch_size", model.batch_size, "a positive integer")
     if not model.lr > 0:
         fail(f"{prefix}.lr", model.lr, "a positive learning rate")
+    if model.objective not in OBJECTIVES:
+        fail(f"{prefix}.objective", model.objective, f"one of {OBJECTIVES}")
+    if model.objective == "map" and model.kind != "laplace":
+        fail(f"{prefix}.objective", model.objective, "'nll' for a non-Laplace model (the MAP prior is the Laplace prior precision)")
+    if model.kind == "laplace" and not (model.marglik_prior_init > 0 and model.marglik_noise_init > 0):
+        fail(f"{prefix}.marglik_prior_init", [model.marglik_prior_init, model.marglik_noise_init], "positive initial prior precision and noise std")
+    for name in ("state", "action", "target"):
+        if getattr(model.train_noise, name) < 0:
+            fail(f"{prefix}.train_noise.{name}", getattr(model.train_noise, name), "a non-negative std")
 
 
 def to_yaml(cfg) -> str:

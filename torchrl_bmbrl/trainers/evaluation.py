@@ -8,11 +8,12 @@ import pathlib
 import time
 
 import torch
+from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import Task, get_task
-from torchrl_bmbrl.trainers.builders import fit_model, make_model, plan_in_model
+from torchrl_bmbrl.trainers.builders import fit_model, make_model, plan_in_model, task_relabel
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
 from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
@@ -23,13 +24,16 @@ CSV_FIELDS = ("step", "method", "task", "episode", "return")
 
 
 @torch.no_grad()
-def run_real_episode(env, policy, task: Task, *, device) -> float:
+def run_real_episode(env, policy, task: Task, *, device, tensordict=None) -> float:
     """Runs ``task.episode_length`` real steps with ``policy``; returns the task score.
 
     The score is the task's reward of each real transition, summed (``score="sum"``) or its
     best value (``score="max"``, the Panda tasks).
+
+    Args:
+        tensordict: the output of ``env.reset()`` the episode starts from (default: a new reset).
     """
-    td = env.reset()
+    td = env.reset() if tensordict is None else tensordict
     rewards = []
     for _ in range(task.episode_length):
         td["action"] = policy(td.select("observation").to(device))["action"].to(td.device)
@@ -39,6 +43,14 @@ def run_real_episode(env, policy, task: Task, *, device) -> float:
             break
         td = step_mdp(td)
     return sum(rewards) if task.score == "sum" else max(rewards)
+
+
+def evaluation_model_config(cfg: RunConfig):
+    """The evaluation model's config: the method's own model or the ensemble, with
+    ``evaluation.epochs`` (see :class:`~torchrl_bmbrl.trainers.config.EvaluationConfig`)."""
+    ev = cfg.evaluation
+    own = ev.model == "method" and cfg.exploration.mode in ("active", "reactive")
+    return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble, {"epochs": ev.epochs})
 
 
 def append_rows(path: pathlib.Path, rows: list[dict]) -> None:
@@ -60,10 +72,15 @@ def read_rows(path: pathlib.Path) -> list[dict]:
 class EvaluationTrainer:
     """Scores the exploration buffer of a run at chosen steps on each task.
 
-    For every ``step`` in ``evaluation.steps``: fit the evaluation model (the same class for
-    every method, for fairness) on the first ``step`` real transitions; then per task and
-    for ``evaluation.episodes`` episodes, train a SAC task policy inside the model (reward
-    ``task.reward(s, a, s')``) and run it for one real episode. Rows ``step, method, task,
+    For every ``step`` in ``evaluation.steps``: fit the evaluation model on the first ``step``
+    real transitions (``evaluation.model="method"``: the exploration's own model class, the
+    authors' code; an ensemble for a method without a model; ``"ensemble"``: the
+    ``evaluation.ensemble`` for every method), with ``evaluation.epochs``. Then per task and
+    for each of ``evaluation.episodes`` real episodes (the authors' schedule, reference.md
+    §3): reset the real env; train a **fresh** SAC task agent whose replay is pre-filled with
+    the real transitions rewarded by the task, ``reactive_updates`` SAC updates on them, the
+    replay kept, then imagined episodes from the episode's reset state (reward
+    ``task.reward(s, a, s')``); run its deterministic policy for that real episode. Rows ``step, method, task,
     episode, return`` are appended to ``<run_dir>/evaluation.csv`` as they come, and
     combinations already there are skipped, so an interrupted evaluation resumes.
 
@@ -99,19 +116,31 @@ class EvaluationTrainer:
             obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
             torch.manual_seed(cfg.seed * 7919 + step)
             start = time.perf_counter()
-            model = make_model(ev.model, obs_dim, act_dim, device=self.device)
-            fit_model(model, data, ev.model, seed=cfg.seed + step)
-            logger.info("step %d: evaluation model fitted in %.1f s", step, time.perf_counter() - start)
+            model_cfg = evaluation_model_config(cfg)
+            model = make_model(model_cfg, obs_dim, act_dim, device=self.device)
+            fit_model(model, data, model_cfg, seed=cfg.seed + step)
+            logger.info("step %d: evaluation model (%s) fitted in %.1f s", step, model_cfg.kind, time.perf_counter() - start)
             for task in self.tasks:
-                env = make_env(task.env_id, seed=cfg.seed * 100_003 + step, max_episode_steps=task.episode_length, **task.env_kwargs)
+                env = make_env(
+                    task.env_id, seed=cfg.seed * 100_003 + step, observation_noise_std=ev.observation_noise,
+                    max_episode_steps=task.episode_length, **task.env_kwargs,
+                )
+                prefill = task_relabel(data, task.reward, device=self.device)
                 for episode in range(ev.episodes):
+                    # Reset every episode (also the skipped ones) so each episode's start state
+                    # does not depend on which rows an interrupted evaluation already wrote.
+                    reset = env.reset()
                     if (step, task.name, episode) not in todo:
                         continue
+                    if ev.policy.start_states == "current":
+                        start_states = reset["observation"].reshape(1, -1)
+                    else:
+                        start_states = data["observation"]
                     agent, stats = plan_in_model(
-                        model, data["observation"], env.action_spec, ev.policy, reward_fn=task.reward,
+                        model, start_states, env.action_spec, ev.policy, reward_fn=task.reward, prefill=prefill,
                         device=self.device, seed=cfg.seed + step + episode, progress=False,
                     )
-                    score = run_real_episode(env, agent.policy(deterministic=True), task, device=self.device)
+                    score = run_real_episode(env, agent.policy(deterministic=True), task, device=self.device, tensordict=reset)
                     row = {"step": step, "method": cfg.method, "task": task.name, "episode": episode, "return": score}
                     append_rows(self.csv_path, [row])
                     metrics.log_scalar(f"evaluate/{task.name}", score, step)
@@ -124,7 +153,11 @@ class EvaluationTrainer:
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Mean, std and count of the returns per (method, task, step)."""
+    """Mean, std, count and sum of the episode scores per (method, task, step).
+
+    The sum is the authors' Panda score (``sum_of_best``): each episode's score is its best
+    reward there, summed over the episodes.
+    """
     groups: dict[tuple, list[float]] = {}
     for r in rows:
         groups.setdefault((r["method"], r["task"], int(r["step"])), []).append(float(r["return"]))
@@ -132,23 +165,30 @@ def summarize(rows: list[dict]) -> list[dict]:
     for (method, task, step), values in sorted(groups.items()):
         t = torch.tensor(values, dtype=torch.float64)
         out.append({"method": method, "task": task, "step": step, "mean": t.mean().item(),
-                    "std": t.std(unbiased=False).item(), "n": len(values)})
+                    "std": t.std(unbiased=False).item(), "n": len(values), "sum_of_best": t.sum().item()})
     return out
 
 
 def write_summary(rows: list[dict], path: pathlib.Path) -> list[dict]:
     summary = summarize(rows)
     with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=("method", "task", "step", "mean", "std", "n"))
+        writer = csv.DictWriter(f, fieldnames=("method", "task", "step", "mean", "std", "n", "sum_of_best"))
         writer.writeheader()
         writer.writerows(summary)
     return summary
 
 
-def format_table(summary: list[dict]) -> str:
-    """A plain-text table of the summary, one line per (method, task, step)."""
-    lines = [f"{'method':<14}{'task':<24}{'step':>7}{'return':>12}{'± std':>10}{'n':>4}"]
+def format_table(summary: list[dict], *, score: str = "mean") -> str:
+    """A plain-text table of the summary, one line per (method, task, step).
+
+    Args:
+        score: ``"mean"`` (mean ± std over episodes) or ``"sum_of_best"`` (the sum over
+            episodes, the authors' Panda score), shown after the mean.
+    """
+    extra = score == "sum_of_best"
+    lines = [f"{'method':<14}{'task':<24}{'step':>7}{'return':>12}{'± std':>10}{'n':>4}" + (f"{'sum_of_best':>13}" if extra else "")]
     for s in summary:
-        lines.append(f"{s['method']:<14}{s['task']:<24}{s['step']:>7}{s['mean']:>12.2f}{s['std']:>10.2f}{s['n']:>4}")
+        line = f"{s['method']:<14}{s['task']:<24}{s['step']:>7}{s['mean']:>12.2f}{s['std']:>10.2f}{s['n']:>4}"
+        lines.append(line + (f"{s['sum_of_best']:>13.2f}" if extra else ""))
     return "\n".join(lines)
 

@@ -16,10 +16,9 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_bmbrl.envs.real import make_env
-from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel
+from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel, train_reactive
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
-from torchrl_bmbrl.trainers.policy import train_policy_in_env
 from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
 logger = logging.getLogger(__name__)
@@ -102,13 +101,18 @@ def _resumable_part(cfg) -> dict:
 class ExplorationTrainer:
     """Explores a real environment with a Bayesian model and an exploration policy.
 
-    The loop (paper, §Pipeline): ``warmup_steps`` uniformly random actions; then every
-    ``replan_every`` steps refit the world model on all real data and re-plan:
+    The loop (the authors' ``main.py``, reference.md §3): ``warmup_steps`` uniformly random
+    actions; then every ``replan_every`` steps a world model is refitted on all real data and
+    the policy is discarded. Whenever there is no policy (after a refit, and after a real
+    episode ends) a **fresh** SAC agent is trained, from the current real state:
 
-    - ``mode="active"``: train SAC inside the model on the utility (the imagined env with a
-      :class:`~torchrl_bmbrl.utilities.UtilityReward`), its replay pre-filled with the real
-      transitions relabelled by the utility;
-    - ``mode="reactive"``: train SAC on the real transitions relabelled by the utility only
+    - ``mode="active"``: its replay is pre-filled with every real transition relabelled by
+      the utility, ``reactive_updates`` SAC updates run on it, the replay is emptied (with
+      ``policy.reset_replay``), and the agent trains inside the model on the utility (the
+      imagined env with a :class:`~torchrl_bmbrl.utilities.UtilityReward`), every imagined
+      actor starting from the current real state (``policy.start_states="current"``) or from
+      buffer states (``"buffer"``);
+    - ``mode="reactive"``: only the reactive updates on the relabelled real transitions
       (PERX's prediction error needs the true next state);
     - ``mode="random"``: never fit, act uniformly at random.
 
@@ -179,20 +183,24 @@ class ExplorationTrainer:
         torch.manual_seed(cfg.seed + step)
         metrics = make_logger(cfg, self.run_dir, "explore")
         self.env.set_seed(cfg.seed + step)
-        model = agent = None
+        model = agent = last_agent = None
+        fitted = False
         if ex.mode in ("active", "reactive"):
             model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
             utility = make_utility_module(ex.utility, model)
-            agent = self._load_checkpoint(model, step)
+            fitted = self._load_checkpoint(model, step)
         td = self.env.reset()
         bar = progress_bar(total=ex.steps, initial=step, desc=f"explore {cfg.method}", enabled=cfg.progress)
         try:
             while step < ex.steps:
                 policy = None
                 if model is not None and step >= ex.warmup_steps:
-                    if agent is None or (step - ex.warmup_steps) % ex.replan_every == 0:
-                        agent = self._replan(model, utility, agent, step, metrics)
-                        self._save_checkpoint(model, agent, step)
+                    if not fitted or (step - ex.warmup_steps) % ex.replan_every == 0:
+                        self._refit(model, transitions(self.buffer), step, metrics)
+                        fitted, last_agent, agent = True, agent or last_agent, None
+                    if agent is None:
+                        agent = self._plan(model, utility, td["observation"], step, metrics, fallback=last_agent)
+                        self._save_checkpoint(model, step)
                     policy = agent.policy(deterministic=True)
                 start = time.perf_counter()
                 if policy is None:
@@ -202,6 +210,8 @@ class ExplorationTrainer:
                         td["action"] = policy(td.select("observation").to(self.device))["action"].to(td.device)
                 td, next_root = self._step_env(td, step)
                 self._record(td.select(*TRANSITION_KEYS))
+                if td["next", "done"].any() and agent is not None:
+                    last_agent, agent = agent, None  # a new real episode: re-plan from its reset state
                 td = next_root
                 step += 1
                 self.timings["act_s"] += time.perf_counter() - start
@@ -231,32 +241,29 @@ class ExplorationTrainer:
             )
         return td, next_root
 
-    def _save_checkpoint(self, model, agent, step: int) -> None:
-        state = {"step": step, "model": model.state_dict(), "agent": agent.state_dict()}
+    def _save_checkpoint(self, model, step: int) -> None:
+        # The model only: a resumed run starts a new real episode, which re-plans anyway.
+        state = {"step": step, "model": model.state_dict()}
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(state, tmp)
         os.replace(tmp, self.checkpoint_path)
 
-    def _load_checkpoint(self, model, step: int):
-        """The model and policy of the last re-plan, or None (then the run refits)."""
+    def _load_checkpoint(self, model, step: int) -> bool:
+        """Restores the model of the last re-plan; False when there is none (then the run refits)."""
         if not self.checkpoint_path.exists() or step < self.cfg.exploration.warmup_steps:
-            return None
+            return False
         try:
-            state = torch.load(self.checkpoint_path, map_location=self.device, weights_only=False)
+            # A run dir may come from elsewhere: tensors only, never unpickled code.
+            state = torch.load(self.checkpoint_path, map_location=self.device, weights_only=True)
             model.load_state_dict(state["model"])
-            from torchrl_bmbrl.objectives.sac import make_sac
-            from torchrl_bmbrl.trainers.builders import sac_config
-
-            agent = make_sac(self.observation_dim, self.env.action_spec, config=sac_config(self.cfg.exploration.policy, device=self.device))
-            agent.load_state_dict(state["agent"])
         except Exception as err:  # a torn or foreign file must not cost the collected data
             logger.warning(
                 "%s is unreadable (%s: %s); expected a checkpoint of this run. Refitting from the %d logged transitions.",
                 self.checkpoint_path, type(err).__name__, err, step,
             )
-            return None
-        logger.info("Restored the model and policy of step %d from %s", state["step"], self.checkpoint_path)
-        return agent
+            return False
+        logger.info("Restored the model of step %d from %s", state["step"], self.checkpoint_path)
+        return True
 
     def _check_log_matches_env(self) -> None:
         meta = self.log.meta
@@ -281,27 +288,14 @@ class ExplorationTrainer:
         self.state_path.write_text(json.dumps({"step": step, "timings": self.timings}))
         logger.info("Saved a snapshot of %d transitions to %s", step, self.snapshot_path)
 
-    def _reactive_update(self, agent, relabelled):
-        """PERX-style: SAC updates on the real transitions relabelled by the utility only."""
-        from torchrl_bmbrl.objectives.sac import make_sac
-        from torchrl_bmbrl.trainers.builders import check_finite_agent, sac_config
-
-        ex = self.cfg.exploration
-        if agent is None:
-            agent = make_sac(self.observation_dim, self.env.action_spec, config=sac_config(ex.policy, device=self.device))
-        agent.replay_buffer.empty()
-        stats = train_policy_in_env(
-            self.env, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
-            reactive_updates=max(ex.policy.reactive_updates, 1),
-        )
-        check_finite_agent(agent)
-        return agent, stats
-
-    def _refit(self, model, data, step) -> list[float]:
-        """Fits the model; on non-finite numbers retries from fresh weights, then keeps the last good model."""
+    def _refit(self, model, data, step, metrics=None) -> list[float]:
+        """Fits the model on ``data``; on non-finite numbers retries from fresh weights, then
+        keeps the last good model."""
         cfg, ex = self.cfg, self.cfg.exploration
+        start = time.perf_counter()
         last_good = copy.deepcopy(model.state_dict()) if model.normalizer.fitted else None
         probe = data[: min(len(data), 256)]
+        losses = []
         for attempt, reinit in enumerate((ex.model.reinitialize, True)):
             try:
                 losses = fit_model(model, data, ex.model, seed=cfg.seed * 1_000_003 + step + attempt, reinitialize=reinit)
@@ -309,41 +303,54 @@ class ExplorationTrainer:
                     pred = model.predict(probe["observation"], probe["action"])
                 if not (torch.isfinite(pred.loc).all() and torch.isfinite(pred.var).all()):
                     raise FloatingPointError("non-finite predictions after the fit")
-                return losses
+                break
             except (FloatingPointError, torch.linalg.LinAlgError, RuntimeError) as err:
                 logger.warning("step %d: model fit failed (%s)%s", step, err, "; retrying from fresh weights" if attempt == 0 else "")
-        if last_good is None:
-            raise FloatingPointError(f"step {step}: the world model could not be fitted to finite values, even from fresh weights.")
-        model.load_state_dict(last_good)
-        logger.warning("step %d: keeping the last good model (skipping this refit).", step)
-        return []
+                losses = []
+        else:
+            if last_good is None:
+                raise FloatingPointError(f"step {step}: the world model could not be fitted to finite values, even from fresh weights.")
+            model.load_state_dict(last_good)
+            logger.warning("step %d: keeping the last good model (skipping this refit).", step)
+        self.timings["fit_s"] += time.perf_counter() - start
+        if metrics is not None:
+            metrics.log_scalar("explore/model_loss", losses[-1] if losses else float("nan"), step)
+        logger.info("step %d: refit on %d transitions (loss %.3f)", step, len(data), losses[-1] if losses else float("nan"))
+        return losses
 
-    def _replan(self, model, utility, agent, step, metrics):
+    def _plan(self, model, utility, observation: torch.Tensor, step: int, metrics, *, fallback=None):
+        """A fresh agent for the state ``observation`` the policy is about to act in.
+
+        If SAC diverges (non-finite parameters), ``fallback`` (the previous agent) acts instead.
+        """
+        try:
+            return self._train_agent(model, utility, observation, step, metrics)
+        except FloatingPointError as err:
+            if fallback is None:
+                raise
+            logger.warning("step %d: re-planning failed (%s); acting with the previous policy.", step, err)
+            return fallback
+
+    def _train_agent(self, model, utility, observation, step, metrics):
         cfg, ex = self.cfg, self.cfg.exploration
         data = transitions(self.buffer)
         start = time.perf_counter()
-        losses = self._refit(model, data, step)
-        self.timings["fit_s"] += time.perf_counter() - start
-        start = time.perf_counter()
         relabelled = relabel(model, utility, data)
-        try:
-            if ex.mode == "active":
-                agent, stats = plan_in_model(
-                    model, data["observation"], self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
-                    device=self.device, seed=cfg.seed + step,
-                )
+        if ex.mode == "active":
+            if ex.policy.start_states == "current":
+                start_states = observation.reshape(1, -1)
             else:
-                agent, stats = self._reactive_update(agent, relabelled)
-        except FloatingPointError as err:
-            if agent is None:
-                raise
-            logger.warning("step %d: re-planning failed (%s); acting with the previous policy.", step, err)
-            stats = {}
+                start_states = data["observation"]
+            agent, stats = plan_in_model(
+                model, start_states, self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
+                device=self.device, seed=cfg.seed + step,
+            )
+        else:
+            agent, stats = train_reactive(model, self.env.action_spec, ex.policy, relabelled, device=self.device)
         self.timings["plan_s"] += time.perf_counter() - start
         utility_mean = relabelled["next", "reward"].mean().item()
-        metrics.log_scalar("explore/model_loss", losses[-1] if losses else float("nan"), step)
         metrics.log_scalar("explore/utility_real_mean", utility_mean, step)
         if stats.get("episode_returns"):
             metrics.log_scalar("explore/imagined_return", stats["episode_returns"][-1], step)
-        logger.info("step %d: refit (loss %.3f) and re-plan, mean utility of real data %.4f", step, losses[-1] if losses else float("nan"), utility_mean)
+        logger.info("step %d: fresh %s agent, mean utility of real data %.4f", step, ex.mode, utility_mean)
         return agent

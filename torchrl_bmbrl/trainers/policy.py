@@ -47,7 +47,7 @@ _LOGGED = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
 
 
 def train_policy_in_env(
-    env: EnvBase,
+    env: EnvBase | None,
     agent: SACAgent,
     *,
     episodes: int,
@@ -57,6 +57,7 @@ def train_policy_in_env(
     reward_key: NestedKey = "reward",
     prefill: TensorDictBase | None = None,
     reactive_updates: int = 0,
+    reset_replay: bool = False,
     progress: bool = False,
     logger=None,
 ) -> dict:
@@ -77,6 +78,8 @@ def train_policy_in_env(
         prefill: transitions added to the replay first (must hold ``agent.transition_keys``
             for this ``reward_key``), e.g. real transitions relabelled by a utility.
         reactive_updates: SAC updates on the replay right after ``prefill`` (authors: 100).
+        reset_replay: empty the replay after the reactive updates, so that only the env's
+            transitions train the policy from then on (the authors' exploration agent).
         progress: show a tqdm progress bar over episodes.
         logger: an optional TorchRL logger (``log_scalar(name, value, step)``); per-episode
             means are logged under ``"sac/<name>"`` with the episode index as step.
@@ -147,6 +150,8 @@ def train_policy_in_env(
         stats["reactive_losses"] = _mean(run_updates(reactive_updates))
         _LOG.info("%d reactive updates on a replay of %d transitions: %s",
                   reactive_updates, len(replay), stats["reactive_losses"])
+    if reset_replay:
+        replay.empty()
 
     policy = agent.policy(deterministic=False)
     total = warmup_episodes + episodes

@@ -235,9 +235,11 @@ def gaussian_entropy(
             epistemic only, the paper's homoscedastic-noise utility).
         jitter: added to the diagonal before the logarithm, >= 0 (default 1e-6).
         form: ``"entropy"`` (default) returns the differential entropy
-            ``½ log|2πe Σ| = (D/2) log(2πe) + ½ log|Σ|`` in nats; ``"logdet"`` returns
-            ``log|Σ|``, the authors' raw utility (an affine map of the entropy, same ranking,
-            but a different scale for :func:`squash`).
+            ``½ log|2πe Σ| = (D/2) log(2πe) + ½ log|Σ|`` in nats, which with the diagonal
+            covariance is the authors' utility ``½ (D (1 + log 2π) + Σ_d log var_d)`` before
+            their squash; ``"logdet"`` returns ``log|Σ|``, the paper's printed
+            ``log|J H⁻¹ Jᵀ|`` (an affine map of the entropy, same ranking, but a different
+            scale for :func:`squash`).
 
     Returns:
         Shape ``[*batch]``.

@@ -175,8 +175,9 @@ class GaussianEntropy(UtilityModule):
         covariance: ``"diagonal"`` (default, the authors') or ``"full"``.
         include_aleatoric: also read ``var_key`` and add the mean aleatoric variance.
         jitter: added to the diagonal before the log (default 1e-6).
-        form: ``"entropy"`` (default, ``½ log|2πeΣ|``) or ``"logdet"`` (``log|Σ|``, the
-            authors' raw value before their squash).
+        form: ``"entropy"`` (default, ``½ log|2πeΣ|``, with the diagonal covariance the
+            authors' value before their squash) or ``"logdet"`` (``log|Σ|``, the paper's
+            formula).
         loc_key, var_key, cov_key: where to read the inputs.
         **kwargs: ``out_key`` and the squash options of :class:`UtilityModule`.
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import gymnasium
 
-from torchrl_bmbrl.envs.panda.env import PandaTabletopEnv
 from torchrl_bmbrl.envs.panda.layout import OBS_DIM, PANDA_LAYOUT, ROBOT_DIM
 from torchrl_bmbrl.envs.panda.rewards import (
     move_block_reward,
@@ -35,7 +34,6 @@ from torchrl_bmbrl.envs.panda.rewards import (
     sigmoid_move_block_transition_reward,
     sigmoid_push_button_transition_reward,
 )
-from torchrl_bmbrl.envs.panda.scripted import ScriptedPandaController
 from torchrl_bmbrl.envs.tasks import Task, register_task
 
 ENV_ID = "torchrl_bmbrl/PandaTabletop-v0"
@@ -87,3 +85,17 @@ __all__ = [
     "push_button_reward",
     "push_button_success",
 ]
+
+
+def __getattr__(name: str):
+    # Registering the tasks must not import pybullet (it prints a banner on stdout, e.g. into
+    # `bmbrl config`'s YAML); the simulator loads with the env or controller classes.
+    if name == "PandaTabletopEnv":
+        from torchrl_bmbrl.envs.panda.env import PandaTabletopEnv
+
+        return PandaTabletopEnv
+    if name == "ScriptedPandaController":
+        from torchrl_bmbrl.envs.panda.scripted import ScriptedPandaController
+
+        return ScriptedPandaController
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

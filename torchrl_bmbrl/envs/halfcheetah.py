@@ -40,7 +40,12 @@ Example:
 
 from __future__ import annotations
 
+import math
+
+import torch
+
 from torchrl_bmbrl.envs.tasks import Task, register_task
+from torchrl_bmbrl.metrics.coverage import ExplorationProbe, GridAxis, StateGrid, register_probe, wrap_angle
 
 __all__ = [
     "ENV_ID",
@@ -56,6 +61,7 @@ __all__ = [
     "running_reward",
     "flipping_reward",
     "running_reward_step_averaged",
+    "upside_down",
 ]
 
 ENV_ID = "HalfCheetah-v5"
@@ -169,3 +175,26 @@ for _name, _reward_fn in (
         ),
         overwrite=True,
     )
+
+#: Index of the body (rooty) angle in the observation; it grows without bound while flipping.
+BODY_ANGLE_INDEX = 1
+
+
+def upside_down(observation, next_observation):
+    """Whether the torso is upside down after the step: the wrapped body angle beyond ±π/2."""
+    return wrap_angle(torch.as_tensor(next_observation)[..., BODY_ANGLE_INDEX]).abs() > math.pi / 2
+
+
+# Coverage: forward velocity × body angle (wrapped) × angular velocity, the quantities the two
+# tasks reward; cells of 1 m/s × 30° × 2 rad/s.
+register_probe(
+    ENV_ID,
+    ExplorationProbe(
+        grid=StateGrid([
+            GridAxis("x_velocity", X_VELOCITY_INDEX, -6.0, 14.0, 20),
+            GridAxis("body_angle", BODY_ANGLE_INDEX, -math.pi, math.pi, 12, wrap=True),
+            GridAxis("angular_velocity", ANGULAR_VELOCITY_INDEX, -16.0, 16.0, 16),
+        ]),
+        behaviours={"upside_down_steps": upside_down},
+    ),
+)

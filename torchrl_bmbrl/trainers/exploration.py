@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import csv
 import json
 import logging
 import os
@@ -16,6 +17,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel, train_reactive
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
@@ -84,6 +86,23 @@ def transitions(buffer: TensorDictReplayBuffer, upto: int | None = None) -> Tens
     """The first ``upto`` real transitions, in the order they were collected."""
     n = len(buffer) if upto is None else min(upto, len(buffer))
     return buffer.storage[:n]
+
+
+def write_metrics_row(path: pathlib.Path, row: dict) -> None:
+    """Writes ``row`` into the CSV at ``path``, replacing the rows of its step and later ones
+    (a resumed run recomputes them)."""
+    rows = []
+    if path.exists():
+        with path.open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if int(r["step"]) < row["step"]]
+    rows.append(row)
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
 
 
 class EnvironmentStepError(RuntimeError):
@@ -217,7 +236,7 @@ class ExplorationTrainer:
                 self.timings["act_s"] += time.perf_counter() - start
                 bar.update(1)
                 if step % ex.save_every == 0 or step == ex.steps:
-                    self.save(step)
+                    self.save(step, metrics)
         finally:
             bar.close()
             if self.log is not None:
@@ -283,10 +302,15 @@ class ExplorationTrainer:
         self.log.append(transition)
         self.buffer.extend(transition.unsqueeze(0))
 
-    def save(self, step: int) -> None:
+    def save(self, step: int, metrics=None) -> None:
         save_buffer(self.buffer, self.snapshot_path)
         self.state_path.write_text(json.dumps({"step": step, "timings": self.timings}))
-        logger.info("Saved a snapshot of %d transitions to %s", step, self.snapshot_path)
+        quality = exploration_metrics(self.cfg.env, transitions(self.buffer, step))
+        write_metrics_row(self.run_dir / "exploration_metrics.csv", {"step": step, **quality})
+        if metrics is not None:
+            for name, value in quality.items():
+                metrics.log_scalar(f"explore/{name}", value, step)
+        logger.info("Saved a snapshot of %d transitions to %s (%s)", step, self.snapshot_path, quality)
 
     def _refit(self, model, data, step, metrics=None) -> list[float]:
         """Fits the model on ``data``; on non-finite numbers retries from fresh weights, then

@@ -35,6 +35,7 @@ from torchrl_bmbrl.envs.panda.rewards import (
     sigmoid_push_button_transition_reward,
 )
 from torchrl_bmbrl.envs.tasks import Task, register_task
+from torchrl_bmbrl.metrics.coverage import ExplorationProbe, GridAxis, StateGrid, register_probe
 
 ENV_ID = "torchrl_bmbrl/PandaTabletop-v0"
 EPISODE_LENGTH = 100
@@ -71,6 +72,34 @@ for _name, _fn, _kwargs in (
         ),
         overwrite=True,
     )
+
+def pressing_button(observation, next_observation):
+    """Whether the button cap is pressed down (by more than 0.5 mm) after the step."""
+    return next_observation[..., PANDA_LAYOUT["button_depth"]][..., 0] > 5e-4
+
+
+def moving_block(observation, next_observation):
+    """Whether the block moved (by more than 0.5 mm in the table plane) during the step."""
+    block = PANDA_LAYOUT["block_position"]
+    return (next_observation[..., block][..., :2] - observation[..., block][..., :2]).norm(dim=-1) > 5e-4
+
+
+# Coverage: tool tip in 10 cm cells over the reachable tabletop volume, × block position in the
+# table plane in 10 cm cells (it moves only when pushed).
+_tip, _block = PANDA_LAYOUT["tip_position"].start, PANDA_LAYOUT["block_position"].start
+register_probe(
+    ENV_ID,
+    ExplorationProbe(
+        grid=StateGrid([
+            GridAxis("tip_x", _tip, -0.8, 0.4, 12),
+            GridAxis("tip_y", _tip + 1, -0.6, 0.6, 12),
+            GridAxis("tip_z", _tip + 2, 0.6, 1.2, 6),
+            GridAxis("block_x", _block, -0.5, 0.5, 10),
+            GridAxis("block_y", _block + 1, -0.5, 0.5, 10),
+        ]),
+        behaviours={"button_pressed_steps": pressing_button, "block_moved_steps": moving_block},
+    ),
+)
 
 __all__ = [
     "ENV_ID",

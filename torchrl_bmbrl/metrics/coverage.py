@@ -1,0 +1,180 @@
+"""Exploration quality: state-space coverage on a fixed grid, and how often named behaviours occur.
+
+A :class:`StateGrid` cuts a few named state dimensions into equal bins (values outside the
+bounds fall into the edge bins; an angle can be wrapped to ``[−π, π)`` first). The coverage of
+a set of states is the number of occupied cells. Random actions fill many cells near rest, so
+a comparison should also count the cells a run reaches that a reference (e.g. every Random
+run) never does: :func:`coverage`'s ``beyond``.
+
+Each environment registers an :class:`ExplorationProbe` (its grid and its behaviour counters)
+under its env id: HalfCheetah (x-velocity × body angle × angular velocity; steps upside down)
+and the Panda scene (tool-tip xyz × block xy; steps pressing the button, steps moving the
+block). :func:`exploration_metrics` applies the probe of an env to a batch of transitions.
+
+Example:
+    >>> import torch
+    >>> grid = StateGrid([GridAxis("x", 0, 0.0, 1.0, 4), GridAxis("y", 1, 0.0, 1.0, 2)])
+    >>> states = torch.tensor([[0.1, 0.1], [0.2, 0.2], [0.9, 0.9], [5.0, -3.0]])
+    >>> grid.num_cells, coverage(grid, states)["cells"]
+    (8, 3)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase
+
+__all__ = [
+    "ExplorationProbe",
+    "GridAxis",
+    "StateGrid",
+    "coverage",
+    "exploration_metrics",
+    "get_probe",
+    "register_probe",
+    "wrap_angle",
+]
+
+
+def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
+    """``angle`` wrapped to ``[−π, π)``."""
+    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class GridAxis:
+    """One dimension of a :class:`StateGrid`.
+
+    Args:
+        name: what the dimension is (for reports).
+        index: its position in the state's feature dim.
+        low, high: the range cut into ``bins`` equal cells.
+        bins: number of cells, >= 1.
+        wrap: wrap the value to ``[−π, π)`` before binning (an unbounded angle).
+    """
+
+    name: str
+    index: int
+    low: float
+    high: float
+    bins: int
+    wrap: bool = False
+
+    def __post_init__(self):
+        if not (isinstance(self.bins, int) and self.bins >= 1):
+            raise ValueError(f"GridAxis {self.name!r}: bins={self.bins!r}, expected an int >= 1.")
+        if not self.high > self.low:
+            raise ValueError(f"GridAxis {self.name!r}: low={self.low}, high={self.high}, expected high > low.")
+
+
+class StateGrid:
+    """A fixed grid over named state dimensions; :meth:`cells` maps states to cell ids.
+
+    Args:
+        axes: the dimensions, in order (cell id = mixed-radix number of the bin indices).
+    """
+
+    def __init__(self, axes: Sequence[GridAxis]):
+        if not axes:
+            raise ValueError("StateGrid: expected at least one axis.")
+        self.axes = tuple(axes)
+
+    @property
+    def num_cells(self) -> int:
+        return math.prod(axis.bins for axis in self.axes)
+
+    def cells(self, states: torch.Tensor) -> torch.Tensor:
+        """The cell id of each state, ``[*batch]`` long, for ``states`` ``[*batch, D]``."""
+        states = torch.as_tensor(states)
+        need = max(axis.index for axis in self.axes) + 1
+        if states.shape[-1] < need:
+            raise ValueError(f"states have {states.shape[-1]} features; the grid reads index {need - 1}.")
+        cell = torch.zeros(states.shape[:-1], dtype=torch.long, device=states.device)
+        for axis in self.axes:
+            value = states[..., axis.index].double()
+            if axis.wrap:
+                value = wrap_angle(value)
+            index = ((value - axis.low) / (axis.high - axis.low) * axis.bins).floor().long()
+            cell = cell * axis.bins + index.clamp(0, axis.bins - 1)
+        return cell
+
+    def occupied(self, states: torch.Tensor) -> torch.Tensor:
+        """The sorted ids of the cells ``states`` occupy."""
+        return torch.unique(self.cells(states).reshape(-1))
+
+    def __repr__(self) -> str:
+        axes = ", ".join(f"{a.name}[{a.index}]:{a.bins}" for a in self.axes)
+        return f"StateGrid({axes}; {self.num_cells} cells)"
+
+
+def coverage(grid: StateGrid, states: torch.Tensor, *, reference: torch.Tensor | None = None) -> dict:
+    """Occupied cells of ``states``, and those beyond a reference set of cells.
+
+    Args:
+        grid: the grid.
+        states: ``[*batch, D]`` visited states.
+        reference: cell ids (e.g. the union of every Random run's :meth:`StateGrid.occupied`).
+
+    Returns:
+        ``{"cells": n}``, plus ``"beyond": m`` (occupied cells not in ``reference``) when a
+        reference is given.
+    """
+    occupied = grid.occupied(states)
+    out = {"cells": int(occupied.numel())}
+    if reference is not None:
+        out["beyond"] = int((~torch.isin(occupied, torch.as_tensor(reference, device=occupied.device))).sum())
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class ExplorationProbe:
+    """What exploration quality means in one environment.
+
+    Args:
+        grid: the coverage grid.
+        behaviours: name → ``fn(observation, next_observation) -> [batch] bool``, counted
+            over the transitions (e.g. steps upside down).
+    """
+
+    grid: StateGrid
+    behaviours: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = dataclasses.field(default_factory=dict)
+
+
+_PROBES: dict[str, ExplorationProbe] = {}
+
+
+def register_probe(env_id: str, probe: ExplorationProbe) -> ExplorationProbe:
+    """Registers the :class:`ExplorationProbe` of ``env_id`` (replacing any earlier one)."""
+    _PROBES[env_id] = probe
+    return probe
+
+
+def get_probe(env_id: str) -> ExplorationProbe | None:
+    """The probe registered for ``env_id``, or None."""
+    from torchrl_bmbrl.envs.tasks import _load_builtin_tasks
+
+    _load_builtin_tasks()  # the built-in env modules register their probes with their tasks
+    return _PROBES.get(env_id)
+
+
+def exploration_metrics(env_id: str, transitions: TensorDictBase, *, reference: torch.Tensor | None = None) -> dict:
+    """Coverage (of the next states) and behaviour counts of ``transitions`` in ``env_id``.
+
+    Returns:
+        ``{"cells", ["beyond",] <behaviour>: count, "transitions": n}``; only ``transitions``
+        for an env without a probe.
+    """
+    n = transitions.numel()
+    probe = get_probe(env_id)
+    if probe is None or n == 0:
+        return {"transitions": n}
+    obs = transitions["observation"].reshape(n, -1)
+    nxt = transitions["next", "observation"].reshape(n, -1)
+    out = {"transitions": n, **coverage(probe.grid, nxt, reference=reference)}
+    for name, fn in probe.behaviours.items():
+        out[name] = int(torch.as_tensor(fn(obs, nxt)).sum())
+    return out

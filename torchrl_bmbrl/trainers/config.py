@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
-from typing import Any, List, Optional
+from typing import Any, Dict, List, Optional
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -170,6 +170,9 @@ class RunConfig:
     """One run: a method preset on an environment, exploration then evaluation."""
 
     method: str = MISSING
+    # The size preset merged over the recipe (``recipes/scale/<name>.yaml``): "paper" (the
+    # recipe's own sizes) or "cpu" (the CPU study's); set with the ``scale=cpu`` override.
+    scale: str = "paper"
     env: str = "HalfCheetah-v5"
     seed: int = 0
     device: str = "cpu"
@@ -179,6 +182,9 @@ class RunConfig:
     progress: bool = True
     exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
     evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
+    # Methods `bmbrl run` runs beside this one at the same sizes: name -> the settings that
+    # differ (e.g. ``{Random: {exploration: {mode: random}}}``), each in a sibling run dir.
+    compare: Dict[str, Any] = dataclasses.field(default_factory=dict)
     extra: Any = None  # free-form notes carried into the saved config
 
 
@@ -192,10 +198,16 @@ def list_recipes(kind: str = "run") -> list[str]:
     return sorted(n for n in names if n.startswith("calibration") == (kind == "calibration"))
 
 
+def list_scales() -> list[str]:
+    """Names of the size presets accepted by the ``scale=`` override (``recipes/scale/``)."""
+    return sorted(p.stem for p in (RECIPES_DIR / "scale").glob("*.yaml"))
+
+
 def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, schema, *, kind: str = "run") -> DictConfig:
     """Composes a recipe with Hydra and merges it and ``key=value`` overrides into ``schema``.
 
-    Overrides are merged into the typed schema (not into the recipe), so any schema key can be
+    A ``scale=NAME`` override merges ``recipes/scale/NAME.yaml`` over the recipe first (a size
+    preset, e.g. ``scale=cpu``). Overrides are merged into the typed schema (not into the recipe), so any schema key can be
     overridden and an unknown key or a wrong type is reported with its full name; a list
     element is addressed by its index (``models.MAX.utilities.0.name=jrd``).
 
@@ -224,6 +236,8 @@ def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, sche
     for item in overrides or []:
         if "=" not in item:
             raise ConfigError(f"Override {item!r}: expected key=value.")
+    scales = [item.split("=", 1)[1] for item in overrides or [] if item.split("=", 1)[0] == "scale"]
+    overrides = [item for item in overrides or [] if item.split("=", 1)[0] != "scale"]
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config_dir), version_base=None):
@@ -235,6 +249,13 @@ def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, sche
     # A plain copy drops Hydra's struct flag, which would also lock free-form dicts (e.g. the
     # calibration ``models``) against new names; the schema still rejects unknown fields.
     composed = OmegaConf.create(OmegaConf.to_container(composed))
+    if scales:
+        scale = scales[-1]
+        available = list_scales()
+        if scale not in available:
+            raise ConfigError(f"scale={scale!r}: expected one of {available}.")
+        # The scale sits between the recipe and the overrides: it resizes, overrides still win.
+        composed = OmegaConf.merge(composed, OmegaConf.load(RECIPES_DIR / "scale" / f"{scale}.yaml") or {}, {"scale": scale})
     try:
         cfg = OmegaConf.merge(OmegaConf.structured(schema), composed)
         for item in overrides or []:
@@ -267,7 +288,33 @@ def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) 
     """
     cfg = compose_recipe(recipe, overrides, RunConfig)
     validate(cfg)
+    comparison_configs(cfg)  # a bad `compare` entry fails here too, naming its key
     return cfg
+
+
+def comparison_configs(cfg: DictConfig) -> list[DictConfig]:
+    """The configs of the methods in ``cfg.compare``: ``cfg`` with each entry's settings merged,
+    ``method`` set to the entry's name and a sibling run dir (``.../<name>/seed<k>`` beside
+    ``.../<method>/seed<k>``, else ``<run_dir>_<name>``); each validated.
+
+    Raises:
+        ConfigError: an entry with an unknown key, a wrong type or an inconsistent value,
+            named ``compare.<name>.<key>``.
+    """
+    out = []
+    run_dir = pathlib.Path(cfg.run_dir)
+    for name, settings in (cfg.compare or {}).items():
+        if run_dir.parent.name == cfg.method:
+            sibling = run_dir.parent.parent / name / run_dir.name
+        else:
+            sibling = run_dir.with_name(f"{run_dir.name}_{name}")
+        try:
+            other = OmegaConf.merge(cfg, settings or {}, {"method": name, "run_dir": str(sibling), "compare": {}})
+            validate(other)
+        except (OmegaConfBaseException, ConfigError) as err:
+            raise ConfigError(f"compare.{name}: {err}") from None
+        out.append(other)
+    return out
 
 
 def validate(cfg: DictConfig | RunConfig) -> None:

@@ -1,0 +1,30 @@
+# scale=cpu: the largest common size at which the CPU study (docs/results.md) fits in about two
+# hours on 2 cores. The same for every method; a method recipe keeps its own settings (model
+# kind, utility, sampling, ...), only the sizes below change. 2000 real steps, refit every 100,
+# 8 members / samples of 2 x 128, SAC 2 x 64 trained 50 reactive updates + 10 imagined episodes
+# x 40 steps x 32 actors per fresh agent; evaluation at 1000 and 2000 steps, 2 real episodes per task.
+threads: 1
+exploration:
+  steps: 2000
+  warmup_steps: 200
+  replan_every: 100
+  save_every: 200
+  model: {num_samples: 8, hidden_sizes: [128, 128], subnet_size: 200, epochs: 20}
+  policy:
+    episodes: 9
+    warmup_episodes: 1
+    horizon: 40
+    num_actors: 32
+    reactive_updates: 50
+    sac: {hidden_sizes: [64, 64], batch_size: 256}
+evaluation:
+  steps: [1000, 2000]
+  episodes: 2
+  epochs: 60
+  ensemble: {num_samples: 8, hidden_sizes: [128, 128]}
+  policy:
+    episodes: 15
+    warmup_episodes: 1
+    horizon: 40
+    num_actors: 32
+    sac: {hidden_sizes: [64, 64], batch_size: 256}

@@ -49,19 +49,26 @@ def evaluate(cfg):
 
 
 def run(cfg) -> str:
-    """Explores, evaluates, plots; returns the printed report."""
+    """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside); returns the
+    printed report."""
+    from torchrl_bmbrl.trainers.config import comparison_configs
     from torchrl_bmbrl.trainers.evaluation import format_table, summarize
-    from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
+    from torchrl_bmbrl.trainers.plotting import collect_rows, format_coverage, plot_returns
 
     start = time.perf_counter()
-    explore(cfg)
-    rows = evaluate(cfg)
-    run_dir = pathlib.Path(cfg.run_dir)
-    figure = plot_returns(collect_rows([run_dir]), run_dir / "returns.png")
+    configs = [cfg, *comparison_configs(cfg)]
+    rows = []
+    for c in configs:
+        explore(c)
+        rows += evaluate(c)
+    run_dirs = [pathlib.Path(c.run_dir) for c in configs]
+    run_dir = run_dirs[0]
+    figure = plot_returns(collect_rows(run_dirs), run_dir / "returns.png")
+    dirs = "\n".join(f"run dir: {d}  (evaluation.csv, summary.csv, exploration_metrics.csv, logs/)" for d in run_dirs)
     return (
         f"{format_table(summarize(rows), score=cfg.evaluation.score)}\n\n"
-        f"run dir: {run_dir}\nevaluation: {run_dir / 'evaluation.csv'} (summary: {run_dir / 'summary.csv'})\n"
-        f"figure:  {figure}\nlogs:    {run_dir / 'logs'}\nwall time: {time.perf_counter() - start:.0f} s"
+        f"{format_coverage(configs)}\n\n"
+        f"{dirs}\nfigure:  {figure}\nwall time: {time.perf_counter() - start:.0f} s"
     )
 
 

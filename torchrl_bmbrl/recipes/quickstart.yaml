@@ -1,14 +1,19 @@
-# CPU-sized end-to-end run on HalfCheetah (a few minutes on 2 cores): explore 1000 real steps with
-# subnetwork Laplace + entropy, following the authors' algorithm (docs/fidelity.md) at a small size:
-# a fresh SAC agent per refit and per real episode, imagined actors starting from the current real
-# state. Then, from the buffer at 500 and at 1000 steps, fit the method's own model and train
-# running and flipping policies inside it, each from the real episode's reset state; score each
-# on 2 real episodes. Paper-scale settings: the method recipes (e.g. LapMCEnt.yaml).
+# CPU-sized end-to-end run on HalfCheetah (about 4 minutes on 2 cores) that shows what the
+# library is for: explore 1000 real steps with subnetwork Laplace + entropy (the authors'
+# algorithm at a small size, docs/fidelity.md: a fresh SAC agent per refit and per real episode,
+# imagined actors starting from the current real state), and, side by side, 1000 steps of
+# random actions. Then print the state-space coverage of both, fit each method's evaluation
+# model on its buffer (Random: a small ensemble), train running and flipping policies inside it
+# from each real episode's reset state, and score 2 real episodes per task. At this size the
+# exploration policy trains for little more than a minute: see docs/results.md for the study.
+# Paper-scale settings: the method recipes (e.g. LapMCEnt.yaml); CPU study sizes: scale=cpu.
 method: LapMCEnt
 run_dir: runs/quickstart/${method}/seed${seed}
 env: HalfCheetah-v5
 seed: 0
 device: cpu
+compare:
+  Random: {exploration: {mode: random}, evaluation: {model: ensemble}}
 exploration:
   mode: active
   steps: 1000
@@ -34,14 +39,14 @@ exploration:
       hidden_sizes: [64, 64]
       batch_size: 256
 evaluation:
-  steps: [500, 1000]
+  steps: [1000]
   episodes: 2
   epochs: 60
   ensemble:
     num_samples: 5
     hidden_sizes: [128, 128]
   policy:
-    episodes: 15
+    episodes: 12
     horizon: 40
     num_actors: 32
     warmup_episodes: 1

@@ -80,7 +80,8 @@ class EvaluationTrainer:
     §3): reset the real env; train a **fresh** SAC task agent whose replay is pre-filled with
     the real transitions rewarded by the task, ``reactive_updates`` SAC updates on them, the
     replay kept, then imagined episodes from the episode's reset state (reward
-    ``task.reward(s, a, s')``); run its deterministic policy for that real episode. Rows ``step, method, task,
+    ``task.reward(s, a, s')``); run its deterministic policy for that real episode. The fitted
+    evaluation model is saved to ``<run_dir>/evaluation_model_<step>.pt``. Rows ``step, method, task,
     episode, return`` are appended to ``<run_dir>/evaluation.csv`` as they come, and
     combinations already there are skipped, so an interrupted evaluation resumes.
 
@@ -119,6 +120,8 @@ class EvaluationTrainer:
             model_cfg = evaluation_model_config(cfg)
             model = make_model(model_cfg, obs_dim, act_dim, device=self.device)
             fit_model(model, data, model_cfg, seed=cfg.seed + step)
+            # Kept for held-out checks on other runs' buffers (tensors only: load with weights_only).
+            torch.save({"step": step, "model": model.state_dict()}, self.run_dir / f"evaluation_model_{step}.pt")
             logger.info("step %d: evaluation model (%s) fitted in %.1f s", step, model_cfg.kind, time.perf_counter() - start)
             for task in self.tasks:
                 env = make_env(

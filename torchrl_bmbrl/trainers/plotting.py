@@ -73,3 +73,33 @@ def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def format_coverage(configs) -> str:
+    """A plain-text table of each run's exploration quality (:mod:`torchrl_bmbrl.metrics.coverage`):
+    occupied cells of the env's grid, the cells beyond every other run of the table, and the
+    behaviour counts, from the run dirs' transition logs."""
+    import torch
+
+    from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
+    from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+
+    data = {}
+    for cfg in configs:
+        if cfg.exploration.mode != "model_free" and (pathlib.Path(cfg.run_dir) / "transitions.bin").exists():
+            data[cfg.method] = (cfg.env, transitions(load_buffer(cfg.run_dir)))
+    lines = []
+    for method, (env, td) in data.items():
+        probe = get_probe(env)
+        others = [probe.grid.occupied(o["next", "observation"]) for m, (e, o) in data.items() if m != method and e == env] if probe else []
+        reference = torch.unique(torch.cat(others)) if others else None
+        quality = exploration_metrics(env, td, reference=reference)
+        if not lines:
+            names = [k for k in quality if k != "transitions"]
+            header = "".join(f"{('beyond others' if k == 'beyond' else k):>20}" for k in names)
+            lines.append(f"{'method':<14}{'real steps':>12}{header}")
+        lines.append(f"{method:<14}{quality['transitions']:>12}" + "".join(f"{quality[k]:>20}" for k in names))
+    if not lines:
+        return "coverage: no exploration log"
+    grid = get_probe(next(iter(data.values()))[0])
+    return f"exploration coverage ({grid.grid if grid else 'no grid'}):\n" + "\n".join(lines)

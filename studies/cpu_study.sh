@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# The CPU study of docs/results.md: every method x 3 seeds at scale=cpu on HalfCheetah, and
+# LapMCEnt / MAX / Random on the Panda scene. Resumable: re-running the same command completes
+# only what is missing (each `bmbrl run` resumes its exploration from the transition log and
+# skips the evaluation rows already written). Cells run seed by seed, so a partial study has
+# every method at seed 0 first.
+#   bash studies/cpu_study.sh                 # JOBS=2 runs at a time, one torch thread each
+#   OUT=runs/study_cpu JOBS=1 bash studies/cpu_study.sh
+#   python studies/report.py runs/study_cpu   # figures and tables into docs/results/
+set -uo pipefail
+OUT=${OUT:-runs/study_cpu}
+JOBS=${JOBS:-2}
+SEEDS=${SEEDS:-"0 1 2"}
+HALFCHEETAH=${HALFCHEETAH:-"LapMCEnt LapMCRenyi MCDropEnt MCDropRenyi MAX EnsEnt LapLinEnt PERX Random SAC"}
+PANDA=${PANDA:-"Panda_LapMCEnt Panda_MAX Panda_Random"}
+mkdir -p "$OUT/logs"
+for seed in $SEEDS; do
+  for method in $HALFCHEETAH $PANDA; do
+    echo "$method $seed"
+  done
+done | xargs -P "$JOBS" -L 1 bash -c '
+  method=$0; seed=$1; dir='"$OUT"'/$method/seed$seed
+  start=$(date +%s)
+  if bmbrl run "$method" scale=cpu seed="$seed" progress=false run_dir="$dir" > '"$OUT"'/logs/${method}_seed$seed.log 2>&1; then
+    echo "$(date +%H:%M:%S) done   $method seed $seed in $(( $(date +%s) - start )) s"
+  else
+    echo "$(date +%H:%M:%S) FAILED $method seed $seed (see '"$OUT"'/logs/${method}_seed$seed.log)"
+  fi'

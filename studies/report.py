@@ -1,0 +1,197 @@
+"""Tables and figures of the CPU study (docs/results.md) from its run dirs.
+
+Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transitions.bin`` and
+``evaluation.csv``) and writes into ``--out`` (default ``docs/results``):
+
+- ``coverage.csv``: per env, method and real step, the occupied cells of the env's coverage
+  grid (``torchrl_bmbrl.metrics.coverage``), the cells no Random run of that env reached by
+  then (``beyond_random``) and the behaviour counts, as mean ± std over seeds;
+- ``returns.csv``: per method, task and step, the task score (each seed's mean over its real
+  episodes), mean ± std over seeds;
+- ``heldout_error.csv``: each method's evaluation model (its last evaluation step) scored on
+  every method's buffers: per-transition MAE of the mean next state in raw units, mean ± std
+  over the model's seeds (a model fitted on a wider buffer should predict others' better);
+- ``coverage.png`` and ``returns.png``: the same as figures.
+
+Usage::
+
+    python studies/report.py runs/study_cpu --out docs/results
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import pathlib
+import statistics
+from collections import defaultdict
+
+import torch
+from omegaconf import OmegaConf
+
+from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
+from torchrl_bmbrl.trainers.evaluation import read_rows
+from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
+
+
+def runs(study: pathlib.Path) -> list[dict]:
+    out = []
+    for config in sorted(study.glob("*/seed*/config.yaml")):
+        cfg = OmegaConf.load(config)
+        out.append({"dir": config.parent, "method": cfg.method, "env": cfg.env, "seed": int(cfg.seed),
+                    "mode": cfg.exploration.mode, "save_every": int(cfg.exploration.save_every)})
+    return out
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    return statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0
+
+
+def coverage_rows(all_runs: list[dict]) -> list[dict]:
+    states, steps = {}, defaultdict(set)
+    for run in all_runs:
+        if run["mode"] == "model_free" or not (run["dir"] / "transitions.bin").exists():
+            continue
+        data = transitions(load_buffer(run["dir"]))
+        states[run["method"], run["env"], run["seed"]] = data
+        steps[run["env"]].update(range(run["save_every"], len(data) + 1, run["save_every"]))
+    out = []
+    for env in sorted(steps):
+        probe = get_probe(env)
+        if probe is None:
+            continue
+        for step in sorted(steps[env]):
+            # Random's reference: every cell any Random run of this env had reached by this step.
+            random_cells = [probe.grid.occupied(d["next", "observation"][:step]) for (m, e, _), d in states.items()
+                            if e == env and m.endswith("Random") and len(d) >= step]
+            reference = torch.unique(torch.cat(random_cells)) if random_cells else None
+            per_method = defaultdict(list)
+            for (method, e, seed), data in sorted(states.items()):
+                if e == env and len(data) >= step:
+                    per_method[method].append(exploration_metrics(env, data[:step], reference=reference))
+            for method, metrics in sorted(per_method.items()):
+                row = {"env": env, "method": method, "step": step, "seeds": len(metrics)}
+                for key in metrics[0]:
+                    if key != "transitions":
+                        row[f"{key}_mean"], row[f"{key}_std"] = mean_std([m[key] for m in metrics])
+                out.append(row)
+    return out
+
+
+def return_rows(all_runs: list[dict]) -> list[dict]:
+    per_seed = defaultdict(list)
+    for run in all_runs:
+        for r in read_rows(run["dir"] / "evaluation.csv"):
+            per_seed[r["method"], r["task"], int(r["step"]), run["seed"]].append(float(r["return"]))
+    grouped = defaultdict(list)
+    for (method, task, step, _), values in per_seed.items():
+        grouped[method, task, step].append(statistics.fmean(values))
+    return [{"method": m, "task": t, "step": s, "seeds": len(v), "mean": mean_std(v)[0], "std": mean_std(v)[1]}
+            for (m, t, s), v in sorted(grouped.items())]
+
+
+def evaluation_model(run: dict, step: int, data):
+    """The run's evaluation model at ``step``: loaded from ``evaluation_model_<step>.pt``, or
+    fitted again on the first ``step`` transitions when the file is missing."""
+    from torchrl_bmbrl.trainers.builders import fit_model, make_model
+    from torchrl_bmbrl.trainers.config import load_config
+    from torchrl_bmbrl.trainers.evaluation import evaluation_model_config
+
+    cfg = load_config(run["dir"] / "config.yaml", ["progress=false"])
+    model_cfg = evaluation_model_config(cfg)
+    model = make_model(model_cfg, data["observation"].shape[-1], data["action"].shape[-1])
+    path = run["dir"] / f"evaluation_model_{step}.pt"
+    if path.exists():
+        model.load_state_dict(torch.load(path, weights_only=True)["model"])
+    else:
+        fit_model(model, data[:step], model_cfg, seed=cfg.seed + step)
+    return model
+
+
+@torch.no_grad()
+def heldout_error_rows(all_runs: list[dict]) -> list[dict]:
+    """Per env: each method's evaluation model (at its last evaluation step, per seed) scored on
+    every method's buffers: the per-transition MAE of the mean next state in raw units, averaged
+    over the buffer's transitions, then mean ± std over the model's seeds."""
+    buffers, models = {}, {}
+    for run in all_runs:
+        if run["mode"] == "model_free" or not (run["dir"] / "transitions.bin").exists():
+            continue
+        data = transitions(load_buffer(run["dir"]))
+        buffers[run["env"], run["method"], run["seed"]] = data
+        steps = sorted(int(p.stem.rsplit("_", 1)[1]) for p in run["dir"].glob("evaluation_model_*.pt"))
+        step = steps[-1] if steps else len(data)
+        models[run["env"], run["method"], run["seed"]] = evaluation_model(run, step, data)
+    out = []
+    pairs = defaultdict(list)
+    for (env, method, seed), model in models.items():
+        for (env_b, method_b, _), data in buffers.items():
+            if env_b == env:
+                pred = model.predict_moments(data["observation"], data["action"]).loc
+                pairs[env, method, method_b, seed].append((pred - data["next", "observation"]).abs().mean(-1).mean().item())
+    per_seed = defaultdict(list)
+    for (env, method, method_b, seed), values in pairs.items():
+        per_seed[env, method, method_b].append(statistics.fmean(values))
+    for (env, method, method_b), values in sorted(per_seed.items()):
+        mean, std = mean_std(values)
+        out.append({"env": env, "model_of": method, "buffer_of": method_b, "seeds": len(values), "mae_mean": mean, "mae_std": std})
+    return out
+
+
+def write_csv(rows: list[dict], path: pathlib.Path) -> None:
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+
+
+def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
+    """Occupied cells and cells beyond Random vs real steps, one panel pair per env."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [(env, field) for env in sorted({r["env"] for r in rows}) for field in ("cells", "beyond")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
+    for ax, (env, field) in zip(axes[0], panels):
+        lines = defaultdict(list)
+        for r in rows:
+            if r["env"] == env and f"{field}_mean" in r:
+                lines[r["method"]].append((r["step"], r[f"{field}_mean"], r[f"{field}_std"]))
+        for method, points in sorted(lines.items()):
+            x, y, s = zip(*sorted(points))
+            (line,) = ax.plot(x, y, marker="o", markersize=3, label=method)
+            ax.fill_between(x, [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)], color=line.get_color(), alpha=0.15)
+        ax.set_title(f"{env}: {'occupied cells' if field == 'cells' else 'cells no Random run reached'}", fontsize=9)
+        ax.set_xlabel("real steps")
+        ax.set_ylabel("cells (mean ± std over seeds)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("study", type=pathlib.Path)
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/results"))
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    all_runs = runs(args.study)
+    cov, ret = coverage_rows(all_runs), return_rows(all_runs)
+    write_csv(cov, args.out / "coverage.csv")
+    write_csv(ret, args.out / "returns.csv")
+    write_csv(heldout_error_rows(all_runs), args.out / "heldout_error.csv")
+    if cov:
+        plot_coverage(cov, args.out / "coverage.png")
+    if ret:
+        plot_returns(collect_rows([run["dir"] for run in all_runs]), args.out / "returns.png")
+    print(f"{len(all_runs)} runs: {args.out / 'coverage.csv'}, {args.out / 'returns.csv'}, figures in {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -40,6 +40,7 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40):
         ("exploration.policy.start_states=random", "exploration.policy.start_states"),
         ("exploration.model.objective=mle", "exploration.model.objective"),
         ("exploration.model.train_noise.state=-1", "exploration.model.train_noise.state"),
+        ("exploration.model.kind=dropout exploration.model.dropout_after=3", "exploration.model.dropout_after"),
         ("evaluation.policy.sac.version=3", "evaluation.policy.sac.version"),
         ("exploration.policy.moments_covariance=dense", "exploration.policy.moments_covariance"),
         ("exploration.utility.name=curiosity", "exploration.utility.name"),
@@ -49,7 +50,7 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40):
 )
 def test_config_errors_name_the_key(override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        load_config("quickstart", ["exploration.steps=600", override])
+        load_config("quickstart", ["exploration.steps=600", *override.split()])
 
 
 def test_recipe_without_method_and_unknown_recipe(tmp_path):
@@ -61,7 +62,7 @@ def test_recipe_without_method_and_unknown_recipe(tmp_path):
         load_config("LapMCEnd")
 
 
-@pytest.mark.parametrize("name", ["LapMCEnt", "LapMCRenyi", "MCDropEnt", "MCDropRenyi", "MAX", "EnsEnt", "PERX", "Random", "SAC", "SAC_200k", "quickstart"])
+@pytest.mark.parametrize("name", ["LapMCEnt", "LapLinEnt", "LapMCRenyi", "MCDropEnt", "MCDropRenyi", "MAX", "EnsEnt", "PERX", "Random", "SAC", "SAC_200k", "quickstart"])
 def test_every_preset_loads(name):
     cfg = load_config(name, ["device=cuda"])  # device is a value: nothing is built here
     assert cfg.method == name.replace("quickstart", "LapMCEnt") and cfg.device == "cuda"

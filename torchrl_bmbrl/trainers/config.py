@@ -418,6 +418,8 @@ def validate_model(model: ModelConfig, prefix: str) -> None:
         fail(f"{prefix}.batch_size", model.batch_size, "a positive integer")
     if not model.lr > 0:
         fail(f"{prefix}.lr", model.lr, "a positive learning rate")
+    if model.kind == "dropout" and model.dropout_after is not None and not 1 <= model.dropout_after <= len(model.hidden_sizes):
+        fail(f"{prefix}.dropout_after", model.dropout_after, f"a hidden layer index in [1, {len(model.hidden_sizes)}] (or null)")
     if model.objective not in OBJECTIVES:
         fail(f"{prefix}.objective", model.objective, f"one of {OBJECTIVES}")
     if model.objective == "map" and model.kind != "laplace":

@@ -9,7 +9,8 @@ exploration:
   warmup_steps: 200
   replan_every: 100
   save_every: 200
-  model: {num_samples: 8, hidden_sizes: [128, 128], subnet_size: 200, epochs: 20}
+  # Two hidden layers: MC-dropout follows the second (the method recipes' third of four).
+  model: {num_samples: 8, hidden_sizes: [128, 128], dropout_after: 2, subnet_size: 200, epochs: 20}
   policy:
     episodes: 9
     warmup_episodes: 1

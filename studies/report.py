@@ -36,9 +36,16 @@ from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
 
 
 def runs(study: pathlib.Path) -> list[dict]:
+    """The study's complete runs: every evaluation row written (runs still going are left out)."""
     out = []
     for config in sorted(study.glob("*/seed*/config.yaml")):
         cfg = OmegaConf.load(config)
+        ev = cfg.evaluation
+        written = {(int(r["step"]), r["task"], int(r["episode"])) for r in read_rows(config.parent / "evaluation.csv")}
+        expected = {(s, t, k) for s in ev.steps for t in ev.tasks for k in range(ev.episodes)}
+        if not expected <= written:
+            print(f"incomplete, left out: {config.parent} ({len(expected - written)} evaluation rows missing)")
+            continue
         out.append({"dir": config.parent, "method": cfg.method, "env": cfg.env, "seed": int(cfg.seed),
                     "mode": cfg.exploration.mode, "save_every": int(cfg.exploration.save_every)})
     return out
@@ -109,7 +116,6 @@ def evaluation_model(run: dict, step: int, data):
     return model
 
 
-@torch.no_grad()
 def heldout_error_rows(all_runs: list[dict]) -> list[dict]:
     """Per env: each method's evaluation model (at its last evaluation step, per seed) scored on
     every method's buffers: the per-transition MAE of the mean next state in raw units, averaged
@@ -128,7 +134,8 @@ def heldout_error_rows(all_runs: list[dict]) -> list[dict]:
     for (env, method, seed), model in models.items():
         for (env_b, method_b, _), data in buffers.items():
             if env_b == env:
-                pred = model.predict_moments(data["observation"], data["action"]).loc
+                with torch.no_grad():
+                    pred = model.predict_moments(data["observation"], data["action"]).loc
                 pairs[env, method, method_b, seed].append((pred - data["next", "observation"]).abs().mean(-1).mean().item())
     per_seed = defaultdict(list)
     for (env, method, method_b, seed), values in pairs.items():
@@ -176,6 +183,11 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
 
 
 def main(argv=None) -> None:
+    import logging
+
+    import torchrl  # noqa: F401  (sets its logger's level on import; keep the report readable)
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("study", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/results"))

@@ -74,7 +74,7 @@ def test_cpu_scale_resizes_every_method_alike_and_keeps_its_settings():
                    ex.policy.horizon, ex.policy.num_actors, tuple(cfg.evaluation.steps)))
         assert cfg.exploration.utility == load_config(method).exploration.utility  # the method's own
         assert cfg.exploration.policy.sampling == load_config(method).exploration.policy.sampling
-    assert sizes == {("cpu", 2000, 8, (128, 128), 9, 40, 32, (1000, 2000))}
+    assert sizes == {("cpu", 2000, 8, (128, 128), 6, 40, 32, (1000, 2000))}
     # An explicit override still wins over the scale.
     assert load_config("MAX", ["scale=cpu", "exploration.steps=3000"]).exploration.steps == 3000
     with pytest.raises(ConfigError, match="scale='gpu'"):

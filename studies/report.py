@@ -11,7 +11,9 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
 - ``heldout_error.csv``: each method's evaluation model (its last evaluation step) scored on
   every method's buffers: per-transition MAE of the mean next state in raw units, mean ± std
   over the model's seeds (a model fitted on a wider buffer should predict others' better);
-- ``coverage.png`` and ``returns.png``: the same as figures.
+- ``coverage.png`` and ``returns.png``: the same as figures;
+- ``configs/<method>.yaml``: the resolved config of the method's runs;
+- ``tables.md``: the tables at the last step, in Markdown.
 
 Usage::
 
@@ -182,6 +184,49 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict]) -> str:
+    """The last step of each table as Markdown, for docs/results.md."""
+    lines = []
+    for env in sorted({r["env"] for r in cov}):
+        rows = [r for r in cov if r["env"] == env]
+        last = max(r["step"] for r in rows)
+        rows = [r for r in rows if r["step"] == last]
+        keys = [k[:-5] for k in rows[0] if k.endswith("_mean")]
+        lines += [f"**{env}, coverage after {last} real steps** (mean ± std over seeds)", "",
+                  "| method | seeds | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
+        for r in sorted(rows, key=lambda r: -r["cells_mean"]):
+            lines.append(f"| {r['method']} | {r['seeds']} | " + " | ".join(
+                f"{r[k + '_mean']:.1f} ± {r[k + '_std']:.1f}" if k + "_mean" in r else "–" for k in keys) + " |")
+        lines.append("")
+    for task in sorted({r["task"] for r in ret}):
+        rows = [r for r in ret if r["task"] == task]
+        steps = sorted({r["step"] for r in rows})
+        lines += [f"**{task}, task score** (each seed's mean over its real episodes; mean ± std over seeds)", "",
+                  "| method | seeds | " + " | ".join(f"{s} steps" for s in steps) + " |", "|---|---|" + "---|" * len(steps)]
+        by_method = defaultdict(dict)
+        for r in rows:
+            by_method[r["method"]][r["step"]] = r
+        for method, by_step in sorted(by_method.items(), key=lambda kv: -kv[1][max(kv[1])]["mean"]):
+            seeds = max(r["seeds"] for r in by_step.values())
+            lines.append(f"| {method} | {seeds} | " + " | ".join(
+                f"{by_step[s]['mean']:.2f} ± {by_step[s]['std']:.2f}" if s in by_step else "–" for s in steps) + " |")
+        lines.append("")
+    for env in sorted({r["env"] for r in heldout}):
+        rows = [r for r in heldout if r["env"] == env]
+        models, buffers = sorted({r["model_of"] for r in rows}), sorted({r["buffer_of"] for r in rows})
+        cell = {(r["model_of"], r["buffer_of"]): r["mae_mean"] for r in rows}
+        lines += [f"**{env}, prediction error (raw MAE) of each method's evaluation model (rows) on each method's "
+                  "buffer (columns)**; the diagonal is in-sample", "",
+                  "| model of \\ buffer of | " + " | ".join(buffers) + " | mean off-diagonal |", "|---|" + "---|" * (len(buffers) + 1)]
+        for m in models:
+            off = [cell[m, b] for b in buffers if b != m and (m, b) in cell]
+            mean_off = f"{statistics.fmean(off):.3f}" if off else "–"
+            lines.append(f"| {m} | " + " | ".join(f"{cell[m, b]:.3f}" if (m, b) in cell else "–" for b in buffers)
+                         + f" | {mean_off} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     import logging
 
@@ -197,7 +242,13 @@ def main(argv=None) -> None:
     cov, ret = coverage_rows(all_runs), return_rows(all_runs)
     write_csv(cov, args.out / "coverage.csv")
     write_csv(ret, args.out / "returns.csv")
-    write_csv(heldout_error_rows(all_runs), args.out / "heldout_error.csv")
+    heldout = heldout_error_rows(all_runs)
+    write_csv(heldout, args.out / "heldout_error.csv")
+    (args.out / "tables.md").write_text(markdown_tables(cov, ret, heldout))
+    # The resolved config of each method's runs (the seeds differ only in `seed` and `run_dir`).
+    (args.out / "configs").mkdir(exist_ok=True)
+    for run in sorted(all_runs, key=lambda r: -r["seed"]):
+        (args.out / "configs" / f"{run['method']}.yaml").write_text((run["dir"] / "config.yaml").read_text())
     if cov:
         plot_coverage(cov, args.out / "coverage.png")
     if ret:

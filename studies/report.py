@@ -9,8 +9,9 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
 - ``returns.csv``: per method, task and step, the task score (each seed's mean over its real
   episodes), mean ± std over seeds;
 - ``heldout_error.csv``: each method's evaluation model (its last evaluation step) scored on
-  every method's buffers: per-transition MAE of the mean next state in raw units, mean ± std
-  over the model's seeds (a model fitted on a wider buffer should predict others' better);
+  every method's buffers: the mean per-transition MAE of the mean next state in raw units, and
+  the median transition's MAE in units of each dim's std over the env's buffers (robust to the
+  Panda's contact-force spikes), mean ± std over the model's seeds (a model fitted on a wider buffer should predict others' better);
 - ``coverage.png`` and ``returns.png``: the same as figures;
 - ``configs/<method>.yaml``: the resolved config of the method's runs;
 - ``tables.md``: the tables at the last step, in Markdown.
@@ -132,19 +133,28 @@ def heldout_error_rows(all_runs: list[dict]) -> list[dict]:
         step = steps[-1] if steps else len(data)
         models[run["env"], run["method"], run["seed"]] = evaluation_model(run, step, data)
     out = []
+    # Raw MAE is dominated by the widest dims (e.g. the Panda's joint torques on contact); the
+    # standardised MAE divides each dim by its std over all of the env's buffers, floored at
+    # 1e-3 so that a dim that never moved (the Panda's block: noise of 2e-6) does not dominate.
+    scale = {env: torch.cat([d["next", "observation"] for (e, _, _), d in buffers.items() if e == env]).std(0).clamp_min(1e-3)
+             for env in {e for e, _, _ in buffers}}
     pairs = defaultdict(list)
     for (env, method, seed), model in models.items():
         for (env_b, method_b, _), data in buffers.items():
             if env_b == env:
                 with torch.no_grad():
-                    pred = model.predict_moments(data["observation"], data["action"]).loc
-                pairs[env, method, method_b, seed].append((pred - data["next", "observation"]).abs().mean(-1).mean().item())
+                    error = (model.predict_moments(data["observation"], data["action"]).loc - data["next", "observation"]).abs()
+                # The median transition: a few contact spikes in the Panda's forces (10^5) make
+                # the mean follow one transition.
+                pairs[env, method, method_b, seed].append((error.mean(-1).mean().item(), (error / scale[env]).mean(-1).median().item()))
     per_seed = defaultdict(list)
     for (env, method, method_b, seed), values in pairs.items():
-        per_seed[env, method, method_b].append(statistics.fmean(values))
+        per_seed[env, method, method_b].append(tuple(statistics.fmean(v) for v in zip(*values)))
     for (env, method, method_b), values in sorted(per_seed.items()):
-        mean, std = mean_std(values)
-        out.append({"env": env, "model_of": method, "buffer_of": method_b, "seeds": len(values), "mae_mean": mean, "mae_std": std})
+        raw, standardised = zip(*values)
+        out.append({"env": env, "model_of": method, "buffer_of": method_b, "seeds": len(values),
+                    "mae_mean": mean_std(raw)[0], "mae_std": mean_std(raw)[1],
+                    "median_std_mae_mean": mean_std(standardised)[0], "median_std_mae_std": mean_std(standardised)[1]})
     return out
 
 
@@ -214,9 +224,10 @@ def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict]) -> st
     for env in sorted({r["env"] for r in heldout}):
         rows = [r for r in heldout if r["env"] == env]
         models, buffers = sorted({r["model_of"] for r in rows}), sorted({r["buffer_of"] for r in rows})
-        cell = {(r["model_of"], r["buffer_of"]): r["mae_mean"] for r in rows}
-        lines += [f"**{env}, prediction error (raw MAE) of each method's evaluation model (rows) on each method's "
-                  "buffer (columns)**; the diagonal is in-sample", "",
+        cell = {(r["model_of"], r["buffer_of"]): r["median_std_mae_mean"] for r in rows}
+        lines += [f"**{env}, prediction error of each method's evaluation model (rows) on each method's buffer "
+                  "(columns)**: the median transition's MAE in units of each dim's std, mean over seeds; the "
+                  "diagonal is in-sample", "",
                   "| model of \\ buffer of | " + " | ".join(buffers) + " | mean off-diagonal |", "|---|" + "---|" * (len(buffers) + 1)]
         for m in models:
             off = [cell[m, b] for b in buffers if b != m and (m, b) in cell]

@@ -170,3 +170,4 @@ def test_model_free_sac_baseline_writes_the_evaluation_csv(tmp_path):
     rows = ModelFreeTrainer(cfg).run()
     assert [(int(r["step"]), r["task"], r["method"]) for r in rows] == [(30, "halfcheetah-running", "SAC"), (60, "halfcheetah-running", "SAC")]
     assert len(ModelFreeTrainer(cfg).run()) == 2  # done steps are not trained again
+    assert load_config(tmp_path / "config.yaml").method == "SAC"  # its settings beside its results

@@ -7,6 +7,7 @@ import logging
 import pathlib
 
 import torch
+from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 
 from torchrl_bmbrl.envs.real import make_env
@@ -40,6 +41,8 @@ class ModelFreeTrainer:
     def run(self) -> list[dict]:
         cfg, ex, ev = self.cfg, self.cfg.exploration, self.cfg.evaluation
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        # The run's settings beside its results, as the exploration pipeline writes them.
+        (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
         metrics = make_logger(cfg, self.run_dir, "model_free")
         done = {(int(r["step"]), r["task"]) for r in read_rows(self.csv_path) if r["method"] == cfg.method}
         for task_name in ev.tasks:

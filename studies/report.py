@@ -13,7 +13,7 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
   the median transition's MAE in units of each dim's std over the env's buffers (robust to the
   Panda's contact-force spikes), mean ± std over the model's seeds (a model fitted on a wider buffer should predict others' better);
 - ``coverage.png`` and ``returns.png``: the same as figures;
-- ``configs/<method>.yaml``: the resolved config of the method's runs;
+- ``configs/<recipe>.yaml``: the resolved config of each recipe's runs (the seed-0 one);
 - ``tables.md``: the tables at the last step, in Markdown.
 
 Usage::
@@ -259,7 +259,7 @@ def main(argv=None) -> None:
     # The resolved config of each method's runs (the seeds differ only in `seed` and `run_dir`).
     (args.out / "configs").mkdir(exist_ok=True)
     for run in sorted(all_runs, key=lambda r: -r["seed"]):
-        (args.out / "configs" / f"{run['method']}.yaml").write_text((run["dir"] / "config.yaml").read_text())
+        (args.out / "configs" / f"{run['dir'].parent.name}.yaml").write_text((run["dir"] / "config.yaml").read_text())
     if cov:
         plot_coverage(cov, args.out / "coverage.png")
     if ret:

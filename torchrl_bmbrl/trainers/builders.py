@@ -78,63 +78,52 @@ def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:
     )
 
 
+def rewarded_transitions(transitions: TensorDictBase, reward: torch.Tensor) -> TensorDictBase:
+    """Real transitions with ``reward`` as ``("next", "reward")``, in the keys SAC reads
+    (observation, action, next observation, reward, done, terminated), on ``reward``'s device."""
+    device = reward.device
+    td = transitions.to(device)
+    n = td.shape[0]
+    # Real episodes are truncated, never terminated: bootstrapping stays on.
+    not_done = torch.zeros(n, 1, dtype=torch.bool, device=device)
+    return TensorDict(
+        {
+            "observation": td["observation"],
+            "action": td["action"],
+            ("next", "observation"): td["next", "observation"],
+            ("next", "reward"): reward.reshape(n, 1).to(td["observation"].dtype),
+            ("next", "done"): not_done,
+            ("next", "terminated"): not_done.clone(),
+        },
+        [n],
+        device=device,
+    )
+
+
 @torch.no_grad()
 def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, chunk: int = 2048) -> TensorDictBase:
-    """Real transitions with ``("next", "reward")`` replaced by the model's utility.
-
-    Returns a new TensorDict with the keys SAC reads (observation, action, next
-    observation, reward, done, terminated), on the model's device.
-    """
-    device = model.device
+    """Real transitions rewarded by the model's utility (see :func:`rewarded_transitions`),
+    on the model's device."""
     out = []
     for start in range(0, transitions.shape[0], chunk):
-        td = transitions[start : start + chunk].to(device)
+        td = transitions[start : start + chunk].to(model.device)
         pred = model(td.select(model.observation_key, model.action_key, model.next_observation_key))
         reward = utility(pred).get(utility.out_keys[0])
         bad = ~torch.isfinite(reward)
         if bad.any():
             logger.warning("relabel: %d non-finite utility values replaced by 0.", int(bad.sum()))
             reward = torch.where(bad, torch.zeros_like(reward), reward)
-        n = td.shape[0]
-        out.append(
-            TensorDict(
-                {
-                    "observation": td["observation"],
-                    "action": td["action"],
-                    ("next", "observation"): td["next", "observation"],
-                    ("next", "reward"): reward.reshape(n, 1).to(td["observation"].dtype),
-                    # Real episodes are truncated, never terminated: bootstrapping stays on.
-                    ("next", "done"): torch.zeros(n, 1, dtype=torch.bool, device=device),
-                    ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool, device=device),
-                },
-                [n],
-                device=device,
-            )
-        )
+        out.append(rewarded_transitions(td, reward))
     return torch.cat(out)
 
 
 def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> TensorDictBase:
-    """Real transitions rewarded by a task's ``reward_fn(s, a, s')``, with the keys SAC reads.
-
-    The evaluation's task agent starts from these (reference.md §3), as the exploration
-    agent starts from the transitions relabelled by the utility (:func:`relabel`).
-    """
+    """Real transitions rewarded by a task's ``reward_fn(s, a, s')`` (see
+    :func:`rewarded_transitions`): the evaluation's task agent starts from these
+    (reference.md §3), as the exploration agent starts from :func:`relabel`'s."""
     td = transitions.to(device)
-    n = td.shape[0]
-    reward = torch.as_tensor(reward_fn(td["observation"], td["action"], td["next", "observation"]))
-    return TensorDict(
-        {
-            "observation": td["observation"],
-            "action": td["action"],
-            ("next", "observation"): td["next", "observation"],
-            ("next", "reward"): reward.reshape(n, 1).to(device, td["observation"].dtype),
-            ("next", "done"): torch.zeros(n, 1, dtype=torch.bool, device=device),
-            ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool, device=device),
-        },
-        [n],
-        device=device,
-    )
+    reward = torch.as_tensor(reward_fn(td["observation"], td["action"], td["next", "observation"]), device=device)
+    return rewarded_transitions(td, reward)
 
 
 def observation_norm(model: BayesianWorldModel) -> ObservationNorm:

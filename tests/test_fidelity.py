@@ -18,6 +18,7 @@ from torchrl_bmbrl.trainers import evaluation as evaluation_module
 from torchrl_bmbrl.trainers import exploration as exploration_module
 from torchrl_bmbrl.trainers.builders import make_agent, make_utility_module, relabel
 from torchrl_bmbrl.trainers.config import load_config
+from torchrl_bmbrl.objectives import WorldModelLoss
 from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer, evaluation_model_config, format_table, summarize
 from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, load_buffer, transitions
 
@@ -348,14 +349,14 @@ def test_marglik_starts_at_prior_5_noise_1_and_carries_its_values_over():
 
 def test_map_objective_is_summed_nll_plus_the_gaussian_prior_at_the_current_precision():
     model = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(8,), subnet_size=10, objective="map", activation="relu")
-    model._num_train = 400
+    loss = WorldModelLoss(model, objective="map", dataset_size=400)
     x, t = torch.randn(32, 5), torch.randn(32, 3)
     mean, logvar = model.net(x)
     nll = 0.5 * ((mean - t) ** 2 / logvar.exp() + logvar).sum()
     prior = 0.5 * 5.0 * sum((p**2).sum() for p in model.net.parameters())
-    torch.testing.assert_close(model._map_loss(x, t), nll + 32 / 400 * prior)
+    torch.testing.assert_close(loss.normalized_loss(x, t), nll + 32 / 400 * prior)
     model.marglik_start[0] = 2.0  # the carried-over prior precision
-    torch.testing.assert_close(model._map_loss(x, t), nll + 32 / 400 * 0.4 * prior)
+    torch.testing.assert_close(loss.normalized_loss(x, t), nll + 32 / 400 * 0.4 * prior)
 
 
 def test_training_noise_perturbs_each_minibatch_with_the_given_stds(monkeypatch):

@@ -70,11 +70,19 @@ def test_ensemble_equals_each_member_run_alone():
         torch.testing.assert_close(pred.var[:, e], logvar.exp() * scale**2, rtol=1e-5, atol=1e-6)
 
 
-def test_ensemble_members_use_distinct_persistent_permutations():
+def test_ensemble_members_use_distinct_persistent_permutations(monkeypatch):
+    plans = []
+    original = DeepEnsemble._before_fit
+
+    def recording(self, x, t, *, generator):
+        plans.append(original(self, x, t, generator=generator))
+        return plans[-1]
+
+    monkeypatch.setattr(DeepEnsemble, "_before_fit", recording)
     model = make("ensemble")
     data = transitions(n=50)
     model.fit(data, epochs=1, batch_size=16, seed=3)
-    order = model._member_order
+    order = plans[-1].context  # drawn once per fit, handed to every epoch
     assert order.shape == (4, 50)
     for row in order:
         assert torch.equal(row.sort().values, torch.arange(50))  # a permutation, not a bootstrap

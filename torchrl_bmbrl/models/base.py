@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import abc
 import logging
-import math
-from typing import Sequence
+from typing import Any, NamedTuple, Sequence
 
 import torch
 from tensordict import TensorDictBase, tensorclass
@@ -58,19 +57,43 @@ class PredictiveMoments:
         return self.epistemic_cov + torch.diag_embed(self.aleatoric_var)
 
 
+def gaussian_nll_terms(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per entry ``(μ − t)² / σ² + log σ²``: twice the Gaussian NLL, up to ``log 2π``."""
+    return (mean - target) ** 2 * torch.exp(-logvar) + logvar
+
+
 def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """The training loss ``mean((μ − t)² / σ² + log σ²)`` (Gaussian NLL up to constants)."""
-    return ((mean - target) ** 2 * torch.exp(-logvar) + logvar).mean()
+    return gaussian_nll_terms(mean, logvar, target).mean()
+
+
+class FitPlan(NamedTuple):
+    """What :meth:`BayesianWorldModel._before_fit` decided for one :meth:`~BayesianWorldModel.fit`.
+
+    Attributes:
+        train_index: the rows of the data the MAP epochs train on (``None``: all of them);
+            a MAP objective spreads its prior over that many transitions.
+        context: whatever the model's :meth:`~BayesianWorldModel._fit_epoch` and
+            :meth:`~BayesianWorldModel._after_fit` need from this fit (``None`` by default).
+    """
+
+    train_index: torch.Tensor | None = None
+    context: Any = None
 
 
 class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     """Base class of the world models: normalisation, fitting, prediction, TensorDict I/O.
 
     Subclasses implement :meth:`_sample_normalized` (``N`` Gaussians over the normalised
-    ``Δs``), :meth:`_map_loss` (the training objective on a normalised batch) and
-    :meth:`reset_parameters`; they may override :meth:`_fit_epoch` (how a minibatch epoch is
-    drawn), :meth:`_before_fit` / :meth:`_after_fit` (e.g. fit a posterior) and :meth:`_moments_normalized`
-    (closed-form moments).
+    ``Δs``), :meth:`_map_loss` (the ``"nll"`` training loss on a normalised batch) and
+    :meth:`reset_parameters`; they may override :meth:`_objective_loss` (further objectives,
+    listed in :attr:`objectives`), :meth:`_fit_epoch` (how a minibatch epoch is drawn),
+    :meth:`_before_fit` (returns a :class:`FitPlan`) / :meth:`_after_fit` (e.g. fit a
+    posterior), :meth:`_sample_for_forward` (extra outputs of :meth:`forward`) and
+    :meth:`_moments_normalized` (closed-form moments).
+
+    The training loss itself is :class:`~torchrl_bmbrl.objectives.WorldModelLoss`, a TorchRL
+    ``LossModule``: :meth:`fit` is a convenience loop around it.
 
     Args:
         observation_dim: size of the state ``s``.
@@ -94,6 +117,9 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         ``forward(td)`` reads ``observation`` and ``action`` (``[*batch, D]``) and writes the
         keys above, shapes ``[*batch, N, D]``.
     """
+
+    #: The training objectives the model supports (see :meth:`_objective_loss`).
+    objectives: tuple[str, ...] = ("nll",)
 
     def __init__(
         self,
@@ -127,7 +153,6 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         }
         self.in_keys = [observation_key, action_key]
         self.out_keys = [self.prediction_keys[k] for k in ("loc", "var", "delta_loc", "delta_var")]
-        self._train_noise = (0.0, 0.0, 0.0)
 
     # --- to implement ---------------------------------------------------------------
     @abc.abstractmethod
@@ -140,7 +165,23 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
 
     @abc.abstractmethod
     def _map_loss(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Training loss on a normalised batch; ``x`` and ``t`` as drawn by :meth:`_fit_epoch`."""
+        """The ``"nll"`` training loss on a normalised batch, ``x`` and ``t`` as :meth:`_fit_epoch` draws them."""
+
+    def _objective_loss(
+        self, x: torch.Tensor, t: torch.Tensor, *, objective: str, dataset_size: int | None
+    ) -> torch.Tensor:
+        """The training loss under ``objective`` (one of :attr:`objectives`) on a normalised batch.
+
+        ``dataset_size`` is the number of transitions the whole training set holds, for
+        objectives that spread a per-data-set term over its minibatches.
+        """
+        return self._map_loss(x, t)
+
+    def _sample_for_forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """:meth:`_sample_normalized` plus any extra outputs :meth:`forward` writes, as
+        ``{full key: tensor}`` with the flat input batch as leading dim."""
+        mean, var = self._sample_normalized(x)
+        return mean, var, {}
 
     def _moments_normalized(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Moment-matched ``(loc, epistemic_cov, aleatoric_var)`` in normalised space."""
@@ -150,33 +191,36 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         cov = dev.transpose(-1, -2) @ dev / mean.shape[-2]
         return loc, cov, var.mean(-2)
 
-    def _fit_epoch(self, x, t, *, batch_size, optimizer, grad_clip, generator) -> float:
-        """One epoch of minibatch training over a fresh random order of the data."""
+    def _fit_epoch(self, loss_module, x, t, context, *, batch_size, optimizer, grad_clip, generator) -> float:
+        """One epoch of minibatch training over a fresh random order of the data.
+
+        Args:
+            loss_module: the :class:`~torchrl_bmbrl.objectives.WorldModelLoss` of this fit.
+            x, t: the normalised training inputs and targets.
+            context: the :attr:`FitPlan.context` of :meth:`_before_fit`.
+
+        Returns:
+            The mean minibatch loss.
+        """
         n = x.shape[0]
         order = torch.randperm(n, generator=generator, device="cpu").to(x.device)
         total, batches = 0.0, 0
         for start in range(0, n, batch_size):
             idx = order[start : start + batch_size]
-            total += self._optimizer_step(self._training_loss(x[idx], t[idx]), optimizer, grad_clip)
+            total += self._optimizer_step(loss_module.normalized_loss(x[idx], t[idx]), optimizer, grad_clip)
             batches += 1
         return total / batches
 
-    def _training_loss(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """:meth:`_map_loss` on a minibatch perturbed by the ``train_noise`` of :meth:`fit`."""
-        state, action, target = self._train_noise
-        if state or action:
-            d = self.observation_dim
-            scale = torch.cat([x.new_full((d,), state), x.new_full((x.shape[-1] - d,), action)])
-            x = x + scale * torch.randn_like(x)
-        if target:
-            t = t + target * torch.randn_like(t)
-        return self._map_loss(x, t)
+    def _before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> FitPlan:
+        """Hook run before the MAP epochs, on the full normalised data set.
 
-    def _before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> None:
-        """Hook run before the MAP epochs, on the full normalised data set."""
+        Returns:
+            The :class:`FitPlan` of this fit: by default, every row, no context.
+        """
+        return FitPlan()
 
-    def _after_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> None:
-        """Hook run after the MAP epochs, on the full normalised data set."""
+    def _after_fit(self, x: torch.Tensor, t: torch.Tensor, context, *, generator: torch.Generator) -> None:
+        """Hook run after the MAP epochs, on the full normalised data set, with the plan's context."""
 
     # --- shared machinery -------------------------------------------------------------
     def _gaussian_mlp(self, hidden_sizes, activation, min_logvar, max_logvar, *, num_members=None) -> GaussianMLP:
@@ -226,6 +270,11 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     ) -> list[float]:
         """Fits the normaliser and the model on transitions.
 
+        A convenience loop around :class:`~torchrl_bmbrl.objectives.WorldModelLoss`: the data
+        are normalised once, and every minibatch loss is that module's
+        :meth:`~torchrl_bmbrl.objectives.WorldModelLoss.normalized_loss`, with the model's
+        objective.
+
         Args:
             data: a TensorDict or a TorchRL replay buffer holding ``observation``, ``action``
                 and ``("next", "observation")`` (keys as configured), batch dims first.
@@ -255,29 +304,33 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
         if lr <= 0:
             raise ValueError(f"lr={lr!r}: expected a positive learning rate.")
-        noise = tuple(float(v) for v in train_noise)
-        if len(noise) != 3 or not all(math.isfinite(v) and v >= 0 for v in noise):
-            raise ValueError(f"train_noise={tuple(train_noise)!r}: expected three finite stds >= 0 (state, action, target).")
+        # The loss module builds on the models; imported here, where both are complete.
+        from torchrl_bmbrl.objectives.world_model import WorldModelLoss, check_train_noise
+
+        noise = check_train_noise(train_noise)
         obs, act, next_obs = self._training_tensors(data)
-        self._train_noise = noise
         generator = torch.Generator()
         generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
         if reinitialize:
             with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
                 torch.manual_seed(int(torch.randint(2**62, (), generator=generator)))
                 self.reset_parameters()
-        inputs = torch.cat([obs, act], -1)
-        self.normalizer.fit(inputs, next_obs - obs)
-        x = self.normalizer.normalize_input(inputs)
-        t = self.normalizer.normalize_target(next_obs - obs)
+        self.normalizer.fit(torch.cat([obs, act], -1), next_obs - obs)
+        x, t = self._normalized_batch(obs, act, next_obs)
         optimizer = torch.optim.Adam(self.parameters(), lr=lr, weight_decay=weight_decay)
         self.train()
-        self._before_fit(x, t, generator=generator)
+        plan = self._before_fit(x, t, generator=generator)
+        x_train, t_train = (x, t) if plan.train_index is None else (x[plan.train_index], t[plan.train_index])
+        # The model's own objective; a MAP prior is spread over the rows the epochs train on.
+        loss_module = WorldModelLoss(self, dataset_size=x_train.shape[0], train_noise=noise)
         losses = [
-            self._fit_epoch(x, t, batch_size=batch_size, optimizer=optimizer, grad_clip=grad_clip, generator=generator)
+            self._fit_epoch(
+                loss_module, x_train, t_train, plan.context, batch_size=batch_size, optimizer=optimizer,
+                grad_clip=grad_clip, generator=generator,
+            )
             for _ in range(epochs)
         ]
-        self._after_fit(x, t, generator=generator)
+        self._after_fit(x, t, plan.context, generator=generator)
         logger.debug("%s.fit: %d transitions, %d epochs, final loss %s", type(self).__name__, len(x), epochs, losses[-1:])
         return losses
 
@@ -310,6 +363,18 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     def _check_features(value: torch.Tensor, expected: int, name: str) -> None:
         if value.shape[-1] != expected:
             raise ValueError(f"{name} has {value.shape[-1]} features (shape {tuple(value.shape)}); expected {expected}.")
+
+    def _normalized_batch(
+        self, observation: torch.Tensor, action: torch.Tensor, next_observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(x, t)``: the normalised network input ``(s, a)`` and target ``Δs`` of raw
+        transitions ``[*batch, D]``, with the normaliser as it stands."""
+        self._check_features(observation, self.observation_dim, "observation")
+        self._check_features(action, self.action_dim, "action")
+        self._check_features(next_observation, self.observation_dim, "next observation")
+        obs = observation.to(self.device, self.dtype)
+        x = self.normalizer.normalize_input(torch.cat([obs, action.to(self.device, self.dtype)], -1))
+        return x, self.normalizer.normalize_target(next_observation.to(self.device, self.dtype) - obs)
 
     def _inputs(self, observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Size]:
         self._check_features(observation, self.observation_dim, "observation")
@@ -381,7 +446,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         observation = tensordict.get(self.observation_key)
         action = tensordict.get(self.action_key)
         obs, x, batch = self._inputs(observation, action)
-        mean, var = self._sample_normalized(x)
+        mean, var, extras = self._sample_for_forward(x)
         shape = (*batch, mean.shape[-2], self.observation_dim)
         keys = self.prediction_keys
         tensordict.set(keys["delta_loc"], mean.reshape(shape))
@@ -395,6 +460,8 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             mean, std = self.normalizer.inputs.mean[:d], self.normalizer.inputs.std[:d]
             tensordict.set(keys["state_loc"], (tensordict.get(keys["loc"]) - mean) / std)
             tensordict.set(keys["state_target"], (next_obs.to(self.device, self.dtype) - mean) / std)
+        for key, value in extras.items():
+            tensordict.set(key, value.reshape(*batch, *value.shape[1:]))
         return tensordict
 
     def num_stored_parameters(self) -> int:

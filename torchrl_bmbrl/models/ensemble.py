@@ -7,7 +7,7 @@ from typing import Sequence
 
 import torch
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, check_num_samples, gaussian_nll
+from torchrl_bmbrl.models.base import BayesianWorldModel, FitPlan, check_num_samples, gaussian_nll
 
 
 class DeepEnsemble(BayesianWorldModel):
@@ -55,7 +55,6 @@ class DeepEnsemble(BayesianWorldModel):
         check_num_samples(num_members)
         super().__init__(observation_dim, action_dim, num_samples=num_members, **kwargs)
         self.net = self._gaussian_mlp(hidden_sizes, activation, min_logvar, max_logvar, num_members=num_members)
-        self._member_order: torch.Tensor | None = None
 
     @property
     def num_members(self) -> int:
@@ -73,16 +72,17 @@ class DeepEnsemble(BayesianWorldModel):
         # Summing the members' mean losses gives each member exactly its standalone gradient.
         return gaussian_nll(mean, logvar, t) * self.num_members
 
-    def _before_fit(self, x, t, *, generator):
+    def _before_fit(self, x, t, *, generator) -> FitPlan:
+        """Draws each member's permutation of the data, kept for every epoch of this fit."""
         n = x.shape[0]
         order = torch.stack([torch.randperm(n, generator=generator) for _ in range(self.num_members)])
-        self._member_order = order.to(x.device)
+        return FitPlan(context=order.to(x.device))
 
-    def _fit_epoch(self, x, t, *, batch_size, optimizer, grad_clip, generator):
+    def _fit_epoch(self, loss_module, x, t, member_order, *, batch_size, optimizer, grad_clip, generator):
         n = x.shape[0]
         num_batches = math.ceil(n / batch_size)
         total = 0.0
         for b in torch.randperm(num_batches, generator=generator).tolist():
-            idx = self._member_order[:, b * batch_size : (b + 1) * batch_size]  # [N, batch]
-            total += self._optimizer_step(self._training_loss(x[idx], t[idx]), optimizer, grad_clip)
+            idx = member_order[:, b * batch_size : (b + 1) * batch_size]  # [N, batch]
+            total += self._optimizer_step(loss_module.normalized_loss(x[idx], t[idx]), optimizer, grad_clip)
         return total / num_batches / self.num_members

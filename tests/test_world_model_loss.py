@@ -1,0 +1,202 @@
+"""WorldModelLoss: the world models' training loss as a TorchRL LossModule, against hand-computed losses."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_bmbrl.models import DeepEnsemble, MCDropout, SubnetLaplace
+from torchrl_bmbrl.objectives import WorldModelLoss
+
+SMALL = dict(hidden_sizes=(8, 8))
+
+
+def transitions(n=64, obs_dim=3, act_dim=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, obs_dim, generator=g) * 2 + 1
+    act = torch.rand(n, act_dim, generator=g) * 2 - 1
+    nxt = obs + 0.3 * torch.sin(obs) + act.sum(-1, keepdim=True) + 0.05 * torch.randn(n, obs_dim, generator=g)
+    return TensorDict({"observation": obs, "action": act, ("next", "observation"): nxt}, [n])
+
+
+def fitted_normalizer(model, data):
+    """Fits only the model's normaliser, as a custom training loop does before its first step."""
+    model.normalizer.fit(
+        torch.cat([data["observation"], data["action"]], -1), data["next", "observation"] - data["observation"]
+    )
+    return model
+
+
+def by_hand(model, data):
+    """The normalised ``(x, t)`` of raw transitions, from the normaliser's statistics."""
+    inputs = torch.cat([data["observation"], data["action"]], -1)
+    delta = data["next", "observation"] - data["observation"]
+    stats_in, stats_out = model.normalizer.inputs, model.normalizer.targets
+    return (inputs - stats_in.mean) / stats_in.std, (delta - stats_out.mean) / stats_out.std
+
+
+def closed_form_nll(mean, logvar, target):
+    """``(μ − t)²/σ² + log σ²`` from the Gaussian log density: ``−2 log N(t; μ, σ²) − log 2π``."""
+    log_density = torch.distributions.Normal(mean, (0.5 * logvar).exp()).log_prob(target)
+    return -2 * log_density - math.log(2 * math.pi)
+
+
+MODELS = {
+    "ensemble": lambda: DeepEnsemble(3, 2, num_members=3, **SMALL),
+    "dropout": lambda: MCDropout(3, 2, num_samples=4, **SMALL),
+    "laplace": lambda: SubnetLaplace(3, 2, num_samples=4, subnet_size=20, **SMALL),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(MODELS))
+def test_nll_is_the_closed_form_gaussian_nll(kind):
+    torch.manual_seed(0)
+    data = transitions(n=12)
+    model = fitted_normalizer(MODELS[kind](), data)
+    model.eval()  # dropout off, so the network below is the one the loss sees
+    loss = WorldModelLoss(model)(data)
+    assert loss.batch_size == torch.Size([]) and list(loss.keys()) == ["loss_world_model"]
+    x, t = by_hand(model, data)
+    mean, logvar = model.net(x)
+    expected = closed_form_nll(mean, logvar, t).mean()
+    if kind == "ensemble":
+        # Each member's mean loss, summed: every member gets its standalone gradient.
+        expected = expected * model.num_members
+    torch.testing.assert_close(loss["loss_world_model"], expected, rtol=1e-5, atol=1e-5)
+
+
+def test_ensemble_reads_one_minibatch_per_member():
+    torch.manual_seed(0)
+    data = transitions(n=20)
+    model = fitted_normalizer(DeepEnsemble(3, 2, num_members=2, **SMALL), data)
+    batch = data[torch.tensor([[0, 1, 2, 3], [7, 8, 9, 10]])]  # [N, B]
+    loss = WorldModelLoss(model)(batch)["loss_world_model"]
+    x, t = by_hand(model, batch)
+    mean, logvar = model.net(x)  # member e on its own rows x[e]
+    expected = sum(closed_form_nll(mean[e], logvar[e], t[e]).mean() for e in range(2))
+    torch.testing.assert_close(loss, expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("prior_precision", ["marglik", 2.0])
+def test_map_is_the_summed_nll_plus_the_gaussian_prior_spread_over_the_data(prior_precision):
+    torch.manual_seed(0)
+    data = transitions(n=32)
+    model = fitted_normalizer(
+        SubnetLaplace(3, 2, num_samples=4, subnet_size=20, objective="map", prior_precision=prior_precision, **SMALL),
+        data,
+    )
+    loss = WorldModelLoss(model, dataset_size=400)(data)["loss_world_model"]
+    x, t = by_hand(model, data)
+    mean, logvar = model.net(x)
+    nll = 0.5 * ((mean - t) ** 2 / logvar.exp() + logvar).sum()
+    # λ: the fixed prior precision, or where the marginal-likelihood fit starts (5) before any fit.
+    lam = 5.0 if prior_precision == "marglik" else prior_precision
+    prior = 0.5 * lam * sum((p**2).sum() for p in model.net.parameters())
+    torch.testing.assert_close(loss, nll + 32 / 400 * prior, rtol=1e-5, atol=1e-5)
+    # The model's own objective is the default; "nll" can still be asked for.
+    nll_loss = WorldModelLoss(model, objective="nll")(data)["loss_world_model"]
+    torch.testing.assert_close(nll_loss, closed_form_nll(mean, logvar, t).mean(), rtol=1e-5, atol=1e-5)
+
+
+def test_train_noise_perturbs_the_normalised_inputs_and_targets():
+    data = transitions(n=16)
+    model = fitted_normalizer(SubnetLaplace(3, 2, num_samples=4, subnet_size=20, **SMALL), data)
+    noise = (0.1, 0.2, 0.3)
+    torch.manual_seed(3)
+    loss = WorldModelLoss(model, train_noise=noise)(data)["loss_world_model"]
+    x, t = by_hand(model, data)
+    torch.manual_seed(3)
+    x = x + torch.tensor([0.1] * 3 + [0.2] * 2) * torch.randn_like(x)
+    t = t + 0.3 * torch.randn_like(t)
+    mean, logvar = model.net(x)
+    torch.testing.assert_close(loss, closed_form_nll(mean, logvar, t).mean(), rtol=1e-5, atol=1e-5)
+
+
+def test_adam_on_the_loss_module_decreases_the_loss():
+    torch.manual_seed(0)
+    data = transitions(n=128)
+    model = fitted_normalizer(DeepEnsemble(3, 2, num_members=3, **SMALL), data)
+    loss_module = WorldModelLoss(model, train_noise=(0.002, 0.002, 0.0))
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=1e-2)
+    assert {id(p) for p in loss_module.parameters()} == {id(p) for p in model.parameters()}
+    with torch.no_grad():
+        before = WorldModelLoss(model)(data)["loss_world_model"].item()
+    for _ in range(5):
+        for batch in data.split(32):
+            loss = loss_module(batch)
+            optimizer.zero_grad()
+            loss["loss_world_model"].backward()
+            optimizer.step()
+    with torch.no_grad():
+        after = WorldModelLoss(model)(data)["loss_world_model"].item()
+    assert after < 0.8 * before, (before, after)
+
+
+def test_fit_is_a_loop_around_the_loss_module():
+    """A hand-written loop with the loss module reproduces fit() exactly (same draws, same steps)."""
+    data = transitions(n=40)
+    torch.manual_seed(0)
+    model = MCDropout(3, 2, num_samples=4, **SMALL)
+    manual = MCDropout(3, 2, num_samples=4, **SMALL)
+    manual.load_state_dict(model.state_dict())
+    noise = (0.01, 0.02, 0.03)
+    torch.manual_seed(1)
+    losses = model.fit(data, epochs=2, batch_size=16, seed=7, train_noise=noise)
+
+    torch.manual_seed(1)
+    fitted_normalizer(manual, data)
+    loss_module = WorldModelLoss(manual, dataset_size=40, train_noise=noise)
+    optimizer = torch.optim.Adam(manual.parameters(), lr=1e-3)
+    generator = torch.Generator().manual_seed(7)
+    expected = []
+    for _ in range(2):
+        epoch = []
+        for idx in torch.randperm(40, generator=generator).split(16):
+            loss = loss_module(data[idx])["loss_world_model"]
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_value_(manual.parameters(), 5.0)
+            optimizer.step()
+            epoch.append(loss.item())
+        expected.append(sum(epoch) / len(epoch))
+    assert losses == expected
+    for (name, a), b in zip(model.state_dict().items(), manual.state_dict().values()):
+        assert torch.equal(a, b), name
+
+
+def test_keys_follow_the_model_and_set_keys():
+    data = transitions(n=8)
+    model = MCDropout(3, 2, num_samples=4, observation_key="s", action_key="a", next_observation_key="s2", **SMALL)
+    loss_module = WorldModelLoss(model)
+    assert loss_module.in_keys == ["s", "a", "s2"]
+    assert loss_module.out_keys == ["loss_world_model"]
+    renamed = TensorDict({"s": data["observation"], "a": data["action"], "s2": data["next", "observation"]}, [8])
+    assert torch.isfinite(loss_module(renamed)["loss_world_model"])
+    loss_module.set_keys(observation="obs", next_observation=("next", "obs"))
+    assert loss_module.in_keys == ["obs", "a", ("next", "obs")]
+    with pytest.raises(ValueError, match=r"lacks the keys \['obs', \('next', 'obs'\)\]"):
+        loss_module(renamed)
+
+
+@pytest.mark.parametrize(
+    "build, options, match",
+    [
+        (MODELS["ensemble"], {"objective": "map", "dataset_size": 10}, r"objective='map'.*DeepEnsemble supports"),
+        (MODELS["dropout"], {"objective": "map", "dataset_size": 10}, "objective='map'.*MCDropout"),
+        (MODELS["laplace"], {"objective": "mle"}, r"objective='mle'.*supports \('nll', 'map'\)"),
+        (MODELS["laplace"], {"objective": "map"}, "dataset_size=None"),
+        (MODELS["laplace"], {"objective": "map", "dataset_size": 0}, "dataset_size=0"),
+        (MODELS["ensemble"], {"train_noise": (0.1, -1.0, 0.0)}, "train_noise"),
+        (lambda: torch.nn.Linear(2, 2), {}, "world_model of type Linear"),
+    ],
+)
+def test_bad_options_raise_at_construction_naming_the_value(build, options, match):
+    with pytest.raises(ValueError, match=match):
+        WorldModelLoss(build(), **options)
+
+
+def test_wrong_feature_sizes_raise():
+    loss_module = WorldModelLoss(MODELS["dropout"]())
+    with pytest.raises(ValueError, match="action has 3 features"):
+        loss_module(transitions(n=4, act_dim=3))

@@ -1,0 +1,197 @@
+"""The training loss of a :class:`~torchrl_bmbrl.models.base.BayesianWorldModel` as a TorchRL ``LossModule``.
+
+:meth:`BayesianWorldModel.fit` is a convenience loop around :class:`WorldModelLoss`; a TorchRL
+training loop (replay buffer, optimiser, trainer hooks) can drive the same loss directly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from torchrl_bmbrl.models.base import BayesianWorldModel
+
+
+def check_train_noise(train_noise: Sequence[float]) -> tuple[float, float, float]:
+    """``train_noise`` as three floats ``(state, action, target)``.
+
+    Raises:
+        ValueError: unless it holds three finite stds >= 0.
+    """
+    noise = tuple(float(v) for v in train_noise)
+    if len(noise) != 3 or not all(math.isfinite(v) and v >= 0 for v in noise):
+        raise ValueError(
+            f"train_noise={tuple(train_noise)!r}: expected three finite stds >= 0 (state, action, target)."
+        )
+    return noise
+
+
+class WorldModelLoss(LossModule):
+    """The training loss of a Bayesian world model, read from raw transitions.
+
+    ``forward(td)`` reads the observation, action and next observation, normalises them with
+    the model's normaliser as it stands (:meth:`BayesianWorldModel.fit` refits it; a custom
+    loop fits ``model.normalizer`` itself first), adds the ``train_noise`` to the normalised
+    inputs and targets, and returns the loss under ``"loss_world_model"``:
+
+    - ``"nll"`` (every model): the mean Gaussian NLL ``mean((μ − t)²/σ² + log σ²)`` (a deep
+      ensemble sums it over its members, so each member gets its standalone gradient);
+    - ``"map"`` (:class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` only): the log joint of
+      the authors' LapMCRenyi, ``Σ_batch ½((μ − t)²/σ² + log σ²) + (B/n) · λ/2 · ‖θ‖²``, with
+      ``λ`` the model's current prior precision and ``n = dataset_size``.
+
+    :meth:`normalized_loss` is the same loss on tensors already in normalised space, which
+    :meth:`BayesianWorldModel.fit` uses on its once-normalised data.
+
+    The batch may have several dims; a deep ensemble reads ``[N, B]`` batches as one
+    minibatch per member and shares a ``[B]`` batch among all of them. A Laplace model
+    trained this way still needs ``model.fit_posterior(data)`` before it predicts.
+
+    Args:
+        world_model: the model to train; its parameters are this module's parameters.
+
+    Keyword Args:
+        objective: ``"nll"`` or ``"map"``; default: the model's own ``objective`` (``"nll"``
+            for the models without one).
+        dataset_size: ``n``, the transitions of the whole training set, over which ``"map"``
+            spreads its prior (required there, unused by ``"nll"``); a plain attribute, to
+            update as a replay buffer grows.
+        train_noise: stds ``(state, action, target)`` of Gaussian noise added to every batch
+            in normalised units, a regulariser (default none). Drawn from the global RNG.
+
+    Keys:
+        ``in_keys`` are the model's ``observation_key``, ``action_key`` and
+        ``next_observation_key``, changed with ``set_keys(observation=...,
+        action=..., next_observation=...)``; ``out_keys`` is ``["loss_world_model"]``.
+
+    Raises:
+        ValueError: at construction, for an objective the model does not support (e.g.
+            ``"map"`` on a deep ensemble), a missing or bad ``dataset_size`` or a bad
+            ``train_noise``; in :meth:`forward`, for missing keys or wrong feature sizes.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(3, 1, num_members=4, hidden_sizes=(16, 16))
+        >>> data = TensorDict({"observation": torch.randn(64, 3), "action": torch.randn(64, 1),
+        ...                    ("next", "observation"): torch.randn(64, 3)}, [64])
+        >>> model.normalizer.fit(torch.cat([data["observation"], data["action"]], -1),
+        ...                      data["next", "observation"] - data["observation"])
+        >>> loss_module = WorldModelLoss(model, train_noise=(0.002, 0.002, 0.0))
+        >>> optimizer = torch.optim.Adam(loss_module.parameters(), lr=1e-3)
+        >>> for batch in data.split(16):
+        ...     loss = loss_module(batch)["loss_world_model"]
+        ...     optimizer.zero_grad()
+        ...     loss.backward()
+        ...     optimizer.step()
+        >>> loss_module.out_keys
+        ['loss_world_model']
+        >>> WorldModelLoss(model, objective="map")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+            ...
+        ValueError: objective='map': DeepEnsemble supports ('nll',) ('map' is the SubnetLaplace objective: ...).
+    """
+
+    @dataclasses.dataclass
+    class _AcceptedKeys:
+        """Configurable input keys, see :meth:`set_keys`.
+
+        Attributes:
+            observation: the state ``s``.
+            action: the action ``a``.
+            next_observation: the next state ``s'``.
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        next_observation: NestedKey = ("next", "observation")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    #: Where :meth:`forward` writes the loss.
+    loss_key = "loss_world_model"
+
+    def __init__(
+        self,
+        world_model: BayesianWorldModel,
+        *,
+        objective: str | None = None,
+        dataset_size: int | None = None,
+        train_noise: Sequence[float] = (0.0, 0.0, 0.0),
+    ):
+        if not isinstance(world_model, BayesianWorldModel):
+            raise ValueError(f"world_model of type {type(world_model).__name__}: expected a BayesianWorldModel.")
+        if objective is None:
+            objective = getattr(world_model, "objective", "nll")
+        if objective not in world_model.objectives:
+            hint = ""
+            if objective == "map":
+                hint = " ('map' is the SubnetLaplace objective: its prior is the Laplace prior precision)"
+            raise ValueError(
+                f"objective={objective!r}: {type(world_model).__name__} supports {world_model.objectives}{hint}."
+            )
+        if dataset_size is None:
+            if objective == "map":
+                raise ValueError(
+                    "dataset_size=None: objective='map' spreads its prior over the training set; "
+                    "expected the number of training transitions."
+                )
+        elif isinstance(dataset_size, bool) or not isinstance(dataset_size, int) or dataset_size < 1:
+            raise ValueError(f"dataset_size={dataset_size!r}: expected a positive integer.")
+        noise = check_train_noise(train_noise)
+        super().__init__()
+        self.world_model = world_model
+        self.objective = objective
+        self.dataset_size = dataset_size
+        self.train_noise = noise
+        self.set_keys(
+            observation=world_model.observation_key,
+            action=world_model.action_key,
+            next_observation=world_model.next_observation_key,
+        )
+        self.out_keys = [self.loss_key]
+
+    def _set_in_keys(self) -> None:
+        keys = self.tensor_keys
+        self.in_keys = [keys.observation, keys.action, keys.next_observation]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # No value estimator: only the input keys follow set_keys.
+        self._set_in_keys()
+
+    def normalized_loss(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """The loss of a batch already in normalised space: training noise, then the objective.
+
+        :meth:`forward` is this on the normalised transitions it reads;
+        :meth:`BayesianWorldModel.fit` normalises its data once and calls it on every minibatch.
+
+        Args:
+            x: normalised inputs ``(s, a)``, ``[*batch, obs_dim + action_dim]``.
+            t: normalised targets ``Δs``, ``[*batch, obs_dim]``.
+
+        Returns:
+            The scalar loss.
+        """
+        state, action, target = self.train_noise
+        if state or action:
+            d = self.world_model.observation_dim
+            scale = torch.cat([x.new_full((d,), state), x.new_full((x.shape[-1] - d,), action)])
+            x = x + scale * torch.randn_like(x)
+        if target:
+            t = t + target * torch.randn_like(t)
+        return self.world_model._objective_loss(x, t, objective=self.objective, dataset_size=self.dataset_size)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The loss of the transitions in ``tensordict``, as ``TensorDict(loss_world_model=...)``."""
+        values = [tensordict.get(key, None) for key in self.in_keys]
+        missing = [key for key, value in zip(self.in_keys, values) if value is None]
+        if missing:
+            raise ValueError(f"The batch lacks the keys {missing}; expected {list(self.in_keys)}.")
+        loss = self.normalized_loss(*self.world_model._normalized_batch(*values))
+        return TensorDict({self.loss_key: loss}, batch_size=[])

@@ -33,8 +33,8 @@ import torch
 from omegaconf import OmegaConf
 
 from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
-from torchrl_bmbrl.trainers.evaluation import read_rows
-from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+from torchrl_bmbrl.trainers.results import read_rows
+from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
 
 

@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_bmbrl.metrics import SparsificationCurves, ause
-from torchrl_bmbrl.metrics.calibration import (
+from torchrl_bmbrl.trainers.calibration import (
     WARMUP_CALLS,
     CalibrationConfig,
     CalibrationModelConfig,
@@ -26,7 +26,7 @@ from torchrl_bmbrl.metrics.calibration import (
     run_calibration,
 )
 from torchrl_bmbrl.trainers.builders import make_model
-from torchrl_bmbrl.trainers.exploration import load_buffer, new_buffer, save_buffer, transitions
+from torchrl_bmbrl.trainers.buffers import load_buffer, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.utilities import functional as UF
 
 OBS, ACT = 3, 2
@@ -455,7 +455,7 @@ def test_shipped_recipes_load():
     assert quick.device == "cpu" and quick.data is None and quick.error_space == "raw"
     assert quick.train_size + quick.test_size <= 5000
     for recipe in (paper, quick):
-        # The method recipes' settings (reference §3).
+        # The method recipes' settings.
         assert [u.decay for m in recipe.models.values() for u in m.utilities if u.name == "jrd"] == [0.1, 0.1]
         assert recipe.models.LapMCEnt.noise_multiplier == 5.0
         assert recipe.models.MCDropRenyi.dropout_after is None  # after the third hidden layer

@@ -52,7 +52,8 @@ def test_wrapped_angle_axis_and_halfcheetah_upside_down_steps():
 
 
 def test_exploration_log_writes_coverage_per_save(tmp_path):
-    from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, load_buffer, transitions
+    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+    from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
 
     cfg = load_config("Random", [f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=40", "exploration.warmup_steps=10",
                                  "exploration.save_every=20", "evaluation.steps=[40]"])
@@ -127,7 +128,7 @@ def test_quickstart_runs_active_and_random_side_by_side_at_a_tiny_size(tmp_path,
 
 
 def transitions_of(run_dir):
-    from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 
     return transitions(load_buffer(run_dir))
 

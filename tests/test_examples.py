@@ -1,16 +1,21 @@
-"""The hand-written loop in examples/ runs on the library pieces alone."""
+"""The custom trainer in examples/ is composed by hand from the library's hooks, and runs."""
 
 import importlib.util
-import math
 import pathlib
 
-EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "custom_loop.py"
+EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "custom_trainer.py"
 
 
-def test_custom_loop_runs_at_tiny_sizes():
-    spec = importlib.util.spec_from_file_location("custom_loop", EXAMPLE)
+def test_custom_trainer_composed_from_hooks_runs_at_tiny_sizes():
+    spec = importlib.util.spec_from_file_location("custom_trainer", EXAMPLE)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     result = module.main(["--tiny"])
-    assert result["transitions"] == 50 + 2 * 20  # warm-up + rounds × real steps
-    assert math.isfinite(result["model_loss"])
+    assert result["transitions"] == 90
+    # The user's hook ran every 20 real steps; its coverage never shrinks as data grows.
+    steps = [step for step, _ in result["coverage"]]
+    assert steps == [20, 40, 60, 80]
+    cells = [metrics["cells"] for _, metrics in result["coverage"]]
+    assert cells == sorted(cells) and cells[0] > 0
+    # The library's hooks planned an agent after the warm-up (refits at 50 and 70).
+    assert result["agent"] is not None

@@ -1,4 +1,4 @@
-"""The authors' algorithm (reference.md §3, docs/fidelity.md): one test per behaviour of issue 9."""
+"""The authors' algorithm (docs/fidelity.md): one test per behaviour of issue 9."""
 
 import math
 
@@ -8,19 +8,21 @@ import yaml
 from tensordict import TensorDict
 
 from torchrl_bmbrl.cli import main as cli
-from torchrl_bmbrl.envs.imagined import ImaginedEnv
+from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.objectives.sac import SACAgent
+from torchrl_bmbrl.trainers.sac import SACAgent
 from torchrl_bmbrl.trainers import evaluation as evaluation_module
 from torchrl_bmbrl.trainers import exploration as exploration_module
 from torchrl_bmbrl.trainers.builders import make_agent, make_utility_module, relabel
 from torchrl_bmbrl.trainers.config import load_config
 from torchrl_bmbrl.objectives import WorldModelLoss
-from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer, evaluation_model_config, format_table, summarize
-from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, load_buffer, transitions
+from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer, evaluation_model_config
+from torchrl_bmbrl.trainers.results import format_table, summarize
+from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
 
 TINY_MODEL = ["hidden_sizes=[16,16]", "num_samples=4", "epochs=3", "batch_size=64", "subnet_size=20"]
 TINY_POLICY = ["episodes=2", "horizon=4", "num_actors=6", "warmup_episodes=1", "reactive_updates=3",
@@ -44,14 +46,14 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40, episode_length=25):
 def imagined_resets(monkeypatch):
     """Records the observations every imagined reset hands to the actors."""
     record = []
-    original = ImaginedEnv._reset
+    original = BayesianModelEnv._reset
 
     def recording(self, tensordict=None, **kwargs):
         out = original(self, tensordict, **kwargs)
         record.append(out["observation"].clone())
         return out
 
-    monkeypatch.setattr(ImaginedEnv, "_reset", recording)
+    monkeypatch.setattr(BayesianModelEnv, "_reset", recording)
     return record
 
 
@@ -145,7 +147,7 @@ def test_a_fresh_agent_after_every_refit_and_every_real_episode_end(tmp_path, pl
 def updates(monkeypatch):
     """Records the replay of every SAC update: its size and its rewards."""
     record = []
-    original = SACAgent.update
+    original = SACAgent.optimize
 
     def recording(self, batch):
         storage = self.replay_buffer.storage
@@ -153,7 +155,7 @@ def updates(monkeypatch):
         record.append({"agent": id(self), "size": n, "reward": storage[:n]["next", self.reward_key].clone()})
         return original(self, batch)
 
-    monkeypatch.setattr(SACAgent, "update", recording)
+    monkeypatch.setattr(SACAgent, "optimize", recording)
     return record
 
 
@@ -444,7 +446,7 @@ class FixedGaussians(BayesianWorldModel):
 
 def test_ts1_step_samples_the_chosen_members_gaussian():
     model = FixedGaussians()
-    env = ImaginedEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="ts1", seed=0)
+    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="ts1", seed=0)
     nxt = env.rand_step(env.reset())["next", "observation"]
     member = (nxt[:, 0] / 100).round().long() + 1
     assert torch.equal(member, (nxt[:, 1] / 100).round().long() + 1)  # one member for all dims
@@ -457,7 +459,7 @@ def test_ts1_step_samples_the_chosen_members_gaussian():
 
 def test_moments_step_samples_the_moment_matched_gaussian():
     model = FixedGaussians()
-    env = ImaginedEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="moments", seed=0)
+    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="moments", seed=0)
     nxt = env.rand_step(env.reset())["next", "observation"]
     # Mixture moments: mean 0, variance = Var(locs) + mean(stds²).
     expected_var = model.locs.var(unbiased=False) + (model.stds**2).mean()
@@ -468,7 +470,7 @@ def test_moments_step_samples_the_moment_matched_gaussian():
     assert 0.25 < between < 0.4
     # The members move both dims together: diagonal (authors') ignores that, "full" keeps it.
     assert abs(torch.corrcoef(nxt.T)[0, 1].item()) < 0.03
-    full = ImaginedEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="moments", moments_covariance="full", seed=0)
+    full = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="moments", moments_covariance="full", seed=0)
     nxt = full.rand_step(full.reset())["next", "observation"]
     assert torch.corrcoef(nxt.T)[0, 1].item() > 0.99
     assert nxt.var(0).numpy() == pytest.approx([expected_var.item()] * 2, rel=0.03)

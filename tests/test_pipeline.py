@@ -8,7 +8,8 @@ import torch
 import corridor  # noqa: F401  (registers "toy-corridor")
 from torchrl_bmbrl.trainers.config import ConfigError, load_config
 from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
-from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, load_buffer, transitions
+from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
 
 TINY_MODEL = ["hidden_sizes=[16,16]", "num_samples=4", "epochs=5", "batch_size=64"]
 TINY_POLICY = ["episodes=1", "horizon=5", "num_actors=8", "warmup_episodes=1", "reactive_updates=2", "sac.hidden_sizes=[16]", "sac.batch_size=32"]

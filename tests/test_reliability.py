@@ -3,6 +3,7 @@
 import logging
 import pathlib
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,7 +16,8 @@ import torch
 import corridor  # noqa: F401  (registers "toy-corridor")
 from torchrl_bmbrl.envs.real import register_env
 from torchrl_bmbrl.trainers.config import load_config
-from torchrl_bmbrl.trainers.exploration import EnvironmentStepError, ExplorationTrainer, load_buffer, transitions
+from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+from torchrl_bmbrl.trainers.exploration import EnvironmentStepError, ExplorationTrainer
 from torchrl_bmbrl.trainers.transition_log import DATA, CorruptLogError, TransitionLog
 
 TESTS = pathlib.Path(__file__).resolve().parent
@@ -128,6 +130,33 @@ def test_corrupt_checkpoint_is_named_and_the_run_refits(tmp_path, caplog):
         ExplorationTrainer(config(tmp_path, 60)).run()
     assert "checkpoint.pt is unreadable" in caplog.text
     assert len(TransitionLog.open(tmp_path)) == 60
+
+
+class _Payload:
+    """Unpickling this runs code: it would create the ``marker`` file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (pathlib.Path.touch, (pathlib.Path(self.marker),))
+
+
+def test_a_crafted_pickle_in_the_checkpoint_is_refused_without_running(tmp_path, caplog):
+    ExplorationTrainer(config(tmp_path, 40)).run()
+    marker = tmp_path.parent / f"{tmp_path.name}_pwned"
+    # A full torch.save pickle whose loading (with weights_only=False) would call Path.touch.
+    crafted = tmp_path.parent / f"{tmp_path.name}_crafted.pt"
+    torch.save({"step": 40, "model": _Payload(marker)}, crafted)
+    shutil.copy(crafted, tmp_path / "checkpoint.pt")
+    with caplog.at_level(logging.WARNING):
+        ExplorationTrainer(config(tmp_path, 60)).run()
+    assert not marker.exists()  # the payload never ran
+    assert "checkpoint.pt is unreadable" in caplog.text and "weights_only" in caplog.text.lower()
+    assert len(TransitionLog.open(tmp_path)) == 60  # and the run went on, refitting instead
+    # The same file does run code under a plain pickle load: the test's payload is real.
+    torch.load(crafted, weights_only=False)
+    assert marker.exists()
 
 
 def test_corrupt_or_truncated_log(tmp_path, caplog):

@@ -18,7 +18,7 @@ from torchrl.envs.utils import check_env_specs
 from torchrl.record.loggers import CSVLogger
 from toy_envs import ToyTargetEnv, policy_error
 
-from torchrl_bmbrl.objectives import SACConfig, make_sac
+from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
 from torchrl_bmbrl.trainers.policy import train_policy_in_env
 
 GAIN = 0.5

@@ -40,7 +40,7 @@ def explore(cfg):
 def evaluate(cfg):
     if cfg.exploration.mode == "model_free":
         logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
-        from torchrl_bmbrl.trainers.evaluation import read_rows
+        from torchrl_bmbrl.trainers.results import read_rows
 
         return read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv")
     from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
@@ -52,7 +52,7 @@ def run(cfg) -> str:
     """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside); returns the
     printed report."""
     from torchrl_bmbrl.trainers.config import comparison_configs
-    from torchrl_bmbrl.trainers.evaluation import format_table, summarize
+    from torchrl_bmbrl.trainers.results import format_table, summarize
     from torchrl_bmbrl.trainers.plotting import collect_rows, format_coverage, plot_returns
 
     start = time.perf_counter()
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
             print(to_yaml(_load(args)), end="")
         elif args.command == "calibrate":
-            from torchrl_bmbrl.metrics.calibration import main as calibrate
+            from torchrl_bmbrl.trainers.calibration import main as calibrate
 
             return calibrate([args.recipe, *args.overrides])
         else:
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
                 explore(cfg)
                 print(f"buffer: {pathlib.Path(cfg.run_dir) / 'buffer'}")
             elif args.command == "evaluate":
-                from torchrl_bmbrl.trainers.evaluation import format_table, summarize
+                from torchrl_bmbrl.trainers.results import format_table, summarize
 
                 print(format_table(summarize(evaluate(cfg)), score=cfg.evaluation.score))
             else:

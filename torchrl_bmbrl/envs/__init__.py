@@ -1,12 +1,12 @@
 """Environments: the imagined MDP, real-env factory, tasks, observation noise."""
 
-from torchrl_bmbrl.envs.imagined import ImaginedEnv
+from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.envs.noise import ObservationNoise
 from torchrl_bmbrl.envs.real import list_envs, make_env, register_env
 from torchrl_bmbrl.envs.tasks import Task, get_task, list_tasks, register_task
 
 __all__ = [
-    "ImaginedEnv",
+    "BayesianModelEnv",
     "ObservationNoise",
     "Task",
     "get_task",

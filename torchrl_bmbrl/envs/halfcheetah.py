@@ -69,7 +69,7 @@ OBSERVATION_DIM = 17
 ACTION_DIM = 6
 EPISODE_LENGTH = 100
 # MAX and the authors add this noise to what the agent sees, while exploring and while
-# evaluating (reference.md §3); the Panda runs use 2e-6 while exploring and none at evaluation.
+# evaluating; the Panda runs use 2e-6 while exploring and none at evaluation.
 EXPLORATION_NOISE_STD = 0.02
 CTRL_COST_WEIGHT = 0.1
 X_VELOCITY_INDEX = 8

@@ -19,6 +19,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable, Literal
 
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import Transform
+
 RewardFn = Callable[[Any, Any, Any], Any]
 
 
@@ -104,3 +108,37 @@ def _load_builtin_tasks() -> None:
         except ModuleNotFoundError as err:
             if err.name != module:
                 raise
+
+
+class TaskReward(Transform):
+    """Writes a task's reward of each step, ``task.reward(s, a, s')``, as ``("next", "reward")``.
+
+    The real env then trains a policy on the task (the model-free baseline) with whatever
+    reward the env itself returned replaced. The reward spec keeps its shape and dtype.
+
+    Args:
+        task: the :class:`Task` (its ``reward_fn`` must accept batched torch tensors).
+
+    Example:
+        >>> from torchrl.envs import GymEnv, TransformedEnv
+        >>> task = Task("toy-still", env_id="Pendulum-v1",
+        ...             reward_fn=lambda s, a, s2: -((s2 - s) ** 2).sum(-1))
+        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), TaskReward(task))
+        >>> step = env.rand_step(env.reset())
+        >>> torch.allclose(step["next", "reward"].squeeze(-1),
+        ...                task.reward(step["observation"], step["action"], step["next", "observation"]))
+        True
+    """
+
+    def __init__(self, task: Task):
+        super().__init__(in_keys=[], out_keys=["reward"])
+        self.task = task
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        reward = next_tensordict.get("reward")
+        value = self.task.reward(tensordict.get("observation"), tensordict.get("action"), next_tensordict.get("observation"))
+        next_tensordict.set("reward", torch.as_tensor(value, device=reward.device).to(reward.dtype).reshape(reward.shape))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset

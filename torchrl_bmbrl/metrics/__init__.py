@@ -1,22 +1,8 @@
-"""Calibration metrics: sparsification curves and AUSE (see ``docs/metrics.md``), and the
-calibration-and-cost run of world models (see ``docs/calibration.md``)."""
+"""Metrics, as pure functions of tensors: sparsification curves and AUSE (``docs/metrics.md``)
+and exploration coverage of a state grid. The calibration-and-cost run of world models that
+uses them is :mod:`torchrl_bmbrl.trainers.calibration` (``docs/calibration.md``)."""
 
-from torchrl_bmbrl.metrics.calibration import (
-    CalibrationConfig,
-    CalibrationResult,
-    CalibrationRow,
-    load_calibration_config,
-    run_calibration,
-)
+from torchrl_bmbrl.metrics.coverage import coverage, exploration_metrics
 from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, ause, sparsification_curves
 
-__all__ = [
-    "CalibrationConfig",
-    "CalibrationResult",
-    "CalibrationRow",
-    "SparsificationCurves",
-    "ause",
-    "load_calibration_config",
-    "run_calibration",
-    "sparsification_curves",
-]
+__all__ = ["SparsificationCurves", "ause", "coverage", "exploration_metrics", "sparsification_curves"]

@@ -1,5 +1,5 @@
-# PERX: reactive exploration on the ensemble's prediction error — paper-scale HalfCheetah recipe (reference.md §3,
-# docs/fidelity.md): 20k real steps, 256 warm-up, refit every 25; a fresh SAC agent per refit and per real episode,
+# PERX: reactive exploration on the ensemble's prediction error — paper-scale HalfCheetah recipe (docs/fidelity.md):
+# 20k real steps, 256 warm-up, refit every 25; a fresh SAC agent per refit and per real episode,
 # trained only by 100 updates on the real transitions relabelled by the error. Authors' settings: the error of the
 # members' mean next state, standardised with the state std and summed over dims; alpha 0.02.
 #   bmbrl run PERX device=cuda seed=0

@@ -1,5 +1,5 @@
 # Shared settings of the Panda recipes: the PyBullet tabletop scene, whose two tasks are scored
-# from the same exploration buffer. The authors' Panda settings (reference.md §4): observation
+# from the same exploration buffer. The authors' Panda settings: observation
 # noise 2e-6 while exploring and none at evaluation; training-input noise 0.002 on normalised
 # states, actions and targets; score = the best reward of each episode, summed over the episodes.
 env: torchrl_bmbrl/PandaTabletop-v0

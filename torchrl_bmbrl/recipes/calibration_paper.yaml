@@ -1,4 +1,4 @@
-# The paper's calibration and cost table (reference.md §5, docs/calibration.md) at paper scale:
+# The paper's calibration and cost table (docs/calibration.md) at paper scale:
 # 32 members / masks / posterior samples of 4x512 SiLU MLPs, 200 epochs (the evaluation
 # models'), each trained on the first 18k transitions of its own method's 20k exploration
 # buffer and tested on the last 2k. Error: per-transition MAE of the mean next state in raw
@@ -10,7 +10,7 @@
 # A model without its own `data` uses the global `data`; with neither, 20k random-action
 # HalfCheetah steps are collected instead (not the paper's buffers: random actions cover a
 # narrower state distribution than exploration).
-# Per-method settings as the method recipes (reference.md §3): JRD with MAX's variance decay
+# Per-method settings as the method recipes: JRD with MAX's variance decay
 # 0.1 for every Renyi utility, the fitted Laplace noise x5, dropout p = 0.25 after the third
 # hidden layer (the ModelConfig default, dropout_after: null).
 data: null

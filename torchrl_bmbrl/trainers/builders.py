@@ -10,11 +10,11 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorSpec
 from torchrl.envs import Compose, ObservationNorm, StepCounter, TransformedEnv
 
-from torchrl_bmbrl.envs.imagined import ImaginedEnv
+from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.objectives.sac import SACAgent, SACConfig, make_sac
+from torchrl_bmbrl.trainers.sac import SACAgent, SACConfig, make_sac
 from torchrl_bmbrl.trainers.config import ModelConfig, PolicyConfig, UtilityConfig
 from torchrl_bmbrl.trainers.policy import train_policy_in_env
 from torchrl_bmbrl.utilities import UtilityReward, make_utility
@@ -120,7 +120,7 @@ def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, 
 def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> TensorDictBase:
     """Real transitions rewarded by a task's ``reward_fn(s, a, s')`` (see
     :func:`rewarded_transitions`): the evaluation's task agent starts from these
-    (reference.md §3), as the exploration agent starts from :func:`relabel`'s."""
+   , as the exploration agent starts from :func:`relabel`'s."""
     td = transitions.to(device)
     reward = torch.as_tensor(reward_fn(td["observation"], td["action"], td["next", "observation"]), device=device)
     return rewarded_transitions(td, reward)
@@ -189,7 +189,7 @@ def make_imagined_env(
     """The imagined MDP of ``cfg``: the model, a horizon, a utility or task reward, and the
     policy's observation transform."""
     low, high = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0], action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
-    env = ImaginedEnv(
+    env = BayesianModelEnv(
         model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
         sampling=cfg.sampling, moments_covariance=cfg.moments_covariance, reward_fn=reward_fn, device=device, seed=seed,
     )
@@ -216,7 +216,7 @@ def plan_in_model(
 ) -> tuple[SACAgent, dict]:
     """Trains a fresh SAC policy inside the model on a utility (exploration) or a task reward.
 
-    The authors' schedule (reference.md §3): the replay is pre-filled with ``prefill`` (real
+    The authors' schedule: the replay is pre-filled with ``prefill`` (real
     transitions rewarded by the utility or the task), ``cfg.reactive_updates`` SAC updates run
     on it, the replay is emptied if ``cfg.reset_replay`` (exploration), then
     ``cfg.warmup_episodes`` random and ``cfg.episodes`` policy episodes of ``cfg.horizon``

@@ -86,7 +86,7 @@ class UtilityConfig:
 
 @dataclasses.dataclass
 class SACSettings:
-    """SAC hyper-parameters (see :class:`torchrl_bmbrl.objectives.sac.SACConfig`)."""
+    """SAC hyper-parameters (see :class:`torchrl_bmbrl.trainers.sac.SACConfig`)."""
 
     hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [256, 256])
     lr: float = 1e-3

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import logging
 import pathlib
 import time
@@ -15,13 +14,11 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import Task, get_task
 from torchrl_bmbrl.trainers.builders import fit_model, make_model, plan_in_model, task_relabel
 from torchrl_bmbrl.trainers.config import RunConfig
-from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
+from torchrl_bmbrl.trainers.results import append_rows, read_rows, write_summary
 
 logger = logging.getLogger(__name__)
-
-CSV_FIELDS = ("step", "method", "task", "episode", "return")
-
 
 @torch.no_grad()
 def run_real_episode(env, policy, task: Task, *, device, tensordict=None) -> float:
@@ -53,22 +50,6 @@ def evaluation_model_config(cfg: RunConfig):
     return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble, {"epochs": ev.epochs})
 
 
-def append_rows(path: pathlib.Path, rows: list[dict]) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        if new:
-            writer.writeheader()
-        writer.writerows(rows)
-
-
-def read_rows(path: pathlib.Path) -> list[dict]:
-    if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
 class EvaluationTrainer:
     """Scores the exploration buffer of a run at chosen steps on each task.
 
@@ -76,8 +57,7 @@ class EvaluationTrainer:
     real transitions (``evaluation.model="method"``: the exploration's own model class, the
     authors' code; an ensemble for a method without a model; ``"ensemble"``: the
     ``evaluation.ensemble`` for every method), with ``evaluation.epochs``. Then per task and
-    for each of ``evaluation.episodes`` real episodes (the authors' schedule, reference.md
-    §3): reset the real env; train a **fresh** SAC task agent whose replay is pre-filled with
+    for each of ``evaluation.episodes`` real episodes (the authors' schedule): reset the real env; train a **fresh** SAC task agent whose replay is pre-filled with
     the real transitions rewarded by the task, ``reactive_updates`` SAC updates on them, the
     replay kept, then imagined episodes from the episode's reset state (reward
     ``task.reward(s, a, s')``); run its deterministic policy for that real episode. The fitted
@@ -153,45 +133,3 @@ class EvaluationTrainer:
         rows = read_rows(self.csv_path)
         write_summary(rows, self.run_dir / "summary.csv")
         return rows
-
-
-def summarize(rows: list[dict]) -> list[dict]:
-    """Mean, std, count and sum of the episode scores per (method, task, step).
-
-    The sum is the authors' Panda score (``sum_of_best``): each episode's score is its best
-    reward there, summed over the episodes.
-    """
-    groups: dict[tuple, list[float]] = {}
-    for r in rows:
-        groups.setdefault((r["method"], r["task"], int(r["step"])), []).append(float(r["return"]))
-    out = []
-    for (method, task, step), values in sorted(groups.items()):
-        t = torch.tensor(values, dtype=torch.float64)
-        out.append({"method": method, "task": task, "step": step, "mean": t.mean().item(),
-                    "std": t.std(unbiased=False).item(), "n": len(values), "sum_of_best": t.sum().item()})
-    return out
-
-
-def write_summary(rows: list[dict], path: pathlib.Path) -> list[dict]:
-    summary = summarize(rows)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=("method", "task", "step", "mean", "std", "n", "sum_of_best"))
-        writer.writeheader()
-        writer.writerows(summary)
-    return summary
-
-
-def format_table(summary: list[dict], *, score: str = "mean") -> str:
-    """A plain-text table of the summary, one line per (method, task, step).
-
-    Args:
-        score: ``"mean"`` (mean ± std over episodes) or ``"sum_of_best"`` (the sum over
-            episodes, the authors' Panda score), shown after the mean.
-    """
-    extra = score == "sum_of_best"
-    lines = [f"{'method':<14}{'task':<24}{'step':>7}{'return':>12}{'± std':>10}{'n':>4}" + (f"{'sum_of_best':>13}" if extra else "")]
-    for s in summary:
-        line = f"{s['method']:<14}{s['task']:<24}{s['step']:>7}{s['mean']:>12.2f}{s['std']:>10.2f}{s['n']:>4}"
-        lines.append(line + (f"{s['sum_of_best']:>13.2f}" if extra else ""))
-    return "\n".join(lines)
-

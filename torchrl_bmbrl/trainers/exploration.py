@@ -1,108 +1,36 @@
-"""The exploration pipeline: random warm-up, then refit → re-plan → act, saving the real buffer."""
+"""The exploration pipeline: random warm-up, then refit → re-plan → act, saving the real buffer.
+
+It is a TorchRL :class:`~torchrl.trainers.Trainer` over a collector of the real env (one
+transition per batch), assembled from the hooks of :mod:`torchrl_bmbrl.trainers.hooks`.
+"""
 
 from __future__ import annotations
 
 import copy
-import csv
 import json
 import logging
 import os
 import pathlib
-import shutil
 import time
 
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDictBase
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.collectors import Collector
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.trainers import Trainer
 
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
+from torchrl_bmbrl.trainers.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel, train_reactive
 from torchrl_bmbrl.trainers.config import RunConfig
-from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
+from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, RefitWorldModel, Replan, SaveSnapshots
+from torchrl_bmbrl.trainers.logging import make_logger
+from torchrl_bmbrl.trainers.results import write_metrics_row
 from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
 logger = logging.getLogger(__name__)
-
-TRANSITION_KEYS = (
-    "observation",
-    "action",
-    ("next", "observation"),
-    ("next", "reward"),
-    ("next", "done"),
-    ("next", "terminated"),
-    ("next", "truncated"),
-)
-
-
-def new_buffer(capacity: int) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(max(int(capacity), 1)))
-
-
-def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> TensorDictReplayBuffer:
-    """The real transitions of a run as a TorchRL replay buffer, in collection order.
-
-    Args:
-        path: a run dir (its durable ``transitions.bin`` log is read), a folder holding a
-            transition log, or a buffer snapshot saved with ``ReplayBuffer.dumps``.
-        capacity: the buffer's capacity (default: the number of transitions).
-
-    Raises:
-        FileNotFoundError: if ``path`` holds neither a log nor a snapshot.
-    """
-    path = pathlib.Path(path)
-    for folder in (path, path.parent):
-        if (folder / HEADER).exists():
-            data = TransitionLog.open(folder, repair=False).read()
-            break
-    else:
-        meta = path / "storage" / "storage_metadata.json"
-        if not meta.exists():
-            raise FileNotFoundError(f"{path} holds no transition log ({HEADER}) and no replay-buffer snapshot.")
-        n = json.loads(meta.read_text())["len"]
-        snapshot = new_buffer(n)
-        snapshot.loads(str(path))
-        data = snapshot.storage[:n]
-    buffer = new_buffer(max(capacity or 0, len(data)))
-    if len(data):
-        buffer.extend(data)
-    return buffer
-
-
-def save_buffer(buffer: TensorDictReplayBuffer, path: pathlib.Path) -> None:
-    """Snapshots ``buffer`` with TorchRL's ``dumps``; the previous snapshot survives a failed save."""
-    tmp = path.with_name(path.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    buffer.dumps(str(tmp))
-    old = path.with_name(path.name + ".old")
-    if path.exists():
-        path.rename(old)
-    tmp.rename(path)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def transitions(buffer: TensorDictReplayBuffer, upto: int | None = None) -> TensorDictBase:
-    """The first ``upto`` real transitions, in the order they were collected."""
-    n = len(buffer) if upto is None else min(upto, len(buffer))
-    return buffer.storage[:n]
-
-
-def write_metrics_row(path: pathlib.Path, row: dict) -> None:
-    """Writes ``row`` into the CSV at ``path``, replacing the rows of its step and later ones
-    (a resumed run recomputes them)."""
-    rows = []
-    if path.exists():
-        with path.open(newline="") as f:
-            rows = [r for r in csv.DictReader(f) if int(r["step"]) < row["step"]]
-    rows.append(row)
-    fields = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(tmp, path)
 
 
 class EnvironmentStepError(RuntimeError):
@@ -120,7 +48,7 @@ def _resumable_part(cfg) -> dict:
 class ExplorationTrainer:
     """Explores a real environment with a Bayesian model and an exploration policy.
 
-    The loop (the authors' ``main.py``, reference.md §3): ``warmup_steps`` uniformly random
+    The loop (the authors' ``main.py``): ``warmup_steps`` uniformly random
     actions; then every ``replan_every`` steps a world model is refitted on all real data and
     the policy is discarded. Whenever there is no policy (after a refit, and after a real
     episode ends) a **fresh** SAC agent is trained, from the current real state:
@@ -135,7 +63,9 @@ class ExplorationTrainer:
       (PERX's prediction error needs the true next state);
     - ``mode="random"``: never fit, act uniformly at random.
 
-    The deterministic policy then acts in the real env. Every real transition is appended
+    The deterministic policy then acts in the real env. The loop is a TorchRL
+    :class:`~torchrl.trainers.Trainer` (:meth:`make_trainer`) over a collector of the real
+    env, with the hooks of :mod:`torchrl_bmbrl.trainers.hooks`. Every real transition is appended
     to ``<run_dir>/transitions.bin`` (a :class:`TransitionLog`) before the next step, and
     lives in a TorchRL replay buffer whose snapshot is saved to ``<run_dir>/buffer`` every
     ``save_every`` steps and at the end. A run restarted on the same ``run_dir`` (after a
@@ -162,6 +92,7 @@ class ExplorationTrainer:
         self.state_path = self.run_dir / "exploration.json"
         self.checkpoint_path = self.run_dir / "checkpoint.pt"
         self.timings: dict[str, float] = {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
+        self._phase = "hooks"  # where the trainer is: "env" (collecting), "plan" or "hooks"
 
     def _prepare_run_dir(self) -> int:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -202,63 +133,101 @@ class ExplorationTrainer:
         torch.manual_seed(cfg.seed + step)
         metrics = make_logger(cfg, self.run_dir, "explore")
         self.env.set_seed(cfg.seed + step)
-        model = agent = last_agent = None
-        fitted = False
-        if ex.mode in ("active", "reactive"):
-            model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
-            utility = make_utility_module(ex.utility, model)
-            fitted = self._load_checkpoint(model, step)
-        td = self.env.reset()
-        bar = progress_bar(total=ex.steps, initial=step, desc=f"explore {cfg.method}", enabled=cfg.progress)
         try:
-            while step < ex.steps:
-                policy = None
-                if model is not None and step >= ex.warmup_steps:
-                    if not fitted or (step - ex.warmup_steps) % ex.replan_every == 0:
-                        self._refit(model, transitions(self.buffer), step, metrics)
-                        fitted, last_agent, agent = True, agent or last_agent, None
-                    if agent is None:
-                        agent = self._plan(model, utility, td["observation"], step, metrics, fallback=last_agent)
-                        self._save_checkpoint(model, step)
-                    policy = agent.policy(deterministic=True)
-                start = time.perf_counter()
-                if policy is None:
-                    td = self.env.rand_action(td)
-                else:
-                    with torch.no_grad():
-                        td["action"] = policy(td.select("observation").to(self.device))["action"].to(td.device)
-                td, next_root = self._step_env(td, step)
-                self._record(td.select(*TRANSITION_KEYS))
-                if td["next", "done"].any() and agent is not None:
-                    last_agent, agent = agent, None  # a new real episode: re-plan from its reset state
-                td = next_root
-                step += 1
-                self.timings["act_s"] += time.perf_counter() - start
-                bar.update(1)
-                if step % ex.save_every == 0 or step == ex.steps:
-                    self.save(step, metrics)
+            if step < ex.steps:
+                trainer = self.make_trainer(step, metrics)
+                self._train(trainer, step)
+                step = ex.steps
         finally:
-            bar.close()
             if self.log is not None:
                 self.log.close()
         metrics.log_scalar("explore/steps", step, step)
         return self.buffer
 
-    def _step_env(self, td, step):
+    def make_trainer(self, start_step: int, metrics) -> Trainer:
+        """The TorchRL trainer of the rest of the run, from real step ``start_step``.
+
+        Its collector steps the real env with a :class:`~torchrl_bmbrl.trainers.hooks.PlanningPolicy`
+        (random actions until the warm-up's end); the hooks append every transition to the
+        log, refit the model, re-plan and save snapshots. A random run has no model hooks.
+        """
+        cfg, ex = self.cfg, self.cfg.exploration
+        remaining = ex.steps - start_step
+        policy = refit = None
+        if ex.mode in ("active", "reactive"):
+            model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
+            utility = make_utility_module(ex.utility, model)
+            fitted = self._load_checkpoint(model, start_step)
+
+            def plan(observation, fallback):
+                self._phase = "plan"
+                step = start_step + trainer.collected_frames
+                agent = self._plan(model, utility, observation, step, metrics, fallback=fallback)
+                self._save_checkpoint(model, step)
+                self._phase = "env"
+                return agent
+
+            policy = PlanningPolicy(plan, device=self.device)
+            refit = RefitWorldModel(
+                lambda step: self._refit(model, transitions(self.buffer), step, metrics),
+                warmup_steps=ex.warmup_steps, every=ex.replan_every, fitted=fitted, start_step=start_step,
+            )
+        collector = Collector(
+            self.env,
+            policy,
+            frames_per_batch=1,
+            total_frames=remaining,
+            init_random_frames=remaining if policy is None else max(0, ex.warmup_steps - start_step),
+            policy_device=self.device,
+            env_device=self.env.device,
+            storing_device="cpu",
+            track_traj_ids=False,
+            trust_policy=True,
+            auto_register_policy_transforms=False,
+            # Without preallocated buffers the collector takes the policy's out_keys as they
+            # are, instead of calling it once at construction (which would plan an agent).
+            use_buffers=False,
+            # Tell an env failure from a planning one (see _train).
+            pre_collect_hook=lambda: setattr(self, "_phase", "env"),
+            post_collect_hook=lambda batch: setattr(self, "_phase", "hooks"),
+        )
+        trainer = Trainer(
+            collector=collector, total_frames=remaining, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
+            progress_bar=cfg.progress, auto_log_optim_steps=False,
+        )
+        AppendTransitions(self._record, TRANSITION_KEYS, check=self._check_transition, start_step=start_step).register(trainer)
+        if refit is not None:
+            refit.register(trainer)
+            Replan(policy, refit).register(trainer)
+        SaveSnapshots(lambda step: self.save(step, metrics), every=ex.save_every, total_steps=ex.steps,
+                      start_step=start_step).register(trainer)
+        return trainer
+
+    def _train(self, trainer: Trainer, start_step: int) -> None:
+        start = time.perf_counter()
+        self._phase = "hooks"
         try:
-            td, next_root = self.env.step_and_maybe_reset(td)
+            trainer.train()
+        except EnvironmentStepError:
+            raise
         except Exception as err:
+            if self._phase != "env":
+                raise
+            step = start_step + trainer.collected_frames
             raise EnvironmentStepError(
                 f"The real env {self.cfg.env!r} raised at step {step}: {err!r}. The {step} transitions "
                 f"before it are in {self.run_dir / 'transitions.bin'}; rerun the same command to resume."
             ) from err
-        bad = [k for k in TRANSITION_KEYS if not torch.isfinite(td.get(k).float()).all()]
+        finally:
+            self.timings["act_s"] += time.perf_counter() - start - self.timings["fit_s"] - self.timings["plan_s"]
+
+    def _check_transition(self, transition: TensorDictBase, step: int) -> None:
+        bad = [k for k in TRANSITION_KEYS if not torch.isfinite(transition.get(k).float()).all()]
         if bad:
             raise EnvironmentStepError(
                 f"The real env {self.cfg.env!r} returned non-finite {bad} at step {step}; nothing of that step "
                 f"was written. The {step} transitions before it are in {self.run_dir / 'transitions.bin'}."
             )
-        return td, next_root
 
     def _save_checkpoint(self, model, step: int) -> None:
         # The model only: a resumed run starts a new real episode, which re-plans anyway.

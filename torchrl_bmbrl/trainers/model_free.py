@@ -8,15 +8,18 @@ import pathlib
 
 import torch
 from omegaconf import OmegaConf
-from torchrl.envs.utils import step_mdp
+from torchrl.envs import TransformedEnv
 
 from torchrl_bmbrl.envs.real import make_env
-from torchrl_bmbrl.envs.tasks import get_task
-from torchrl_bmbrl.objectives.sac import make_sac
+from torchrl_bmbrl.envs.tasks import TaskReward, get_task
+from torchrl_bmbrl.trainers.sac import make_sac
 from torchrl_bmbrl.trainers.builders import sac_config
 from torchrl_bmbrl.trainers.config import RunConfig
-from torchrl_bmbrl.trainers.evaluation import append_rows, read_rows, run_real_episode, write_summary
-from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
+from torchrl_bmbrl.trainers.evaluation import run_real_episode
+from torchrl_bmbrl.trainers.results import append_rows, read_rows, write_summary
+from torchrl_bmbrl.trainers.hooks import EvaluateTasks
+from torchrl_bmbrl.trainers.logging import make_logger
+from torchrl_bmbrl.trainers.policy import make_sac_trainer
 
 logger = logging.getLogger(__name__)
 
@@ -30,6 +33,10 @@ class ModelFreeTrainer:
     go to ``<run_dir>/evaluation.csv`` in the evaluation pipeline's format. SAC settings are
     ``evaluation.policy.sac``; the first ``exploration.warmup_steps`` actions are random, and
     each later real step is followed by ``evaluation.policy.updates_per_step`` updates.
+
+    Each task is a TorchRL trainer (:func:`~torchrl_bmbrl.trainers.policy.make_sac_trainer`)
+    on the real env with a :class:`~torchrl_bmbrl.envs.tasks.TaskReward`, and an
+    :class:`~torchrl_bmbrl.trainers.hooks.EvaluateTasks` hook at ``evaluation.steps``.
     """
 
     def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None):
@@ -50,43 +57,35 @@ class ModelFreeTrainer:
             if all((s, task.name) in done for s in ev.steps):
                 continue
             torch.manual_seed(cfg.seed)
-            env = make_env(task.env_id, seed=cfg.seed, max_episode_steps=task.episode_length, **task.env_kwargs)
+            env = TransformedEnv(
+                make_env(task.env_id, seed=cfg.seed, max_episode_steps=task.episode_length, **task.env_kwargs),
+                TaskReward(task),
+            )
             eval_env = make_env(task.env_id, seed=cfg.seed + 1, max_episode_steps=task.episode_length, **task.env_kwargs)
             sac = sac_config(ev.policy, device=self.device)
             sac = dataclasses.replace(sac, replay_capacity=min(sac.replay_capacity, ex.steps))
             agent = make_sac(env.observation_spec["observation"].shape[-1], env.action_spec, config=sac)
-            policy, greedy = agent.policy(deterministic=False), agent.policy(deterministic=True)
-            td = env.reset()
-            bar = progress_bar(total=ex.steps, desc=f"SAC {task.name}", enabled=cfg.progress)
-            for step in range(1, ex.steps + 1):
-                if step <= ex.warmup_steps:
-                    td = env.rand_action(td)
-                else:
-                    with torch.no_grad():
-                        td["action"] = policy(td.select("observation").to(self.device))["action"].to(td.device)
-                td = env.step(td)
-                transition = td.select("observation", "action", ("next", "observation"), ("next", "done"), ("next", "terminated"))
-                reward = task.reward(td["observation"], td["action"], td["next", "observation"])
-                transition["next", "reward"] = torch.as_tensor(reward, dtype=torch.float32).reshape(1)
-                agent.replay_buffer.extend(transition.unsqueeze(0))
-                td = step_mdp(td)
-                if td["done"].any():
-                    td = env.reset()
-                if step > ex.warmup_steps and len(agent.replay_buffer) >= 2:
-                    for _ in range(ev.policy.updates_per_step):
-                        agent.update(agent.replay_buffer.sample())
-                bar.update(1)
-                if step in ev.steps and (step, task.name) not in done:
-                    rows = [
-                        {"step": step, "method": cfg.method, "task": task.name, "episode": k,
-                         "return": run_real_episode(eval_env, greedy, task, device=self.device)}
-                        for k in range(ev.episodes)
-                    ]
-                    append_rows(self.csv_path, rows)
-                    mean = sum(r["return"] for r in rows) / len(rows)
-                    metrics.log_scalar(f"evaluate/{task.name}", mean, step)
-                    logger.info("SAC %s, step %d: mean return %.2f", task.name, step, mean)
-            bar.close()
+            trainer = make_sac_trainer(
+                env, agent, total_steps=ex.steps, random_steps=ex.warmup_steps,
+                updates_per_step=ev.policy.updates_per_step, progress=cfg.progress,
+            )
+            greedy = agent.policy(deterministic=True)
+
+            def evaluate(step, task=task, greedy=greedy, eval_env=eval_env):
+                if (step, task.name) in done:
+                    return
+                rows = [
+                    {"step": step, "method": cfg.method, "task": task.name, "episode": k,
+                     "return": run_real_episode(eval_env, greedy, task, device=self.device)}
+                    for k in range(ev.episodes)
+                ]
+                append_rows(self.csv_path, rows)
+                mean = sum(r["return"] for r in rows) / len(rows)
+                metrics.log_scalar(f"evaluate/{task.name}", mean, step)
+                logger.info("SAC %s, step %d: mean return %.2f", task.name, step, mean)
+
+            EvaluateTasks(evaluate, steps=ev.steps).register(trainer)
+            trainer.train()
         rows = read_rows(self.csv_path)
         write_summary(rows, self.run_dir / "summary.csv")
         return rows

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pathlib
 from collections import defaultdict
 
-from torchrl_bmbrl.trainers.evaluation import read_rows
+from torchrl_bmbrl.trainers.results import read_rows
 
 
 def collect_rows(paths: list[str | pathlib.Path]) -> list[dict]:
@@ -82,7 +82,7 @@ def format_coverage(configs) -> str:
     import torch
 
     from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
-    from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 
     data = {}
     for cfg in configs:

@@ -1,22 +1,29 @@
-"""Train a SAC agent inside a batched TorchRL environment (real or imagined).
+"""Train a SAC agent inside a batched TorchRL environment (real or imagined), on TorchRL's
+:class:`~torchrl.trainers.Trainer` and :class:`~torchrl.collectors.Collector`.
 
 This is the inner loop of the pipeline: after every model refit the exploration policy is
 trained in the imagined MDP on a utility reward, and at evaluation a task policy is trained in
-it on a task reward. The loop is the authors' schedule (reference.md §3):
+it on a task reward. The loop is the authors' schedule:
 
 1. optionally pre-fill the replay with given transitions (real transitions relabelled by the
    utility) and run ``reactive_updates`` SAC updates on them;
-2. ``warmup_episodes`` episodes with uniformly random actions, collected without updates;
+2. ``warmup_episodes`` episodes with uniformly random actions, collected without updates (the
+   collector's ``init_random_frames``);
 3. ``episodes`` episodes with the stochastic policy, ``updates_per_step`` SAC updates after
    every (batched) environment step.
 
-Every step of a ``[B]``-batched env adds ``B`` transitions to the agent's replay buffer; only
-the entries SAC reads are stored (:attr:`SACAgent.transition_keys`), so large per-sample model
-predictions in the env's output do not fill memory.
+:func:`make_sac_trainer` assembles the TorchRL trainer: a collector of one batched env step per
+batch, :class:`~torchrl.trainers.SelectKeys` (only the entries SAC reads are stored, so large
+per-sample model predictions in the env's output do not fill memory),
+:class:`~torchrl.trainers.ReplayBufferTrainer`, the agent's
+:class:`~torchrl_bmbrl.trainers.sac.SACOptimizationStepper` and a
+:class:`~torchrl.trainers.TargetNetUpdaterHook` after every update.
+:func:`train_policy_in_env` adds the reactive updates and an :class:`EpisodeStats` hook, runs
+it and returns the statistics.
 
 Example:
     >>> from torchrl.envs import GymEnv
-    >>> from torchrl_bmbrl.objectives.sac import SACConfig, make_sac
+    >>> from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
     >>> env = GymEnv("Pendulum-v1")
     >>> agent = make_sac(3, env.action_spec, config=SACConfig(hidden_sizes=(16,), batch_size=8))
     >>> stats = train_policy_in_env(env, agent, episodes=1, steps_per_episode=5,
@@ -33,17 +40,189 @@ import time
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
+from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
-from tqdm.auto import tqdm
+from torchrl.trainers import ReplayBufferTrainer, SelectKeys, TargetNetUpdaterHook, Trainer, TrainerHookBase
 
-from torchrl_bmbrl.objectives.sac import SACAgent
+from torchrl_bmbrl.trainers.sac import SACAgent
 
-__all__ = ["train_policy_in_env"]
+__all__ = ["EpisodeStats", "SACTrainer", "make_sac_trainer", "train_policy_in_env"]
 
 # Module logger; the ``logger`` argument of train_policy_in_env is a TorchRL metrics logger.
 _LOG = logging.getLogger(__name__)
 
 _LOGGED = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
+
+
+class SACTrainer(Trainer):
+    """TorchRL's :class:`~torchrl.trainers.Trainer` with the authors' warm-up boundary.
+
+    TorchRL starts optimising on the batch that completes ``init_random_frames``; the authors
+    update only after policy steps, so the last random batch is not followed by updates.
+    """
+
+    def optim_steps(self, batch, **kwargs) -> None:
+        if batch is not None and self.collected_frames <= self.collector.init_random_frames:
+            return
+        super().optim_steps(batch, **kwargs)
+
+
+class EpisodeStats(TrainerHookBase):
+    """Per-episode statistics of a :class:`SACTrainer`: returns, mean losses, counts, times.
+
+    Each collected batch is one step of every actor; ``steps_per_episode`` batches make an
+    episode, the first ``warmup_episodes`` of them random.
+
+    Args:
+        steps_per_episode: batches per episode.
+        warmup_episodes: leading episodes of random actions.
+        reward_key: the entry under ``"next"`` whose sum is the episode return.
+
+    Keyword Args:
+        logger: an optional TorchRL logger; per policy episode, ``"sac/episode_return"`` and
+            ``"sac/<loss>"`` are logged with the episode index as step.
+    """
+
+    def __init__(self, steps_per_episode: int, warmup_episodes: int, reward_key: NestedKey, *, logger=None):
+        self.steps_per_episode = steps_per_episode
+        self.warmup_episodes = warmup_episodes
+        self.reward_key = ("next", *_as_tuple(reward_key))
+        self.logger = logger
+        self.stats: dict = {
+            "episode_returns": [],
+            "warmup_returns": [],
+            **{name: [] for name in _LOGGED},
+            "reactive_losses": {},
+            "updates": 0,
+            "env_steps": 0,
+            "time_update_s": 0.0,
+        }
+        self._batches = 0
+        self._return = None
+        self._losses: list[TensorDictBase] = []
+
+    def on_batch(self, batch: TensorDictBase) -> None:
+        """``pre_steps_log``: adds the batch's rewards to the running episode return."""
+        reward = batch.get(self.reward_key).reshape(-1)
+        self._return = reward if self._return is None else self._return + reward
+        self.stats["env_steps"] += batch.numel()
+        self._batches += 1
+
+    def on_losses(self, optim_steps: int, average_losses: TensorDictBase | None) -> None:
+        """``post_optim_complete_log``: keeps the batch's mean losses for the episode's mean."""
+        if average_losses is not None:
+            self._losses.append(average_losses)
+
+    def on_step_end(self) -> None:
+        """``post_steps``: closes the episode after its last batch."""
+        if self._batches % self.steps_per_episode:
+            return
+        episode = self._batches // self.steps_per_episode - 1
+        mean_return = self._return.float().mean().item()
+        self._return = None
+        if episode < self.warmup_episodes:
+            self.stats["warmup_returns"].append(mean_return)
+            _LOG.debug("episode %d (warm-up): return %.4g", episode, mean_return)
+            return
+        self.stats["episode_returns"].append(mean_return)
+        means = mean_losses(self._losses)
+        self._losses = []
+        for name in _LOGGED:
+            self.stats[name].append(means.get(name, float("nan")))
+        if self.logger is not None:
+            index = episode - self.warmup_episodes
+            self.logger.log_scalar("sac/episode_return", mean_return, step=index)
+            for name, value in means.items():
+                self.logger.log_scalar(f"sac/{name}", value, step=index)
+        _LOG.debug("episode %d (policy): return %.4g", episode, mean_return)
+
+    def register(self, trainer: Trainer, name: str = "episode_stats") -> None:
+        trainer.register_op("pre_steps_log", self.on_batch)
+        trainer.register_op("post_optim_complete_log", self.on_losses)
+        trainer.register_op("post_steps", self.on_step_end)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict:
+        return {"stats": self.stats, "batches": self._batches}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.stats, self._batches = state_dict["stats"], state_dict["batches"]
+
+
+def make_sac_trainer(
+    env: EnvBase,
+    agent: SACAgent,
+    *,
+    total_steps: int,
+    random_steps: int = 0,
+    updates_per_step: int | None = None,
+    reward_key: NestedKey = "reward",
+    steps_per_episode: int | None = None,
+    progress: bool = False,
+) -> SACTrainer:
+    """A TorchRL trainer for SAC on ``("next", reward_key)`` of a (batched) env.
+
+    Every collected batch is one step of the env's ``B`` actors, stored in the agent's replay
+    (only :attr:`~torchrl_bmbrl.trainers.sac.SACAgent.transition_keys`) and followed by
+    ``updates_per_step`` updates, none during the first ``random_steps`` steps, which take
+    uniformly random actions.
+
+    Args:
+        env: a TorchRL env with the agent's observation (or what the agent's observation
+            transform reads), a bounded action and ``("next", reward_key)``. It may live on
+            another device than the agent (a real env on CPU, the agent on CUDA).
+        agent: the :class:`~torchrl_bmbrl.trainers.sac.SACAgent`; its replay is extended.
+        total_steps: env steps (batches) to collect.
+        random_steps: leading steps with random actions and no updates.
+        updates_per_step: SAC updates per step; ``None`` uses ``agent.config.utd_ratio``.
+        reward_key: the entry under ``"next"`` the critic regresses on.
+        steps_per_episode: episodes are truncated after this many steps by a
+            :class:`~torchrl.envs.StepCounter` that the collector adds; ``None`` (or an env
+            with its own step counter) keeps the env's episodes.
+        progress: TorchRL's progress bar.
+
+    Returns:
+        A :class:`SACTrainer` with its replay, optimisation and target-update hooks registered;
+        register more (e.g. :class:`EpisodeStats`) before ``train()``.
+    """
+    updates_per_step = agent.config.utd_ratio if updates_per_step is None else updates_per_step
+    agent.set_reward_key(reward_key)
+    actors = env.batch_size.numel()
+    has_step_counter = any("step_count" in _as_tuple(key) for key in env.output_spec.keys(True, True))
+    collector = Collector(
+        env,
+        agent.policy(deterministic=False),
+        frames_per_batch=actors,
+        total_frames=total_steps * actors,
+        init_random_frames=random_steps * actors,
+        max_frames_per_traj=0 if has_step_counter or steps_per_episode is None else steps_per_episode,
+        policy_device=agent.device,
+        env_device=env.device,
+        storing_device=agent.device,
+        track_traj_ids=False,
+        trust_policy=True,
+        # The actor is a feed-forward MLP: no recurrent-state transform to add to the env.
+        auto_register_policy_transforms=False,
+    )
+    trainer = SACTrainer(
+        collector=collector,
+        total_frames=collector.total_frames,
+        frame_skip=1,
+        optim_steps_per_batch=updates_per_step,
+        loss_module=agent.loss,
+        optimization_stepper=agent.stepper,
+        progress_bar=progress,
+        auto_log_optim_steps=False,
+    )
+    SelectKeys(agent.transition_keys).register(trainer)
+    replay = ReplayBufferTrainer(agent.replay_buffer, flatten_tensordicts=True, device=agent.device)
+    # Its extend and sample only: the replay has no priorities to update.
+    trainer.register_op("batch_process", replay.extend)
+    trainer.register_op("process_optim_batch", replay.sample)
+    trainer.register_module("replay_buffer", replay)
+    # After every update, as SACAgent.update does (TorchRL's own registration is per batch).
+    trainer.register_op("post_optim", TargetNetUpdaterHook(agent.target_updater))
+    return trainer
 
 
 def train_policy_in_env(
@@ -68,9 +247,9 @@ def train_policy_in_env(
             action and ``("next", reward_key)`` in its specs; batch dims are flattened into the
             replay. It must live on the agent's device. Not stepped (nor checked) when
             ``warmup_episodes + episodes == 0`` (reactive-only training).
-        agent: a :class:`~torchrl_bmbrl.objectives.sac.SACAgent`; its replay buffer keeps
+        agent: a :class:`~torchrl_bmbrl.trainers.sac.SACAgent`; its replay buffer keeps
             whatever it held before (build a fresh agent for a fresh start).
-        episodes: policy episodes (each one starts from ``env.reset()``).
+        episodes: policy episodes.
         steps_per_episode: env steps per episode (imagination horizon).
         warmup_episodes: episodes of uniform random actions before the first policy episode.
         updates_per_step: SAC updates per env step; ``None`` uses ``agent.config.utd_ratio``.
@@ -80,7 +259,7 @@ def train_policy_in_env(
         reactive_updates: SAC updates on the replay right after ``prefill`` (authors: 100).
         reset_replay: empty the replay after the reactive updates, so that only the env's
             transitions train the policy from then on (the authors' exploration agent).
-        progress: show a tqdm progress bar over episodes.
+        progress: show TorchRL's trainer progress bar.
         logger: an optional TorchRL logger (``log_scalar(name, value, step)``); per-episode
             means are logged under ``"sac/<name>"`` with the episode index as step.
 
@@ -89,8 +268,9 @@ def train_policy_in_env(
         rewards), ``warmup_returns``, per-episode means of ``loss_actor``, ``loss_qvalue``,
         ``loss_alpha``, ``alpha``, ``entropy`` (lists), ``reactive_losses`` (the means over the
         reactive updates, or ``{}``), ``updates``, ``env_steps`` (transitions added by the
-        env), ``replay_size``, and wall times ``time_env_s``, ``time_update_s``, ``time_s``
-        (on CUDA, asynchronous kernels make the env/update split approximate).
+        env), ``replay_size``, and wall times ``time_update_s`` (inside the SAC updates),
+        ``time_env_s`` (the rest: collection, storage, hooks) and ``time_s`` (on CUDA,
+        asynchronous kernels make the split approximate).
 
     Raises:
         ValueError: for a bad count, a ``reward_key`` the env does not declare, an env on
@@ -112,7 +292,8 @@ def train_policy_in_env(
             f"train_policy_in_env: reactive_updates={reactive_updates} with no prefill and an "
             "empty replay: there is nothing to update on."
         )
-    if warmup_episodes + episodes > 0:
+    collect = warmup_episodes + episodes > 0
+    if collect:
         # Reactive-only training (no episodes) never steps the env: its specs don't matter.
         _check_env(env, agent, reward_key)
     agent.set_reward_key(reward_key)
@@ -126,96 +307,59 @@ def train_policy_in_env(
             )
     replay = agent.replay_buffer
     start = time.perf_counter()
-    stats: dict = {
-        "episode_returns": [],
-        "warmup_returns": [],
-        **{name: [] for name in _LOGGED},
-        "reactive_losses": {},
-        "updates": 0,
-        "env_steps": 0,
-        "time_env_s": 0.0,
-        "time_update_s": 0.0,
-    }
-
-    def run_updates(n: int) -> list[dict[str, float]]:
-        t0 = time.perf_counter()
-        out = [agent.update(replay.sample()) for _ in range(n)]
-        stats["time_update_s"] += time.perf_counter() - t0
-        stats["updates"] += n
-        return out
-
+    updates_before, update_time_before = agent.num_updates, agent.update_time_s
+    reactive_losses: dict[str, float] = {}
     if prefill is not None and prefill.numel() > 0:
         replay.extend(prefill.select(*keys).reshape(-1))
     if reactive_updates:
-        stats["reactive_losses"] = _mean(run_updates(reactive_updates))
+        # Optimisation steps with no collection: the same gradient step and target update.
+        losses = []
+        for _ in range(reactive_updates):
+            losses.append(agent.optimize(replay.sample()))
+            agent.target_updater.step()
+        reactive_losses = mean_losses(losses)
         _LOG.info("%d reactive updates on a replay of %d transitions: %s",
-                  reactive_updates, len(replay), stats["reactive_losses"])
+                  reactive_updates, len(replay), reactive_losses)
     if reset_replay:
         replay.empty()
-
-    policy = agent.policy(deterministic=False)
-    total = warmup_episodes + episodes
-    bar = tqdm(total=total, desc=f"SAC on {reward_key!r}", disable=not progress, leave=False)
-    for episode in range(total):
-        warmup = episode < warmup_episodes
-        tensordict = env.reset()
-        episode_return = None
-        episode_losses: list[dict[str, float]] = []
-        for _ in range(steps_per_episode):
-            t0 = time.perf_counter()
-            with torch.no_grad():
-                if warmup:
-                    tensordict = env.rand_action(tensordict)
-                else:
-                    tensordict = policy(tensordict)
-                transition, tensordict = env.step_and_maybe_reset(tensordict)
-            replay.extend(transition.select(*keys).reshape(-1))
-            reward = transition.get(("next", *_as_tuple(reward_key)))
-            episode_return = reward if episode_return is None else episode_return + reward
-            stats["env_steps"] += transition.numel()
-            stats["time_env_s"] += time.perf_counter() - t0
-            if not warmup:
-                episode_losses.extend(run_updates(updates_per_step))
-        mean_return = episode_return.float().mean().item()
-        if warmup:
-            stats["warmup_returns"].append(mean_return)
-        else:
-            stats["episode_returns"].append(mean_return)
-            means = _mean(episode_losses)
-            for name in _LOGGED:
-                stats[name].append(means.get(name, float("nan")))
-            if logger is not None:
-                index = episode - warmup_episodes
-                logger.log_scalar("sac/episode_return", mean_return, step=index)
-                for name, value in means.items():
-                    logger.log_scalar(f"sac/{name}", value, step=index)
-            bar.set_postfix(ret=f"{mean_return:.3g}", q=f"{means.get('loss_qvalue', 0):.3g}")
-        _LOG.debug("episode %d (%s): return %.4g", episode, "warm-up" if warmup else "policy",
-                   mean_return)
-        bar.update()
-    bar.close()
+    if collect:
+        trainer = make_sac_trainer(
+            env, agent, total_steps=(warmup_episodes + episodes) * steps_per_episode,
+            random_steps=warmup_episodes * steps_per_episode, updates_per_step=updates_per_step,
+            reward_key=reward_key, steps_per_episode=steps_per_episode, progress=progress,
+        )
+        episode_stats = EpisodeStats(steps_per_episode, warmup_episodes, reward_key, logger=logger)
+        episode_stats.register(trainer)
+        trainer.train()
+        stats = episode_stats.stats
+    else:
+        stats = EpisodeStats(steps_per_episode, warmup_episodes, reward_key).stats
+    stats["reactive_losses"] = reactive_losses
+    stats["updates"] = agent.num_updates - updates_before
+    stats["time_update_s"] = agent.update_time_s - update_time_before
     stats["replay_size"] = len(replay)
     stats["time_s"] = time.perf_counter() - start
+    stats["time_env_s"] = stats["time_s"] - stats["time_update_s"]
     _LOG.info(
-        "SAC on %r: %d episodes, %d env transitions, %d updates in %.1f s (env %.1f s, "
-        "updates %.1f s); last return %s",
-        reward_key, episodes, stats["env_steps"], stats["updates"], stats["time_s"],
-        stats["time_env_s"], stats["time_update_s"],
+        "SAC on %r: %d episodes, %d env transitions, %d updates in %.1f s (updates %.1f s); last return %s",
+        reward_key, episodes, stats["env_steps"], stats["updates"], stats["time_s"], stats["time_update_s"],
         f"{stats['episode_returns'][-1]:.4g}" if stats["episode_returns"] else "n/a",
     )
     return stats
 
 
+def mean_losses(losses: list) -> dict[str, float]:
+    """The mean of each scalar entry over a list of loss TensorDicts (one host copy)."""
+    if not losses:
+        return {}
+    names = [name for name, value in losses[0].items() if value.numel() == 1]
+    table = torch.stack([torch.stack([td.get(name).reshape(()).float() for name in names]) for td in losses])
+    return dict(zip(names, table.mean(0).tolist()))
+
 
 def _as_tuple(key: NestedKey) -> tuple:
     key = unravel_key(key)
     return key if isinstance(key, tuple) else (key,)
-
-
-def _mean(losses: list[dict[str, float]]) -> dict[str, float]:
-    if not losses:
-        return {}
-    return {name: sum(d[name] for d in losses) / len(losses) for name in losses[0]}
 
 
 def _check_counts(**counts: int) -> None:

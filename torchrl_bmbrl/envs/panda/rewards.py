@@ -23,7 +23,7 @@ Two shapings (keyword ``shaping``):
     push pose and fades to 0 at 14 cm, so that moving the block only counts while the robot is
     behind it (a block knocked about by the arm scores little).
 
-* ``"sigmoid"``, the authors' shaping (reference.md §4):
+* ``"sigmoid"``, the authors' shaping:
 
   - PushButton: ``100`` if the tip is within 1 cm of the button or the cap is pressed more than
     3 mm, else ``50·sigmoid(−10·d_tip→button)``.

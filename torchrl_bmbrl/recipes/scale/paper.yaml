@@ -1,2 +1,2 @@
-# scale=paper: the method recipes' own sizes (the paper's, reference.md §3); nothing changes.
+# scale=paper: the method recipes' own sizes (the paper's); nothing changes.
 {}

@@ -1,6 +1,6 @@
 """Calibration and cost of world models: AUSE, training and inference time, stored parameters.
 
-The paper's table (``docs/calibration.md``, reference §5) compares Bayesian world models on
+The paper's table (``docs/calibration.md``) compares Bayesian world models on
 the buffers of their exploration runs: each model is trained on the first ``train_size``
 transitions of its data and tested on the next ``test_size`` (the paper: 18k, then the last
 2k of a 20k buffer). Per test transition the *error* is the mean absolute error of the
@@ -15,7 +15,7 @@ as the authors count them and as this library stores them.
 
 Data, per model: its own ``models.<name>.data`` (the run dir of that method's exploration),
 else the global ``data``; both are any path
-:func:`~torchrl_bmbrl.trainers.exploration.load_buffer` reads (a run dir's durable transition
+:func:`~torchrl_bmbrl.trainers.buffers.load_buffer` reads (a run dir's durable transition
 log or its ``buffer`` snapshot). Models with neither use ``train_size + test_size``
 random-action steps of ``env`` in episodes of ``episode_length`` steps, collected once and
 saved to ``<output_dir>/buffer`` so later runs can reuse them with ``data=``.
@@ -255,7 +255,7 @@ def _read_saved(data: str, *, key: str = "data") -> TensorDictBase:
 
     ``key`` names the config key in the error of a missing or unreadable path.
     """
-    from torchrl_bmbrl.trainers.exploration import load_buffer, transitions
+    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
     from torchrl_bmbrl.trainers.transition_log import CorruptLogError
 
     path = pathlib.Path(data)
@@ -302,7 +302,7 @@ def collect_random_transitions(
         (torch.Size([150, 17]), 1)
     """
     from torchrl_bmbrl.envs.real import make_env
-    from torchrl_bmbrl.trainers.exploration import TRANSITION_KEYS
+    from torchrl_bmbrl.trainers.buffers import TRANSITION_KEYS
 
     env = make_env(env_id, seed=seed, max_episode_steps=episode_length, device=device)
     try:
@@ -322,7 +322,7 @@ def _load_data(cfg, names: list[str], output_dir: pathlib.Path) -> tuple[dict, d
     Each distinct path is read once; random transitions are collected (once) only for the
     models without any data.
     """
-    from torchrl_bmbrl.trainers.exploration import new_buffer, save_buffer
+    from torchrl_bmbrl.trainers.buffers import new_buffer, save_buffer
 
     needed = cfg.train_size + cfg.test_size
     loaded: dict = {}

@@ -7,7 +7,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.envs import StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_bmbrl.envs.imagined import ImaginedEnv
+from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.models.base import BayesianWorldModel
@@ -55,7 +55,7 @@ def fitted(kind, obs_dim=3, act_dim=2):
 @pytest.mark.parametrize("kind", ["ensemble", "dropout", "laplace-mc", "laplace-linearized"])
 def test_specs_pass_for_every_model_type(kind, sampling):
     model, obs = fitted(kind)
-    env = ImaginedEnv(model, obs, batch_size=6, sampling=sampling, seed=0)
+    env = BayesianModelEnv(model, obs, batch_size=6, sampling=sampling, seed=0)
     check_env_specs(env)
     rollout = env.rollout(4)
     assert rollout["next", "observation"].shape == (6, 4, 3)
@@ -72,7 +72,7 @@ def test_specs_pass_for_every_model_type(kind, sampling):
 @pytest.mark.parametrize("sampling", ["ts1", "moments"])
 def test_known_dynamics_model_reproduces_true_rollouts(sampling):
     pool = torch.randn(10, 3)
-    env = TransformedEnv(ImaginedEnv(KnownDynamics(3), pool, batch_size=5, sampling=sampling, seed=1), StepCounter(4))
+    env = TransformedEnv(BayesianModelEnv(KnownDynamics(3), pool, batch_size=5, sampling=sampling, seed=1), StepCounter(4))
     actions = torch.rand(5, 8, 3) * 2 - 1
 
     step = iter(range(8))
@@ -90,7 +90,7 @@ def test_task_reward_is_the_reward_of_the_sampled_transition():
     def reward_fn(s, a, s_next):
         return s_next[..., 0] - 0.5 * (a**2).sum(-1)
 
-    env = ImaginedEnv(KnownDynamics(2, noise_var=1e-2), torch.randn(10, 2), batch_size=7, reward_fn=reward_fn, seed=0)
+    env = BayesianModelEnv(KnownDynamics(2, noise_var=1e-2), torch.randn(10, 2), batch_size=7, reward_fn=reward_fn, seed=0)
     rollout = env.rollout(5)
     expected = reward_fn(rollout["observation"], rollout["action"], rollout["next", "observation"])
     torch.testing.assert_close(rollout["next", "reward"].squeeze(-1), expected)
@@ -103,7 +103,7 @@ def test_ts1_samples_one_member_per_actor():
             mean = torch.arange(self.num_samples, dtype=x.dtype).view(1, -1, 1).expand(x.shape[0], -1, self.observation_dim)
             return mean, torch.full_like(mean, 1e-12)
 
-    env = ImaginedEnv(Spread(2, num_samples=5), torch.zeros(3, 2), batch_size=200, seed=0)
+    env = BayesianModelEnv(Spread(2, num_samples=5), torch.zeros(3, 2), batch_size=200, seed=0)
     td = env.rand_step(env.reset())
     delta = td["next", "observation"]
     assert torch.allclose(delta[:, 0], delta[:, 1], atol=1e-4)  # one member per actor, for all dims
@@ -113,16 +113,16 @@ def test_ts1_samples_one_member_per_actor():
 
 def test_same_seed_same_rollout_and_bad_arguments():
     model, obs = fitted("ensemble")
-    a = ImaginedEnv(model, obs, batch_size=4, seed=3)
-    b = ImaginedEnv(model, obs, batch_size=4, seed=3)
+    a = BayesianModelEnv(model, obs, batch_size=4, seed=3)
+    b = BayesianModelEnv(model, obs, batch_size=4, seed=3)
     torch.manual_seed(0)
     ra = a.rollout(3)
     torch.manual_seed(0)
     rb = b.rollout(3)
     assert torch.equal(ra["next", "observation"], rb["next", "observation"])
     with pytest.raises(ValueError, match="sampling='mean'"):
-        ImaginedEnv(model, obs, sampling="mean")
+        BayesianModelEnv(model, obs, sampling="mean")
     with pytest.raises(ValueError, match="start_states of shape"):
-        ImaginedEnv(model, torch.randn(5, 4))
+        BayesianModelEnv(model, torch.randn(5, 4))
     with pytest.raises(ValueError, match="batch_size=0"):
-        ImaginedEnv(model, obs, batch_size=0)
+        BayesianModelEnv(model, obs, batch_size=0)

@@ -15,7 +15,7 @@ exploration policy on ``("next", "utility")`` and a task policy on ``("next", "r
 Example:
     >>> import torch
     >>> from torchrl.data import Bounded
-    >>> from torchrl_bmbrl.objectives.sac import SACConfig, make_sac
+    >>> from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
     >>> spec = Bounded(-1.0, 1.0, shape=(6,))
     >>> agent = make_sac(17, spec, config=SACConfig(hidden_sizes=(32, 32), batch_size=8))
     >>> from tensordict import TensorDict
@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import time
 from collections.abc import Sequence
 
 import torch
@@ -44,8 +45,9 @@ from torchrl.envs import Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.trainers import OptimizationStepper
 
-__all__ = ["SACConfig", "SACAgent", "make_sac"]
+__all__ = ["SACConfig", "SACAgent", "SACOptimizationStepper", "make_sac"]
 
 logger = logging.getLogger(__name__)
 
@@ -60,7 +62,7 @@ _ACTIVATIONS = {
 
 @dataclasses.dataclass
 class SACConfig:
-    """Hyperparameters of :func:`make_sac` (defaults: the authors' SAC, reference.md §3).
+    """Hyperparameters of :func:`make_sac` (defaults: the authors' SAC).
 
     Args:
         hidden_sizes: widths of the hidden layers of the actor and of each Q network.
@@ -177,7 +179,8 @@ class SACAgent:
         observation_transform: a TorchRL transform that writes ``observation_key`` from what
             an env emits (e.g. an ``ObservationNorm``), applied by :meth:`policy`; ``None``
             when the actor reads the env's observation directly.
-        num_updates: number of :meth:`update` calls so far.
+        num_updates: number of gradient steps (:meth:`optimize`) so far.
+        update_time_s: their wall time (on CUDA, launch time: kernels run asynchronously).
     """
 
     def __init__(
@@ -213,6 +216,7 @@ class SACAgent:
             batch_size=config.batch_size,
         )
         self.num_updates = 0
+        self.update_time_s = 0.0
         self.set_reward_key(reward_key)
 
     @property
@@ -252,15 +256,17 @@ class SACAgent:
         kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         return _FixedExplorationPolicy(self.actor, kind, self.observation_transform)
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """One gradient step of actor, critics (and α when tuned), then a target update.
+    def optimize(self, batch: TensorDictBase) -> TensorDictBase:
+        """One gradient step of actor, critics (and α when tuned), without the target update.
 
         Args:
             batch: transitions with :attr:`transition_keys`, batch dims first.
 
         Returns:
-            ``{"loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"}`` as floats.
+            The detached scalar losses (``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
+            ``alpha``, ``entropy``), left on the device (no host synchronisation).
         """
+        start = time.perf_counter()
         batch = batch.to(self.device)
         losses = self.loss(batch)
         # The three losses touch disjoint parameters (SACLoss detaches the critics inside the
@@ -275,12 +281,26 @@ class SACAgent:
         total.backward()
         for optimizer in self.optimizers.values():
             optimizer.step()
-        self.target_updater.step()
         self.num_updates += 1
-        scalars = {key: value for key, value in losses.items() if value.numel() == 1}
+        self.update_time_s += time.perf_counter() - start
+        return losses.select(*(key for key, value in losses.items() if value.numel() == 1)).detach()
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """:meth:`optimize`, then a target update: one SAC update outside a trainer.
+
+        Returns:
+            ``{"loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"}`` as floats.
+        """
+        losses = self.optimize(batch)
+        self.target_updater.step()
         # One device-to-host copy for all scalars (a sync per scalar adds up on CUDA).
-        values = torch.stack([value.detach().reshape(()) for value in scalars.values()]).tolist()
-        return dict(zip(scalars, values))
+        values = torch.stack([value.reshape(()) for value in losses.values()]).tolist()
+        return dict(zip(losses.keys(), values))
+
+    @property
+    def stepper(self) -> "SACOptimizationStepper":
+        """This agent's update as a TorchRL optimisation stepper (for a ``Trainer``)."""
+        return SACOptimizationStepper(self)
 
     def state_dict(self) -> dict:
         """Networks, targets, α, optimiser states and the observation transform's statistics
@@ -302,6 +322,17 @@ class SACAgent:
         for name, opt in self.optimizers.items():
             opt.load_state_dict(state["optimizers"][name])
         self.num_updates = state["num_updates"]
+
+
+class SACOptimizationStepper(OptimizationStepper):
+    """A TorchRL optimisation stepper running :meth:`SACAgent.optimize`: one backward pass
+    and a step of each of the agent's optimisers (register a target-update hook beside it)."""
+
+    def __init__(self, agent: SACAgent):
+        self.agent = agent
+
+    def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        return self.agent.optimize(sub_batch)
 
 
 def _unbatched_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:

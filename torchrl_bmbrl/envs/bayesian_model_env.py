@@ -15,8 +15,13 @@ from torchrl_bmbrl.models.base import BayesianWorldModel
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-class ImaginedEnv(ModelBasedEnvBase):
-    """``batch_size`` parallel actors whose transitions are sampled from a world model.
+class BayesianModelEnv(ModelBasedEnvBase):
+    """``batch_size`` parallel actors whose transitions are sampled from a Bayesian world model.
+
+    A :class:`~torchrl.envs.model_based.ModelBasedEnvBase` like TorchRL's own
+    ``WorldModelEnv`` and ``ImaginedEnv``; it differs in what a step samples: the next state
+    from the model's ``N`` predicted Gaussians (its members or posterior samples), so that a
+    utility transform can read the disagreement among them.
 
     Reset draws each actor's start state uniformly from ``start_states`` (typically the
     observations of the real replay buffer). A step asks the model for its ``N`` predicted
@@ -52,7 +57,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         >>> from torchrl.envs.utils import check_env_specs
         >>> from torchrl_bmbrl.models import DeepEnsemble
         >>> model = DeepEnsemble(3, 1, num_members=4, hidden_sizes=(8,))
-        >>> env = ImaginedEnv(model, torch.randn(20, 3), action_low=-1.0, action_high=1.0, batch_size=8)
+        >>> env = BayesianModelEnv(model, torch.randn(20, 3), action_low=-1.0, action_high=1.0, batch_size=8)
         >>> check_env_specs(env)
         >>> env.rollout(5)["next", "prediction", "delta_loc"].shape
         torch.Size([8, 5, 4, 3])

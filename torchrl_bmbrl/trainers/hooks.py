@@ -1,0 +1,236 @@
+"""The pipeline's own steps as TorchRL trainer hooks (:class:`~torchrl.trainers.TrainerHookBase`).
+
+The exploration pipeline is a :class:`~torchrl.trainers.Trainer` whose collector steps the
+real env one transition per batch with a :class:`PlanningPolicy`; everything else is a hook:
+
+- :class:`AppendTransitions` (``batch_process``): every real transition goes to the durable
+  :class:`~torchrl_bmbrl.trainers.transition_log.TransitionLog` and the real replay buffer
+  before the next step;
+- :class:`RefitWorldModel` (``setup``, ``post_steps``): refits the world model on all real
+  data after the warm-up and every ``every`` real steps;
+- :class:`Replan` (``post_steps``): drops the policy's agent after every refit and every real
+  episode end, so that a fresh one is planned from the state it next acts in;
+- :class:`SaveSnapshots` (``post_steps``): buffer snapshot, progress and exploration metrics;
+- :class:`EvaluateTasks` (``post_steps``): scores the buffer so far at chosen real steps.
+
+Each hook counts real steps as ``start_step + trainer.collected_frames`` (a resumed run
+starts its collector at the logged step). A user composes their own trainer from these and
+their own hooks (``examples/custom_trainer.py``).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.trainers import Trainer, TrainerHookBase
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["AppendTransitions", "EvaluateTasks", "PlanningPolicy", "RefitWorldModel", "Replan", "SaveSnapshots", "replan_due"]
+
+
+def replan_due(step: int, *, warmup_steps: int, every: int) -> bool:
+    """Whether the world model is refitted (and the policy re-planned) before real step ``step``."""
+    return step >= warmup_steps and (step - warmup_steps) % every == 0
+
+
+class PlanningPolicy(TensorDictModuleBase):
+    """The real env's policy: the deterministic actor of the current SAC agent.
+
+    When it has no agent (at the start, after :meth:`forget`), it plans a fresh one with
+    ``plan(observation, fallback)`` from the observation it is asked to act on: the current
+    real state. ``fallback`` is the previous agent, which acts if planning diverges.
+
+    Args:
+        plan: ``plan(observation, fallback) -> SACAgent``.
+        device: where the actor runs.
+    """
+
+    def __init__(self, plan: Callable, *, device: torch.device):
+        super().__init__()
+        self.plan = plan
+        self.device = torch.device(device)
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+        self.agent = self.last_agent = None
+        self._actor = None
+
+    def forget(self) -> None:
+        """Drops the current agent; the next action is taken by a freshly planned one."""
+        if self.agent is not None:
+            self.last_agent, self.agent, self._actor = self.agent, None, None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.agent is None:
+            # Collectors act under no_grad; planning trains an agent.
+            with torch.enable_grad():
+                self.agent = self.plan(tensordict["observation"], self.last_agent)
+            self._actor = self.agent.policy(deterministic=True)
+        with torch.no_grad():
+            return self._actor(tensordict)
+
+
+class AppendTransitions(TrainerHookBase):
+    """``batch_process``: checks each real transition and appends it to the durable log.
+
+    Args:
+        record: ``record(transition)`` writes one unbatched transition (log first, then the
+            replay buffer), so that it survives a kill once this hook returns.
+        keys: the entries a transition keeps.
+        check: ``check(transition, step)`` raises on a bad transition (non-finite values)
+            before anything of it is written.
+        start_step: real steps logged before this trainer started.
+    """
+
+    def __init__(self, record: Callable, keys: Sequence, *, check: Callable, start_step: int = 0):
+        self.record, self.keys, self.check, self.start_step = record, list(keys), check, start_step
+        self._trainer: Trainer | None = None
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        step = self.start_step + self._trainer.collected_frames
+        for transition in batch.reshape(-1).select(*self.keys).unbind(0):
+            self.check(transition, step)
+            self.record(transition)
+            step += 1
+        return batch
+
+    def register(self, trainer: Trainer, name: str = "append_transitions") -> None:
+        self._trainer = trainer
+        trainer.register_op("batch_process", self)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        return
+
+
+class _StepHook(TrainerHookBase):
+    """A hook that acts after real steps, counted from ``start_step``."""
+
+    def __init__(self, start_step: int = 0):
+        self.start_step = start_step
+        self._trainer: Trainer | None = None
+
+    @property
+    def step(self) -> int:
+        return self.start_step + (self._trainer.collected_frames if self._trainer is not None else 0)
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        return
+
+
+class RefitWorldModel(_StepHook):
+    """Refits the world model on all real data, at the warm-up's end and every ``every`` steps.
+
+    At ``setup`` it refits a run that resumes past the warm-up without a restored model.
+
+    Args:
+        refit: ``refit(step)`` fits the model on the first ``step`` real transitions.
+        warmup_steps, every: the schedule (:func:`replan_due`).
+        fitted: whether the model already holds a fit (restored from a checkpoint).
+        start_step: real steps logged before this trainer started.
+    """
+
+    def __init__(self, refit: Callable[[int], None], *, warmup_steps: int, every: int, fitted: bool = False, start_step: int = 0):
+        super().__init__(start_step)
+        self.refit, self.warmup_steps, self.every, self.fitted = refit, warmup_steps, every, fitted
+        self.refitted_at: int | None = None
+
+    def _maybe_refit(self) -> None:
+        step = self.step
+        if step >= self.warmup_steps and (not self.fitted or replan_due(step, warmup_steps=self.warmup_steps, every=self.every)):
+            self.refit(step)
+            self.fitted, self.refitted_at = True, step
+
+    def setup(self) -> None:
+        self._maybe_refit()
+
+    def post_steps(self) -> None:
+        # After the last real step there is nothing left to act on.
+        if self._trainer.collected_frames < self._trainer.total_frames:
+            self._maybe_refit()
+
+    def register(self, trainer: Trainer, name: str = "refit_world_model") -> None:
+        self._trainer = trainer
+        trainer.register_op("setup", self.setup)
+        trainer.register_op("post_steps", self.post_steps)
+        trainer.register_module(name, self)
+
+
+class Replan(TrainerHookBase):
+    """``post_steps``: a fresh agent after every refit and every real episode end.
+
+    Register it after :class:`RefitWorldModel`, whose ``refitted_at`` it reads.
+
+    Args:
+        policy: the :class:`PlanningPolicy` of the collector.
+        refit: the trainer's :class:`RefitWorldModel` hook.
+    """
+
+    def __init__(self, policy: PlanningPolicy, refit: RefitWorldModel):
+        self.policy, self.refit = policy, refit
+        self._episode_ended = False
+
+    def on_batch(self, batch: TensorDictBase) -> TensorDictBase:
+        self._episode_ended = bool(batch.get(("next", "done")).any())
+        return batch
+
+    def post_steps(self) -> None:
+        # A new real episode, or a new model: re-plan from the state the policy acts in next.
+        if self._episode_ended or self.refit.refitted_at == self.refit.step:
+            self.policy.forget()
+
+    def register(self, trainer: Trainer, name: str = "replan") -> None:
+        trainer.register_op("batch_process", self.on_batch)
+        trainer.register_op("post_steps", self.post_steps)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        return
+
+
+class SaveSnapshots(_StepHook):
+    """``post_steps``: ``save(step)`` every ``every`` real steps and at ``total_steps``."""
+
+    def __init__(self, save: Callable[[int], None], *, every: int, total_steps: int, start_step: int = 0):
+        super().__init__(start_step)
+        self.save, self.every, self.total_steps = save, every, total_steps
+
+    def __call__(self) -> None:
+        step = self.step
+        if step % self.every == 0 or step == self.total_steps:
+            self.save(step)
+
+    def register(self, trainer: Trainer, name: str = "save_snapshots") -> None:
+        self._trainer = trainer
+        trainer.register_op("post_steps", self)
+        trainer.register_module(name, self)
+
+
+class EvaluateTasks(_StepHook):
+    """``post_steps``: ``evaluate(step)`` at each real step of ``steps`` (e.g. scoring task
+    policies trained in a model of the buffer so far, as the evaluation pipeline does)."""
+
+    def __init__(self, evaluate: Callable[[int], None], *, steps: Sequence[int], start_step: int = 0):
+        super().__init__(start_step)
+        self.evaluate, self.steps = evaluate, set(int(s) for s in steps)
+
+    def __call__(self) -> None:
+        if self.step in self.steps:
+            self.evaluate(self.step)
+
+    def register(self, trainer: Trainer, name: str = "evaluate_tasks") -> None:
+        self._trainer = trainer
+        trainer.register_op("post_steps", self)
+        trainer.register_module(name, self)

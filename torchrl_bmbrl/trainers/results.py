@@ -1,0 +1,99 @@
+"""A run's result CSVs: evaluation rows, their summary and table, and per-step metric rows.
+
+``evaluation.csv`` has one row per scored real episode (``step, method, task, episode,
+return``), appended as episodes finish, so an interrupted evaluation resumes;
+``summary.csv`` aggregates it per (method, task, step); ``exploration_metrics.csv`` has one row
+per exploration snapshot.
+
+Example:
+    >>> rows = [{"method": "m", "task": "t", "step": 10, "episode": k, "return": r}
+    ...         for k, r in enumerate([1.0, 3.0])]
+    >>> summarize(rows)[0]["mean"], summarize(rows)[0]["sum_of_best"]
+    (2.0, 4.0)
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import pathlib
+
+import torch
+
+__all__ = ["CSV_FIELDS", "append_rows", "format_table", "read_rows", "summarize", "write_metrics_row", "write_summary"]
+
+CSV_FIELDS = ("step", "method", "task", "episode", "return")
+
+
+def append_rows(path: pathlib.Path, rows: list[dict]) -> None:
+    """Appends evaluation rows to the CSV at ``path`` (with a header if it is new)."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
+
+
+def read_rows(path: pathlib.Path) -> list[dict]:
+    """The rows of a CSV (an empty list if it does not exist)."""
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def write_metrics_row(path: pathlib.Path, row: dict) -> None:
+    """Writes ``row`` into the CSV at ``path``, replacing the rows of its step and later ones
+    (a resumed run recomputes them)."""
+    rows = [r for r in read_rows(path) if int(r["step"]) < row["step"]]
+    rows.append(row)
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Mean, std, count and sum of the episode scores per (method, task, step).
+
+    The sum is the authors' Panda score (``sum_of_best``): each episode's score is its best
+    reward there, summed over the episodes.
+    """
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        groups.setdefault((r["method"], r["task"], int(r["step"])), []).append(float(r["return"]))
+    out = []
+    for (method, task, step), values in sorted(groups.items()):
+        t = torch.tensor(values, dtype=torch.float64)
+        out.append({"method": method, "task": task, "step": step, "mean": t.mean().item(),
+                    "std": t.std(unbiased=False).item(), "n": len(values), "sum_of_best": t.sum().item()})
+    return out
+
+
+def write_summary(rows: list[dict], path: pathlib.Path) -> list[dict]:
+    """Writes :func:`summarize` of ``rows`` to ``path``; returns it."""
+    summary = summarize(rows)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=("method", "task", "step", "mean", "std", "n", "sum_of_best"))
+        writer.writeheader()
+        writer.writerows(summary)
+    return summary
+
+
+def format_table(summary: list[dict], *, score: str = "mean") -> str:
+    """A plain-text table of the summary, one line per (method, task, step).
+
+    Args:
+        score: ``"mean"`` (mean ± std over episodes) or ``"sum_of_best"`` (the sum over
+            episodes, the authors' Panda score), shown after the mean.
+    """
+    extra = score == "sum_of_best"
+    lines = [f"{'method':<14}{'task':<24}{'step':>7}{'return':>12}{'± std':>10}{'n':>4}" + (f"{'sum_of_best':>13}" if extra else "")]
+    for s in summary:
+        line = f"{s['method']:<14}{s['task']:<24}{s['step']:>7}{s['mean']:>12.2f}{s['std']:>10.2f}{s['n']:>4}"
+        lines.append(line + (f"{s['sum_of_best']:>13.2f}" if extra else ""))
+    return "\n".join(lines)

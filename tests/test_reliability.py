@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import corridor  # noqa: F401  (registers "toy-corridor")
-from torchrl_bmbrl.envs.real import register_env
+from torchrl_bmbrl.envs.real import make_env, register_env
 from torchrl_bmbrl.trainers.config import load_config
 from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 from torchrl_bmbrl.trainers.exploration import EnvironmentStepError, ExplorationTrainer
@@ -224,3 +224,14 @@ def test_env_failure_mid_run_keeps_the_data(tmp_path, mode, match):
     assert len(TransitionLog.open(tmp_path)) == 24
 
 
+
+
+def test_random_actions_are_the_seeds_own_draws_whatever_the_collector_does(tmp_path):
+    # The collector's construction runs a policy once; the run's random stream must not shift,
+    # so a random run's actions are the draws of a plain env.rand_action loop at its seed.
+    ExplorationTrainer(config(tmp_path, 40, "exploration.mode=random", "seed=3")).run()
+    actions = TransitionLog.open(tmp_path).read()["action"]
+    spec = make_env("toy-corridor").action_spec
+    torch.manual_seed(3)
+    expected = torch.stack([spec.rand() for _ in range(40)])
+    torch.testing.assert_close(actions, expected, rtol=0, atol=0)

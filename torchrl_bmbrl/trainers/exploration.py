@@ -27,6 +27,7 @@ from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, RefitWorldModel, Replan, SaveSnapshots
 from torchrl_bmbrl.trainers.logging import make_logger
+from torchrl_bmbrl.trainers.policy import preserved_rng
 from torchrl_bmbrl.trainers.results import write_metrics_row
 from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
@@ -172,25 +173,26 @@ class ExplorationTrainer:
                 lambda step: self._refit(model, transitions(self.buffer), step, metrics),
                 warmup_steps=ex.warmup_steps, every=ex.replan_every, fitted=fitted, start_step=start_step,
             )
-        collector = Collector(
-            self.env,
-            policy,
-            frames_per_batch=1,
-            total_frames=remaining,
-            init_random_frames=remaining if policy is None else max(0, ex.warmup_steps - start_step),
-            policy_device=self.device,
-            env_device=self.env.device,
-            storing_device="cpu",
-            track_traj_ids=False,
-            trust_policy=True,
-            auto_register_policy_transforms=False,
-            # Without preallocated buffers the collector takes the policy's out_keys as they
-            # are, instead of calling it once at construction (which would plan an agent).
-            use_buffers=False,
-            # Tell an env failure from a planning one (see _train).
-            pre_collect_hook=lambda: setattr(self, "_phase", "env"),
-            post_collect_hook=lambda batch: setattr(self, "_phase", "hooks"),
-        )
+        with preserved_rng(self.device):
+            collector = Collector(
+                self.env,
+                policy,
+                frames_per_batch=1,
+                total_frames=remaining,
+                init_random_frames=remaining if policy is None else max(0, ex.warmup_steps - start_step),
+                policy_device=self.device,
+                env_device=self.env.device,
+                storing_device="cpu",
+                track_traj_ids=False,
+                trust_policy=True,
+                auto_register_policy_transforms=False,
+                # Without preallocated buffers the collector takes the policy's out_keys as they
+                # are, instead of calling it once at construction (which would plan an agent).
+                use_buffers=False,
+                # Tell an env failure from a planning one (see _train).
+                pre_collect_hook=lambda: setattr(self, "_phase", "env"),
+                post_collect_hook=lambda batch: setattr(self, "_phase", "hooks"),
+            )
         trainer = Trainer(
             collector=collector, total_frames=remaining, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
             progress_bar=cfg.progress, auto_log_optim_steps=False,

@@ -46,7 +46,7 @@ from torchrl.trainers import ReplayBufferTrainer, SelectKeys, TargetNetUpdaterHo
 
 from torchrl_bmbrl.trainers.sac import SACAgent
 
-__all__ = ["EpisodeStats", "SACTrainer", "make_sac_trainer", "train_policy_in_env"]
+__all__ = ["EpisodeStats", "SACTrainer", "make_sac_trainer", "preserved_rng", "train_policy_in_env"]
 
 # Module logger; the ``logger`` argument of train_policy_in_env is a TorchRL metrics logger.
 _LOG = logging.getLogger(__name__)
@@ -189,21 +189,22 @@ def make_sac_trainer(
     agent.set_reward_key(reward_key)
     actors = env.batch_size.numel()
     has_step_counter = any("step_count" in _as_tuple(key) for key in env.output_spec.keys(True, True))
-    collector = Collector(
-        env,
-        agent.policy(deterministic=False),
-        frames_per_batch=actors,
-        total_frames=total_steps * actors,
-        init_random_frames=random_steps * actors,
-        max_frames_per_traj=0 if has_step_counter or steps_per_episode is None else steps_per_episode,
-        policy_device=agent.device,
-        env_device=env.device,
-        storing_device=agent.device,
-        track_traj_ids=False,
-        trust_policy=True,
-        # The actor is a feed-forward MLP: no recurrent-state transform to add to the env.
-        auto_register_policy_transforms=False,
-    )
+    with preserved_rng(agent.device):
+        collector = Collector(
+            env,
+            agent.policy(deterministic=False),
+            frames_per_batch=actors,
+            total_frames=total_steps * actors,
+            init_random_frames=random_steps * actors,
+            max_frames_per_traj=0 if has_step_counter or steps_per_episode is None else steps_per_episode,
+            policy_device=agent.device,
+            env_device=env.device,
+            storing_device=agent.device,
+            track_traj_ids=False,
+            trust_policy=True,
+            # The actor is a feed-forward MLP: no recurrent-state transform to add to the env.
+            auto_register_policy_transforms=False,
+        )
     trainer = SACTrainer(
         collector=collector,
         total_frames=collector.total_frames,
@@ -346,6 +347,17 @@ def train_policy_in_env(
         f"{stats['episode_returns'][-1]:.4g}" if stats["episode_returns"] else "n/a",
     )
     return stats
+
+
+def preserved_rng(device):
+    """A context in which the global torch RNG (and ``device``'s, on CUDA) is restored on exit.
+
+    A collector's construction runs the policy (or a random one) once on a fake step; the
+    run's random stream must not depend on that, so that random actions are the same draws as
+    a plain ``env.rand_action`` loop's.
+    """
+    device = torch.device(device)
+    return torch.random.fork_rng(devices=[device.index or 0] if device.type == "cuda" else [])
 
 
 def mean_losses(losses: list) -> dict[str, float]:

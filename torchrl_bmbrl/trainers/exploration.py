@@ -94,6 +94,7 @@ class ExplorationTrainer:
         self.checkpoint_path = self.run_dir / "checkpoint.pt"
         self.timings: dict[str, float] = {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
         self._phase = "hooks"  # where the trainer is: "env" (collecting), "plan" or "hooks"
+        self._step_started, self._planned_in_step = 0.0, 0.0
 
     def _prepare_run_dir(self) -> int:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -162,9 +163,11 @@ class ExplorationTrainer:
 
             def plan(observation, fallback):
                 self._phase = "plan"
+                started = time.perf_counter()
                 step = start_step + trainer.collected_frames
                 agent = self._plan(model, utility, observation, step, metrics, fallback=fallback)
                 self._save_checkpoint(model, step)
+                self._planned_in_step += time.perf_counter() - started
                 self._phase = "env"
                 return agent
 
@@ -189,9 +192,9 @@ class ExplorationTrainer:
                 # Without preallocated buffers the collector takes the policy's out_keys as they
                 # are, instead of calling it once at construction (which would plan an agent).
                 use_buffers=False,
-                # Tell an env failure from a planning one (see _train).
-                pre_collect_hook=lambda: setattr(self, "_phase", "env"),
-                post_collect_hook=lambda batch: setattr(self, "_phase", "hooks"),
+                # Tell an env failure from a planning one (see _train), and time the acting.
+                pre_collect_hook=self._before_step,
+                post_collect_hook=self._after_step,
             )
         trainer = Trainer(
             collector=collector, total_frames=remaining, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
@@ -205,8 +208,15 @@ class ExplorationTrainer:
                       start_step=start_step).register(trainer)
         return trainer
 
+    def _before_step(self) -> None:
+        self._phase, self._step_started, self._planned_in_step = "env", time.perf_counter(), 0.0
+
+    def _after_step(self, batch: TensorDictBase) -> None:
+        # Acting time: the policy and the env step, without a re-plan that happened inside.
+        self.timings["act_s"] += time.perf_counter() - self._step_started - self._planned_in_step
+        self._phase = "hooks"
+
     def _train(self, trainer: Trainer, start_step: int) -> None:
-        start = time.perf_counter()
         self._phase = "hooks"
         try:
             trainer.train()
@@ -220,8 +230,6 @@ class ExplorationTrainer:
                 f"The real env {self.cfg.env!r} raised at step {step}: {err!r}. The {step} transitions "
                 f"before it are in {self.run_dir / 'transitions.bin'}; rerun the same command to resume."
             ) from err
-        finally:
-            self.timings["act_s"] += time.perf_counter() - start - self.timings["fit_s"] - self.timings["plan_s"]
 
     def _check_transition(self, transition: TensorDictBase, step: int) -> None:
         bad = [k for k in TRANSITION_KEYS if not torch.isfinite(transition.get(k).float()).all()]

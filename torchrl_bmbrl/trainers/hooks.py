@@ -73,7 +73,17 @@ class PlanningPolicy(TensorDictModuleBase):
             return self._actor(tensordict)
 
 
-class AppendTransitions(TrainerHookBase):
+class _StatelessHook(TrainerHookBase):
+    """A hook whose state lives elsewhere (the run dir, the model): nothing to checkpoint."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        return
+
+
+class AppendTransitions(_StatelessHook):
     """``batch_process``: checks each real transition and appends it to the durable log.
 
     Args:
@@ -102,14 +112,8 @@ class AppendTransitions(TrainerHookBase):
         trainer.register_op("batch_process", self)
         trainer.register_module(name, self)
 
-    def state_dict(self) -> dict:
-        return {}
 
-    def load_state_dict(self, state_dict: dict) -> None:
-        return
-
-
-class _StepHook(TrainerHookBase):
+class _StepHook(_StatelessHook):
     """A hook that acts after real steps, counted from ``start_step``."""
 
     def __init__(self, start_step: int = 0):
@@ -119,12 +123,6 @@ class _StepHook(TrainerHookBase):
     @property
     def step(self) -> int:
         return self.start_step + (self._trainer.collected_frames if self._trainer is not None else 0)
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        return
 
 
 class RefitWorldModel(_StepHook):
@@ -165,7 +163,7 @@ class RefitWorldModel(_StepHook):
         trainer.register_module(name, self)
 
 
-class Replan(TrainerHookBase):
+class Replan(_StatelessHook):
     """``post_steps``: a fresh agent after every refit and every real episode end.
 
     Register it after :class:`RefitWorldModel`, whose ``refitted_at`` it reads.
@@ -192,12 +190,6 @@ class Replan(TrainerHookBase):
         trainer.register_op("batch_process", self.on_batch)
         trainer.register_op("post_steps", self.post_steps)
         trainer.register_module(name, self)
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        return
 
 
 class SaveSnapshots(_StepHook):

@@ -219,7 +219,7 @@ def make_sac_trainer(
     replay = ReplayBufferTrainer(agent.replay_buffer, flatten_tensordicts=True, device=agent.device)
     # Its extend and sample only: the replay has no priorities to update.
     trainer.register_op("batch_process", replay.extend)
-    trainer.register_op("process_optim_batch", replay.sample)
+    trainer.register_op("process_optim_batch", timed_sample(agent, replay.sample))
     trainer.register_module("replay_buffer", replay)
     # After every update, as SACAgent.update does (TorchRL's own registration is per batch).
     trainer.register_op("post_optim", TargetNetUpdaterHook(agent.target_updater))
@@ -316,7 +316,7 @@ def train_policy_in_env(
         # Optimisation steps with no collection: the same gradient step and target update.
         losses = []
         for _ in range(reactive_updates):
-            losses.append(agent.optimize(replay.sample()))
+            losses.append(agent.optimize(timed_sample(agent, replay.sample)(None)))
             agent.target_updater.step()
         reactive_losses = mean_losses(losses)
         _LOG.info("%d reactive updates on a replay of %d transitions: %s",
@@ -347,6 +347,19 @@ def train_policy_in_env(
         f"{stats['episode_returns'][-1]:.4g}" if stats["episode_returns"] else "n/a",
     )
     return stats
+
+
+def timed_sample(agent: SACAgent, sample):
+    """``sample(batch)``, its wall time added to ``agent.update_time_s``: an update's cost is
+    drawing its batch and its gradient step."""
+
+    def timed(batch):
+        start = time.perf_counter()
+        out = sample(batch)
+        agent.update_time_s += time.perf_counter() - start
+        return out
+
+    return timed
 
 
 def preserved_rng(device):

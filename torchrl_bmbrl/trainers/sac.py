@@ -180,7 +180,9 @@ class SACAgent:
             an env emits (e.g. an ``ObservationNorm``), applied by :meth:`policy`; ``None``
             when the actor reads the env's observation directly.
         num_updates: number of gradient steps (:meth:`optimize`) so far.
-        update_time_s: their wall time (on CUDA, launch time: kernels run asynchronously).
+        update_time_s: their wall time, with the replay sampling of their batches when a
+            trainer of :mod:`~torchrl_bmbrl.trainers.policy` draws them (on CUDA, launch time:
+            kernels run asynchronously).
     """
 
     def __init__(

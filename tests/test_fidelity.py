@@ -248,7 +248,7 @@ EXPECTED = {
 @pytest.mark.parametrize("recipe", sorted(EXPECTED))
 def test_each_recipe_resolves_to_the_authors_settings(capsys, recipe):
     for prefix in ("", "Panda_"):
-        cfg = resolved(capsys, prefix + recipe)
+        cfg = resolved(capsys, recipe, *(["env=panda"] if prefix else []))
         ex, ev, want = cfg["exploration"], cfg["evaluation"], EXPECTED[recipe]
         for key, value in want["model"].items():
             assert ex["model"][key] == value, (prefix + recipe, key)

@@ -146,7 +146,7 @@ def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path):
 
 
 def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_path):
-    cfg = load_config("panda_quickstart", [
+    cfg = load_config("quickstart", ["env=panda",
         f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=30", "exploration.warmup_steps=20",
         "exploration.replan_every=10", "evaluation.steps=[30]", "evaluation.episodes=1", "evaluation.model=ensemble", "evaluation.epochs=5",
         *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.ensemble.{o}" for o in TINY_MODEL),

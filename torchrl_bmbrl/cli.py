@@ -1,10 +1,15 @@
 """Command line: ``bmbrl explore|evaluate|run|config|plot|calibrate|recipes``.
 
+``explore``, ``evaluate``, ``run`` and ``calibrate`` call the entry points of the recipe scripts
+(``recipes/explore.py`` ..., installed as :mod:`torchrl_bmbrl.recipes`); a recipe is a
+``method/`` option, ``env=`` and ``scale=`` select those groups' options.
+
 Examples::
 
-    bmbrl config LapMCEnt                      # every setting a run will use, as YAML
+    bmbrl config LapMCEnt env=panda            # every setting a run will use, as YAML
     bmbrl run quickstart                       # explore, evaluate, print the table, plot
     bmbrl explore MAX seed=1 device=cuda       # a paper-scale recipe with overrides
+    bmbrl run MAX env=panda scale=cpu          # the Panda scene, at the CPU study's size
     bmbrl evaluate MAX seed=1 evaluation.steps=[2000,4000]
     bmbrl plot runs/ --out runs/returns.png
     bmbrl calibrate calibration_quick
@@ -16,7 +21,6 @@ import argparse
 import logging
 import pathlib
 import sys
-import time
 
 logger = logging.getLogger("torchrl_bmbrl")
 
@@ -25,51 +29,6 @@ def _load(args):
     from torchrl_bmbrl.trainers.config import load_config
 
     return load_config(args.recipe, args.overrides)
-
-
-def explore(cfg):
-    if cfg.exploration.mode == "model_free":
-        from torchrl_bmbrl.trainers.model_free import ModelFreeTrainer
-
-        return ModelFreeTrainer(cfg).run()
-    from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
-
-    return ExplorationTrainer(cfg).run()
-
-
-def evaluate(cfg):
-    if cfg.exploration.mode == "model_free":
-        logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
-        from torchrl_bmbrl.trainers.results import read_rows
-
-        return read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv")
-    from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
-
-    return EvaluationTrainer(cfg).run()
-
-
-def run(cfg) -> str:
-    """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside); returns the
-    printed report."""
-    from torchrl_bmbrl.trainers.config import comparison_configs
-    from torchrl_bmbrl.trainers.results import format_table, summarize
-    from torchrl_bmbrl.trainers.plotting import collect_rows, format_coverage, plot_returns
-
-    start = time.perf_counter()
-    configs = [cfg, *comparison_configs(cfg)]
-    rows = []
-    for c in configs:
-        explore(c)
-        rows += evaluate(c)
-    run_dirs = [pathlib.Path(c.run_dir) for c in configs]
-    run_dir = run_dirs[0]
-    figure = plot_returns(collect_rows(run_dirs), run_dir / "returns.png")
-    dirs = "\n".join(f"run dir: {d}  (evaluation.csv, summary.csv, exploration_metrics.csv, logs/)" for d in run_dirs)
-    return (
-        f"{format_table(summarize(rows), score=cfg.evaluation.score)}\n\n"
-        f"{format_coverage(configs)}\n\n"
-        f"{dirs}\nfigure:  {figure}\nwall time: {time.perf_counter() - start:.0f} s"
-    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,9 +65,10 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "recipes":
-            from torchrl_bmbrl.trainers.config import list_recipes
+            from torchrl_bmbrl.trainers.config import list_options, list_recipes
 
             print("explore / evaluate / run:\n  " + "\n  ".join(list_recipes()))
+            print("  env=" + "|".join(list_options("env")) + "   scale=" + "|".join(list_options("scale")))
             print("calibrate:\n  " + "\n  ".join(list_recipes("calibration")))
         elif args.command == "plot":
             from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
@@ -123,19 +83,22 @@ def main(argv: list[str] | None = None) -> int:
 
             return calibrate([args.recipe, *args.overrides])
         else:
-            cfg = _load(args)
-            if cfg.threads is not None:
-                import torch
+            from torchrl_bmbrl.recipes import start
 
-                torch.set_num_threads(cfg.threads)
+            cfg = _load(args)
+            start(cfg)
             if args.command == "explore":
+                from torchrl_bmbrl.recipes.explore import explore
+
                 explore(cfg)
                 print(f"buffer: {pathlib.Path(cfg.run_dir) / 'buffer'}")
             elif args.command == "evaluate":
-                from torchrl_bmbrl.trainers.results import format_table, summarize
+                from torchrl_bmbrl.recipes.evaluate import report
 
-                print(format_table(summarize(evaluate(cfg)), score=cfg.evaluation.score))
+                print(report(cfg))
             else:
+                from torchrl_bmbrl.recipes.run import run
+
                 print(run(cfg))
     except (ValueError, FileNotFoundError) as err:  # bad config, data or run dir: the message says which
         print(f"bmbrl: error: {err}", file=sys.stderr)

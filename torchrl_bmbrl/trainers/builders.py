@@ -6,6 +6,9 @@ import dataclasses
 import logging
 
 import torch
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorSpec
 from torchrl.envs import Compose, ObservationNorm, StepCounter, TransformedEnv
@@ -15,9 +18,16 @@ from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.trainers.sac import SACAgent, SACConfig, make_sac
-from torchrl_bmbrl.trainers.config import ModelConfig, PolicyConfig, UtilityConfig
+from torchrl_bmbrl.trainers.config import ModelConfig, PolicyConfig, UtilityConfig, bind_targets
 from torchrl_bmbrl.trainers.policy import train_policy_in_env
-from torchrl_bmbrl.utilities import UtilityReward, make_utility
+from torchrl_bmbrl.utilities import (
+    Disagreement,
+    GaussianEntropy,
+    JensenRenyiDivergence,
+    PredictionError,
+    UtilityModule,
+    UtilityReward,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -26,24 +36,59 @@ NORMALIZED_OBSERVATION_KEY = "observation_norm"
 
 
 def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, device="cpu") -> BayesianWorldModel:
-    """Builds the world model described by ``cfg`` (unfitted)."""
-    common = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation, device=device)
-    if cfg.kind == "ensemble":
-        return DeepEnsemble(observation_dim, action_dim, num_members=cfg.num_samples, **common)
-    if cfg.kind == "dropout":
-        return MCDropout(
-            observation_dim, action_dim, num_samples=cfg.num_samples, dropout=cfg.dropout,
-            dropout_after=cfg.dropout_after, **common,
-        )
-    if cfg.kind == "laplace":
-        prior = cfg.prior_precision if cfg.prior_precision in ("marglik", "validation") else float(cfg.prior_precision)
-        return SubnetLaplace(
-            observation_dim, action_dim, num_samples=cfg.num_samples, subnet_size=cfg.subnet_size,
-            subnet_selection=cfg.subnet_selection, prior_precision=prior, predictive=cfg.predictive,
-            noise_multiplier=cfg.noise_multiplier, marglik_init=(cfg.marglik_prior_init, cfg.marglik_noise_init),
-            marglik_carry_over=cfg.marglik_carry_over, objective=cfg.objective, **common,
-        )
-    raise ValueError(f"model.kind={cfg.kind!r}: expected 'ensemble', 'dropout' or 'laplace'.")
+    """Builds the world model described by ``cfg`` (unfitted) with ``hydra.utils.instantiate``.
+
+    Example:
+        >>> from torchrl_bmbrl.trainers.config import MODEL_CONFIGS
+        >>> make_model(MODEL_CONFIGS["dropout"], 3, 2).num_samples
+        32
+    """
+    node = OmegaConf.structured(cfg)
+    bind_targets(node)  # a dataclass built in code carries its default `_target_`, not its kind's
+    # Not recursive: a calibration model's section holds its utilities' nodes, built later.
+    return _instantiate(node, observation_dim=observation_dim, action_dim=action_dim, device=device, _recursive_=False)
+
+
+def _instantiate(node, **kwargs):
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as err:
+        # Hydra wraps the constructor's own error (e.g. a ValueError naming the setting), which
+        # callers and the CLI report as a bad setting.
+        raise (err.__cause__ or err) from None
+
+
+# The model/ group's factories. Each receives every field of the shared ModelConfig: the fit
+# settings (epochs, lr, ...) are fit_model's and the other kinds' fields are not this kind's,
+# so both pass through ``unused``.
+def ensemble_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
+                   device="cpu", **unused) -> DeepEnsemble:
+    """A :class:`~torchrl_bmbrl.models.DeepEnsemble` of ``num_samples`` members (``model=ensemble``)."""
+    return DeepEnsemble(observation_dim, action_dim, num_members=num_samples, hidden_sizes=tuple(hidden_sizes),
+                        activation=activation, device=device)
+
+
+def dropout_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
+                  dropout: float, dropout_after: int | None, device="cpu", **unused) -> MCDropout:
+    """An :class:`~torchrl_bmbrl.models.MCDropout` network (``model=dropout``)."""
+    return MCDropout(observation_dim, action_dim, num_samples=num_samples, dropout=dropout, dropout_after=dropout_after,
+                     hidden_sizes=tuple(hidden_sizes), activation=activation, device=device)
+
+
+def laplace_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
+                  subnet_size: int, subnet_selection: str, prior_precision: str, predictive: str,
+                  noise_multiplier: float, marglik_prior_init: float, marglik_noise_init: float,
+                  marglik_carry_over: bool, objective: str, device="cpu", **unused) -> SubnetLaplace:
+    """A :class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` (``model=laplace``); a numeric
+    ``prior_precision`` string is a fixed precision."""
+    prior = prior_precision if prior_precision in ("marglik", "validation") else float(prior_precision)
+    return SubnetLaplace(
+        observation_dim, action_dim, num_samples=num_samples, subnet_size=subnet_size,
+        subnet_selection=subnet_selection, prior_precision=prior, predictive=predictive,
+        noise_multiplier=noise_multiplier, marglik_init=(marglik_prior_init, marglik_noise_init),
+        marglik_carry_over=marglik_carry_over, objective=objective, hidden_sizes=tuple(hidden_sizes),
+        activation=activation, device=device,
+    )
 
 
 def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, reinitialize: bool | None = None) -> list[float]:
@@ -55,19 +100,43 @@ def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, r
     )
 
 
-def make_utility_module(cfg: UtilityConfig, model: BayesianWorldModel):
-    """The utility module; linearised Laplace entropy uses the closed-form covariance."""
-    kwargs = {"squash": cfg.squash}
-    if cfg.name == "entropy":
-        kwargs["covariance"] = cfg.covariance
-        if "delta_epistemic_cov" in {k[-1] for k in model.out_keys}:
-            kwargs["source"] = "covariance"
-    if cfg.name == "jrd" and cfg.decay is not None:
-        kwargs["decay"] = cfg.decay
-    if cfg.name == "prediction_error" and cfg.error_space == "state":
-        kwargs["loc_key"] = model.prediction_keys["state_loc"]
-        kwargs["target_key"] = model.prediction_keys["state_target"]
-    return make_utility(cfg.name, **kwargs)
+def make_utility_module(cfg: UtilityConfig, model: BayesianWorldModel) -> UtilityModule:
+    """The utility module of ``cfg`` for ``model``, built with ``hydra.utils.instantiate``.
+
+    Example:
+        >>> from torchrl_bmbrl.trainers.config import MODEL_CONFIGS, UTILITY_CONFIGS
+        >>> type(make_utility_module(UTILITY_CONFIGS["jrd"], make_model(MODEL_CONFIGS["ensemble"], 3, 2))).__name__
+        'JensenRenyiDivergence'
+    """
+    node = OmegaConf.structured(cfg)
+    bind_targets(node)
+    return _instantiate(node, model=model, _recursive_=False)
+
+
+# The utility/ group's factories; ``unused``: the shared UtilityConfig's fields of other utilities.
+def entropy_utility(model: BayesianWorldModel, *, squash: bool, covariance: str, **unused) -> GaussianEntropy:
+    """Gaussian entropy; of the closed-form epistemic covariance when the model predicts one
+    (linearised Laplace)."""
+    source = {"source": "covariance"} if "delta_epistemic_cov" in {k[-1] for k in model.out_keys} else {}
+    return GaussianEntropy(squash=squash, covariance=covariance, **source)
+
+
+def jrd_utility(model: BayesianWorldModel, *, squash: bool, decay: float | None, **unused) -> JensenRenyiDivergence:
+    """The Jensen-Rényi divergence (MAX), with the variance ``decay`` if given."""
+    return JensenRenyiDivergence(squash=squash, decay=decay)
+
+
+def disagreement_utility(model: BayesianWorldModel, *, squash: bool, **unused) -> Disagreement:
+    """The members' disagreement on the mean."""
+    return Disagreement(squash=squash)
+
+
+def prediction_error_utility(model: BayesianWorldModel, *, squash: bool, error_space: str = "state", **unused) -> PredictionError:
+    """The prediction error; ``error_space="state"``: the authors' PERX error of the next state."""
+    keys = {}
+    if error_space == "state":
+        keys = {"loc_key": model.prediction_keys["state_loc"], "target_key": model.prediction_keys["state_target"]}
+    return PredictionError(squash=squash, **keys)
 
 
 def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:

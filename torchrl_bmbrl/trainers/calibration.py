@@ -39,11 +39,12 @@ import time
 from typing import Callable, Dict, List, Optional
 
 import torch
+from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
-from torchrl_bmbrl.trainers.config import ConfigError, ModelConfig, compose_recipe, fail, validate_model
+from torchrl_bmbrl.trainers.config import ConfigError, ModelConfig, UtilityConfig, compose_recipe, fail, validate_model
 
 __all__ = [
     "CalibrationConfig",
@@ -73,21 +74,18 @@ WARMUP_CALLS = 2
 
 # --- schema ------------------------------------------------------------------------------
 @dataclasses.dataclass
-class CalibrationUtilityConfig:
-    """One uncertainty score of a model.
+class CalibrationUtilityConfig(UtilityConfig):
+    """One uncertainty score of a model (the fields of :class:`~torchrl_bmbrl.trainers.config.UtilityConfig`).
 
-    ``name`` is a utility of :func:`~torchrl_bmbrl.utilities.make_utility` (``jrd``,
-    ``entropy``, ``disagreement``) or ``predictive_std``: ``mean_d sqrt(Σ_dd)`` of the total
+    ``name`` is a ``utility/`` option (``jrd``, ``entropy``, ``disagreement``) or
+    ``predictive_std``: ``mean_d sqrt(Σ_dd)`` of the total
     predictive covariance ``Σ = epistemic_cov + diag(aleatoric_var)``, in the error's space.
     ``squash`` is off by default: it is monotone, so it cannot change the ranking, but a
     saturated sigmoid would turn distinct values into ties.
     """
 
-    name: str = "entropy"
     label: Optional[str] = None  # column name in the table; defaults to ``name``
     squash: bool = False
-    covariance: str = "diagonal"
-    decay: Optional[float] = None
 
 
 @dataclasses.dataclass
@@ -130,6 +128,9 @@ class CalibrationConfig:
     # thread keeps small-op timings from being inflated by threads waiting on each other.
     num_threads: Optional[int] = None
     output_dir: str = "runs/calibration"
+
+
+ConfigStore.instance().store(name="calibration_config", node=CalibrationConfig)
 
 
 def load_calibration_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) -> DictConfig:
@@ -776,15 +777,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("recipe", help="calibration_quick, calibration_paper or a YAML file")
     parser.add_argument("overrides", nargs="*", help="key=value, e.g. models.MAX.data=runs/MAX/seed0 device=cuda")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    start = time.perf_counter()
+    from torchrl_bmbrl.recipes.calibrate import calibrate
+
     try:
         cfg = load_calibration_config(args.recipe, args.overrides)
-        result = run_calibration(cfg)
+        report = calibrate(cfg)
     except ConfigError as err:
         print(f"bmbrl calibrate: error: {err}", file=sys.stderr)
         return 2
-    print(result.table)
-    print(f"\ncsv:    {result.csv_path}\nfigure: {result.figure_path}\nwall time: {time.perf_counter() - start:.0f} s")
+    print(report)
     return 0
 
 

@@ -1,32 +1,47 @@
-"""The typed schema of a run, and loading recipes (Hydra YAML) with ``key=value`` overrides.
+"""Run configs as Hydra structured configs, and composing recipes with ``key=value`` overrides.
 
-Every recipe is merged into :class:`RunConfig`, so an unknown key, a value of the wrong type
+The dataclasses below are the typed schema of a run; the ones that describe an object carry a
+``_target_`` (as TorchRL's ``torchrl/trainers/algorithms/configs``) and are built with
+:func:`hydra.utils.instantiate` (see :func:`~torchrl_bmbrl.trainers.builders.make_model`). They
+are registered in Hydra's :class:`~hydra.core.config_store.ConfigStore`: ``run_config`` (the
+schema), the groups ``model/`` (``ensemble``, ``dropout``, ``laplace``) and ``utility/``
+(``entropy``, ``jrd``, ``disagreement``, ``prediction_error``). The YAML groups ``method/``,
+``env/``, ``method_env/`` and ``scale/`` live in the ``recipes`` folder, installed as
+:mod:`torchrl_bmbrl.recipes` and found through the package.
+
+Every recipe is composed over :class:`RunConfig`, so an unknown key, a value of the wrong type
 or an inconsistent setting fails in :func:`load_config`, naming the key, before any
 environment is built.
 
 Example:
-    >>> cfg = load_config("quickstart", ["exploration.steps=400", "device=cpu"])
-    >>> cfg.exploration.steps
-    400
+    >>> cfg = load_config("quickstart", ["exploration.steps=1200", "env=panda"])
+    >>> cfg.exploration.steps, cfg.env, cfg.exploration.model._target_
+    (1200, 'torchrl_bmbrl/PandaTabletop-v0', 'torchrl_bmbrl.trainers.builders.laplace_model')
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib.resources
 import pathlib
 from typing import Any, Dict, List, Optional
 
-from omegaconf import MISSING, DictConfig, OmegaConf
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-RECIPES_DIR = pathlib.Path(__file__).resolve().parent.parent / "recipes"
+#: The package the recipe YAMLs and scripts are installed as (the checkout's ``recipes/``).
+RECIPES_PACKAGE = "torchrl_bmbrl.recipes"
+#: Groups an override selects (``env=panda``, ``scale=cpu``) rather than sets.
+SELECTED_GROUPS = ("env", "scale")
 
-MODEL_KINDS = ("ensemble", "dropout", "laplace")
 MODES = ("active", "reactive", "random", "model_free")
 START_STATES = ("current", "buffer")
 EVALUATION_MODELS = ("method", "ensemble")
 SCORES = ("mean", "sum_of_best")
 OBJECTIVES = ("nll", "map")
+_BUILDERS = "torchrl_bmbrl.trainers.builders"
 
 
 @dataclasses.dataclass
@@ -40,8 +55,20 @@ class TrainingNoise:
 
 @dataclasses.dataclass
 class ModelConfig:
-    """World model: which kind, its size, and how it is fitted (see :mod:`torchrl_bmbrl.models`)."""
+    """World model: which kind, its size, and how it is fitted (see :mod:`torchrl_bmbrl.models`).
 
+    ``kind`` names the ``model/`` group option; ``_target_`` is that option's factory and follows
+    ``kind`` (:func:`bind_targets`), so ``exploration.model.kind=dropout`` switches both. One
+    schema holds every kind's fields, so a size preset (``scale=cpu``) fits every method.
+
+    Example:
+        >>> from hydra.utils import instantiate
+        >>> model = instantiate(MODEL_CONFIGS["ensemble"], observation_dim=3, action_dim=2)
+        >>> type(model).__name__, model.num_samples
+        ('DeepEnsemble', 32)
+    """
+
+    _target_: str = f"{_BUILDERS}.laplace_model"
     kind: str = "laplace"
     num_samples: int = 32
     hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [512, 512, 512, 512])
@@ -73,8 +100,14 @@ class ModelConfig:
 
 @dataclasses.dataclass
 class UtilityConfig:
-    """Exploration utility (see :func:`torchrl_bmbrl.utilities.make_utility`)."""
+    """Exploration utility (see :mod:`torchrl_bmbrl.utilities`), built for a model with
+    ``instantiate(cfg, model=model)``.
 
+    ``name`` names the ``utility/`` group option; ``_target_`` is its factory and follows
+    ``name`` (:func:`bind_targets`).
+    """
+
+    _target_: str = f"{_BUILDERS}.entropy_utility"
     name: str = "entropy"
     squash: bool = True
     covariance: str = "diagonal"
@@ -170,9 +203,11 @@ class RunConfig:
     """One run: a method preset on an environment, exploration then evaluation."""
 
     method: str = MISSING
-    # The size preset merged over the recipe (``recipes/scale/<name>.yaml``): "paper" (the
-    # recipe's own sizes) or "cpu" (the CPU study's); set with the ``scale=cpu`` override.
+    # The size preset composed over the recipe (``recipes/scale/<name>.yaml``): "paper" (the
+    # recipe's own sizes) or "cpu" (the CPU study's); selected with the ``scale=cpu`` override.
     scale: str = "paper"
+    # The env id (``env=panda`` selects ``recipes/env/panda.yaml``, which sets it with the
+    # Panda settings; ``env=<id>`` of a registered env sets only the id).
     env: str = "HalfCheetah-v5"
     seed: int = 0
     device: str = "cpu"
@@ -192,24 +227,66 @@ class ConfigError(ValueError):
     """A recipe or override that does not fit the schema; the message names the key."""
 
 
+#: ``model/`` group: kind -> its node (the factory ``_target_`` builds, and the defaults).
+MODEL_CONFIGS: Dict[str, ModelConfig] = {
+    kind: ModelConfig(_target_=f"{_BUILDERS}.{kind}_model", kind=kind) for kind in ("ensemble", "dropout", "laplace")
+}
+#: ``utility/`` group: name -> its node.
+UTILITY_CONFIGS: Dict[str, UtilityConfig] = {
+    name: UtilityConfig(_target_=f"{_BUILDERS}.{name}_utility", name=name)
+    for name in ("entropy", "jrd", "disagreement", "prediction_error")
+}
+
+
+def recipes_dir() -> pathlib.Path:
+    """The installed recipes (:mod:`torchrl_bmbrl.recipes`), found through the package.
+
+    Example:
+        >>> (recipes_dir() / "config.yaml").exists()
+        True
+    """
+    return pathlib.Path(str(importlib.resources.files(RECIPES_PACKAGE)))
+
+
+def list_options(group: str) -> list[str]:
+    """Names of the YAML options of a recipe group (``method``, ``env``, ``scale``, ...)."""
+    return sorted(p.stem for p in (recipes_dir() / group).glob("*.yaml"))
+
+
 def list_recipes(kind: str = "run") -> list[str]:
-    """Names of the shipped recipes of ``kind``: ``"run"`` (explore/evaluate) or ``"calibration"``."""
-    names = [p.stem for p in RECIPES_DIR.glob("*.yaml") if not p.stem.startswith("_")]
-    return sorted(n for n in names if n.startswith("calibration") == (kind == "calibration"))
+    """Names of the shipped recipes of ``kind``: ``"run"`` (the ``method/`` options, for
+    explore/evaluate/run) or ``"calibration"``."""
+    if kind == "run":
+        return list_options("method")
+    return sorted(p.stem for p in recipes_dir().glob("calibration*.yaml"))
 
 
 def list_scales() -> list[str]:
     """Names of the size presets accepted by the ``scale=`` override (``recipes/scale/``)."""
-    return sorted(p.stem for p in (RECIPES_DIR / "scale").glob("*.yaml"))
+    return list_options("scale")
+
+
+def register_configs() -> None:
+    """Stores the schema and the ``model/`` and ``utility/`` nodes in Hydra's ConfigStore
+    (idempotent; done on import)."""
+    cs = ConfigStore.instance()
+    cs.store(name="run_config", node=RunConfig)
+    for kind, node in MODEL_CONFIGS.items():
+        cs.store(group="model", name=kind, node=node)
+    for name, node in UTILITY_CONFIGS.items():
+        cs.store(group="utility", name=name, node=node)
 
 
 def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, schema, *, kind: str = "run") -> DictConfig:
-    """Composes a recipe with Hydra and merges it and ``key=value`` overrides into ``schema``.
+    """Composes a recipe with Hydra and merges ``key=value`` overrides into ``schema``.
 
-    A ``scale=NAME`` override merges ``recipes/scale/NAME.yaml`` over the recipe first (a size
-    preset, e.g. ``scale=cpu``). Overrides are merged into the typed schema (not into the recipe), so any schema key can be
-    overridden and an unknown key or a wrong type is reported with its full name; a list
-    element is addressed by its index (``models.MAX.utilities.0.name=jrd``).
+    A run recipe is the option ``method=<recipe>`` of ``recipes/config.yaml``; ``env=NAME`` and
+    ``scale=NAME`` overrides select the groups' options (``env=panda``, ``scale=cpu``: the
+    scale sits between the recipe and the other overrides, which still win). An ``env=`` value
+    that is no ``env/`` option is an env id. The other overrides are merged into the typed
+    schema (not into the recipe), so any schema key can be overridden and an unknown key or a
+    wrong type is reported with its full name; a list element is addressed by its index
+    (``models.MAX.utilities.0.name=jrd``).
 
     Args:
         recipe: a shipped recipe name of ``kind`` (see :func:`list_recipes`) or a YAML path.
@@ -217,54 +294,73 @@ def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, sche
         schema: the dataclass the result must fit (e.g. :class:`RunConfig`).
 
     Raises:
-        ConfigError: unknown recipe or key, wrong type, or a malformed override.
+        ConfigError: unknown recipe, option or key, wrong type, or a malformed override.
+
+    Example:
+        >>> compose_recipe("MAX", ["scale=cpu"], RunConfig).exploration.model.num_samples
+        8
     """
-    from hydra import compose, initialize_config_dir
+    from hydra import compose, initialize_config_dir, initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
 
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"Override {item!r}: expected key=value.")
+    selected, values = [], []
+    for item in overrides or []:
+        key, value = item.split("=", 1)
+        if kind == "run" and key == "scale" and value not in list_scales():
+            raise ConfigError(f"scale={value!r}: expected one of {list_scales()}.")
+        is_option = kind == "run" and key in SELECTED_GROUPS and value in list_options(key)
+        (selected if is_option else values).append(item)
     path = pathlib.Path(recipe)
     if path.suffix in (".yaml", ".yml"):
         if not path.exists():
             raise ConfigError(f"Recipe file {str(path)!r} does not exist.")
-        config_dir, name = path.resolve().parent, path.stem
+        if selected:
+            raise ConfigError(f"{selected}: a recipe file composes no groups; use a shipped recipe or set the keys.")
+        name, hydra_overrides = path.stem, []
+        init = functools.partial(initialize_config_dir, config_dir=str(path.resolve().parent), version_base=None)
     else:
         shipped = list_recipes(kind)
         if str(recipe) not in shipped:
-            raise ConfigError(f"Unknown {'calibration ' if kind == 'calibration' else ''}recipe {str(recipe)!r}; available: {shipped}.")
-        config_dir, name = RECIPES_DIR, str(recipe)
-    for item in overrides or []:
-        if "=" not in item:
-            raise ConfigError(f"Override {item!r}: expected key=value.")
-    scales = [item.split("=", 1)[1] for item in overrides or [] if item.split("=", 1)[0] == "scale"]
-    overrides = [item for item in overrides or [] if item.split("=", 1)[0] != "scale"]
+            hint = f" (the Panda scene is env=panda: {str(recipe)[6:]} env=panda)" if str(recipe).startswith("Panda_") else ""
+            raise ConfigError(f"Unknown {'calibration ' if kind == 'calibration' else ''}recipe {str(recipe)!r}{hint}; available: {shipped}.")
+        name = "config" if kind == "run" else str(recipe)
+        hydra_overrides = [f"method={recipe}", *selected] if kind == "run" else []
+        init = functools.partial(initialize_config_module, config_module=RECIPES_PACKAGE, version_base=None)
     GlobalHydra.instance().clear()
     try:
-        with initialize_config_dir(config_dir=str(config_dir), version_base=None):
-            composed = compose(config_name=name)
+        with init():
+            composed = compose(config_name=name, overrides=hydra_overrides)
     except (HydraException, OmegaConfBaseException) as err:
         raise ConfigError(f"Recipe {name!r}: {err}") from None
     finally:
         GlobalHydra.instance().clear()
+    return typed_config(composed, values, schema, name=name)
+
+
+def typed_config(composed: DictConfig, overrides: list[str], schema, *, name: str = "config") -> DictConfig:
+    """``composed`` (e.g. what ``@hydra.main`` hands a script) merged into ``schema`` with
+    ``overrides``, its ``_target_`` bound (:func:`bind_targets`) and interpolations resolved.
+
+    Raises:
+        ConfigError: an unknown key or a wrong type, naming the key.
+    """
     # A plain copy drops Hydra's struct flag, which would also lock free-form dicts (e.g. the
     # calibration ``models``) against new names; the schema still rejects unknown fields.
     composed = OmegaConf.create(OmegaConf.to_container(composed))
-    if scales:
-        scale = scales[-1]
-        available = list_scales()
-        if scale not in available:
-            raise ConfigError(f"scale={scale!r}: expected one of {available}.")
-        # The scale sits between the recipe and the overrides: it resizes, overrides still win.
-        composed = OmegaConf.merge(composed, OmegaConf.load(RECIPES_DIR / "scale" / f"{scale}.yaml") or {}, {"scale": scale})
     try:
         cfg = OmegaConf.merge(OmegaConf.structured(schema), composed)
-        for item in overrides or []:
+        for item in overrides:
             key, value = item.split("=", 1)
             if any(part.isdigit() for part in key.split(".")):
                 # Merging a dotlist would turn a list index into a dict key: update in place.
                 OmegaConf.update(cfg, key, OmegaConf.from_dotlist([f"value={value}"])["value"], merge=True)
             else:
                 cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
+        bind_targets(cfg)
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
@@ -272,12 +368,34 @@ def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, sche
     return cfg
 
 
+def bind_targets(cfg: DictConfig | ListConfig) -> None:
+    """Sets the ``_target_`` of every model and utility section of ``cfg`` to that of its
+    ``kind`` / ``name`` option (an unknown one is left for :func:`validate` to name)."""
+    if isinstance(cfg, ListConfig):
+        for item in cfg:
+            if isinstance(item, (DictConfig, ListConfig)):
+                bind_targets(item)
+        return
+    node_type = OmegaConf.get_type(cfg)
+    option = None
+    if isinstance(node_type, type) and issubclass(node_type, ModelConfig):
+        option = MODEL_CONFIGS.get(cfg.kind)
+    elif isinstance(node_type, type) and issubclass(node_type, UtilityConfig):
+        option = UTILITY_CONFIGS.get(cfg.name)
+    if option is not None:
+        cfg._target_ = option._target_
+    for key in cfg:
+        value = cfg._get_node(key)
+        if isinstance(value, (DictConfig, ListConfig)) and not value._is_none() and not value._is_missing():
+            bind_targets(value)
+
+
 def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) -> RunConfig:
     """Composes a run recipe with Hydra, applies ``key=value`` overrides and validates it.
 
     Args:
         recipe: a shipped recipe name (see :func:`list_recipes`) or a path to a YAML file.
-        overrides: overrides such as ``["device=cuda", "exploration.steps=1000"]``.
+        overrides: overrides such as ``["env=panda", "scale=cpu", "exploration.steps=1000"]``.
 
     Returns:
         The validated config as a typed :class:`RunConfig` object (an OmegaConf structured
@@ -285,10 +403,18 @@ def load_config(recipe: str | pathlib.Path, overrides: list[str] | None = None) 
 
     Raises:
         ConfigError: unknown recipe or key, wrong type, or an inconsistent setting.
+
+    Example:
+        >>> load_config("LapMCEnt", ["env=panda"]).exploration.model.train_noise.action
+        0.0
     """
-    cfg = compose_recipe(recipe, overrides, RunConfig)
+    return checked(compose_recipe(recipe, overrides, RunConfig))
+
+
+def checked(cfg: DictConfig) -> DictConfig:
+    """Validates a typed run config and its ``compare`` entries (each failing naming its key)."""
     validate(cfg)
-    comparison_configs(cfg)  # a bad `compare` entry fails here too, naming its key
+    comparison_configs(cfg)
     return cfg
 
 
@@ -310,6 +436,7 @@ def comparison_configs(cfg: DictConfig) -> list[DictConfig]:
             sibling = run_dir.with_name(f"{run_dir.name}_{name}")
         try:
             other = OmegaConf.merge(cfg, settings or {}, {"method": name, "run_dir": str(sibling), "compare": {}})
+            bind_targets(other)
             validate(other)
         except (OmegaConfBaseException, ConfigError) as err:
             raise ConfigError(f"compare.{name}: {err}") from None
@@ -399,8 +526,8 @@ def fail(key: str, value, expected: str):
 
 def validate_model(model: ModelConfig, prefix: str) -> None:
     """Checks one world-model section; ``prefix`` is its key (e.g. ``exploration.model``)."""
-    if model.kind not in MODEL_KINDS:
-        fail(f"{prefix}.kind", model.kind, f"one of {MODEL_KINDS}")
+    if model.kind not in MODEL_CONFIGS:
+        fail(f"{prefix}.kind", model.kind, f"one of {tuple(MODEL_CONFIGS)}")
     if model.num_samples < 2:
         fail(f"{prefix}.num_samples", model.num_samples, "N >= 2 members/samples")
     if not model.hidden_sizes or min(model.hidden_sizes) < 1:
@@ -432,4 +559,8 @@ def validate_model(model: ModelConfig, prefix: str) -> None:
 
 
 def to_yaml(cfg) -> str:
+    """``cfg`` as YAML (what ``bmbrl config`` prints and runs save as ``config.yaml``)."""
     return OmegaConf.to_yaml(cfg)
+
+
+register_configs()

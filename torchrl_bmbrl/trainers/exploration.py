@@ -39,10 +39,17 @@ class EnvironmentStepError(RuntimeError):
 
 def _resumable_part(cfg) -> dict:
     """The settings a resumed run must share with the original (it may run longer)."""
-    part = {"env": cfg.env, "method": cfg.method, "seed": cfg.seed, **OmegaConf.to_container(cfg.exploration)}
+    part = {"env": cfg.env, "method": cfg.method, "seed": cfg.seed, **_without_targets(OmegaConf.to_container(cfg.exploration))}
     part.pop("steps")
     part.pop("save_every")
     return part
+
+
+def _without_targets(settings):
+    # `_target_` follows the compared `kind` / `name`, and runs saved before it existed lack it.
+    if isinstance(settings, dict):
+        return {k: _without_targets(v) for k, v in settings.items() if k != "_target_"}
+    return settings
 
 
 class ExplorationTrainer:

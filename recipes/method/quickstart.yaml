@@ -1,0 +1,58 @@
+# @package _global_
+# CPU-sized end-to-end run on HalfCheetah (about 4 minutes on 2 cores) that shows what the
+# library is for: explore 1000 real steps with subnetwork Laplace + entropy (the authors'
+# algorithm at a small size, docs/fidelity.md: a fresh SAC agent per refit and per real episode,
+# imagined actors starting from the current real state), and, side by side, 1000 steps of
+# random actions. Then print the state-space coverage of both, fit each method's evaluation
+# model on its buffer (Random: a small ensemble), train running and flipping policies inside it
+# from each real episode's reset state, and score 2 real episodes per task. At this size the
+# exploration policy trains for little more than a minute: see docs/results.md for the study.
+# Paper-scale settings: the method recipes (e.g. LapMCEnt.yaml); CPU study sizes: scale=cpu;
+# the Panda scene: env=panda (method_env/quickstart_panda.yaml).
+defaults:
+  - /model@exploration.model: laplace
+  - /utility@exploration.utility: entropy
+  - _self_
+method: LapMCEnt
+run_dir: runs/quickstart/${method}/seed${seed}
+seed: 0
+device: cpu
+compare:
+  Random: {exploration: {mode: random}, evaluation: {model: ensemble}}
+exploration:
+  mode: active
+  steps: 1000
+  warmup_steps: 200
+  replan_every: 100
+  save_every: 200
+  model:
+    hidden_sizes: [64, 64]
+    subnet_size: 200
+    noise_multiplier: 5.0
+    epochs: 20
+  policy:
+    episodes: 4
+    horizon: 20
+    num_actors: 32
+    warmup_episodes: 1
+    reactive_updates: 20
+    sampling: moments
+    sac:
+      hidden_sizes: [64, 64]
+      batch_size: 256
+evaluation:
+  steps: [1000]
+  episodes: 2
+  epochs: 60
+  ensemble:
+    num_samples: 5
+    hidden_sizes: [128, 128]
+  policy:
+    episodes: 12
+    horizon: 40
+    num_actors: 32
+    warmup_episodes: 1
+    sac:
+      hidden_sizes: [64, 64]
+      batch_size: 256
+      alpha: 0.1

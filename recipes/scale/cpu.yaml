@@ -1,0 +1,35 @@
+# @package _global_
+# scale=cpu: the largest common size at which the CPU study (docs/results.md) fits in about two
+# hours on 2 cores. The same for every method; a method recipe keeps its own settings (model
+# kind, utility, sampling, ...), only the sizes below change. 2000 real steps, refit every 100
+# (and, with 100-step real episodes, a fresh agent every 100 steps), 8 members / samples of
+# 2 x 128, SAC 2 x 64 trained by 30 reactive updates + 7 imagined episodes x 40 steps x 32
+# actors per fresh agent (about 12 s on one core); evaluation at 1000 and 2000 steps, one real
+# episode per task and seed (the spread is over seeds). About 5 minutes per active run.
+scale: cpu
+threads: 1
+exploration:
+  steps: 2000
+  warmup_steps: 200
+  replan_every: 100
+  save_every: 200
+  # Two hidden layers: MC-dropout follows the second (the method recipes' third of four).
+  model: {num_samples: 8, hidden_sizes: [128, 128], dropout_after: 2, subnet_size: 200, epochs: 20}
+  policy:
+    episodes: 6
+    warmup_episodes: 1
+    horizon: 40
+    num_actors: 32
+    reactive_updates: 30
+    sac: {hidden_sizes: [64, 64], batch_size: 256}
+evaluation:
+  steps: [1000, 2000]
+  episodes: 1
+  epochs: 60
+  ensemble: {num_samples: 8, hidden_sizes: [128, 128]}
+  policy:
+    episodes: 15
+    warmup_episodes: 1
+    horizon: 40
+    num_actors: 32
+    sac: {hidden_sizes: [64, 64], batch_size: 256}

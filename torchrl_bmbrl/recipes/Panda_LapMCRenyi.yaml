@@ -1,5 +1,0 @@
-# LapMCRenyi on the Panda tabletop scene (paper scale; see LapMCRenyi.yaml and _panda.yaml).
-defaults:
-  - LapMCRenyi
-  - _panda
-  - _self_

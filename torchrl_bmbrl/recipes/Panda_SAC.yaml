@@ -1,5 +1,0 @@
-# SAC on the Panda tabletop scene (paper scale; see SAC.yaml and _panda.yaml).
-defaults:
-  - SAC
-  - _panda
-  - _self_

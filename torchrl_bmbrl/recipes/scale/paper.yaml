@@ -1,2 +1,0 @@
-# scale=paper: the method recipes' own sizes (the paper's); nothing changes.
-{}

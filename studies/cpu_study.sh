@@ -12,17 +12,17 @@ OUT=${OUT:-runs/study_cpu}
 JOBS=${JOBS:-2}
 SEEDS=${SEEDS:-"0 1 2"}
 HALFCHEETAH=${HALFCHEETAH:-"LapMCEnt LapMCRenyi MCDropEnt MCDropRenyi MAX EnsEnt LapLinEnt PERX Random SAC"}
-PANDA=${PANDA:-"Panda_LapMCEnt Panda_MAX Panda_Random"}
+# Methods run with env=panda, in the run dirs Panda_<method>/seed<k>.
+PANDA=${PANDA:-"LapMCEnt MAX Random"}
 mkdir -p "$OUT/logs"
 for seed in $SEEDS; do
-  for method in $HALFCHEETAH $PANDA; do
-    echo "$method $seed"
-  done
+  for method in $HALFCHEETAH; do echo "$method $method $seed halfcheetah"; done
+  for method in $PANDA; do echo "Panda_$method $method $seed panda"; done
 done | xargs -P "$JOBS" -L 1 bash -c '
-  method=$0; seed=$1; dir='"$OUT"'/$method/seed$seed
+  name=$0; method=$1; seed=$2; env=$3; dir='"$OUT"'/$name/seed$seed
   start=$(date +%s)
-  if bmbrl run "$method" scale=cpu seed="$seed" progress=false run_dir="$dir" > '"$OUT"'/logs/${method}_seed$seed.log 2>&1; then
-    echo "$(date +%H:%M:%S) done   $method seed $seed in $(( $(date +%s) - start )) s"
+  if bmbrl run "$method" env="$env" scale=cpu seed="$seed" progress=false run_dir="$dir" > '"$OUT"'/logs/${name}_seed$seed.log 2>&1; then
+    echo "$(date +%H:%M:%S) done   $name seed $seed in $(( $(date +%s) - start )) s"
   else
-    echo "$(date +%H:%M:%S) FAILED $method seed $seed (see '"$OUT"'/logs/${method}_seed$seed.log)"
+    echo "$(date +%H:%M:%S) FAILED $name seed $seed (see '"$OUT"'/logs/${name}_seed$seed.log)"
   fi'

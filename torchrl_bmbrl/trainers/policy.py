@@ -269,9 +269,10 @@ def train_policy_in_env(
         rewards), ``warmup_returns``, per-episode means of ``loss_actor``, ``loss_qvalue``,
         ``loss_alpha``, ``alpha``, ``entropy`` (lists), ``reactive_losses`` (the means over the
         reactive updates, or ``{}``), ``updates``, ``env_steps`` (transitions added by the
-        env), ``replay_size``, and wall times ``time_update_s`` (inside the SAC updates),
-        ``time_env_s`` (the rest: collection, storage, hooks) and ``time_s`` (on CUDA,
-        asynchronous kernels make the split approximate).
+        env), ``replay_size``, and wall times ``time_update_s`` (the SAC updates: drawing
+        their batches and the gradient steps), ``time_env_s`` (the trainer's loop without its
+        updates: collection, storage, hooks) and ``time_s`` (all of it, with the trainer's
+        construction; on CUDA, asynchronous kernels make the split approximate).
 
     Raises:
         ValueError: for a bad count, a ``reward_key`` the env does not declare, an env on
@@ -331,7 +332,10 @@ def train_policy_in_env(
         )
         episode_stats = EpisodeStats(steps_per_episode, warmup_episodes, reward_key, logger=logger)
         episode_stats.register(trainer)
+        train_start, updates_time = time.perf_counter(), agent.update_time_s
         trainer.train()
+        # The imagination loop: collection, storage and hooks, without the updates inside it.
+        time_env = time.perf_counter() - train_start - (agent.update_time_s - updates_time)
         stats = episode_stats.stats
     else:
         stats = EpisodeStats(steps_per_episode, warmup_episodes, reward_key).stats
@@ -340,7 +344,7 @@ def train_policy_in_env(
     stats["time_update_s"] = agent.update_time_s - update_time_before
     stats["replay_size"] = len(replay)
     stats["time_s"] = time.perf_counter() - start
-    stats["time_env_s"] = stats["time_s"] - stats["time_update_s"]
+    stats["time_env_s"] = time_env if collect else 0.0
     _LOG.info(
         "SAC on %r: %d episodes, %d env transitions, %d updates in %.1f s (updates %.1f s); last return %s",
         reward_key, episodes, stats["env_steps"], stats["updates"], stats["time_s"], stats["time_update_s"],

@@ -25,7 +25,7 @@ from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.trainers.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel, train_reactive
 from torchrl_bmbrl.trainers.config import RunConfig
-from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, RefitWorldModel, Replan, SaveSnapshots
+from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, RefitWorldModel, RelabelWithUtility, Replan, SaveSnapshots
 from torchrl_bmbrl.trainers.logging import make_logger
 from torchrl_bmbrl.trainers.policy import preserved_rng
 from torchrl_bmbrl.trainers.results import write_metrics_row
@@ -211,6 +211,10 @@ class ExplorationTrainer:
         if refit is not None:
             refit.register(trainer)
             Replan(policy, refit).register(trainer)
+            self._relabel_hook = RelabelWithUtility(
+                lambda step: self._relabel(model, utility, step), policy, refit, start_step=start_step
+            )
+            self._relabel_hook.register(trainer)
         SaveSnapshots(lambda step: self.save(step, metrics), every=ex.save_every, total_steps=ex.steps,
                       start_step=start_step).register(trainer)
         return trainer
@@ -341,11 +345,20 @@ class ExplorationTrainer:
             logger.warning("step %d: re-planning failed (%s); acting with the previous policy.", step, err)
             return fallback
 
+    def _relabel(self, model, utility, step: int) -> TensorDictBase:
+        start = time.perf_counter()
+        relabelled = relabel(model, utility, transitions(self.buffer, step))
+        self.timings["plan_s"] += time.perf_counter() - start
+        return relabelled
+
     def _train_agent(self, model, utility, observation, step, metrics):
         cfg, ex = self.cfg, self.cfg.exploration
         data = transitions(self.buffer)
         start = time.perf_counter()
-        relabelled = relabel(model, utility, data)
+        # The RelabelWithUtility hook rewarded the real data under this model just before.
+        relabelled, self._relabel_hook.relabelled = self._relabel_hook.relabelled, None
+        if relabelled is None or len(relabelled) != len(data):
+            raise RuntimeError(f"step {step}: planning without the real data relabelled at this step.")
         if ex.mode == "active":
             if ex.policy.start_states == "current":
                 start_states = observation.reshape(1, -1)

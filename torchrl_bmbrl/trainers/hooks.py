@@ -10,6 +10,8 @@ real env one transition per batch with a :class:`PlanningPolicy`; everything els
   data after the warm-up and every ``every`` real steps;
 - :class:`Replan` (``post_steps``): drops the policy's agent after every refit and every real
   episode end, so that a fresh one is planned from the state it next acts in;
+- :class:`RelabelWithUtility` (``setup``, ``post_steps``): before each plan, rewards every real
+  transition with the utility under the current model (the fresh agent's replay starts there);
 - :class:`SaveSnapshots` (``post_steps``): buffer snapshot, progress and exploration metrics;
 - :class:`EvaluateTasks` (``post_steps``): scores the buffer so far at chosen real steps.
 
@@ -30,7 +32,10 @@ from torchrl.trainers import Trainer, TrainerHookBase
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["AppendTransitions", "EvaluateTasks", "PlanningPolicy", "RefitWorldModel", "Replan", "SaveSnapshots", "replan_due"]
+__all__ = [
+    "AppendTransitions", "EvaluateTasks", "PlanningPolicy", "RefitWorldModel", "RelabelWithUtility", "Replan",
+    "SaveSnapshots", "replan_due",
+]
 
 
 def replan_due(step: int, *, warmup_steps: int, every: int) -> bool:
@@ -188,6 +193,45 @@ class Replan(_StatelessHook):
 
     def register(self, trainer: Trainer, name: str = "replan") -> None:
         trainer.register_op("batch_process", self.on_batch)
+        trainer.register_op("post_steps", self.post_steps)
+        trainer.register_module(name, self)
+
+
+class RelabelWithUtility(_StepHook):
+    """Rewards every real transition with the utility under the current model, before a plan.
+
+    Whenever the policy is about to plan a fresh agent (it has none, and the model is fitted),
+    at ``setup`` and ``post_steps``, it calls ``relabel(step)`` and keeps the result as
+    :attr:`relabelled`, the data the planner pre-fills the agent's replay with. Register it after
+    :class:`Replan`, whose ``forget`` it follows.
+
+    Args:
+        relabel: ``relabel(step)`` returns the first ``step`` real transitions rewarded by the
+            utility (see :func:`~torchrl_bmbrl.trainers.builders.relabel`).
+        policy: the :class:`PlanningPolicy` of the collector.
+        refit: the trainer's :class:`RefitWorldModel` hook (whether the model is fitted).
+        start_step: real steps logged before this trainer started.
+    """
+
+    def __init__(self, relabel: Callable[[int], TensorDictBase], policy: PlanningPolicy, refit: RefitWorldModel, *, start_step: int = 0):
+        super().__init__(start_step)
+        self.relabel, self.policy, self.refit = relabel, policy, refit
+        self.relabelled: TensorDictBase | None = None
+
+    def _maybe_relabel(self) -> None:
+        if self.policy.agent is None and self.refit.fitted:
+            self.relabelled = self.relabel(self.step)
+
+    def setup(self) -> None:
+        self._maybe_relabel()
+
+    def post_steps(self) -> None:
+        if self._trainer.collected_frames < self._trainer.total_frames:
+            self._maybe_relabel()
+
+    def register(self, trainer: Trainer, name: str = "relabel_with_utility") -> None:
+        self._trainer = trainer
+        trainer.register_op("setup", self.setup)
         trainer.register_op("post_steps", self.post_steps)
         trainer.register_module(name, self)
 

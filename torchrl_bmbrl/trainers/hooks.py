@@ -130,7 +130,28 @@ class _StepHook(_StatelessHook):
         return self.start_step + (self._trainer.collected_frames if self._trainer is not None else 0)
 
 
-class RefitWorldModel(_StepHook):
+class _BeforeActing(_StepHook):
+    """A hook that may act before the policy's next action: at ``setup`` and after every real
+    step but the last (after which nothing is left to act on)."""
+
+    def act(self) -> None:
+        raise NotImplementedError
+
+    def setup(self) -> None:
+        self.act()
+
+    def post_steps(self) -> None:
+        if self._trainer.collected_frames < self._trainer.total_frames:
+            self.act()
+
+    def register(self, trainer: Trainer, name: str | None = None) -> None:
+        self._trainer = trainer
+        trainer.register_op("setup", self.setup)
+        trainer.register_op("post_steps", self.post_steps)
+        trainer.register_module(name or type(self).__name__, self)
+
+
+class RefitWorldModel(_BeforeActing):
     """Refits the world model on all real data, at the warm-up's end and every ``every`` steps.
 
     At ``setup`` it refits a run that resumes past the warm-up without a restored model.
@@ -147,25 +168,11 @@ class RefitWorldModel(_StepHook):
         self.refit, self.warmup_steps, self.every, self.fitted = refit, warmup_steps, every, fitted
         self.refitted_at: int | None = None
 
-    def _maybe_refit(self) -> None:
+    def act(self) -> None:
         step = self.step
         if step >= self.warmup_steps and (not self.fitted or replan_due(step, warmup_steps=self.warmup_steps, every=self.every)):
             self.refit(step)
             self.fitted, self.refitted_at = True, step
-
-    def setup(self) -> None:
-        self._maybe_refit()
-
-    def post_steps(self) -> None:
-        # After the last real step there is nothing left to act on.
-        if self._trainer.collected_frames < self._trainer.total_frames:
-            self._maybe_refit()
-
-    def register(self, trainer: Trainer, name: str = "refit_world_model") -> None:
-        self._trainer = trainer
-        trainer.register_op("setup", self.setup)
-        trainer.register_op("post_steps", self.post_steps)
-        trainer.register_module(name, self)
 
 
 class Replan(_StatelessHook):
@@ -197,7 +204,7 @@ class Replan(_StatelessHook):
         trainer.register_module(name, self)
 
 
-class RelabelWithUtility(_StepHook):
+class RelabelWithUtility(_BeforeActing):
     """Rewards every real transition with the utility under the current model, before a plan.
 
     Whenever the policy is about to plan a fresh agent (it has none, and the model is fitted),
@@ -218,22 +225,9 @@ class RelabelWithUtility(_StepHook):
         self.relabel, self.policy, self.refit = relabel, policy, refit
         self.relabelled: TensorDictBase | None = None
 
-    def _maybe_relabel(self) -> None:
+    def act(self) -> None:
         if self.policy.agent is None and self.refit.fitted:
             self.relabelled = self.relabel(self.step)
-
-    def setup(self) -> None:
-        self._maybe_relabel()
-
-    def post_steps(self) -> None:
-        if self._trainer.collected_frames < self._trainer.total_frames:
-            self._maybe_relabel()
-
-    def register(self, trainer: Trainer, name: str = "relabel_with_utility") -> None:
-        self._trainer = trainer
-        trainer.register_op("setup", self.setup)
-        trainer.register_op("post_steps", self.post_steps)
-        trainer.register_module(name, self)
 
 
 class SaveSnapshots(_StepHook):

@@ -8,6 +8,7 @@ from tensordict import TensorDict
 
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout, SubnetLaplace
 from torchrl_bmbrl.objectives import WorldModelLoss
+from torchrl_bmbrl.objectives.optim import make_adam
 
 SMALL = dict(hidden_sizes=(8, 8))
 
@@ -147,7 +148,9 @@ def test_fit_is_a_loop_around_the_loss_module():
     torch.manual_seed(1)
     fitted_normalizer(manual, data)
     loss_module = WorldModelLoss(manual, dataset_size=40, train_noise=noise)
-    optimizer = torch.optim.Adam(manual.parameters(), lr=1e-3)
+    # The library's own optimiser factory, as fit() uses: a plain torch.optim.Adam rounds
+    # differently from the fused kernel on some CPUs (e.g. AMD EPYC without AVX-512).
+    optimizer = make_adam(manual.parameters(), lr=1e-3)
     generator = torch.Generator().manual_seed(7)
     expected = []
     for _ in range(2):

@@ -18,11 +18,13 @@ from torchrl.envs.utils import check_env_specs
 from torchrl.record.loggers import CSVLogger
 from toy_envs import ToyTargetEnv, policy_error
 
-from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
+from torchrl_bmbrl.trainers.sac import SACAgent, SACConfig, make_sac
 from torchrl_bmbrl.trainers.policy import train_policy_in_env
 
 GAIN = 0.5
 SMALL = dict(hidden_sizes=(32, 32), batch_size=256)
+#: TorchRL's own SAC v2, one override away from the authors' defaults (docs/sac.md).
+TORCHRL_V2 = dict(version=2, activation="relu", init="torchrl", log_std="softplus", grad_clip=None, action_penalty=0.0)
 
 
 def _agent(env, **overrides):
@@ -36,10 +38,11 @@ def test_toy_env_specs():
     assert env.batch_size == (64,)
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
-def test_sac_reaches_known_optimum_in_batched_env(precision):
+@pytest.mark.parametrize("variant, precision", [("authors", "fp32"), ("torchrl_v2", "fp32"), ("authors", "bf16")])
+def test_sac_reaches_known_optimum_in_batched_env(variant, precision):
     env = ToyTargetEnv(batch_size=(64,), gain=GAIN, seed=0)
-    agent = _agent(env, precision=precision)
+    agent = _agent(env, precision=precision, **(TORCHRL_V2 if variant == "torchrl_v2" else {}))
+    assert ("value" in agent.optimizers) == (variant == "authors")
     deterministic = agent.policy(deterministic=True)
     before = policy_error(deterministic, gain=GAIN)
     stats = train_policy_in_env(env, agent, episodes=10, steps_per_episode=30, warmup_episodes=1)
@@ -54,7 +57,7 @@ def test_sac_reaches_known_optimum_in_batched_env(precision):
     random_per_step = stats["warmup_returns"][0] / 30
     assert random_per_step == pytest.approx(-(1 / 3 + GAIN**2 / 3), abs=0.05)
     assert per_step > -0.01
-    # Bookkeeping: one update per step of the policy episodes, B transitions per step.
+    # Bookkeeping: as many updates as policy steps, B transitions per step.
     assert stats["updates"] == 10 * 30 == agent.num_updates
     assert stats["env_steps"] == 11 * 30 * 64 == stats["replay_size"]
     assert len(stats["episode_returns"]) == len(stats["loss_qvalue"]) == 10
@@ -62,7 +65,7 @@ def test_sac_reaches_known_optimum_in_batched_env(precision):
     assert all(a == pytest.approx(0.02) for a in stats["alpha"])
 
 
-def test_sac_v1_with_a_value_network_reaches_the_optimum_too():
+def test_sac_v1_trains_its_value_network():
     # The authors' SAC (a fork of MAX) is the original version with a state-value network.
     env = ToyTargetEnv(batch_size=(64,), gain=GAIN, seed=0)
     agent = _agent(env, version=1)
@@ -221,3 +224,149 @@ def test_sac_trains_on_cuda():
     assert stats["updates"] == 300
     error = policy_error(agent.policy(deterministic=True), gain=GAIN, device="cuda")
     assert error < 0.005
+
+
+# The authors' SAC (MAX's sac.py): networks, loss, clipping, schedule, replay -----------------
+def _batch(n=64, obs=3, act=2, reward_scale=1.0, obs_scale=1.0, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict({
+        "observation": obs_scale * torch.randn(n, obs, generator=g), "action": torch.rand(n, act, generator=g) * 2 - 1,
+        ("next", "observation"): obs_scale * torch.randn(n, obs, generator=g),
+        ("next", "reward"): reward_scale * torch.randn(n, 1, generator=g),
+        ("next", "done"): torch.zeros(n, 1, dtype=torch.bool), ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+    }, [n])
+
+
+def _linear_layers(params):
+    return {k: v for k, v in params.flatten_keys().items() if k.endswith("weight")}
+
+
+def test_authors_networks_are_leaky_relu_orthogonal_with_zero_biases():
+    torch.manual_seed(0)
+    agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(16, 16)))
+    assert agent.config.version == 1 and agent.config.activation == "leaky_relu"
+    assert any(isinstance(m, torch.nn.LeakyReLU) for m in agent.actor.modules())
+    loss = agent.loss
+    for params in (loss.actor_network_params, loss.qvalue_network_params, loss.value_network_params):
+        flat = params.flatten_keys()
+        assert all(v.abs().max() == 0 for k, v in flat.items() if k.endswith("bias"))
+        for name, weight in _linear_layers(params).items():
+            for w in weight.reshape(-1, *weight.shape[-2:]):  # each Q copy on its own
+                small = min(w.shape)
+                gram = w @ w.T if w.shape[0] == small else w.T @ w
+                torch.testing.assert_close(gram, torch.eye(small), atol=1e-5, rtol=0, msg=name)
+    # The two Q networks are independent draws, not copies.
+    first = next(iter(_linear_layers(loss.qvalue_network_params).values()))
+    assert not torch.allclose(first[0], first[1])
+    # The value network's Polyak target starts at the value network itself.
+    for a, b in zip(loss.value_network_params.values(True, True), loss.target_value_network_params.values(True, True)):
+        assert torch.equal(a, b)
+
+
+def test_a_fresh_actor_has_log_std_minus_9_at_a_zero_input_and_torchrl_softplus_is_one_override_away():
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    zero = TensorDict({"observation": torch.zeros(5, 3)}, [5])
+    authors = make_sac(3, spec, config=SACConfig(hidden_sizes=(16,)))
+    out = authors.actor(zero.clone())
+    torch.testing.assert_close(out["scale"].log(), torch.full((5, 2), -9.0))
+    # The squash stays inside [-20, 2] for any pre-activation.
+    from torchrl_bmbrl.trainers.sac import TanhRangeNormalParams
+
+    _, scale = TanhRangeNormalParams()(torch.tensor([[0.0, -1e4], [0.0, 1e4]]))
+    torch.testing.assert_close(scale.log().squeeze(-1), torch.tensor([-20.0, 2.0]))
+    torchrl = make_sac(3, spec, config=SACConfig(hidden_sizes=(16,), log_std="softplus", init="torchrl"))
+    assert torchrl.actor(zero.clone())["scale"].log().abs().max() < 1.0  # TorchRL's std starts near 1
+
+
+def test_actor_loss_adds_the_authors_regulariser():
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    torch.manual_seed(0)
+    agent = make_sac(3, spec, config=SACConfig(hidden_sizes=(16,), action_penalty=0.001))
+    batch = _batch()
+    # Give the actor a non-trivial mean and std, so both terms count.
+    with torch.no_grad():
+        for p in agent.loss.actor_network_params.values(True, True):
+            p.add_(0.3 * torch.randn_like(p))
+    torch.manual_seed(7)
+    penalised = agent.loss.actor_loss(batch.clone())[0]
+    params = agent.actor(batch.select("observation").clone())
+    loc, scale = params["loc"], params["scale"]
+    agent.loss.action_penalty = 0.0
+    torch.manual_seed(7)
+    plain = agent.loss.actor_loss(batch.clone())[0]
+    expected = 0.001 * (torch.tanh(loc).pow(2).mean() + scale.log().pow(2).mean())
+    assert expected > 1e-4
+    torch.testing.assert_close(penalised - plain, expected, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.parametrize("grad_clip", [5.0, None])
+def test_gradients_are_clipped_by_value_at_5(monkeypatch, grad_clip):
+    torch.manual_seed(0)
+    agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(16,), batch_size=64, grad_clip=grad_clip))
+    seen = {}
+    for name, optimizer in agent.optimizers.items():
+        original = optimizer.step
+
+        def recording(*args, _name=name, _opt=optimizer, _step=original, **kwargs):
+            grads = [p.grad.abs().max() for g in _opt.param_groups for p in g["params"] if p.grad is not None]
+            seen[_name] = max(grads).item()
+            return _step(*args, **kwargs)
+
+        monkeypatch.setattr(optimizer, "step", recording)
+    # Huge rewards and states: every network's gradients far above 5.
+    agent.update(_batch(reward_scale=1e4, obs_scale=1e3))
+    assert set(seen) == {"actor", "qvalue", "value"}
+    if grad_clip is None:
+        assert min(seen.values()) > 5
+    else:
+        assert seen == pytest.approx({"actor": 5.0, "qvalue": 5.0, "value": 5.0})
+
+
+def _schedule(monkeypatch, env, agent, **kwargs):
+    """The order of env steps ("s") and SAC updates ("u") of one training run."""
+    events = []
+    step = type(env)._step
+    monkeypatch.setattr(type(env), "_step", lambda self, td: (events.append("s"), step(self, td))[1])
+    optimize = SACAgent.optimize
+    monkeypatch.setattr(SACAgent, "optimize", lambda self, batch: (events.append("u"), optimize(self, batch))[1])
+    train_policy_in_env(env, agent, **kwargs)
+    return "".join(events)
+
+
+def test_episode_schedule_freezes_the_policy_for_a_whole_episode_then_updates(monkeypatch):
+    env = ToyTargetEnv(batch_size=(4,), seed=8)
+    agent = _agent(env, batch_size=16)
+    events = _schedule(monkeypatch, env, agent, episodes=2, steps_per_episode=3, warmup_episodes=2, updates_per_step=2)
+    # Two random episodes without updates, then each policy episode's 3 steps and 2 x 3 updates.
+    assert events == "sss" "sss" + ("sss" + "uuuuuu") * 2
+
+
+def test_step_schedule_updates_after_every_step(monkeypatch):
+    env = ToyTargetEnv(batch_size=(4,), seed=8)
+    agent = _agent(env, batch_size=16)
+    events = _schedule(monkeypatch, env, agent, episodes=2, steps_per_episode=3, warmup_episodes=1, updates_per_step=2,
+                       update_schedule="step")
+    assert events == "sss" + "suu" * 6
+
+
+def test_transitions_with_nan_or_inf_never_reach_the_replay(monkeypatch, caplog):
+    env = ToyTargetEnv(batch_size=(8,), seed=9)
+    step = ToyTargetEnv._step
+
+    def poisoned(self, td):
+        out = step(self, td)
+        out["reward"][0] = float("nan")  # actor 0's reward
+        out["observation"][1, 0] = float("inf")  # actor 1's next state
+        return out
+
+    monkeypatch.setattr(ToyTargetEnv, "_step", poisoned)
+    agent = _agent(env, batch_size=16)
+    with caplog.at_level("WARNING"):
+        stats = train_policy_in_env(env, agent, episodes=2, steps_per_episode=3, warmup_episodes=1)
+    assert stats["env_steps"] == 3 * 3 * 8
+    assert stats["dropped_nonfinite"] == 3 * 3 * 2
+    assert stats["replay_size"] == len(agent.replay_buffer) == 3 * 3 * 6
+    stored = agent.replay_buffer.storage[: len(agent.replay_buffer)]
+    assert all(torch.isfinite(v.float()).all() for v in stored.values(True, True))
+    assert all(math.isfinite(x) for x in stats["loss_qvalue"])
+    assert "dropped 18 of 72" in caplog.text

@@ -68,6 +68,8 @@ class ModelFreeTrainer:
             trainer = make_sac_trainer(
                 env, agent, total_steps=ex.steps, random_steps=ex.warmup_steps,
                 updates_per_step=ev.policy.updates_per_step, progress=cfg.progress,
+                # Model-free SAC learns from each real step as it comes (no frozen real episodes).
+                update_schedule="step",
             )
             greedy = agent.policy(deterministic=True)
 

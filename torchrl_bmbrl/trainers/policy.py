@@ -9,12 +9,17 @@ it on a task reward. The loop is the authors' schedule:
    utility) and run ``reactive_updates`` SAC updates on them;
 2. ``warmup_episodes`` episodes with uniformly random actions, collected without updates (the
    collector's ``init_random_frames``);
-3. ``episodes`` episodes with the stochastic policy, ``updates_per_step`` SAC updates after
-   every (batched) environment step.
+3. ``episodes`` episodes with the stochastic policy. ``update_schedule="episode"`` (the
+   authors' ``SAC.episode``): each episode runs with the policy frozen, then
+   ``updates_per_step × steps_per_episode`` SAC updates follow it; ``"step"``:
+   ``updates_per_step`` updates after every (batched) environment step.
 
-:func:`make_sac_trainer` assembles the TorchRL trainer: a collector of one batched env step per
-batch, :class:`~torchrl.trainers.SelectKeys` (only the entries SAC reads are stored, so large
-per-sample model predictions in the env's output do not fill memory),
+:func:`make_sac_trainer` assembles the TorchRL trainer: a collector of one batched env step
+(``"step"``) or one whole episode of every actor (``"episode"``) per batch,
+:class:`~torchrl.trainers.SelectKeys` (only the entries SAC reads are stored, so large
+per-sample model predictions in the env's output do not fill memory), :class:`DropNonFinite`
+(imagined transitions with a NaN or an Inf never reach the replay, as the authors'
+``Replay.add``),
 :class:`~torchrl.trainers.ReplayBufferTrainer`, the agent's
 :class:`~torchrl_bmbrl.trainers.sac.SACOptimizationStepper` and a
 :class:`~torchrl.trainers.TargetNetUpdaterHook` after every update.
@@ -36,6 +41,7 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -46,12 +52,17 @@ from torchrl.trainers import ReplayBufferTrainer, SelectKeys, TargetNetUpdaterHo
 
 from torchrl_bmbrl.trainers.sac import SACAgent
 
-__all__ = ["EpisodeStats", "SACTrainer", "make_sac_trainer", "preserved_rng", "train_policy_in_env"]
+__all__ = [
+    "DropNonFinite", "EpisodeStats", "SACTrainer", "UPDATE_SCHEDULES", "make_sac_trainer", "preserved_rng",
+    "train_policy_in_env",
+]
 
 # Module logger; the ``logger`` argument of train_policy_in_env is a TorchRL metrics logger.
 _LOG = logging.getLogger(__name__)
 
-_LOGGED = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
+_LOGGED = ("loss_actor", "loss_qvalue", "loss_value", "loss_alpha", "alpha", "entropy")
+#: When the SAC updates run: after each frozen-policy episode (the authors') or each step.
+UPDATE_SCHEDULES = ("episode", "step")
 
 
 class SACTrainer(Trainer):
@@ -70,11 +81,12 @@ class SACTrainer(Trainer):
 class EpisodeStats(TrainerHookBase):
     """Per-episode statistics of a :class:`SACTrainer`: returns, mean losses, counts, times.
 
-    Each collected batch is one step of every actor; ``steps_per_episode`` batches make an
-    episode, the first ``warmup_episodes`` of them random.
+    Each collected batch is one step of every actor (``batches_per_episode = steps_per_episode``)
+    or one whole episode of every actor, time as its last batch dim (``batches_per_episode=1``);
+    the first ``warmup_episodes`` episodes are random.
 
     Args:
-        steps_per_episode: batches per episode.
+        batches_per_episode: batches per episode.
         warmup_episodes: leading episodes of random actions.
         reward_key: the entry under ``"next"`` whose sum is the episode return.
 
@@ -83,8 +95,8 @@ class EpisodeStats(TrainerHookBase):
             ``"sac/<loss>"`` are logged with the episode index as step.
     """
 
-    def __init__(self, steps_per_episode: int, warmup_episodes: int, reward_key: NestedKey, *, logger=None):
-        self.steps_per_episode = steps_per_episode
+    def __init__(self, batches_per_episode: int, warmup_episodes: int, reward_key: NestedKey, *, logger=None):
+        self.batches_per_episode = batches_per_episode
         self.warmup_episodes = warmup_episodes
         self.reward_key = ("next", *_as_tuple(reward_key))
         self.logger = logger
@@ -95,6 +107,7 @@ class EpisodeStats(TrainerHookBase):
             "reactive_losses": {},
             "updates": 0,
             "env_steps": 0,
+            "dropped_nonfinite": 0,
             "time_update_s": 0.0,
         }
         self._batches = 0
@@ -103,7 +116,10 @@ class EpisodeStats(TrainerHookBase):
 
     def on_batch(self, batch: TensorDictBase) -> None:
         """``pre_steps_log``: adds the batch's rewards to the running episode return."""
-        reward = batch.get(self.reward_key).reshape(-1)
+        reward = batch.get(self.reward_key).reshape(*batch.shape, -1).sum(-1)
+        if self.batches_per_episode == 1:
+            reward = reward.sum(-1)  # a whole episode: time is the last batch dim
+        reward = reward.reshape(-1)
         self._return = reward if self._return is None else self._return + reward
         self.stats["env_steps"] += batch.numel()
         self._batches += 1
@@ -115,9 +131,9 @@ class EpisodeStats(TrainerHookBase):
 
     def on_step_end(self) -> None:
         """``post_steps``: closes the episode after its last batch."""
-        if self._batches % self.steps_per_episode:
+        if self._batches % self.batches_per_episode:
             return
-        episode = self._batches // self.steps_per_episode - 1
+        episode = self._batches // self.batches_per_episode - 1
         mean_return = self._return.float().mean().item()
         self._return = None
         if episode < self.warmup_episodes:
@@ -149,6 +165,46 @@ class EpisodeStats(TrainerHookBase):
         self.stats, self._batches = state_dict["stats"], state_dict["batches"]
 
 
+class DropNonFinite(TrainerHookBase):
+    """``batch_process``: extends the replay with the batch's transitions, dropping (and
+    counting) those that hold a NaN or an Inf, as the authors' ``Replay.add`` does.
+
+    A model driven far from its data can predict non-finite states; one of them in the replay
+    would turn every later update's loss into NaN. The batch the trainer's later hooks see is
+    left as collected (statistics still count every transition the env produced).
+
+    Args:
+        extend: ``extend(transitions)``, e.g. a :class:`~torchrl.trainers.ReplayBufferTrainer`'s.
+        stats: a dict whose ``"dropped_nonfinite"`` entry counts the dropped transitions.
+    """
+
+    def __init__(self, extend: Callable, stats: dict):
+        self.extend, self.stats = extend, stats
+
+    def __call__(self, batch: TensorDictBase) -> None:
+        flat = batch.reshape(-1)
+        finite = torch.ones(flat.shape, dtype=torch.bool, device=flat.device)
+        for value in flat.values(True, True):
+            if value.is_floating_point():
+                finite &= torch.isfinite(value).reshape(flat.shape[0], -1).all(-1)
+        dropped = int((~finite).sum())  # one host sync per batch (an episode, or a step)
+        if dropped:
+            self.stats["dropped_nonfinite"] = self.stats.get("dropped_nonfinite", 0) + dropped
+            flat = flat[finite]
+        if flat.numel():
+            self.extend(flat)
+
+    def register(self, trainer: Trainer, name: str = "drop_nonfinite") -> None:
+        trainer.register_op("batch_process", self)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict:
+        return {"dropped_nonfinite": self.stats.get("dropped_nonfinite", 0)}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.stats["dropped_nonfinite"] = state_dict["dropped_nonfinite"]
+
+
 def make_sac_trainer(
     env: EnvBase,
     agent: SACAgent,
@@ -158,14 +214,19 @@ def make_sac_trainer(
     updates_per_step: int | None = None,
     reward_key: NestedKey = "reward",
     steps_per_episode: int | None = None,
+    update_schedule: str = "episode",
+    stats: dict | None = None,
     progress: bool = False,
 ) -> SACTrainer:
     """A TorchRL trainer for SAC on ``("next", reward_key)`` of a (batched) env.
 
-    Every collected batch is one step of the env's ``B`` actors, stored in the agent's replay
-    (only :attr:`~torchrl_bmbrl.trainers.sac.SACAgent.transition_keys`) and followed by
-    ``updates_per_step`` updates, none during the first ``random_steps`` steps, which take
-    uniformly random actions.
+    ``update_schedule="step"``: every collected batch is one step of the env's ``B`` actors,
+    stored in the agent's replay (only
+    :attr:`~torchrl_bmbrl.trainers.sac.SACAgent.transition_keys`, finite ones) and followed by
+    ``updates_per_step`` updates. ``"episode"`` (the authors'): every batch is a whole episode
+    of ``steps_per_episode`` steps of the ``B`` actors, collected with the policy frozen, then
+    ``updates_per_step × steps_per_episode`` updates. No updates follow the first
+    ``random_steps`` steps, which take uniformly random actions.
 
     Args:
         env: a TorchRL env with the agent's observation (or what the agent's observation
@@ -178,7 +239,9 @@ def make_sac_trainer(
         reward_key: the entry under ``"next"`` the critic regresses on.
         steps_per_episode: episodes are truncated after this many steps by a
             :class:`~torchrl.envs.StepCounter` that the collector adds; ``None`` (or an env
-            with its own step counter) keeps the env's episodes.
+            with its own step counter) keeps the env's episodes. Required by ``"episode"``.
+        update_schedule: ``"episode"`` or ``"step"`` (see above).
+        stats: a dict in which :class:`DropNonFinite` counts ``"dropped_nonfinite"``.
         progress: TorchRL's progress bar.
 
     Returns:
@@ -186,14 +249,19 @@ def make_sac_trainer(
         register more (e.g. :class:`EpisodeStats`) before ``train()``.
     """
     updates_per_step = agent.config.utd_ratio if updates_per_step is None else updates_per_step
+    if update_schedule not in UPDATE_SCHEDULES:
+        raise ValueError(f"make_sac_trainer: update_schedule={update_schedule!r}, expected one of {UPDATE_SCHEDULES}.")
+    if update_schedule == "episode" and steps_per_episode is None:
+        raise ValueError("make_sac_trainer: update_schedule='episode' needs steps_per_episode (the batch is an episode).")
     agent.set_reward_key(reward_key)
     actors = env.batch_size.numel()
+    steps_per_batch = steps_per_episode if update_schedule == "episode" else 1
     has_step_counter = any("step_count" in _as_tuple(key) for key in env.output_spec.keys(True, True))
     with preserved_rng(agent.device):
         collector = Collector(
             env,
             agent.policy(deterministic=False),
-            frames_per_batch=actors,
+            frames_per_batch=actors * steps_per_batch,
             total_frames=total_steps * actors,
             init_random_frames=random_steps * actors,
             max_frames_per_traj=0 if has_step_counter or steps_per_episode is None else steps_per_episode,
@@ -209,7 +277,7 @@ def make_sac_trainer(
         collector=collector,
         total_frames=collector.total_frames,
         frame_skip=1,
-        optim_steps_per_batch=updates_per_step,
+        optim_steps_per_batch=updates_per_step * steps_per_batch,
         loss_module=agent.loss,
         optimization_stepper=agent.stepper,
         progress_bar=progress,
@@ -217,8 +285,8 @@ def make_sac_trainer(
     )
     SelectKeys(agent.transition_keys).register(trainer)
     replay = ReplayBufferTrainer(agent.replay_buffer, flatten_tensordicts=True, device=agent.device)
-    # Its extend and sample only: the replay has no priorities to update.
-    trainer.register_op("batch_process", replay.extend)
+    # Its extend (of the finite transitions) and sample only: the replay has no priorities.
+    DropNonFinite(replay.extend, {} if stats is None else stats).register(trainer)
     trainer.register_op("process_optim_batch", timed_sample(agent, replay.sample))
     trainer.register_module("replay_buffer", replay)
     # After every update, as SACAgent.update does (TorchRL's own registration is per batch).
@@ -234,6 +302,7 @@ def train_policy_in_env(
     steps_per_episode: int,
     warmup_episodes: int = 3,
     updates_per_step: int | None = None,
+    update_schedule: str = "episode",
     reward_key: NestedKey = "reward",
     prefill: TensorDictBase | None = None,
     reactive_updates: int = 0,
@@ -254,6 +323,9 @@ def train_policy_in_env(
         steps_per_episode: env steps per episode (imagination horizon).
         warmup_episodes: episodes of uniform random actions before the first policy episode.
         updates_per_step: SAC updates per env step; ``None`` uses ``agent.config.utd_ratio``.
+        update_schedule: ``"episode"`` (default, the authors'): each policy episode runs with
+            the policy frozen and ``updates_per_step × steps_per_episode`` updates follow it;
+            ``"step"``: ``updates_per_step`` updates after every env step.
         reward_key: the entry under ``"next"`` to learn from (``"reward"``, ``"utility"``...).
         prefill: transitions added to the replay first (must hold ``agent.transition_keys``
             for this ``reward_key``), e.g. real transitions relabelled by a utility.
@@ -268,8 +340,9 @@ def train_policy_in_env(
         A dict with ``episode_returns`` (per policy episode: the batch mean of the summed
         rewards), ``warmup_returns``, per-episode means of ``loss_actor``, ``loss_qvalue``,
         ``loss_alpha``, ``alpha``, ``entropy`` (lists), ``reactive_losses`` (the means over the
-        reactive updates, or ``{}``), ``updates``, ``env_steps`` (transitions added by the
-        env), ``replay_size``, and wall times ``time_update_s`` (the SAC updates: drawing
+        reactive updates, or ``{}``), ``updates``, ``env_steps`` (transitions the env
+        produced), ``dropped_nonfinite`` (those of them with a NaN or Inf, never stored),
+        ``replay_size``, and wall times ``time_update_s`` (the SAC updates: drawing
         their batches and the gradient steps), ``time_env_s`` (the trainer's loop without its
         updates: collection, storage, hooks) and ``time_s`` (all of it, with the trainer's
         construction; on CUDA, asynchronous kernels make the split approximate).
@@ -287,6 +360,8 @@ def train_policy_in_env(
         updates_per_step=updates_per_step,
         reactive_updates=reactive_updates,
     )
+    if update_schedule not in UPDATE_SCHEDULES:
+        raise ValueError(f"train_policy_in_env: update_schedule={update_schedule!r}, expected one of {UPDATE_SCHEDULES}.")
     if reactive_updates > 0 and (prefill is None or prefill.numel() == 0) and not len(
         agent.replay_buffer
     ):
@@ -325,12 +400,15 @@ def train_policy_in_env(
     if reset_replay:
         replay.empty()
     if collect:
+        episode_stats = EpisodeStats(
+            1 if update_schedule == "episode" else steps_per_episode, warmup_episodes, reward_key, logger=logger
+        )
         trainer = make_sac_trainer(
             env, agent, total_steps=(warmup_episodes + episodes) * steps_per_episode,
             random_steps=warmup_episodes * steps_per_episode, updates_per_step=updates_per_step,
-            reward_key=reward_key, steps_per_episode=steps_per_episode, progress=progress,
+            reward_key=reward_key, steps_per_episode=steps_per_episode, update_schedule=update_schedule,
+            stats=episode_stats.stats, progress=progress,
         )
-        episode_stats = EpisodeStats(steps_per_episode, warmup_episodes, reward_key, logger=logger)
         episode_stats.register(trainer)
         train_start, updates_time = time.perf_counter(), agent.update_time_s
         trainer.train()
@@ -339,6 +417,11 @@ def train_policy_in_env(
         stats = episode_stats.stats
     else:
         stats = EpisodeStats(steps_per_episode, warmup_episodes, reward_key).stats
+    if stats["dropped_nonfinite"]:
+        _LOG.warning(
+            "SAC on %r: dropped %d of %d env transitions holding a NaN or an Inf (never trained on).",
+            reward_key, stats["dropped_nonfinite"], stats["env_steps"],
+        )
     stats["reactive_losses"] = reactive_losses
     stats["updates"] = agent.num_updates - updates_before
     stats["time_update_s"] = agent.update_time_s - update_time_before

@@ -1,5 +1,11 @@
 """Soft actor-critic, assembled from TorchRL parts with the authors' defaults.
 
+The defaults are the authors' SAC (MAX's ``sac.py``): SAC v1 with a state-value network,
+LeakyReLU networks with orthogonal weights and zero biases, a log-std squashed into
+``[−20, 2]``, a small actor regulariser and gradients clipped by value at 5; TorchRL's own SAC
+v2 is ``SACConfig(version=2, activation="relu", init="torchrl", log_std="softplus",
+grad_clip=None, action_penalty=0)``.
+
 :func:`make_sac` builds a tanh-Gaussian :class:`~torchrl.modules.ProbabilisticActor` scaled to
 the action bounds, a Q network (TorchRL's :class:`~torchrl.objectives.SACLoss` keeps two
 independent copies and their target copies), the loss with a TD(0) value estimator,
@@ -25,7 +31,7 @@ Example:
     ...     ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
     ...     ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool)}, [8])
     >>> sorted(agent.update(batch))
-    ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
+    ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue', 'loss_value']
 """
 
 from __future__ import annotations
@@ -50,11 +56,19 @@ from torchrl.trainers import OptimizationStepper
 from torchrl_bmbrl.models.precision import autocast, check_precision
 from torchrl_bmbrl.objectives.optim import make_adam
 
-__all__ = ["SACConfig", "SACAgent", "SACOptimizationStepper", "make_sac"]
+__all__ = ["PenalizedSACLoss", "SACConfig", "SACAgent", "SACOptimizationStepper", "TanhRangeNormalParams", "make_sac", "orthogonal_init_"]
 
 logger = logging.getLogger(__name__)
 
-_ACTIVATIONS = {
+#: Weight initialisations of :class:`SACConfig` (``init``).
+INITS = ("orthogonal", "torchrl")
+#: Actor log-std mappings of :class:`SACConfig` (``log_std``).
+LOG_STD_MAPPINGS = ("tanh_range", "softplus")
+#: The authors' log-std range (MAX's SAC).
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+#: Hidden activations of :class:`SACConfig` (``activation``).
+ACTIVATIONS = {
     "relu": nn.ReLU,
     "elu": nn.ELU,
     "tanh": nn.Tanh,
@@ -81,9 +95,23 @@ class SACConfig:
         utd_ratio: SAC updates per environment step (the trainer's default).
         replay_capacity: transitions the replay holds (the oldest are overwritten).
         loss_function: critic regression loss, ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
-        version: ``2`` (default, twin Q networks only) or ``1``, the original SAC with a state
-            value network ``V(s)`` and its target (TorchRL's ``SACLoss(value_network=...)``),
-            which the authors' code (a fork of MAX) uses.
+        version: ``1`` (default, the authors' code, a fork of MAX): the original SAC with a
+            state-value network ``V(s)`` and its Polyak target, the Q networks regressing on
+            ``r + γ V'(s')`` and ``V`` on ``min Q(s, π(s)) − α log π`` of the live Q networks
+            (TorchRL's ``SACLoss(value_network=..., delay_qvalue=False)``: no Q targets); ``2``:
+            TorchRL's twin-Q SAC with Q targets and no value network.
+        init: ``"orthogonal"`` (default, the authors'): orthogonal weights (gain 1) and zero
+            biases in every layer of actor, critics and value network; ``"torchrl"``: the
+            layers' default init (and TorchRL's resampling of the second Q network).
+        log_std: how the actor's second head becomes a log-std: ``"tanh_range"`` (default,
+            the authors') ``−20 + 11 (tanh(x) + 1)``, in ``[−20, 2]`` and −9 at ``x = 0``, so a
+            fresh policy is almost deterministic; ``"softplus"``: TorchRL's
+            ``NormalParamExtractor`` (a biased softplus scale, ≈ 1 at ``x = 0``).
+        grad_clip: clip every gradient of actor, critics and value network by value to
+            ``[−grad_clip, grad_clip]`` before the step (authors: 5); ``None`` disables.
+        action_penalty: ``c`` of the authors' actor regulariser
+            ``c · mean(tanh(μ)²) + c · mean(log σ²)`` (pre-squash mean ``μ``, log-std after its
+            squash) added to the actor loss (authors: 0.001); 0 disables.
         device: device of the networks and of the replay storage.
         precision: ``"fp32"`` (default) or ``"bf16"``: the loss's forward pass (and so its
             backward) runs under bfloat16 autocast; parameters, gradients and Adam's states
@@ -94,7 +122,7 @@ class SACConfig:
     """
 
     hidden_sizes: Sequence[int] = (256, 256)
-    activation: str = "relu"
+    activation: str = "leaky_relu"
     lr: float = 1e-3
     alpha: float = 0.02
     fixed_alpha: bool = True
@@ -105,7 +133,11 @@ class SACConfig:
     utd_ratio: int = 1
     replay_capacity: int = 1_000_000
     loss_function: str = "l2"
-    version: int = 2
+    version: int = 1
+    init: str = "orthogonal"
+    log_std: str = "tanh_range"
+    grad_clip: float | None = 5.0
+    action_penalty: float = 0.001
     device: str | torch.device = "cpu"
     precision: str = "fp32"
 
@@ -117,7 +149,7 @@ class SACConfig:
                 all(isinstance(h, int) and h >= 1 for h in self.hidden_sizes),
                 "positive integers",
             ),
-            "activation": (self.activation in _ACTIVATIONS, f"one of {sorted(_ACTIVATIONS)}"),
+            "activation": (self.activation in ACTIVATIONS, f"one of {sorted(ACTIVATIONS)}"),
             "lr": (self.lr > 0, "> 0"),
             "alpha": (self.alpha > 0, "> 0"),
             "target_entropy": (
@@ -137,6 +169,10 @@ class SACConfig:
                 "'l2', 'l1' or 'smooth_l1'",
             ),
             "version": (self.version in (1, 2), "1 or 2"),
+            "init": (self.init in INITS, f"one of {INITS}"),
+            "log_std": (self.log_std in LOG_STD_MAPPINGS, f"one of {LOG_STD_MAPPINGS}"),
+            "grad_clip": (self.grad_clip is None or self.grad_clip > 0, "> 0 or None"),
+            "action_penalty": (self.action_penalty >= 0, ">= 0"),
         }
         for name, (ok, expected) in checks.items():
             if not ok:
@@ -181,7 +217,8 @@ class SACAgent:
             holds two independent parameter sets of it.
         loss: the TorchRL :class:`~torchrl.objectives.SACLoss`.
         target_updater: :class:`~torchrl.objectives.SoftUpdate` on the Q targets.
-        optimizers: Adam optimisers, ``{"actor", "qvalue"}`` (+ ``"alpha"`` when tuned).
+        optimizers: Adam optimisers, ``{"actor", "qvalue"}`` (+ ``"value"`` for SAC v1, +
+            ``"alpha"`` when tuned).
         replay_buffer: ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` on
             ``config.device``, sampling ``config.batch_size`` transitions.
         observation_transform: a TorchRL transform that writes ``observation_key`` from what
@@ -219,6 +256,11 @@ class SACAgent:
             self.optimizers["value"] = make_adam(loss.value_network_params.values(True, True), lr=config.lr)
         if not config.fixed_alpha:
             self.optimizers["alpha"] = make_adam([loss.log_alpha], lr=config.lr)
+        # What gradient clipping touches: every network, not the temperature (authors: clip 5).
+        self._clipped = [
+            p for name in ("actor", "qvalue", "value") if name in self.optimizers
+            for group in self.optimizers[name].param_groups for p in group["params"]
+        ]
         self.replay_buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(config.replay_capacity, device=torch.device(config.device)),
             batch_size=config.batch_size,
@@ -265,7 +307,8 @@ class SACAgent:
         return _FixedExplorationPolicy(self.actor, kind, self.observation_transform)
 
     def optimize(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step of actor, critics (and α when tuned), without the target update.
+        """One gradient step of actor, critics (and α when tuned), without the target update;
+        gradients clipped by value at ``config.grad_clip`` first.
 
         Args:
             batch: transitions with :attr:`transition_keys`, batch dims first.
@@ -288,6 +331,8 @@ class SACAgent:
         for optimizer in self.optimizers.values():
             optimizer.zero_grad(set_to_none=True)
         total.backward()
+        if self.config.grad_clip is not None:
+            torch.nn.utils.clip_grad_value_(self._clipped, self.config.grad_clip, foreach=True)
         for optimizer in self.optimizers.values():
             optimizer.step()
         self.num_updates += 1
@@ -409,7 +454,7 @@ def make_sac(
     device = torch.device(config.device)
     low, high = low.to(device), high.to(device)
     action_dim = low.numel()
-    activation = _ACTIVATIONS[config.activation]
+    activation = ACTIVATIONS[config.activation]
 
     actor_net = nn.Sequential(
         MLP(
@@ -419,7 +464,9 @@ def make_sac(
             activation_class=activation,
             device=device,
         ),
-        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
+        TanhRangeNormalParams() if config.log_std == "tanh_range" else NormalParamExtractor(
+            scale_mapping="biased_softplus_1.0", scale_lb=1e-4
+        ),
     )
     unbatched_spec = Bounded(low, high, shape=(action_dim,), device=device, dtype=low.dtype)
     actor = ProbabilisticActor(
@@ -442,7 +489,7 @@ def make_sac(
                 activation_class=activation, device=device),
             in_keys=[observation_key],
         )
-    loss = SACLoss(
+    loss = PenalizedSACLoss(
         actor,
         qvalue,
         value,
@@ -452,7 +499,20 @@ def make_sac(
         fixed_alpha=config.fixed_alpha,
         target_entropy=config.target_entropy,
         action_spec=unbatched_spec,
+        # SAC v1 as the authors': the value target reads the live Q networks (they keep no Q
+        # targets; only the value network has a Polyak copy).
+        delay_qvalue=config.version == 2,
+        action_penalty=config.action_penalty,
     )
+    if config.init == "orthogonal":
+        # After SACLoss: it resamples the second Q network's copy of the parameters.
+        for params in (loss.actor_network_params, loss.qvalue_network_params, loss.value_network_params):
+            if params is not None:
+                orthogonal_init_(params)
+        for name in ("actor", "qvalue", "value"):
+            target = getattr(loss, f"target_{name}_network_params", None)
+            if target is not None:
+                target.update_(getattr(loss, f"{name}_network_params").detach())
     loss.set_keys(action=action_key)
     loss.make_value_estimator(gamma=config.gamma)
     logger.debug(
@@ -489,3 +549,66 @@ class _QNetwork(nn.Module):
 
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.mlp(torch.cat([observation, action], dim=-1))
+
+
+class TanhRangeNormalParams(nn.Module):
+    """Splits the actor's output into ``(loc, scale)`` with the authors' log-std squash
+    ``log σ = min + ½ (max − min)(tanh(x) + 1)``, in ``[min, max]`` (MAX's SAC: −20, 2; −9 at
+    ``x = 0``).
+
+    Example:
+        >>> loc, scale = TanhRangeNormalParams()(torch.zeros(1, 4))
+        >>> scale.log()
+        tensor([[-9., -9.]])
+    """
+
+    def __init__(self, low: float = LOG_STD_MIN, high: float = LOG_STD_MAX):
+        super().__init__()
+        self.low, self.high = float(low), float(high)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, raw = x.chunk(2, -1)
+        log_std = self.low + 0.5 * (self.high - self.low) * (torch.tanh(raw) + 1)
+        return loc, log_std.exp()
+
+
+class PenalizedSACLoss(SACLoss):
+    """TorchRL's :class:`~torchrl.objectives.SACLoss` with the authors' actor regulariser.
+
+    The actor loss gains ``c · mean(tanh(μ)²) + c · mean(log σ²)``, where ``μ`` and ``σ`` are
+    the tanh-Gaussian's pre-squash mean and std on the batch (MAX's SAC, ``c = 0.001``): it
+    keeps the mean inside tanh's linear range and the log-std near 0 against the entropy
+    bonus. They are read from the ``loc`` / ``scale`` entries that the actor's
+    ``get_dist`` writes into the batch; ``action_penalty=0`` is TorchRL's loss.
+
+    Keyword Args:
+        action_penalty: ``c >= 0``.
+        **kwargs: those of :class:`~torchrl.objectives.SACLoss`.
+    """
+
+    def __init__(self, *args, action_penalty: float = 0.0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.action_penalty = float(action_penalty)
+
+    def actor_loss(self, tensordict: TensorDictBase):
+        loss, metadata = super().actor_loss(tensordict)
+        if self.action_penalty:
+            loc, scale = tensordict.get("loc"), tensordict.get("scale")
+            penalty = torch.tanh(loc).pow(2).mean() + scale.log().pow(2).mean()
+            loss = loss + self.action_penalty * penalty
+        return loss, metadata
+
+
+@torch.no_grad()
+def orthogonal_init_(params: TensorDictBase) -> None:
+    """Orthogonal weights (gain 1) and zero biases, in place, for every linear layer in
+    ``params`` (a loss's functional parameters; a leading dim of stacked copies, as the twin
+    Q networks', gets an independent draw per copy)."""
+    for key, value in params.items(True, True):
+        name = key[-1] if isinstance(key, tuple) else key
+        if name == "bias":
+            value.zero_()
+        elif name == "weight":
+            flat = value.data.reshape(-1, *value.shape[-2:])
+            for matrix in flat:
+                nn.init.orthogonal_(matrix)

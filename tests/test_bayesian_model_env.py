@@ -141,12 +141,13 @@ def test_moments_step_draws_once_and_samples_around_its_own_predictions(kind, co
     noise_state = env._generator.get_state()
     out = env.step(td)["next"]
     assert len(calls) == 1  # one pass of the model per imagined step
-    # Brute force: the next state is the moment-matched Gaussian of the written predictions,
-    # driven by the step's own standard-normal draw.
+    # Brute force: the next state is the moment-matched Gaussian of the written predictions
+    # (the epistemic part over N − 1, as the authors' var(dim=0)), driven by the step's own
+    # standard-normal draw.
     loc, var = out["prediction", "loc"], out["prediction", "var"]
     mean = loc.mean(-2)
     dev = loc - mean.unsqueeze(-2)
-    cov = torch.einsum("bnd,bne->bde", dev, dev) / loc.shape[-2] + torch.diag_embed(var.mean(-2))
+    cov = torch.einsum("bnd,bne->bde", dev, dev) / (loc.shape[-2] - 1) + torch.diag_embed(var.mean(-2))
     noise = torch.randn(mean.shape, generator=torch.Generator().set_state(noise_state))
     if covariance == "diagonal":
         expected = mean + cov.diagonal(dim1=-2, dim2=-1).sqrt() * noise

@@ -171,7 +171,7 @@ def test_errors_and_scores_match_brute_force_for_the_ensemble(result):
         target = model.normalize_delta(test["observation"], test["next", "observation"])
     mean = pred.loc.mean(-2)
     torch.testing.assert_close(result.errors["Ens"], (mean - target).abs().mean(-1))
-    total_var = pred.loc.var(-2, unbiased=False) + pred.var.mean(-2)
+    total_var = pred.loc.var(-2) + pred.var.mean(-2)  # the epistemic part over N − 1
     torch.testing.assert_close(result.uncertainties["Ens", "predictive_std"], total_var.sqrt().mean(-1))
     jrd = UF.jensen_renyi_divergence(pred.loc, pred.var, decay=0.1)
     torch.testing.assert_close(result.uncertainties["Ens", "jrd"], jrd)

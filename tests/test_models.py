@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from torchrl_bmbrl.models import DeepEnsemble, MCDropout, Normalizer
+from torchrl_bmbrl.models import DeepEnsemble, MCDropout, Normalizer, SubnetLaplace
 
 SMALL = dict(hidden_sizes=(16, 16))
 
@@ -74,26 +74,77 @@ def test_ensemble_equals_each_member_run_alone():
         torch.testing.assert_close(pred.var[:, e], logvar.exp() * scale**2, rtol=1e-5, atol=1e-6)
 
 
-def test_ensemble_members_use_distinct_persistent_permutations(monkeypatch):
-    plans = []
-    original = DeepEnsemble._before_fit
+def _rows_seen(monkeypatch, model_cls, model, data, **fit):
+    """The data rows of every minibatch of a fit, ``[N, B]`` (ensemble) or ``[B]``, per step."""
+    seen = []
+    original = model_cls._map_loss
 
-    def recording(self, x, t, *, generator):
-        plans.append(original(self, x, t, generator=generator))
-        return plans[-1]
+    def recording(self, x, t):
+        seen.append(x[..., 0].detach().clone())
+        return original(self, x, t)
 
-    monkeypatch.setattr(DeepEnsemble, "_before_fit", recording)
+    monkeypatch.setattr(model_cls, "_map_loss", recording)
+    model.fit(data, **fit)
+    key = model.normalizer.normalize_input(torch.cat([data["observation"], data["action"]], -1))[:, 0]
+    return [torch.searchsorted(key.sort().values, batch.contiguous()).clone() for batch in seen], key.sort().indices
+
+
+def test_ensemble_members_draw_their_own_permutation_every_epoch_and_drop_the_partial_batch(monkeypatch):
     model = make("ensemble")
     data = transitions(n=50)
-    model.fit(data, epochs=1, batch_size=16, seed=3)
-    order = plans[-1].context  # drawn once per fit, handed to every epoch
-    assert order.shape == (4, 50)
-    for row in order:
-        assert torch.equal(row.sort().values, torch.arange(50))  # a permutation, not a bootstrap
-    assert len({tuple(r.tolist()) for r in order}) == 4
+    data["observation"][:, 0] = torch.arange(50.0)  # a key to recover each row
+    batches, order = _rows_seen(monkeypatch, DeepEnsemble, model, data, epochs=2, batch_size=16, seed=3)
+    # 50 rows in batches of 16: three full batches per epoch, the last 2 rows dropped.
+    assert len(batches) == 2 * 3 and all(b.shape == (4, 16) for b in batches)
+    epochs = [torch.cat(batches[3 * e : 3 * e + 3], -1) for e in range(2)]  # [N, 48] per epoch
+    for epoch in epochs:
+        for member in epoch:
+            assert len(set(member.tolist())) == 48  # without replacement: a permutation's prefix
+        assert len({tuple(m.tolist()) for m in epoch}) == 4  # every member its own order
+    # A new permutation per member every epoch.
+    assert all(not torch.equal(epochs[0][k], epochs[1][k]) for k in range(4))
     # Members start from different initialisations and see different batches: they disagree.
     pred = model.predict(torch.randn(5, 3), torch.randn(5, 2))
     assert (pred.loc.std(-2) > 1e-4).all()
+
+
+def test_single_network_models_drop_the_last_partial_batch_unless_it_is_the_only_one(monkeypatch):
+    model = make("dropout")
+    data = transitions(n=40)
+    data["observation"][:, 0] = torch.arange(40.0)
+    batches, _ = _rows_seen(monkeypatch, MCDropout, model, data, epochs=2, batch_size=16, seed=0)
+    assert [b.shape[-1] for b in batches] == [16] * 4
+    small, _ = _rows_seen(monkeypatch, MCDropout, make("dropout"), transitions(n=10), epochs=1, batch_size=16, seed=0)
+    assert [b.shape[-1] for b in small] == [10]
+
+
+@pytest.mark.parametrize("kind, activation", [("ensemble", "silu"), ("dropout", "relu"), ("laplace", "silu"), ("laplace", "relu")])
+def test_world_model_init_is_the_authors(kind, activation):
+    torch.manual_seed(0)
+    hidden = (256, 256)
+    if kind == "ensemble":
+        model = DeepEnsemble(17, 6, num_members=16, hidden_sizes=hidden, activation=activation)
+    elif kind == "dropout":
+        model = MCDropout(17, 6, num_samples=4, hidden_sizes=hidden, activation=activation)
+    else:
+        model = SubnetLaplace(17, 6, num_samples=4, hidden_sizes=hidden, activation=activation)
+    layers = model.net.layers
+    for index, layer in enumerate(layers):
+        weight = layer.weight if kind == "ensemble" else layer.weight.T.unsqueeze(0)  # [E, in, out]
+        fan_in, fan_out = weight.shape[-2:]
+        assert layer.bias.abs().max() == 0
+        if index == len(layers) - 1:
+            # Xavier-normal with the fan-out of one head (mean or log-variance: 17 each).
+            expected = math.sqrt(2 / (fan_in + 17))
+            assert fan_out == 34 and weight.abs().max() > 3 * expected  # normal, not uniform
+        elif activation == "silu":
+            expected = math.sqrt(2 / (fan_in + fan_out))  # Xavier-uniform: std = bound / √3
+            assert weight.abs().max() <= math.sqrt(3) * expected + 1e-6
+        else:
+            expected = math.sqrt(2 / fan_in)  # Kaiming-normal, fan-in, gain √2
+        assert weight.std().item() == pytest.approx(expected, rel=0.05)
+    torch_init = DeepEnsemble(17, 6, num_members=2, hidden_sizes=(8,), init="torch")
+    assert torch_init.net.layers[0].bias.abs().max() > 0  # nn.Linear's default keeps random biases
 
 
 def test_dropout_samples_differ_and_eval_turns_dropout_off():
@@ -148,7 +199,8 @@ def test_moments_match_samples_and_forward_writes_keys(kind):
     mom = model.predict_moments(obs, act, normalized=True)
     torch.testing.assert_close(mom.loc, pred.loc.mean(-2))
     dev = pred.loc - pred.loc.mean(-2, keepdim=True)
-    torch.testing.assert_close(mom.epistemic_cov, torch.einsum("bnd,bne->bde", dev, dev) / dev.shape[-2])
+    # Unbiased over the N samples (the authors' var(dim=0)).
+    torch.testing.assert_close(mom.epistemic_cov, torch.einsum("bnd,bne->bde", dev, dev) / (dev.shape[-2] - 1))
     torch.testing.assert_close(mom.aleatoric_var, pred.var.mean(-2))
     # Raw moments are the normalised ones mapped back: mean shifted, covariance scaled.
     torch.manual_seed(3)
@@ -251,15 +303,19 @@ def epistemic_variance(model, s):
 
 
 @pytest.mark.parametrize(
-    "build",
+    "build, outside_factor",
     [
-        lambda: DeepEnsemble(1, 1, num_members=8, hidden_sizes=(64, 64)),
-        lambda: MCDropout(1, 1, num_samples=64, hidden_sizes=(64, 64)),
+        (lambda: DeepEnsemble(1, 1, num_members=8, hidden_sizes=(64, 64)), 3),
+        # With the authors' init (zero biases, Xavier-uniform) MC-dropout's variance still grows
+        # outside the data, less steeply on this toy (measured 1.8x and 1.9x at seeds 0, 1);
+        # with nn.Linear's default init it grew > 3x.
+        (lambda: MCDropout(1, 1, num_samples=64, hidden_sizes=(64, 64)), 1.5),
+        (lambda: MCDropout(1, 1, num_samples=64, hidden_sizes=(64, 64), init="torch"), 3),
     ],
-    ids=["ensemble", "dropout"],
+    ids=["ensemble", "dropout", "dropout-torch-init"],
 )
 @pytest.mark.parametrize("seed", [0, 1])
-def test_epistemic_variance_grows_in_the_gap_and_outside_the_data(build, seed):
+def test_epistemic_variance_grows_in_the_gap_and_outside_the_data(build, outside_factor, seed):
     torch.manual_seed(seed)
     model = build()
     model.fit(gap_data(seed=seed), epochs=200, batch_size=64, lr=3e-3, seed=seed)
@@ -268,4 +324,4 @@ def test_epistemic_variance_grows_in_the_gap_and_outside_the_data(build, seed):
     in_gap = epistemic_variance(model, torch.tensor([[-0.2], [0.0], [0.2]])).mean()
     outside = epistemic_variance(model, torch.tensor([[-8.0], [-6.4], [6.4], [8.0]])).mean()
     assert in_gap > 3 * on_data, (in_gap, on_data)
-    assert outside > 3 * on_data, (outside, on_data)
+    assert outside > outside_factor * on_data, (outside, on_data)

@@ -196,7 +196,7 @@ def test_sample_entropy_matches_numpy(covariance, include_aleatoric):
     )
     expected = []
     for b in range(4):
-        cov = np.cov(loc[b].numpy().T, bias=True)  # (1/N) Σ μμᵀ − μ_M μ_Mᵀ
+        cov = np.cov(loc[b].numpy().T)  # unbiased, 1/(N − 1): the authors' var(dim=0)
         if include_aleatoric:
             cov = cov + np.diag(var[b].numpy().mean(0))
         if covariance == "diagonal":
@@ -209,6 +209,18 @@ def test_sample_entropy_matches_numpy(covariance, include_aleatoric):
         include_aleatoric=include_aleatoric, jitter=0.0,
     )
     torch.testing.assert_close(entropy, 0.5 * (3 * math.log(2 * math.pi * math.e) + got))
+    # unbiased=False: the exact moments of the equal-weight mixture, (1/N) Σ μμᵀ − μ_M μ_Mᵀ.
+    biased = gaussian_entropy(
+        loc, var if include_aleatoric else None, covariance=covariance,
+        include_aleatoric=include_aleatoric, jitter=0.0, form="logdet", unbiased=False,
+    )
+    expected = []
+    for b in range(4):
+        cov = np.cov(loc[b].numpy().T, bias=True)
+        if include_aleatoric:
+            cov = cov + np.diag(var[b].numpy().mean(0))
+        expected.append(np.log(np.diag(cov)).sum() if covariance == "diagonal" else np.linalg.slogdet(cov)[1])
+    np.testing.assert_allclose(biased.numpy(), expected, atol=1e-10)
 
 
 def test_full_equals_diagonal_for_uncorrelated_deviations():
@@ -220,8 +232,8 @@ def test_full_equals_diagonal_for_uncorrelated_deviations():
     full = gaussian_entropy(loc, covariance="full")
     diag = gaussian_entropy(loc, covariance="diagonal")
     torch.testing.assert_close(full, diag, atol=1e-12, rtol=0)
-    # Var_i μ_{i,d} = a_d² / D here (2 of the 2D members sit at ±a_d).
-    expected = 0.5 * (dim * math.log(2 * math.pi * math.e) + torch.log(a**2 / dim + 1e-6).sum())
+    # Var_i μ_{i,d} = 2 a_d² / (2D − 1) here (2 of the 2D members sit at ±a_d; unbiased).
+    expected = 0.5 * (dim * math.log(2 * math.pi * math.e) + torch.log(2 * a**2 / (2 * dim - 1) + 1e-6).sum())
     assert abs(float(full) - float(expected)) < 1e-10
 
 
@@ -243,7 +255,7 @@ def test_full_entropy_with_fewer_members_than_features_warns_and_uses_jitter():
     # 3 = D − N + 1 eigenvalues equal the jitter; the others are the spread within the span.
     expected = []
     for b in range(3):
-        eig = np.linalg.eigvalsh(np.cov(loc[b].numpy().T, bias=True)) + 1e-6
+        eig = np.linalg.eigvalsh(np.cov(loc[b].numpy().T)) + 1e-6
         expected.append(np.log(eig).sum())
     np.testing.assert_allclose(got.numpy(), expected, rtol=1e-6)
     assert (got < 3 * math.log(1e-6) + 10).all()

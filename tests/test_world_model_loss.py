@@ -80,21 +80,22 @@ def test_ensemble_reads_one_minibatch_per_member():
 
 
 @pytest.mark.parametrize("prior_precision", ["marglik", 2.0])
-def test_map_is_the_summed_nll_plus_the_gaussian_prior_spread_over_the_data(prior_precision):
+def test_map_is_the_summed_nll_plus_the_whole_gaussian_prior(prior_precision):
     torch.manual_seed(0)
     data = transitions(n=32)
     model = fitted_normalizer(
         SubnetLaplace(3, 2, num_samples=4, subnet_size=20, objective="map", prior_precision=prior_precision, **SMALL),
         data,
     )
-    loss = WorldModelLoss(model, dataset_size=400)(data)["loss_world_model"]
+    loss = WorldModelLoss(model)(data)["loss_world_model"]
     x, t = by_hand(model, data)
     mean, logvar = model.net(x)
-    nll = 0.5 * ((mean - t) ** 2 / logvar.exp() + logvar).sum()
-    # λ: the fixed prior precision, or where the marginal-likelihood fit starts (5) before any fit.
+    nll = ((mean - t) ** 2 / logvar.exp() + logvar).sum()
+    # λ: the fixed prior precision, or the carried one (5 before any fit).
     lam = 5.0 if prior_precision == "marglik" else prior_precision
-    prior = 0.5 * lam * sum((p**2).sum() for p in model.net.parameters())
-    torch.testing.assert_close(loss, nll + 32 / 400 * prior, rtol=1e-5, atol=1e-5)
+    params = list(model.net.parameters())
+    prior = 0.5 * lam * sum((p**2).sum() for p in params) + 0.5 * sum(p.numel() for p in params) * math.log(2 * math.pi / lam)
+    torch.testing.assert_close(loss, nll + prior, rtol=1e-5, atol=1e-5)
     # The model's own objective is the default; "nll" can still be asked for.
     nll_loss = WorldModelLoss(model, objective="nll")(data)["loss_world_model"]
     torch.testing.assert_close(nll_loss, closed_form_nll(mean, logvar, t).mean(), rtol=1e-5, atol=1e-5)
@@ -147,7 +148,7 @@ def test_fit_is_a_loop_around_the_loss_module():
 
     torch.manual_seed(1)
     fitted_normalizer(manual, data)
-    loss_module = WorldModelLoss(manual, dataset_size=40, train_noise=noise)
+    loss_module = WorldModelLoss(manual, train_noise=noise)
     # The library's own optimiser factory, as fit() uses: a plain torch.optim.Adam rounds
     # differently from the fused kernel on some CPUs (e.g. AMD EPYC without AVX-512).
     optimizer = make_adam(manual.parameters(), lr=1e-3)
@@ -155,7 +156,8 @@ def test_fit_is_a_loop_around_the_loss_module():
     expected = []
     for _ in range(2):
         epoch = []
-        for idx in torch.randperm(40, generator=generator).split(16):
+        # 40 rows in minibatches of 16: the last partial one (8 rows) is dropped.
+        for idx in torch.randperm(40, generator=generator).split(16)[:2]:
             loss = loss_module(data[idx])["loss_world_model"]
             optimizer.zero_grad()
             loss.backward()
@@ -185,11 +187,9 @@ def test_keys_follow_the_model_and_set_keys():
 @pytest.mark.parametrize(
     "build, options, match",
     [
-        (MODELS["ensemble"], {"objective": "map", "dataset_size": 10}, r"objective='map'.*DeepEnsemble supports"),
-        (MODELS["dropout"], {"objective": "map", "dataset_size": 10}, "objective='map'.*MCDropout"),
+        (MODELS["ensemble"], {"objective": "map"}, r"objective='map'.*DeepEnsemble supports"),
+        (MODELS["dropout"], {"objective": "map"}, "objective='map'.*MCDropout"),
         (MODELS["laplace"], {"objective": "mle"}, r"objective='mle'.*supports \('nll', 'map'\)"),
-        (MODELS["laplace"], {"objective": "map"}, "dataset_size=None"),
-        (MODELS["laplace"], {"objective": "map", "dataset_size": 0}, "dataset_size=0"),
         (MODELS["ensemble"], {"train_noise": (0.1, -1.0, 0.0)}, "train_noise"),
         (lambda: torch.nn.Linear(2, 2), {}, "world_model of type Linear"),
     ],

@@ -18,7 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_bmbrl.models.networks import GaussianMLP
+from torchrl_bmbrl.models.networks import INITS, GaussianMLP
 from torchrl_bmbrl.models.normalizer import Normalizer
 
 logger = logging.getLogger(__name__)
@@ -57,18 +57,34 @@ class PredictiveMoments:
         return self.epistemic_cov + torch.diag_embed(self.aleatoric_var)
 
     @classmethod
-    def from_samples(cls, loc: torch.Tensor, var: torch.Tensor) -> "PredictiveMoments":
+    def from_samples(cls, loc: torch.Tensor, var: torch.Tensor, *, unbiased: bool = True) -> "PredictiveMoments":
         """Moment matching of ``N`` Gaussians ``loc, var [*batch, N, D]`` (members or samples).
+
+        The epistemic covariance of the ``N`` means divides by ``N − 1`` (``unbiased=True``,
+        the authors' ``var(dim=0)``) or by ``N`` (the exact moments of the equal-weight mixture).
 
         Example:
             >>> m = PredictiveMoments.from_samples(torch.tensor([[[0.0], [2.0]]]), torch.ones(1, 2, 1))
             >>> m.loc, m.epistemic_cov, m.aleatoric_var
-            (tensor([[1.]]), tensor([[[1.]]]), tensor([[1.]]))
+            (tensor([[1.]]), tensor([[[2.]]]), tensor([[1.]]))
+            >>> PredictiveMoments.from_samples(torch.tensor([[[0.0], [2.0]]]), torch.ones(1, 2, 1), unbiased=False).epistemic_cov
+            tensor([[[1.]]])
         """
         mean = loc.mean(-2)
         dev = loc - mean.unsqueeze(-2)
-        cov = dev.transpose(-1, -2) @ dev / loc.shape[-2]
+        cov = dev.transpose(-1, -2) @ dev / (loc.shape[-2] - 1 if unbiased else loc.shape[-2])
         return cls(loc=mean, epistemic_cov=cov, aleatoric_var=var.mean(-2), batch_size=loc.shape[:-2])
+
+
+def minibatches(n: int, batch_size: int) -> int:
+    """Minibatches of an epoch over ``n`` rows: full ones only, the last partial one dropped
+    unless it is the only one.
+
+    Example:
+        >>> minibatches(40, 16), minibatches(10, 16)
+        (2, 1)
+    """
+    return max(n // batch_size, 1)
 
 
 def gaussian_nll_terms(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -125,6 +141,8 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             next state also ``(prefix, "state_loc")`` and ``(prefix, "state_target")``, the
             predicted and true next states standardised with the input normaliser's state
             statistics (the authors' PERX error space).
+        init: the networks' weight initialisation, ``"authors"`` (default) or ``"torch"``
+            (see :class:`~torchrl_bmbrl.models.networks.GaussianMLP`).
         device, dtype: where the parameters live.
 
     Forward:
@@ -149,10 +167,14 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         action_key: NestedKey = "action",
         next_observation_key: NestedKey = ("next", "observation"),
         prediction_key: NestedKey = "prediction",
+        init: str = "authors",
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ):
         super().__init__()
+        if init not in INITS:
+            raise ValueError(f"init={init!r}: expected one of {INITS}.")
+        self.init = init
         for name, value in (("observation_dim", observation_dim), ("action_dim", action_dim)):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r}: expected a positive integer.")
@@ -186,13 +208,9 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         """The ``"nll"`` training loss on a normalised batch, ``x`` and ``t`` as :meth:`_fit_epoch` draws them."""
 
     def _objective_loss(
-        self, x: torch.Tensor, t: torch.Tensor, *, objective: str, dataset_size: int | None
+        self, x: torch.Tensor, t: torch.Tensor, *, objective: str
     ) -> torch.Tensor:
-        """The training loss under ``objective`` (one of :attr:`objectives`) on a normalised batch.
-
-        ``dataset_size`` is the number of transitions the whole training set holds, for
-        objectives that spread a per-data-set term over its minibatches.
-        """
+        """The training loss under ``objective`` (one of :attr:`objectives`) on a normalised batch."""
         return self._map_loss(x, t)
 
     def _sample_for_forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
@@ -209,6 +227,9 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     def _fit_epoch(self, loss_module, x, t, context, *, batch_size, optimizer, grad_clip, generator) -> float:
         """One epoch of minibatch training over a fresh random order of the data.
 
+        The last partial minibatch is dropped unless it is the only one (the authors'
+        ``train_batches``), so every step sees ``batch_size`` rows.
+
         Args:
             loss_module: the :class:`~torchrl_bmbrl.objectives.WorldModelLoss` of this fit.
             x, t: the normalised training inputs and targets.
@@ -217,13 +238,11 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         Returns:
             The mean minibatch loss.
         """
-        n = x.shape[0]
-        order = torch.randperm(n, generator=generator, device="cpu").to(x.device)
-        total, batches = 0.0, 0
-        for start in range(0, n, batch_size):
-            idx = order[start : start + batch_size]
+        order = torch.randperm(x.shape[0], generator=generator, device="cpu").to(x.device)
+        total, batches = 0.0, minibatches(x.shape[0], batch_size)
+        for b in range(batches):
+            idx = order[b * batch_size : (b + 1) * batch_size]
             total += self._optimizer_step(loss_module.normalized_loss(x[idx], t[idx]), optimizer, grad_clip)
-            batches += 1
         return total / batches
 
     def _before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> FitPlan:
@@ -248,6 +267,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             min_logvar=min_logvar,
             max_logvar=max_logvar,
             num_members=num_members,
+            init=self.init,
             device=self.device,
             dtype=self.dtype,
         )
@@ -337,8 +357,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         self.train()
         plan = self._before_fit(x, t, generator=generator)
         x_train, t_train = (x, t) if plan.train_index is None else (x[plan.train_index], t[plan.train_index])
-        # The model's own objective; a MAP prior is spread over the rows the epochs train on.
-        loss_module = WorldModelLoss(self, dataset_size=x_train.shape[0], train_noise=noise)
+        loss_module = WorldModelLoss(self, train_noise=noise)
         losses = [
             self._fit_epoch(
                 loss_module, x_train, t_train, plan.context, batch_size=batch_size, optimizer=optimizer,

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import torch
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, FitPlan, check_num_samples, gaussian_nll
+from torchrl_bmbrl.models.base import BayesianWorldModel, check_num_samples, gaussian_nll, minibatches
 
 
 class DeepEnsemble(BayesianWorldModel):
@@ -72,17 +71,13 @@ class DeepEnsemble(BayesianWorldModel):
         # Summing the members' mean losses gives each member exactly its standalone gradient.
         return gaussian_nll(mean, logvar, t) * self.num_members
 
-    def _before_fit(self, x, t, *, generator) -> FitPlan:
-        """Draws each member's permutation of the data, kept for every epoch of this fit."""
+    def _fit_epoch(self, loss_module, x, t, context, *, batch_size, optimizer, grad_clip, generator):
+        """One epoch in which every member sees its own fresh permutation of the data."""
         n = x.shape[0]
-        order = torch.stack([torch.randperm(n, generator=generator) for _ in range(self.num_members)])
-        return FitPlan(context=order.to(x.device))
-
-    def _fit_epoch(self, loss_module, x, t, member_order, *, batch_size, optimizer, grad_clip, generator):
-        n = x.shape[0]
-        num_batches = math.ceil(n / batch_size)
+        member_order = torch.stack([torch.randperm(n, generator=generator) for _ in range(self.num_members)]).to(x.device)
+        num_batches = minibatches(n, batch_size)
         total = 0.0
-        for b in torch.randperm(num_batches, generator=generator).tolist():
+        for b in range(num_batches):
             idx = member_order[:, b * batch_size : (b + 1) * batch_size]  # [N, batch]
             total += self._optimizer_step(loss_module.normalized_loss(x[idx], t[idx]), optimizer, grad_clip)
         return total / num_batches / self.num_members

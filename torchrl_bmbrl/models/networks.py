@@ -19,6 +19,13 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {
 }
 
 
+#: Weight initialisations of :class:`GaussianMLP`.
+INITS = ("authors", "torch")
+# The authors' hidden-layer rule (their models.py): Xavier-uniform for swish, Kaiming-normal
+# (fan-in, gain √2) for the rectifiers and tanh.
+_XAVIER_HIDDEN = {"silu", "swish"}
+
+
 def make_activation(activation: str | type[nn.Module] | Callable[[], nn.Module]) -> nn.Module:
     """Returns an activation module from a name (``"silu"``, ``"relu"``, ...) or a class.
 
@@ -90,8 +97,10 @@ class EnsembleLinear(nn.Module):
 class GaussianMLP(nn.Module):
     """An MLP whose output is split into a mean and a soft-bounded log-variance.
 
-    ``logvar = min_logvar + (max_logvar - min_logvar) · sigmoid(raw)``, which keeps the
-    variance in ``[e^min, e^max]`` while staying differentiable everywhere.
+    ``logvar = min_logvar + (max_logvar - min_logvar) · sigmoid(raw + logvar_offset)``, which
+    keeps the variance in ``[e^min, e^max]`` while staying differentiable everywhere. The
+    ``logvar_offset`` buffer is 0 unless a model sets it (the authors' Laplace model adds
+    ``log σ²`` of its observation noise there).
 
     Args:
         in_features: input size.
@@ -102,6 +111,11 @@ class GaussianMLP(nn.Module):
         activation: activation name or class applied after every hidden layer.
         min_logvar, max_logvar: bounds of the log-variance.
         num_members: if set, every layer is an :class:`EnsembleLinear` with that many members.
+        init: ``"authors"`` (default): zero biases, hidden weights Xavier-uniform after SiLU
+            and Kaiming-normal (fan-in, gain √2) after the other activations, the mean and
+            log-variance heads Xavier-normal, each head with its own fan-out (the authors'
+            separate head layers); ``"torch"``: :class:`torch.nn.Linear`'s default. Every
+            ensemble member is drawn independently.
         device, dtype: where the parameters live.
 
     Example:
@@ -121,10 +135,13 @@ class GaussianMLP(nn.Module):
         min_logvar: float = -5.0,
         max_logvar: float = -1.0,
         num_members: int | None = None,
+        init: str = "authors",
         device=None,
         dtype=None,
     ):
         super().__init__()
+        if init not in INITS:
+            raise ValueError(f"init={init!r}: expected one of {INITS}.")
         sizes = [in_features, *hidden_sizes, 2 * out_features]
         factory = {"device": device, "dtype": dtype}
         if num_members is None:
@@ -136,14 +153,34 @@ class GaussianMLP(nn.Module):
         self.out_features = out_features
         self.min_logvar = float(min_logvar)
         self.max_logvar = float(max_logvar)
+        self.init = init
+        self.register_buffer("logvar_offset", torch.zeros((), **factory))
+        self._xavier_hidden = isinstance(activation, str) and activation.lower() in _XAVIER_HIDDEN
+        self.reset_parameters()
 
     @property
     def num_hidden(self) -> int:
         return len(self.layers) - 1
 
+    @torch.no_grad()
     def reset_parameters(self) -> None:
+        """Draws fresh weights (and biases) with the ``init`` rule, from the global RNG."""
         for layer in self.layers:
             layer.reset_parameters()
+        if self.init == "torch":
+            return
+        for index, layer in enumerate(self.layers):
+            # nn.Linear stores (out, in), EnsembleLinear (E, in, out): one (in, out) view per matrix.
+            weights = layer.weight.unsqueeze(0).transpose(-1, -2) if isinstance(layer, nn.Linear) else layer.weight
+            fan_in = weights.shape[-2]
+            if index == self.num_hidden:  # the heads: each of mean and log-variance its own fan-out
+                weights.normal_().mul_(math.sqrt(2.0 / (fan_in + self.out_features)))
+            elif self._xavier_hidden:
+                bound = math.sqrt(6.0 / (fan_in + weights.shape[-1]))
+                weights.uniform_(-bound, bound)
+            else:
+                weights.normal_().mul_(math.sqrt(2.0 / fan_in))
+            layer.bias.zero_()
 
     def hidden(self, x: torch.Tensor, *, start: int = 0, stop: int | None = None) -> torch.Tensor:
         """Applies hidden layers ``start .. stop-1``, each followed by the activation."""
@@ -160,7 +197,7 @@ class GaussianMLP(nn.Module):
     def split(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Splits raw outputs into the mean and the soft-bounded log-variance."""
         mean, raw = out.split(self.out_features, dim=-1)
-        logvar = self.min_logvar + (self.max_logvar - self.min_logvar) * torch.sigmoid(raw)
+        logvar = self.min_logvar + (self.max_logvar - self.min_logvar) * torch.sigmoid(raw + self.logvar_offset)
         return mean, logvar
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

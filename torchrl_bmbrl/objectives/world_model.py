@@ -42,9 +42,10 @@ class WorldModelLoss(LossModule):
 
     - ``"nll"`` (every model): the mean Gaussian NLL ``mean((μ − t)²/σ² + log σ²)`` (a deep
       ensemble sums it over its members, so each member gets its standalone gradient);
-    - ``"map"`` (:class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` only): the log joint of
-      the authors' LapMCRenyi, ``Σ_batch ½((μ − t)²/σ² + log σ²) + (B/n) · λ/2 · ‖θ‖²``, with
-      ``λ`` the model's current prior precision and ``n = dataset_size``.
+    - ``"map"`` (:class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` only): the authors'
+      LapMCRenyi loss, exactly as their ``DynamicsModel.loss`` computes it on every minibatch:
+      ``Σ_batch Σ_d ((μ − t)²/σ² + log σ²) − Σ_θ log N(θ; 0, 1/λ)``, the whole prior over
+      every network parameter at the model's current prior precision ``λ``.
 
     :meth:`normalized_loss` is the same loss on tensors already in normalised space, which
     :meth:`BayesianWorldModel.fit` uses on its once-normalised data.
@@ -59,9 +60,6 @@ class WorldModelLoss(LossModule):
     Keyword Args:
         objective: ``"nll"`` or ``"map"``; default: the model's own ``objective`` (``"nll"``
             for the models without one).
-        dataset_size: ``n``, the transitions of the whole training set, over which ``"map"``
-            spreads its prior (required there, unused by ``"nll"``); a plain attribute, to
-            update as a replay buffer grows.
         train_noise: stds ``(state, action, target)`` of Gaussian noise added to every batch
             in normalised units, a regulariser (default none). Drawn from the global RNG.
 
@@ -72,8 +70,7 @@ class WorldModelLoss(LossModule):
 
     Raises:
         ValueError: at construction, for an objective the model does not support (e.g.
-            ``"map"`` on a deep ensemble), a missing or bad ``dataset_size`` or a bad
-            ``train_noise``; in :meth:`forward`, for missing keys or wrong feature sizes.
+            ``"map"`` on a deep ensemble) or a bad ``train_noise``; in :meth:`forward`, for missing keys or wrong feature sizes.
 
     Example:
         >>> from tensordict import TensorDict
@@ -122,7 +119,6 @@ class WorldModelLoss(LossModule):
         world_model: BayesianWorldModel,
         *,
         objective: str | None = None,
-        dataset_size: int | None = None,
         train_noise: Sequence[float] = (0.0, 0.0, 0.0),
     ):
         if not isinstance(world_model, BayesianWorldModel):
@@ -136,19 +132,10 @@ class WorldModelLoss(LossModule):
             raise ValueError(
                 f"objective={objective!r}: {type(world_model).__name__} supports {world_model.objectives}{hint}."
             )
-        if dataset_size is None:
-            if objective == "map":
-                raise ValueError(
-                    "dataset_size=None: objective='map' spreads its prior over the training set; "
-                    "expected the number of training transitions."
-                )
-        elif isinstance(dataset_size, bool) or not isinstance(dataset_size, int) or dataset_size < 1:
-            raise ValueError(f"dataset_size={dataset_size!r}: expected a positive integer.")
         noise = check_train_noise(train_noise)
         super().__init__()
         self.world_model = world_model
         self.objective = objective
-        self.dataset_size = dataset_size
         self.train_noise = noise
         self.set_keys(
             observation=world_model.observation_key,
@@ -185,7 +172,7 @@ class WorldModelLoss(LossModule):
             x = x + scale * torch.randn_like(x)
         if target:
             t = t + target * torch.randn_like(t)
-        return self.world_model._objective_loss(x, t, objective=self.objective, dataset_size=self.dataset_size)
+        return self.world_model._objective_loss(x, t, objective=self.objective)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The loss of the transitions in ``tensordict``, as ``TensorDict(loss_world_model=...)``."""

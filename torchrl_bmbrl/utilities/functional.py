@@ -192,6 +192,7 @@ def gaussian_entropy(
     include_aleatoric: bool = False,
     jitter: float = 1e-6,
     form: Literal["entropy", "logdet"] = "entropy",
+    unbiased: bool = True,
 ) -> torch.Tensor:
     r"""Entropy of the moment-matched Gaussian of a model's predictions (the paper's utility).
 
@@ -240,6 +241,8 @@ def gaussian_entropy(
             their squash; ``"logdet"`` returns ``log|Σ|``, the paper's printed
             ``log|J H⁻¹ Jᵀ|`` (an affine map of the entropy, same ranking, but a different
             scale for :func:`squash`).
+        unbiased: divide the samples' epistemic (co)variance by ``N − 1`` (default, the
+            authors') rather than ``N``.
 
     Returns:
         Shape ``[*batch]``.
@@ -287,9 +290,10 @@ def gaussian_entropy(
         loc = _check_members("loc", loc, min_members=2)
         batch_shape, dim = loc.shape[:-2], loc.shape[-1]
         dev = loc - loc.mean(-2, keepdim=True)
+        count = loc.shape[-2] - 1 if unbiased else loc.shape[-2]
         # Centred deviations rather than E[μμᵀ] − μ_M μ_Mᵀ: same value, no cancellation.
         if covariance == "full":
-            full_cov, diag_var = dev.transpose(-1, -2) @ dev / loc.shape[-2], None
+            full_cov, diag_var = dev.transpose(-1, -2) @ dev / count, None
             if loc.shape[-2] <= dim:
                 warnings.warn(
                     f"gaussian_entropy(covariance='full'): N={loc.shape[-2]} samples for "
@@ -298,7 +302,7 @@ def gaussian_entropy(
                     stacklevel=2,
                 )
         else:
-            full_cov, diag_var = None, dev.square().mean(-2)
+            full_cov, diag_var = None, dev.square().sum(-2) / count
 
     if include_aleatoric:
         var = _check_tensor("var", var)

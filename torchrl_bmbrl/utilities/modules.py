@@ -178,6 +178,7 @@ class GaussianEntropy(UtilityModule):
         form: ``"entropy"`` (default, ``½ log|2πeΣ|``, with the diagonal covariance the
             authors' value before their squash) or ``"logdet"`` (``log|Σ|``, the paper's
             formula).
+        unbiased: the samples' epistemic variance over ``N − 1`` (default, the authors') or ``N``.
         loc_key, var_key, cov_key: where to read the inputs.
         **kwargs: ``out_key`` and the squash options of :class:`UtilityModule`.
 
@@ -198,6 +199,7 @@ class GaussianEntropy(UtilityModule):
         include_aleatoric: bool = False,
         jitter: float = 1e-6,
         form: Literal["entropy", "logdet"] = "entropy",
+        unbiased: bool = True,
         loc_key: NestedKey = DELTA_LOC_KEY,
         var_key: NestedKey = DELTA_VAR_KEY,
         cov_key: NestedKey = DELTA_EPISTEMIC_COV_KEY,
@@ -220,6 +222,7 @@ class GaussianEntropy(UtilityModule):
         self.include_aleatoric = bool(include_aleatoric)
         self.jitter = float(jitter)
         self.form = form
+        self.unbiased = bool(unbiased)
 
     def compute(self, first: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
         options = dict(
@@ -230,7 +233,7 @@ class GaussianEntropy(UtilityModule):
             form=self.form,
         )
         if self.source == "samples":
-            return F.gaussian_entropy(first, **options)
+            return F.gaussian_entropy(first, unbiased=self.unbiased, **options)
         return F.gaussian_entropy(cov=first, **options)
 
 

@@ -108,7 +108,10 @@ def fit_marglik(
         steps, lr: the Adam schedule.
 
     Returns:
-        ``(λ, σ or None, history of log Z)``.
+        ``(λ, σ or None, history of log Z)``: the values of the last step's evaluation, one
+        Adam step behind the optimiser (laplace-torch's ``log_marginal_likelihood(λ, σ)``
+        stores the values it is evaluated at, which the authors' loop then keeps); with
+        ``steps=0``, the start. ``history`` holds ``log Z`` at each evaluated point.
     """
     if prior == 0:
         # The evidence is improper without a prior; take σ at its maximum-likelihood value.
@@ -146,18 +149,21 @@ def fit_marglik(
             )
 
         history = []
+        kept = (log_prior.item(), log_sigma.item())
         if free:
             optimizer = torch.optim.Adam(free, lr=lr)
             for _ in range(steps):
                 optimizer.zero_grad()
+                kept = (log_prior.item(), log_sigma.item())
                 value = evidence()
                 history.append(value.item())
                 (-value).backward()
                 optimizer.step()
-        with torch.no_grad():
-            history.append(evidence().item())
-    final_prior = math.exp(log_prior.item()) if prior is None else prior
-    return final_prior, (math.exp(log_sigma.item()) if fitted_noise else None), history
+        if not history:
+            with torch.no_grad():
+                history.append(evidence().item())
+    final_prior = math.exp(kept[0]) if prior is None else prior
+    return final_prior, (math.exp(kept[1]) if fitted_noise else None), history
 
 
 def validation_split(

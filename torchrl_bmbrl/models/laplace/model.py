@@ -69,10 +69,14 @@ def map_objective(
     target: torch.Tensor,
     *,
     sq_norm: torch.Tensor,
+    num_parameters: int,
     prior_precision: float,
-    batch_fraction: float,
 ) -> torch.Tensor:
-    """The minibatch log joint ``Σ ½((μ − t)²/σ² + log σ²) + (B/n) · λ/2 · ‖θ‖²`` (negated).
+    """The authors' LapMCRenyi minibatch loss (their ``DynamicsModel.loss`` with a prior):
+    ``Σ_batch Σ_d ((μ − t)²/σ² + log σ²) − Σ_θ log N(θ; 0, 1/λ)``.
+
+    The prior's negative log density is ``λ/2 · ‖θ‖² + P/2 · log(2π/λ)`` over the ``P``
+    parameters, added whole to every minibatch (not a ``B/n`` share of it).
 
     Args:
         mean, logvar: the network's outputs on the minibatch.
@@ -80,12 +84,17 @@ def map_objective(
 
     Keyword Args:
         sq_norm: ``‖θ‖²`` over the parameters under the prior.
+        num_parameters: ``P``, how many parameters ``sq_norm`` sums over.
         prior_precision: ``λ``.
-        batch_fraction: ``B/n``, the minibatch's share of the training set, so that the
-            minibatch losses of one epoch add up to one prior term.
+
+    Example:
+        >>> z = torch.zeros(2, 1)
+        >>> map_objective(z, z, z, sq_norm=torch.tensor(0.0), num_parameters=1, prior_precision=2 * math.pi)
+        tensor(0.)
     """
-    nll = 0.5 * gaussian_nll_terms(mean, logvar, target).sum()
-    return nll + batch_fraction * 0.5 * prior_precision * sq_norm
+    nll = gaussian_nll_terms(mean, logvar, target).sum()
+    prior = 0.5 * prior_precision * sq_norm + 0.5 * num_parameters * math.log(2 * math.pi / prior_precision)
+    return nll + prior
 
 
 class SubnetLaplace(BayesianWorldModel):
@@ -112,11 +121,22 @@ class SubnetLaplace(BayesianWorldModel):
     posterior, ``H = Σ JᵀΛJ / m² + λ I``, after the fit: the authors' code multiplies the fitted
     ``σ`` by 5, which widens the posterior.
 
+    Hyperparameters carried between fits (the authors' ``set_hyperparameters``): the model
+    holds a prior precision and a noise std, :attr:`hyperparameters`, ``(5, 1)`` at
+    construction (``hyperparameters_init``). They feed the MAP objective's ``λ`` and, with
+    ``variance_offset``, the variance head, whose raw output is shifted by ``log σ²`` inside
+    its soft bound. After each posterior fit they become the fitted ``λ`` and
+    ``noise_multiplier · σ`` (``carry_hyperparameters``), so the next fit (a fresh model at a
+    refit, or the evaluation model, :meth:`set_hyperparameters`) starts from them, and this
+    model's variance head already predicts with the new offset (as the authors' does).
+
     Prior precision ``λ``: a float (fixed), ``"marglik"`` (Adam on ``log λ``, ``log σ`` for
     ``marglik_steps`` steps at ``marglik_lr``, each step ``O(S)`` given the GGN eigenvalues,
-    starting from ``marglik_init = (λ₀, σ₀)``, the authors' ``(5, 1)``; with
-    ``marglik_carry_over`` every later fit starts from the values the previous one found, as
-    the authors' refits do), or ``"validation"``: :meth:`fit` holds a random
+    starting from ``marglik_init = (λ₀, σ₀)``, the authors' ``(e, e)`` at every fit, their
+    laplace-torch idiom ``log λ = log σ = 1``; the values kept are those of the last evaluated
+    step, one Adam step behind the optimiser, as laplace-torch's ``log_marginal_likelihood``
+    stores them; with ``marglik_carry_over`` every later fit starts from the values the
+    previous one found instead), or ``"validation"``: :meth:`fit` holds a random
     ``validation_fraction`` of the data out of the MAP training, builds the GGN on the rest,
     and keeps the value of ``prior_precision_grid`` with the lowest held-out linearised
     predictive NLL (``N(μ_MAP, J H⁻¹ Jᵀ + diag σ²_MAP)``; one eigendecomposition serves the
@@ -137,9 +157,9 @@ class SubnetLaplace(BayesianWorldModel):
     predictive can be switched on a fitted model (``model.predictive = "linearized"``).
 
     Objective: ``"nll"`` (default) trains the MAP network with the mean Gaussian NLL of every
-    model; ``"map"`` with the log joint of the authors' LapMCRenyi, per minibatch of ``B`` out
-    of ``n`` transitions ``Σ_batch ½((μ − t)²/σ² + log σ²) + (B/n) · λ/2 · ‖θ‖²``, with ``λ``
-    the current prior precision (the carried-over fitted value, or ``λ₀`` before any fit).
+    model; ``"map"`` with the authors' LapMCRenyi loss (:func:`map_objective`), the summed NLL
+    of the minibatch plus the whole Gaussian prior over every parameter at the carried prior
+    precision (:attr:`hyperparameters`).
     Both are :class:`~torchrl_bmbrl.objectives.WorldModelLoss` objectives, which :meth:`fit`
     trains with; a custom loop on that loss calls :meth:`fit_posterior` afterwards.
 
@@ -167,8 +187,14 @@ class SubnetLaplace(BayesianWorldModel):
         jitter: relative diagonal jitter tried when the Cholesky of ``H`` fails, grown ×10
             per attempt; 0 disables the retries.
         marglik_steps, marglik_lr: the Adam schedule of the marginal-likelihood fit.
-        marglik_init: ``(λ₀, σ₀)``, where the marginal-likelihood fit starts (default ``(5, 1)``).
-        marglik_carry_over: start each later fit from the last fitted ``(λ, σ)`` (default True).
+        marglik_init: ``(λ₀, σ₀)``, where the marginal-likelihood fit starts (default ``(e, e)``).
+        marglik_carry_over: start each later marginal-likelihood fit from the last fitted
+            ``(λ, σ)`` instead of ``marglik_init`` (default False, the authors').
+        hyperparameters_init: the carried ``(λ, σ)`` before any fit (default ``(5, 1)``).
+        carry_hyperparameters: after each fit, set :attr:`hyperparameters` to the fitted ``λ``
+            and ``noise_multiplier · σ`` (default True, the authors').
+        variance_offset: shift the variance head by ``log σ²`` of the carried ``σ`` (default
+            True, the authors' ``_propagate_network``).
         objective: ``"nll"`` or ``"map"``, the MAP training loss (see above).
         prior_precision_grid: the candidates of ``prior_precision="validation"``.
         validation_fraction: the held-out share of ``prior_precision="validation"``.
@@ -210,8 +236,11 @@ class SubnetLaplace(BayesianWorldModel):
         jitter: float = 1e-10,
         marglik_steps: int = 50,
         marglik_lr: float = 0.1,
-        marglik_init: Sequence[float] = (5.0, 1.0),
-        marglik_carry_over: bool = True,
+        marglik_init: Sequence[float] = (math.e, math.e),
+        marglik_carry_over: bool = False,
+        hyperparameters_init: Sequence[float] = (5.0, 1.0),
+        carry_hyperparameters: bool = True,
+        variance_offset: bool = True,
         objective: str = "nll",
         prior_precision_grid: Sequence[float] = tuple(10.0 ** (k / 2) for k in range(-6, 11)),
         validation_fraction: float = 0.1,
@@ -249,6 +278,11 @@ class SubnetLaplace(BayesianWorldModel):
         init = tuple(float(v) for v in marglik_init)
         if len(init) != 2 or not all(math.isfinite(v) and v > 0 for v in init):
             raise ValueError(f"marglik_init={tuple(marglik_init)!r}: expected (prior precision, noise std), both finite and > 0.")
+        carried = tuple(float(v) for v in hyperparameters_init)
+        if len(carried) != 2 or not all(math.isfinite(v) and v > 0 for v in carried):
+            raise ValueError(
+                f"hyperparameters_init={tuple(hyperparameters_init)!r}: expected (prior precision, noise std), both finite and > 0."
+            )
         if objective not in OBJECTIVES:
             raise ValueError(f"objective={objective!r}: expected one of {OBJECTIVES}.")
         grid = tuple(float(v) for v in prior_precision_grid)
@@ -280,6 +314,9 @@ class SubnetLaplace(BayesianWorldModel):
         self.marglik_steps = marglik_steps
         self.marglik_lr = float(marglik_lr)
         self.marglik_carry_over = bool(marglik_carry_over)
+        self.marglik_init = init
+        self.carry_hyperparameters = bool(carry_hyperparameters)
+        self.variance_offset = bool(variance_offset)
         self.objective = objective
         self.prior_precision_grid = grid
         self.validation_fraction = float(validation_fraction)
@@ -293,6 +330,9 @@ class SubnetLaplace(BayesianWorldModel):
             self.register_buffer(name, torch.full((), math.nan, dtype=torch.float64, device=self.device))
         # (λ, σ) the next marginal-likelihood fit starts from; survives re-initialisation.
         self.register_buffer("marglik_start", torch.tensor(init, dtype=torch.float64, device=self.device))
+        # The carried (λ, σ): the MAP prior and the variance head's offset; survive re-initialisation.
+        self.register_buffer("carried_hyperparameters", torch.tensor(carried, dtype=torch.float64, device=self.device))
+        self._apply_variance_offset()
         #: Diagnostics of the last posterior fit: marginal-likelihood history, validation NLLs, jitter.
         self.fit_diagnostics: dict = {}
         prefix = self.prediction_keys["loc"][:-1]
@@ -375,26 +415,48 @@ class SubnetLaplace(BayesianWorldModel):
         self._require_posterior()
         return subnet_jacobian_t(self.net, self._layout(), x.to(self.device, self.dtype))[0].permute(1, 2, 0)
 
-    # --- the MAP objective ---------------------------------------------------------------
+    # --- carried hyperparameters and the MAP objective --------------------------------------
+    @property
+    def hyperparameters(self) -> tuple[float, float]:
+        """The carried ``(prior precision, noise std)``: the MAP prior and the variance offset."""
+        prior, noise = self.carried_hyperparameters.tolist()
+        return prior, noise
+
+    def set_hyperparameters(self, *, prior_precision: float, noise_std: float) -> None:
+        """Sets the carried ``(λ, σ)``, e.g. those an exploration's last fit left, before a fit.
+
+        Raises:
+            ValueError: unless both are finite and > 0.
+        """
+        for name, value in (("prior_precision", prior_precision), ("noise_std", noise_std)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r}: expected a finite value > 0.")
+        self.carried_hyperparameters.copy_(torch.tensor([prior_precision, noise_std], dtype=torch.float64))
+        self._apply_variance_offset()
+
+    def _apply_variance_offset(self) -> None:
+        offset = 2 * math.log(self.hyperparameters[1]) if self.variance_offset else 0.0
+        self.net.logvar_offset.fill_(offset)
+
     @property
     def current_prior_precision(self) -> float:
-        """``λ`` of the MAP objective: the last fitted prior precision, or the marglik start."""
+        """``λ`` of the MAP objective: a fixed prior precision, else the carried one."""
         if isinstance(self.prior_precision, float):
             return self.prior_precision
-        return float(self.marglik_start[0])
+        return self.hyperparameters[0]
 
     def _map_loss(self, x, t):
         return gaussian_nll(*self.net(x), t)
 
-    def _objective_loss(self, x, t, *, objective, dataset_size):
+    def _objective_loss(self, x, t, *, objective):
         """``"nll"`` as every model, or ``"map"``: :func:`map_objective` at :attr:`current_prior_precision`."""
         if objective != "map":
-            return super()._objective_loss(x, t, objective=objective, dataset_size=dataset_size)
+            return super()._objective_loss(x, t, objective=objective)
         mean, logvar = self.net(x)
-        sq_norm = sum(p.pow(2).sum() for p in self.net.parameters())
+        params = list(self.net.parameters())
         return map_objective(
-            mean, logvar, t, sq_norm=sq_norm, prior_precision=self.current_prior_precision,
-            batch_fraction=x.shape[:-1].numel() / dataset_size,
+            mean, logvar, t, sq_norm=sum(p.pow(2).sum() for p in params),
+            num_parameters=sum(p.numel() for p in params), prior_precision=self.current_prior_precision,
         )
 
     # --- fitting -----------------------------------------------------------------------
@@ -446,9 +508,10 @@ class SubnetLaplace(BayesianWorldModel):
         return curvature(self.net, self._layout(), x, t, noise=self.noise, chunk_size=self.chunk_size, keep=keep)
 
     def _fit_marglik(self, eig, curv, sq_norm, *, prior: float | None):
+        start = tuple(self.marglik_start.tolist()) if self.marglik_carry_over else self.marglik_init
         return fit_marglik(
             eig, curv, sq_norm, prior=prior, fitted_noise=self.noise == "fitted",
-            start=tuple(self.marglik_start.tolist()), steps=self.marglik_steps, lr=self.marglik_lr,
+            start=start, steps=self.marglik_steps, lr=self.marglik_lr,
         )
 
     @torch.no_grad()
@@ -495,6 +558,12 @@ class SubnetLaplace(BayesianWorldModel):
                 self.marglik_start[0] = prior
             if noise_std is not None and noise_std > 0:
                 self.marglik_start[1] = noise_std
+        if self.carry_hyperparameters:
+            carried_prior, carried_noise = self.hyperparameters
+            self.set_hyperparameters(
+                prior_precision=prior if prior > 0 else carried_prior,
+                noise_std=noise_std * self.noise_multiplier if noise_std else carried_noise,
+            )
         self.fit_diagnostics = diagnostics
         logger.debug(
             "SubnetLaplace posterior: S=%d, prior precision %.4g, noise std %s, jitter %g",

@@ -17,10 +17,10 @@ from torchrl_bmbrl.trainers.sac import SACAgent
 from torchrl_bmbrl.trainers import evaluation as evaluation_module
 from torchrl_bmbrl.trainers import exploration as exploration_module
 from torchrl_bmbrl.trainers.builders import make_agent, make_utility_module, relabel
-from torchrl_bmbrl.trainers.config import load_config
+from torchrl_bmbrl.trainers.config import comparison_configs, load_config
 from torchrl_bmbrl.objectives import WorldModelLoss
 from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer, evaluation_model_config
-from torchrl_bmbrl.trainers.results import format_table, summarize
+from torchrl_bmbrl.trainers.results import HYPERPARAMETERS_CSV, format_table, read_rows, summarize
 from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
 
@@ -168,15 +168,17 @@ def test_active_agent_trains_on_relabelled_real_data_then_only_on_imagined_data(
     assert all(u["size"] == 20 for u in reactive)
     torch.testing.assert_close(reactive[0]["reward"], plans[0]["utility"])
     assert plans[0]["utility"].std() > 0
-    # Then the replay is emptied: the first imagined update sees the random warm-up episode
-    # (4 steps x 6 actors) and one policy step, nothing real.
-    assert imagined[0]["size"] == (4 + 1) * 6
+    # Then the replay is emptied. The policy is frozen for a whole imagined episode and the
+    # updates follow it (the authors' SAC.episode): the first imagined update sees the random
+    # warm-up episode and the first policy episode (4 steps x 6 actors each), nothing real.
+    assert imagined[0]["size"] == (4 + 4) * 6
+    assert [u["size"] for u in imagined] == [(4 + 4) * 6] * 4 + [(4 + 8) * 6] * 4
     assert len(imagined) == 2 * 4
 
 
 def test_keep_replay_option_keeps_the_real_data(tmp_path, updates):
     ExplorationTrainer(tiny(tmp_path, "exploration.policy.reset_replay=false", steps=21)).run()
-    assert updates[3]["size"] == 20 + (4 + 1) * 6
+    assert updates[3]["size"] == 20 + (4 + 4) * 6
 
 
 def test_reactive_mode_builds_a_new_agent_per_replan_with_only_reactive_updates(tmp_path, updates, plans):
@@ -218,7 +220,7 @@ def test_evaluation_agent_prefills_task_rewards_and_keeps_its_replay(tmp_path, u
         assert all(u["size"] == 30 for u in first[:3])
         torch.testing.assert_close(first[0]["reward"], expected.to(first[0]["reward"].dtype))
         # Kept: the real transitions stay in front of the imagined ones, none overwritten.
-        assert first[3]["size"] == 30 + (4 + 1) * 6
+        assert first[3]["size"] == 30 + (4 + 4) * 6
         assert len(agent.replay_buffer) == 30 + 3 * 4 * 6
         torch.testing.assert_close(agent.replay_buffer.storage[:30]["next", "reward"], first[0]["reward"])
 
@@ -232,6 +234,8 @@ def resolved(capsys, recipe, *overrides):
 EXPECTED = {
     "LapMCEnt": {"model": {"kind": "laplace", "activation": "silu", "objective": "nll", "noise_multiplier": 5.0},
                  "utility": {"name": "entropy"}, "sampling": "moments"},
+    "LapLinEnt": {"model": {"kind": "laplace", "predictive": "linearized", "noise_multiplier": 5.0},
+                  "utility": {"name": "entropy", "covariance": "full"}, "sampling": "moments"},
     "LapMCRenyi": {"model": {"kind": "laplace", "activation": "relu", "objective": "map", "noise_multiplier": 5.0},
                    "utility": {"name": "jrd", "decay": 0.1}, "sampling": "ts1"},
     "MCDropEnt": {"model": {"kind": "dropout", "dropout_after": 3, "dropout": 0.25}, "utility": {"name": "entropy"},
@@ -255,23 +259,40 @@ def test_each_recipe_resolves_to_the_authors_settings(capsys, recipe):
         for key, value in want["utility"].items():
             assert ex["utility"][key] == value, (prefix + recipe, key)
         assert ex["policy"]["sampling"] == want["sampling"]
+        # The task policies imagine as the exploration did (get_model(method=eval_method)).
+        assert ev["policy"]["sampling"] == want["sampling"]
         assert ex["policy"]["moments_covariance"] == "diagonal"
         assert ex["policy"]["sac"]["alpha"] == want.get("alpha", 0.02)
         assert ex["mode"] == want.get("mode", "active")
         for section in (ex, ev):
             assert section["policy"]["start_states"] == "current"
             assert section["policy"]["reactive_updates"] == 100
-            assert section["policy"]["sac"]["replay_capacity"] == 10_000_000
+            assert section["policy"]["update_schedule"] == "episode"
+            assert section["policy"]["horizon"] == (50 if section is ex else 100)
+            sac = section["policy"]["sac"]
+            assert sac["replay_capacity"] == 10_000_000
+            assert (sac["version"], sac["activation"], sac["init"], sac["log_std"]) == (1, "leaky_relu", "orthogonal", "tanh_range")
+            assert (sac["grad_clip"], sac["action_penalty"], sac["lr"], sac["batch_size"]) == (5.0, 0.001, 1e-3, 4096)
+            assert (sac["tau"], sac["gamma"], sac["fixed_alpha"], section["policy"]["num_actors"]) == (0.005, 0.99, True, 128)
+        assert ev["policy"]["sac"]["alpha"] == 0.4
         assert ex["policy"]["reset_replay"] is True and ev["policy"]["reset_replay"] is False
         assert ex["policy"]["warmup_episodes"] + ex["policy"]["episodes"] == 50
-        assert ex["model"]["marglik_prior_init"] == 5.0 and ex["model"]["marglik_noise_init"] == 1.0
-        assert ex["model"]["marglik_carry_over"] is True
+        assert (ev["policy"]["warmup_episodes"], ev["policy"]["episodes"]) == (3, 247)  # 250 in all
+        assert ex["model"]["marglik_prior_init"] == pytest.approx(math.e) and ex["model"]["marglik_noise_init"] == pytest.approx(math.e)
+        assert ex["model"]["marglik_carry_over"] is False
+        assert (ex["model"]["prior_precision_init"], ex["model"]["noise_std_init"]) == (5.0, 1.0)
+        assert ex["model"]["carry_hyperparameters"] is True and ex["model"]["variance_offset"] is True
+        assert ex["model"]["init"] == "authors"
+        assert (ex["warmup_steps"], ex["replan_every"], ex["model"]["epochs"], ev["epochs"]) == (256, 25, 50, 200)
+        # The evaluation model is trained without input noise (the Panda's 0.002 is exploration's).
+        assert ev["train_noise"] == {"state": 0.0, "action": 0.0, "target": 0.0}
+        assert evaluation_model_config(load_config(recipe, ["env=panda"] if prefix else [])).train_noise.state == 0.0
         assert ex["policy"]["normalize_observations"] and ev["policy"]["normalize_observations"]
         assert ev["model"] == "method" and ev["epochs"] == 200
         if prefix:
             # 9. The authors' Panda noise and score.
             assert ex["observation_noise"] == 2e-6 and ev["observation_noise"] == 0.0
-            action = 0.0 if recipe == "LapMCEnt" else 0.002
+            action = 0.0 if recipe in ("LapMCEnt", "LapLinEnt") else 0.002  # the entropy Laplace models
             assert ex["model"]["train_noise"] == {"state": 0.002, "action": action, "target": 0.002}
             assert ev["score"] == "sum_of_best"
         else:
@@ -328,37 +349,114 @@ def small_data(n=96, seed=0):
     return TensorDict({"observation": obs, "action": act, ("next", "observation"): nxt}, [n])
 
 
-def test_marglik_starts_at_prior_5_noise_1_and_carries_its_values_over():
+def test_marglik_starts_at_e_every_fit_and_its_values_feed_the_next_fits_prior_and_variance_offset():
     data = small_data()
-    model = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16, 16), subnet_size=30, marglik_steps=0)
+    model = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16, 16), subnet_size=30, marglik_steps=0, noise_multiplier=5.0)
+    assert model.hyperparameters == (5.0, 1.0)  # what the authors' constructor gets
+    assert model.net.logvar_offset.item() == 0.0  # log 1²
     model.fit(data, epochs=1, batch_size=32, seed=0)
-    # No marglik steps: the fit returns its starting point.
-    assert (model.fitted_prior_precision.item(), model.fitted_noise_std.item()) == pytest.approx((5.0, 1.0))
+    # No marglik steps: the fit returns its start, log λ = log σ = 1 (laplace-torch's idiom).
+    assert (model.fitted_prior_precision.item(), model.fitted_noise_std.item()) == pytest.approx((math.e, math.e))
+    # Carried on: the fitted λ and the posterior's noise, 5 σ.
+    assert model.hyperparameters == pytest.approx((math.e, 5 * math.e))
+    assert model.net.logvar_offset.item() == pytest.approx(2 * math.log(5 * math.e))
     model.marglik_steps = 50
     model.fit(data, epochs=1, batch_size=32, seed=1, reinitialize=True)
     learned = (model.fitted_prior_precision.item(), model.fitted_noise_std.item())
-    assert abs(learned[0] - 5.0) > 1e-3 and abs(learned[1] - 1.0) > 1e-3
+    assert abs(learned[0] - math.e) > 1e-3 and abs(learned[1] - math.e) > 1e-3
+    # One Adam step behind the optimiser: the values of the 50th evaluation, i.e. after 49 steps.
+    history = model.fit_diagnostics["log_marginal_likelihood"]
+    assert len(history) == 50
     model.marglik_steps = 0
-    model.fit(data, epochs=1, batch_size=32, seed=2, reinitialize=True)  # fresh weights, carried values
-    assert (model.fitted_prior_precision.item(), model.fitted_noise_std.item()) == pytest.approx(learned, rel=1e-12)
-    # Without carry-over every fit starts again from (5, 1).
-    other = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16, 16), subnet_size=30, marglik_carry_over=False)
+    model.fit(data, epochs=1, batch_size=32, seed=2, reinitialize=True)  # fresh weights: back at (e, e)
+    assert (model.fitted_prior_precision.item(), model.fitted_noise_std.item()) == pytest.approx((math.e, math.e))
+    # With carry-over (an option), a fit starts where the last one ended instead.
+    other = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16, 16), subnet_size=30, marglik_carry_over=True)
     other.fit(data, epochs=1, batch_size=32, seed=0)
+    learned = (other.fitted_prior_precision.item(), other.fitted_noise_std.item())
     other.marglik_steps = 0
     other.fit(data, epochs=1, batch_size=32, seed=1)
-    assert (other.fitted_prior_precision.item(), other.fitted_noise_std.item()) == pytest.approx((5.0, 1.0))
+    assert (other.fitted_prior_precision.item(), other.fitted_noise_std.item()) == pytest.approx(learned, rel=1e-12)
 
 
-def test_map_objective_is_summed_nll_plus_the_gaussian_prior_at_the_current_precision():
+def test_marglik_keeps_the_values_of_its_last_evaluation():
+    from torchrl_bmbrl.models.laplace.hyperparameters import fit_marglik, laplace_log_marginal_likelihood
+
+    data = small_data()
+    model = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16, 16), subnet_size=30, marglik_steps=0)
+    model.fit(data, epochs=2, batch_size=32, seed=0)
+    x, t = model._normalized_batch(*model._training_tensors(data))
+    curv = model._curvature(x, t)
+    eig = torch.linalg.eigvalsh(curv.ggn)
+    sq_norm = model._current_subnet().pow(2).sum()
+    kept = fit_marglik(eig, curv, sq_norm, prior=None, fitted_noise=True, start=(math.e, math.e), steps=5, lr=0.1)
+    # By hand, the laplace-torch loop: evaluate at (λ_k, σ_k), step; the last evaluation is k = 4.
+    log_prior, log_sigma = (torch.ones((), dtype=torch.float64, requires_grad=True) for _ in range(2))
+    optimizer = torch.optim.Adam([log_prior, log_sigma], lr=0.1)
+    for _ in range(5):
+        last = (log_prior.exp().item(), log_sigma.exp().item())
+        optimizer.zero_grad()
+        value = laplace_log_marginal_likelihood(
+            eig, prior_precision=log_prior.exp(), subnet_sq_norm=sq_norm, noise_std=log_sigma.exp(),
+            sum_sq_residuals=curv.sum_sq_residuals, num_observations=curv.num_observations,
+        )
+        (-value).backward()
+        optimizer.step()
+    assert kept[:2] == pytest.approx(last, rel=1e-9)
+    assert kept[:2] != pytest.approx((log_prior.exp().item(), log_sigma.exp().item()), rel=1e-9)
+
+
+def test_the_variance_head_predicts_with_the_log_noise_offset_inside_its_bound():
+    data = small_data()
+    model = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16,), subnet_size=20, noise_multiplier=5.0)
+    model.fit(data, epochs=2, batch_size=32, seed=0)
+    sigma = model.hyperparameters[1]
+    x = model.normalizer.normalize_input(torch.cat([data["observation"][:5], data["action"][:5]], -1))
+    raw = model.net.layers[-1](model.net.hidden(x))[..., 3:]
+    expected = torch.exp(-5.0 + 4.0 * torch.sigmoid(raw + math.log(sigma**2)))
+    var = model.predict(data["observation"][:5], data["action"][:5], normalized=True).var
+    torch.testing.assert_close(var, expected.unsqueeze(-2).expand_as(var), rtol=1e-5, atol=1e-7)
+    # Without the offset (an option) the head is the plain soft bound.
+    plain = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16,), subnet_size=20, variance_offset=False)
+    plain.set_hyperparameters(prior_precision=1.0, noise_std=3.0)
+    assert plain.net.logvar_offset.item() == 0.0
+
+
+def test_the_evaluation_model_starts_from_the_explorations_last_carried_hyperparameters(tmp_path, monkeypatch):
+    cfg = tiny(tmp_path, kind="laplace", steps=40)
+    ExplorationTrainer(cfg).run()
+    rows = {int(r["step"]): r for r in read_rows(tmp_path / HYPERPARAMETERS_CSV)}
+    assert sorted(rows) == [20, 30]  # one per refit before the last step (the last one at 40 is not run)
+    seen = []
+    original = evaluation_module.fit_model
+
+    def recording(model, data, model_cfg, **kwargs):
+        seen.append(model.hyperparameters)
+        return original(model, data, model_cfg, **kwargs)
+
+    monkeypatch.setattr(evaluation_module, "fit_model", recording)
+    EvaluationTrainer(cfg).run()  # evaluation at step 40: the values of the refit at 30
+    assert seen == [pytest.approx((float(rows[30]["prior_precision"]), float(rows[30]["noise_std"])))]
+    assert seen[0] != pytest.approx((5.0, 1.0))
+
+
+def test_map_objective_is_the_authors_summed_nll_plus_the_whole_prior_on_every_minibatch():
     model = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(8,), subnet_size=10, objective="map", activation="relu")
-    loss = WorldModelLoss(model, objective="map", dataset_size=400)
+    loss = WorldModelLoss(model, objective="map")
     x, t = torch.randn(32, 5), torch.randn(32, 3)
     mean, logvar = model.net(x)
-    nll = 0.5 * ((mean - t) ** 2 / logvar.exp() + logvar).sum()
-    prior = 0.5 * 5.0 * sum((p**2).sum() for p in model.net.parameters())
-    torch.testing.assert_close(loss.normalized_loss(x, t), nll + 32 / 400 * prior)
-    model.marglik_start[0] = 2.0  # the carried-over prior precision
-    torch.testing.assert_close(loss.normalized_loss(x, t), nll + 32 / 400 * 0.4 * prior)
+    var = logvar.exp()
+    nll = ((mean - t) ** 2 / var + torch.log(var)).sum()  # their loss: summed, no ½, no log 2π
+
+    def prior(lam):  # -Σ log N(θ; 0, 1/λ) over every parameter, weights and biases of all heads
+        normal = torch.distributions.Normal(0.0, (1.0 / lam) ** 0.5)
+        return -sum(normal.log_prob(p).sum() for p in model.net.parameters())
+
+    torch.testing.assert_close(loss.normalized_loss(x, t), nll + prior(5.0))
+    # The same whole prior on a minibatch of any size (no B/n share).
+    torch.testing.assert_close(loss.normalized_loss(x[:4], t[:4]), ((mean[:4] - t[:4]) ** 2 / var[:4] + torch.log(var[:4])).sum() + prior(5.0))
+    model.set_hyperparameters(prior_precision=2.0, noise_std=1.0)  # the carried prior precision
+    torch.testing.assert_close(loss.normalized_loss(x, t), nll + prior(2.0))
 
 
 def test_training_noise_perturbs_each_minibatch_with_the_given_stds(monkeypatch):
@@ -461,8 +559,9 @@ def test_moments_step_samples_the_moment_matched_gaussian():
     model = FixedGaussians()
     env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="moments", seed=0)
     nxt = env.rand_step(env.reset())["next", "observation"]
-    # Mixture moments: mean 0, variance = Var(locs) + mean(stds²).
-    expected_var = model.locs.var(unbiased=False) + (model.stds**2).mean()
+    # Moments of the members: mean 0, variance = Var(locs) over N − 1 (the authors' var(dim=0))
+    # + mean(stds²).
+    expected_var = model.locs.var() + (model.stds**2).mean()
     assert nxt.mean().abs().item() < 2.0
     assert nxt.var(0).numpy() == pytest.approx([expected_var.item()] * 2, rel=0.03)
     # One Gaussian, not the mixture: a third of the samples fall between the members' modes.
@@ -492,3 +591,37 @@ def test_config_command_prints_the_resolved_config(capsys):
     assert cli(["config", "LapMCEnt", "exploration.stepz=3"]) == 2
     assert "exploration.stepz" in capsys.readouterr().err
     assert not math.isnan(cfg["exploration"]["model"]["noise_multiplier"])
+
+
+# Fidelity II: evaluation imagines like exploration; the refit schedule ---------------------------
+def test_an_entropy_methods_task_policies_imagine_with_the_moment_matched_predictive(tmp_path, monkeypatch):
+    cfg = tiny(tmp_path, "evaluation.episodes=1", kind="laplace", steps=21)
+    ExplorationTrainer(cfg).run()
+    built = []
+    original = BayesianModelEnv.__init__
+
+    def recording(self, *args, **kwargs):
+        built.append(kwargs["sampling"])
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(BayesianModelEnv, "__init__", recording)
+    EvaluationTrainer(cfg).run()
+    assert built == ["moments"]
+    # Random is evaluated with MAX's model, which imagines with TS1 (the quickstart's comparison).
+    (random,) = comparison_configs(load_config("quickstart"))
+    assert (random.evaluation.model, random.evaluation.policy.sampling) == ("ensemble", "ts1")
+    assert load_config("MAX").evaluation.policy.sampling == "ts1"
+
+
+def test_refits_at_the_warmup_end_then_at_every_multiple_of_replan_every(tmp_path, monkeypatch):
+    refits = []
+    original = ExplorationTrainer._refit
+
+    def recording(self, model, data, step, metrics=None):
+        refits.append(step)
+        return original(self, model, data, step, metrics)
+
+    monkeypatch.setattr(ExplorationTrainer, "_refit", recording)
+    # The authors' 256 / 25 gives 256, 275, 300: here warm-up 25, every 10 gives 25, 30, 40.
+    ExplorationTrainer(tiny(tmp_path, "exploration.warmup_steps=25", steps=45, episode_length=100)).run()
+    assert refits == [25, 30, 40]

@@ -11,3 +11,6 @@ method: EnsEnt
 exploration:
   utility: {squash: true}
   policy: {sampling: moments}
+# The task policies imagine with the method's own predictive too (the authors' get_model(method=eval_method)).
+evaluation:
+  policy: {sampling: moments}

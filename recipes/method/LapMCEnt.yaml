@@ -13,3 +13,6 @@ exploration:
   model: {noise_multiplier: 5.0}
   utility: {squash: true}
   policy: {sampling: moments}
+# The task policies imagine with the method's own predictive too (the authors' get_model(method=eval_method)).
+evaluation:
+  policy: {sampling: moments}

@@ -18,7 +18,8 @@ run_dir: runs/quickstart/${method}/seed${seed}
 seed: 0
 device: cpu
 compare:
-  Random: {exploration: {mode: random}, evaluation: {model: ensemble}}
+  # Random is evaluated with MAX's model, as the authors do: an ensemble imagining with TS1.
+  Random: {exploration: {mode: random}, evaluation: {model: ensemble, policy: {sampling: ts1}}}
 exploration:
   mode: active
   steps: 1000
@@ -52,6 +53,7 @@ evaluation:
     horizon: 40
     num_actors: 32
     warmup_episodes: 1
+    sampling: moments
     sac:
       hidden_sizes: [64, 64]
       batch_size: 256

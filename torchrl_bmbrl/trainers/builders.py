@@ -62,23 +62,25 @@ def _instantiate(node, **kwargs):
 # settings (epochs, lr, ...) are fit_model's and the other kinds' fields are not this kind's,
 # so both pass through ``unused``.
 def ensemble_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
-                   device="cpu", **unused) -> DeepEnsemble:
+                   init: str = "authors", device="cpu", **unused) -> DeepEnsemble:
     """A :class:`~torchrl_bmbrl.models.DeepEnsemble` of ``num_samples`` members (``model=ensemble``)."""
     return DeepEnsemble(observation_dim, action_dim, num_members=num_samples, hidden_sizes=tuple(hidden_sizes),
-                        activation=activation, device=device)
+                        activation=activation, init=init, device=device)
 
 
 def dropout_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
-                  dropout: float, dropout_after: int | None, device="cpu", **unused) -> MCDropout:
+                  dropout: float, dropout_after: int | None, init: str = "authors", device="cpu", **unused) -> MCDropout:
     """An :class:`~torchrl_bmbrl.models.MCDropout` network (``model=dropout``)."""
     return MCDropout(observation_dim, action_dim, num_samples=num_samples, dropout=dropout, dropout_after=dropout_after,
-                     hidden_sizes=tuple(hidden_sizes), activation=activation, device=device)
+                     hidden_sizes=tuple(hidden_sizes), activation=activation, init=init, device=device)
 
 
 def laplace_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
                   subnet_size: int, subnet_selection: str, prior_precision: str, predictive: str,
                   noise_multiplier: float, marglik_prior_init: float, marglik_noise_init: float,
-                  marglik_carry_over: bool, objective: str, device="cpu", **unused) -> SubnetLaplace:
+                  marglik_carry_over: bool, objective: str, prior_precision_init: float = 5.0,
+                  noise_std_init: float = 1.0, carry_hyperparameters: bool = True, variance_offset: bool = True,
+                  init: str = "authors", device="cpu", **unused) -> SubnetLaplace:
     """A :class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` (``model=laplace``); a numeric
     ``prior_precision`` string is a fixed precision."""
     prior = prior_precision if prior_precision in ("marglik", "validation") else float(prior_precision)
@@ -86,8 +88,10 @@ def laplace_model(observation_dim: int, action_dim: int, *, num_samples: int, hi
         observation_dim, action_dim, num_samples=num_samples, subnet_size=subnet_size,
         subnet_selection=subnet_selection, prior_precision=prior, predictive=predictive,
         noise_multiplier=noise_multiplier, marglik_init=(marglik_prior_init, marglik_noise_init),
-        marglik_carry_over=marglik_carry_over, objective=objective, hidden_sizes=tuple(hidden_sizes),
-        activation=activation, device=device,
+        marglik_carry_over=marglik_carry_over, hyperparameters_init=(prior_precision_init, noise_std_init),
+        carry_hyperparameters=carry_hyperparameters, variance_offset=variance_offset,
+        objective=objective, hidden_sizes=tuple(hidden_sizes),
+        activation=activation, init=init, device=device,
     )
 
 
@@ -142,9 +146,10 @@ def prediction_error_utility(model: BayesianWorldModel, *, squash: bool, error_s
 def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:
     s = cfg.sac
     return SACConfig(
-        hidden_sizes=tuple(s.hidden_sizes), lr=s.lr, alpha=s.alpha, fixed_alpha=s.fixed_alpha, gamma=s.gamma,
-        tau=s.tau, batch_size=s.batch_size, replay_capacity=s.replay_capacity, version=s.version, device=str(device),
-        precision=cfg.precision,
+        hidden_sizes=tuple(s.hidden_sizes), activation=s.activation, lr=s.lr, alpha=s.alpha,
+        fixed_alpha=s.fixed_alpha, gamma=s.gamma, tau=s.tau, batch_size=s.batch_size,
+        replay_capacity=s.replay_capacity, version=s.version, init=s.init, log_std=s.log_std,
+        grad_clip=s.grad_clip, action_penalty=s.action_penalty, device=str(device), precision=cfg.precision,
     )
 
 
@@ -291,7 +296,9 @@ def plan_in_model(
     transitions rewarded by the utility or the task), ``cfg.reactive_updates`` SAC updates run
     on it, the replay is emptied if ``cfg.reset_replay`` (exploration), then
     ``cfg.warmup_episodes`` random and ``cfg.episodes`` policy episodes of ``cfg.horizon``
-    imagined steps run from ``start_states`` (the current real state, or a pool of states).
+    imagined steps run from ``start_states`` (the current real state, or a pool of states),
+    the updates following each frozen-policy episode (``cfg.update_schedule="episode"``) or
+    each step (``"step"``).
 
     Args:
         start_states: ``[M, obs_dim]`` states the imagined actors start from.
@@ -312,7 +319,7 @@ def plan_in_model(
         prefill = normalize_transitions(prefill.to(device), agent.observation_transform)
     stats = train_policy_in_env(
         env, agent, episodes=cfg.episodes, steps_per_episode=cfg.horizon, warmup_episodes=cfg.warmup_episodes,
-        updates_per_step=cfg.updates_per_step, prefill=prefill,
+        updates_per_step=cfg.updates_per_step, update_schedule=cfg.update_schedule, prefill=prefill,
         reactive_updates=cfg.reactive_updates if prefill is not None else 0, reset_replay=cfg.reset_replay,
         progress=progress,
     )

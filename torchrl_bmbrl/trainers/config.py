@@ -75,6 +75,9 @@ class ModelConfig:
     num_samples: int = 32
     hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [512, 512, 512, 512])
     activation: str = "silu"
+    # "authors": zero biases, Xavier-uniform (SiLU) or Kaiming-normal hidden layers, Xavier-normal
+    # heads (their models.py); "torch": nn.Linear's default.
+    init: str = "authors"
     dropout: float = 0.25
     # 1-based hidden layer the dropout follows; null: the third (the authors' 0-based index 2
     # of four layers), or the last of fewer.
@@ -83,11 +86,18 @@ class ModelConfig:
     subnet_selection: str = "magnitude"
     prior_precision: str = "marglik"  # "marglik", "validation" or a number
     noise_multiplier: float = 1.0  # the authors' Laplace recipes widen the posterior with 5.0
-    # Where the marginal-likelihood fit starts (authors: prior 5, noise 1) and whether each
-    # refit starts from the values the previous one found.
-    marglik_prior_init: float = 5.0
-    marglik_noise_init: float = 1.0
-    marglik_carry_over: bool = True
+    # Where every marginal-likelihood fit starts (authors: log λ = log σ = 1, i.e. e and e), and
+    # whether a refit starts from the values the previous one found instead.
+    marglik_prior_init: float = 2.718281828459045
+    marglik_noise_init: float = 2.718281828459045
+    marglik_carry_over: bool = False
+    # The Laplace model's carried (λ, σ) before its first fit (authors: prior 5, noise 1). After
+    # each fit they become the fitted λ and noise_multiplier · σ, and feed the MAP prior, the
+    # variance head's log σ² offset, the next refit and the evaluation model.
+    prior_precision_init: float = 5.0
+    noise_std_init: float = 1.0
+    carry_hyperparameters: bool = True
+    variance_offset: bool = True
     # "nll": mean Gaussian NLL; "map" (Laplace only): summed NLL + Gaussian prior at the current
     # prior precision, the authors' LapMCRenyi objective.
     objective: str = "nll"
@@ -121,9 +131,12 @@ class UtilityConfig:
 
 @dataclasses.dataclass
 class SACSettings:
-    """SAC hyper-parameters (see :class:`torchrl_bmbrl.trainers.sac.SACConfig`)."""
+    """SAC hyper-parameters (see :class:`torchrl_bmbrl.trainers.sac.SACConfig`); the defaults
+    are the authors' SAC (MAX's ``sac.py``). TorchRL's SAC v2 as it comes: ``version=2
+    activation=relu init=torchrl log_std=softplus grad_clip=null action_penalty=0``."""
 
     hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [256, 256])
+    activation: str = "leaky_relu"
     lr: float = 1e-3
     alpha: float = 0.02
     fixed_alpha: bool = True
@@ -132,8 +145,14 @@ class SACSettings:
     batch_size: int = 4096
     # The authors' 1e7 never overwrites; the storage is sized to what a re-plan adds.
     replay_capacity: int = 10_000_000
-    # 2: twin Q networks (TorchRL's default); 1: with a state-value network, as the authors' code.
-    version: int = 2
+    # 1: with a state-value network, as the authors' code; 2: TorchRL's twin-Q SAC.
+    version: int = 1
+    # "orthogonal": orthogonal weights, zero biases (authors); "torchrl": the layers' defaults.
+    init: str = "orthogonal"
+    # "tanh_range": log-std squashed into [-20, 2], -9 at a zero input (authors); "softplus": TorchRL's.
+    log_std: str = "tanh_range"
+    grad_clip: Optional[float] = 5.0  # by value, every network (authors); null disables
+    action_penalty: float = 0.001  # c · (mean tanh(μ)² + mean log σ²) on the actor loss (authors)
 
 
 @dataclasses.dataclass
@@ -146,6 +165,9 @@ class PolicyConfig:
     warmup_episodes: int = 3
     updates_per_step: int = 1
     reactive_updates: int = 100
+    # "episode": each imagined episode runs with the policy frozen, then updates_per_step x horizon
+    # updates (the authors' SAC.episode); "step": updates_per_step updates after every step.
+    update_schedule: str = "episode"
     # "current": every imagined actor starts from the real state the policy is about to act
     # in (exploration) or the real episode's reset state (evaluation), as the authors do;
     # "buffer": from states drawn from the real buffer.
@@ -197,13 +219,17 @@ class EvaluationConfig:
     model: str = "method"
     ensemble: ModelConfig = dataclasses.field(default_factory=lambda: ModelConfig(kind="ensemble"))
     epochs: int = 200  # the evaluation model's epochs, whichever model it is
+    # The evaluation model's training noise: none in the authors' code (their Panda's 0.002 is
+    # exploration's only).
+    train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
     # The headline score per (task, step): "mean" over episodes, or the authors' Panda score
     # "sum_of_best" (each episode's score summed over the episodes); summary.csv holds both.
     score: str = "mean"
     # The authors keep HalfCheetah's exploration noise while evaluating; the Panda uses none.
     observation_noise: float = 0.02
     policy: PolicyConfig = dataclasses.field(
-        default_factory=lambda: PolicyConfig(episodes=250, horizon=100, reset_replay=False, sac=SACSettings(alpha=0.4))
+        # 3 random + 247 policy episodes: the authors' 250 in all.
+        default_factory=lambda: PolicyConfig(episodes=247, horizon=100, reset_replay=False, sac=SACSettings(alpha=0.4))
     )
 
 
@@ -459,6 +485,8 @@ def validate(cfg: DictConfig | RunConfig) -> None:
     Raises:
         ConfigError: naming the first offending key.
     """
+    from torchrl_bmbrl.trainers.policy import UPDATE_SCHEDULES
+    from torchrl_bmbrl.trainers.sac import ACTIVATIONS, INITS, LOG_STD_MAPPINGS
     from torchrl_bmbrl.utilities import utility_names
 
     if OmegaConf.is_missing(cfg, "method") if isinstance(cfg, DictConfig) else cfg.method is MISSING:
@@ -494,12 +522,22 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("evaluation.epochs", ev.epochs, "a non-negative integer")
     validate_model(ex.model, "exploration.model")
     validate_model(ev.ensemble, "evaluation.ensemble")
+    validate_train_noise(ev.train_noise, "evaluation.train_noise")
     for prefix, section in (("exploration", ex), ("evaluation", ev)):
         policy = section.policy
         if policy.sampling not in ("ts1", "moments"):
             fail(f"{prefix}.policy.sampling", policy.sampling, "'ts1' or 'moments'")
         if policy.sac.version not in (1, 2):
             fail(f"{prefix}.policy.sac.version", policy.sac.version, "1 (with a value network, the authors') or 2")
+        if policy.update_schedule not in UPDATE_SCHEDULES:
+            fail(f"{prefix}.policy.update_schedule", policy.update_schedule, f"one of {UPDATE_SCHEDULES}")
+        for key, allowed in (("activation", tuple(ACTIVATIONS)), ("init", INITS), ("log_std", LOG_STD_MAPPINGS)):
+            if getattr(policy.sac, key) not in allowed:
+                fail(f"{prefix}.policy.sac.{key}", getattr(policy.sac, key), f"one of {allowed}")
+        if policy.sac.grad_clip is not None and not policy.sac.grad_clip > 0:
+            fail(f"{prefix}.policy.sac.grad_clip", policy.sac.grad_clip, "a positive clip value or null")
+        if policy.sac.action_penalty < 0:
+            fail(f"{prefix}.policy.sac.action_penalty", policy.sac.action_penalty, "a non-negative coefficient")
         if policy.moments_covariance not in ("diagonal", "full"):
             fail(f"{prefix}.policy.moments_covariance", policy.moments_covariance, "'diagonal' or 'full'")
         if policy.cudagraphs and not str(cfg.device).startswith("cuda"):
@@ -545,6 +583,8 @@ def validate_model(model: ModelConfig, prefix: str) -> None:
         fail(f"{prefix}.num_samples", model.num_samples, "N >= 2 members/samples")
     if not model.hidden_sizes or min(model.hidden_sizes) < 1:
         fail(f"{prefix}.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
+    if model.init not in ("authors", "torch"):
+        fail(f"{prefix}.init", model.init, "'authors' or 'torch'")
     if model.predictive not in ("mc", "linearized"):
         fail(f"{prefix}.predictive", model.predictive, "'mc' or 'linearized'")
     if model.prior_precision not in ("marglik", "validation"):
@@ -566,9 +606,16 @@ def validate_model(model: ModelConfig, prefix: str) -> None:
         fail(f"{prefix}.objective", model.objective, "'nll' for a non-Laplace model (the MAP prior is the Laplace prior precision)")
     if model.kind == "laplace" and not (model.marglik_prior_init > 0 and model.marglik_noise_init > 0):
         fail(f"{prefix}.marglik_prior_init", [model.marglik_prior_init, model.marglik_noise_init], "positive initial prior precision and noise std")
+    if model.kind == "laplace" and not (model.prior_precision_init > 0 and model.noise_std_init > 0):
+        fail(f"{prefix}.prior_precision_init", [model.prior_precision_init, model.noise_std_init], "positive prior precision and noise std")
+    validate_train_noise(model.train_noise, f"{prefix}.train_noise")
+
+
+def validate_train_noise(noise: TrainingNoise, prefix: str) -> None:
+    """Checks a training-noise section (three non-negative stds)."""
     for name in ("state", "action", "target"):
-        if getattr(model.train_noise, name) < 0:
-            fail(f"{prefix}.train_noise.{name}", getattr(model.train_noise, name), "a non-negative std")
+        if getattr(noise, name) < 0:
+            fail(f"{prefix}.{name}", getattr(noise, name), "a non-negative std")
 
 
 def to_yaml(cfg) -> str:

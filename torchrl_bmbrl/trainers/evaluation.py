@@ -16,7 +16,8 @@ from torchrl_bmbrl.trainers.builders import fit_model, make_model, plan_in_model
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
-from torchrl_bmbrl.trainers.results import append_rows, read_rows, write_summary
+from torchrl_bmbrl.models.laplace import SubnetLaplace
+from torchrl_bmbrl.trainers.results import append_rows, carried_hyperparameters, read_rows, write_summary
 
 logger = logging.getLogger(__name__)
 
@@ -44,10 +45,12 @@ def run_real_episode(env, policy, task: Task, *, device, tensordict=None) -> flo
 
 def evaluation_model_config(cfg: RunConfig):
     """The evaluation model's config: the method's own model or the ensemble, with
-    ``evaluation.epochs`` (see :class:`~torchrl_bmbrl.trainers.config.EvaluationConfig`)."""
+    ``evaluation.epochs`` and ``evaluation.train_noise`` (none by default: the authors train
+    their evaluation models without it; see
+    :class:`~torchrl_bmbrl.trainers.config.EvaluationConfig`)."""
     ev = cfg.evaluation
     own = ev.model == "method" and cfg.exploration.mode in ("active", "reactive")
-    return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble, {"epochs": ev.epochs})
+    return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble, {"epochs": ev.epochs, "train_noise": ev.train_noise})
 
 
 class EvaluationTrainer:
@@ -99,6 +102,10 @@ class EvaluationTrainer:
             start = time.perf_counter()
             model_cfg = evaluation_model_config(cfg)
             model = make_model(model_cfg, obs_dim, act_dim, device=self.device)
+            carried = carried_hyperparameters(self.run_dir, step) if isinstance(model, SubnetLaplace) else None
+            if carried is not None:
+                # The authors' evaluation model starts from the exploration's carried λ and σ.
+                model.set_hyperparameters(**carried)
             fit_model(model, data, model_cfg, seed=cfg.seed + step)
             # Kept for held-out checks on other runs' buffers (tensors only: load with weights_only).
             torch.save({"step": step, "model": model.state_dict()}, self.run_dir / f"evaluation_model_{step}.pt")

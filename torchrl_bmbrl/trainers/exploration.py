@@ -22,13 +22,14 @@ from torchrl.trainers import Trainer
 
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
+from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.trainers.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel, train_reactive
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, RefitWorldModel, RelabelWithUtility, Replan, SaveSnapshots
 from torchrl_bmbrl.trainers.logging import make_logger
 from torchrl_bmbrl.trainers.policy import preserved_rng
-from torchrl_bmbrl.trainers.results import write_metrics_row
+from torchrl_bmbrl.trainers.results import HYPERPARAMETERS_CSV, write_metrics_row
 from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
 logger = logging.getLogger(__name__)
@@ -327,6 +328,10 @@ class ExplorationTrainer:
             model.load_state_dict(last_good)
             logger.warning("step %d: keeping the last good model (skipping this refit).", step)
         self.timings["fit_s"] += time.perf_counter() - start
+        if isinstance(model, SubnetLaplace):
+            # What the authors' buffer carries into the next fit and into the evaluation model.
+            prior, noise = model.hyperparameters
+            write_metrics_row(self.run_dir / HYPERPARAMETERS_CSV, {"step": step, "prior_precision": prior, "noise_std": noise})
         if metrics is not None:
             metrics.log_scalar("explore/model_loss", losses[-1] if losses else float("nan"), step)
         logger.info("step %d: refit on %d transitions (loss %.3f)", step, len(data), losses[-1] if losses else float("nan"))

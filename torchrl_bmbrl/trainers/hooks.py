@@ -39,8 +39,15 @@ __all__ = [
 
 
 def replan_due(step: int, *, warmup_steps: int, every: int) -> bool:
-    """Whether the world model is refitted (and the policy re-planned) before real step ``step``."""
-    return step >= warmup_steps and (step - warmup_steps) % every == 0
+    """Whether the world model is refitted (and the policy re-planned) before real step ``step``:
+    at the warm-up's end and at every later multiple of ``every`` (the authors' ``main.py``:
+    256, 275, 300, ...).
+
+    Example:
+        >>> [s for s in range(240, 330) if replan_due(s, warmup_steps=256, every=25)]
+        [256, 275, 300, 325]
+    """
+    return step == warmup_steps or (step > warmup_steps and step % every == 0)
 
 
 class PlanningPolicy(TensorDictModuleBase):

@@ -3,7 +3,8 @@
 ``evaluation.csv`` has one row per scored real episode (``step, method, task, episode,
 return``), appended as episodes finish, so an interrupted evaluation resumes;
 ``summary.csv`` aggregates it per (method, task, step); ``exploration_metrics.csv`` has one row
-per exploration snapshot.
+per exploration snapshot; ``model_hyperparameters.csv`` one row per refit of a Laplace model
+(the ``prior_precision`` and ``noise_std`` it carries on, :func:`carried_hyperparameters`).
 
 Example:
     >>> rows = [{"method": "m", "task": "t", "step": 10, "episode": k, "return": r}
@@ -20,9 +21,14 @@ import pathlib
 
 import torch
 
-__all__ = ["CSV_FIELDS", "append_rows", "format_table", "read_rows", "summarize", "write_metrics_row", "write_summary"]
+__all__ = [
+    "CSV_FIELDS", "HYPERPARAMETERS_CSV", "append_rows", "carried_hyperparameters", "format_table", "read_rows",
+    "summarize", "write_metrics_row", "write_summary",
+]
 
 CSV_FIELDS = ("step", "method", "task", "episode", "return")
+#: Per refit, the Laplace hyperparameters the exploration carries on (its fitted λ and 5·σ).
+HYPERPARAMETERS_CSV = "model_hyperparameters.csv"
 
 
 def append_rows(path: pathlib.Path, rows: list[dict]) -> None:
@@ -55,6 +61,26 @@ def write_metrics_row(path: pathlib.Path, row: dict) -> None:
         writer.writeheader()
         writer.writerows(rows)
     os.replace(tmp, path)
+
+
+def carried_hyperparameters(run_dir: pathlib.Path, step: int) -> dict[str, float] | None:
+    """The Laplace ``{prior_precision, noise_std}`` of the exploration's last refit before real
+    step ``step`` (the authors' evaluation model reads them from the buffer saved at ``step``,
+    before that step's refit), or ``None`` when the run fitted no Laplace model by then.
+
+    Example:
+        >>> import tempfile
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> for s, p in ((200, 3.0), (300, 4.0)):
+        ...     write_metrics_row(d / HYPERPARAMETERS_CSV, {"step": s, "prior_precision": p, "noise_std": 0.5})
+        >>> carried_hyperparameters(d, 300), carried_hyperparameters(d, 200)
+        ({'prior_precision': 3.0, 'noise_std': 0.5}, None)
+    """
+    rows = [r for r in read_rows(pathlib.Path(run_dir) / HYPERPARAMETERS_CSV) if int(r["step"]) < step]
+    if not rows:
+        return None
+    last = max(rows, key=lambda r: int(r["step"]))
+    return {"prior_precision": float(last["prior_precision"]), "noise_std": float(last["noise_std"])}
 
 
 def summarize(rows: list[dict]) -> list[dict]:

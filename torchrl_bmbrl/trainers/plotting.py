@@ -25,7 +25,9 @@ def collect_rows(paths: list[str | pathlib.Path]) -> list[dict]:
 def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
     """Draws one panel per task: for each method, the mean over seeds of the per-seed mean
     return at each step, with a ± std band across seeds (across the episodes when a method
-    has a single seed). Writes a PNG and returns its path.
+    has a single seed). A task evaluated at a single step is a bar chart instead (one bar per
+    method, the ± std as its error bar, the individual scores as dots): a line of one point
+    per method shows nothing. Writes a PNG and returns its path.
 
     Raises:
         ValueError: if there is nothing to plot.
@@ -53,6 +55,21 @@ def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
     tasks = sorted({t for t, _ in curves})
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks):
+        task_curves = {m: by_step for (t, m), by_step in sorted(curves.items()) if t == task}
+        if len({s for by_step in task_curves.values() for s in by_step}) == 1:
+            for x, (method, by_step) in enumerate(task_curves.items()):
+                (step, values), = by_step.items()
+                spread = "seeds" if len(seeds[(task, method)]) > 1 else "episodes"
+                bar = ax.bar(x, np.mean(values), yerr=np.std(values), capsize=4, alpha=0.7,
+                             label=f"{method} (± std over {spread})")
+                ax.plot([x] * len(values), values, "o", color="k", ms=3)
+            ax.set_xticks(range(len(task_curves)), list(task_curves))
+            ax.axhline(0.0, color="k", lw=0.6)
+            ax.set_title(f"{task}, {step} real steps")
+            ax.set_ylabel("task return")
+            ax.grid(alpha=0.3, axis="y")
+            ax.legend(fontsize=8)
+            continue
         for (t, method), by_step in sorted(curves.items()):
             if t != task:
                 continue

@@ -625,3 +625,33 @@ def test_refits_at_the_warmup_end_then_at_every_multiple_of_replan_every(tmp_pat
     # The authors' 256 / 25 gives 256, 275, 300: here warm-up 25, every 10 gives 25, 30, 40.
     ExplorationTrainer(tiny(tmp_path, "exploration.warmup_steps=25", steps=45, episode_length=100)).run()
     assert refits == [25, 30, 40]
+
+
+# Options beyond the authors' (issue 20's stall study) ----------------------------------------------
+def test_mean_sampling_steps_to_the_predictive_mean_without_noise():
+    model = FixedGaussians()
+    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=64, sampling="mean", seed=0)
+    nxt = env.rand_step(env.reset())["next", "observation"]
+    torch.testing.assert_close(nxt, model.locs.mean().expand_as(nxt))
+    with pytest.raises(ValueError, match="sampling='median'"):
+        BayesianModelEnv(model, torch.zeros(1, 2), sampling="median")
+
+
+def test_squash_settings_and_the_stochastic_deployment_reach_the_library():
+    cfg = load_config("quickstart", ["exploration.utility.squash_temperature=10", "exploration.utility.squash_scale=2",
+                                     "exploration.deploy=stochastic"])
+    utility = make_utility_module(cfg.exploration.utility, DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,)))
+    assert (utility.squash, utility.squash_scale, utility.squash_temperature) == (True, 2.0, 10.0)
+    from torchrl_bmbrl.trainers.hooks import PlanningPolicy
+    from torchrl.data import Bounded
+
+    model = DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,))
+    model.fit(small_data(), epochs=1, batch_size=32, seed=0)
+    agent = make_agent(model, Bounded(-1.0, 1.0, shape=(2,)), cfg.exploration.policy)
+    td = TensorDict({"observation": torch.zeros(200, 3)}, [200])
+    for deterministic in (True, False):
+        policy = PlanningPolicy(lambda obs, fallback: agent, device="cpu", deterministic=deterministic)
+        actions = policy(td.clone())["action"]
+        assert (actions.std(0).max() == 0) == deterministic  # the same state: one action, or samples
+    with pytest.raises(Exception, match="exploration.deploy"):
+        load_config("quickstart", ["exploration.deploy=greedy"])

@@ -17,6 +17,10 @@ from torchrl_bmbrl.models.precision import autocast, check_precision
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
+#: How an imagined step draws the next state (see :class:`BayesianModelEnv`).
+SAMPLINGS = ("ts1", "moments", "mean")
+
+
 class BayesianModelEnv(ModelBasedEnvBase):
     """``batch_size`` parallel actors whose transitions are sampled from a Bayesian world model.
 
@@ -36,7 +40,9 @@ class BayesianModelEnv(ModelBasedEnvBase):
       the authors' code; ``moments_covariance="full"`` keeps the epistemic correlations,
       ``N(loc, epistemic_cov + diag(aleatoric_var))``. The moments are matched to the same
       ``N`` Gaussians the step writes (one model pass per step, and the utility scores the
-      very draw the next state comes from).
+      very draw the next state comes from);
+    - ``sampling="mean"``: the predictive mean, no noise (not the authors': the imagined
+      trajectory then follows the actions alone, see docs/results.md).
 
     The per-sample predictions the model writes (``("prediction", "delta_loc")``, ...) are
     part of the observation spec, so utility transforms such as
@@ -51,7 +57,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
     Keyword Args:
         action_low, action_high: action bounds, tensors or floats broadcast to ``action_dim``.
         batch_size: number of parallel actors (default 128).
-        sampling: ``"ts1"`` or ``"moments"``.
+        sampling: ``"ts1"``, ``"moments"`` or ``"mean"``.
         moments_covariance: ``"diagonal"`` (default) or ``"full"``, for ``sampling="moments"``.
         reward_fn: ``reward_fn(observation, action, next_observation) -> [batch]``.
         device: where the actors live (the model is moved there).
@@ -84,7 +90,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
         action_low: torch.Tensor | float = -1.0,
         action_high: torch.Tensor | float = 1.0,
         batch_size: int = 128,
-        sampling: Literal["ts1", "moments"] = "ts1",
+        sampling: Literal["ts1", "moments", "mean"] = "ts1",
         moments_covariance: Literal["diagonal", "full"] = "diagonal",
         reward_fn: RewardFn | None = None,
         device: torch.device | str = "cpu",
@@ -93,8 +99,8 @@ class BayesianModelEnv(ModelBasedEnvBase):
         compile: bool = False,
         cudagraphs: bool = False,
     ):
-        if sampling not in ("ts1", "moments"):
-            raise ValueError(f"sampling={sampling!r}: expected 'ts1' or 'moments'.")
+        if sampling not in SAMPLINGS:
+            raise ValueError(f"sampling={sampling!r}: expected one of {SAMPLINGS}.")
         if moments_covariance not in ("diagonal", "full"):
             raise ValueError(f"moments_covariance={moments_covariance!r}: expected 'diagonal' or 'full'.")
         if not isinstance(batch_size, int) or batch_size < 1:
@@ -201,6 +207,8 @@ class BayesianModelEnv(ModelBasedEnvBase):
             loc, std = loc.gather(-2, pick).squeeze(-2), var.gather(-2, pick).squeeze(-2).sqrt()
             noise = torch.randn(loc.shape, generator=self._generator, device=self.device, dtype=loc.dtype)
             next_observation = loc + std * noise
+        elif self.sampling == "mean":
+            next_observation = self._moments(pred, observation, action).loc
         elif self.moments_covariance == "diagonal":
             moments = self._moments(pred, observation, action)
             std = (moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) + moments.aleatoric_var).clamp_min(0).sqrt()

@@ -118,29 +118,37 @@ def make_utility_module(cfg: UtilityConfig, model: BayesianWorldModel) -> Utilit
 
 
 # The utility/ group's factories; ``unused``: the shared UtilityConfig's fields of other utilities.
-def entropy_utility(model: BayesianWorldModel, *, squash: bool, covariance: str, **unused) -> GaussianEntropy:
+def _squash(squash: bool, squash_scale: float = 3.5, squash_temperature: float = 100.0) -> dict:
+    return {"squash": squash, "squash_scale": squash_scale, "squash_temperature": squash_temperature}
+
+
+def entropy_utility(model: BayesianWorldModel, *, squash: bool, covariance: str, squash_scale: float = 3.5,
+                    squash_temperature: float = 100.0, **unused) -> GaussianEntropy:
     """Gaussian entropy; of the closed-form epistemic covariance when the model predicts one
     (linearised Laplace)."""
     source = {"source": "covariance"} if "delta_epistemic_cov" in {k[-1] for k in model.out_keys} else {}
-    return GaussianEntropy(squash=squash, covariance=covariance, **source)
+    return GaussianEntropy(covariance=covariance, **_squash(squash, squash_scale, squash_temperature), **source)
 
 
-def jrd_utility(model: BayesianWorldModel, *, squash: bool, decay: float | None, **unused) -> JensenRenyiDivergence:
+def jrd_utility(model: BayesianWorldModel, *, squash: bool, decay: float | None, squash_scale: float = 3.5,
+                squash_temperature: float = 100.0, **unused) -> JensenRenyiDivergence:
     """The Jensen-Rényi divergence (MAX), with the variance ``decay`` if given."""
-    return JensenRenyiDivergence(squash=squash, decay=decay)
+    return JensenRenyiDivergence(decay=decay, **_squash(squash, squash_scale, squash_temperature))
 
 
-def disagreement_utility(model: BayesianWorldModel, *, squash: bool, **unused) -> Disagreement:
+def disagreement_utility(model: BayesianWorldModel, *, squash: bool, squash_scale: float = 3.5,
+                         squash_temperature: float = 100.0, **unused) -> Disagreement:
     """The members' disagreement on the mean."""
-    return Disagreement(squash=squash)
+    return Disagreement(**_squash(squash, squash_scale, squash_temperature))
 
 
-def prediction_error_utility(model: BayesianWorldModel, *, squash: bool, error_space: str = "state", **unused) -> PredictionError:
+def prediction_error_utility(model: BayesianWorldModel, *, squash: bool, error_space: str = "state", squash_scale: float = 3.5,
+                             squash_temperature: float = 100.0, **unused) -> PredictionError:
     """The prediction error; ``error_space="state"``: the authors' PERX error of the next state."""
     keys = {}
     if error_space == "state":
         keys = {"loc_key": model.prediction_keys["state_loc"], "target_key": model.prediction_keys["state_target"]}
-    return PredictionError(squash=squash, **keys)
+    return PredictionError(**_squash(squash, squash_scale, squash_temperature), **keys)
 
 
 def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:

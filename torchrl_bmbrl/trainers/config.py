@@ -122,6 +122,9 @@ class UtilityConfig:
     _target_: str = f"{_BUILDERS}.entropy_utility"
     name: str = "entropy"
     squash: bool = True
+    # The squash u -> squash_scale · sigmoid(u / squash_temperature) (authors: 3.5, 100).
+    squash_scale: float = 3.5
+    squash_temperature: float = 100.0
     covariance: str = "diagonal"
     decay: Optional[float] = None
     # prediction_error only: "state" is the authors' PERX error (next state normalised with the
@@ -202,6 +205,8 @@ class ExplorationConfig:
     episode_length: int = 100
     observation_noise: float = 0.02
     fsync: bool = False  # also survive a power cut (each real step waits for the disk)
+    # The real env's actions: the policy's deterministic mean (the authors') or samples of it.
+    deploy: str = "deterministic"
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
@@ -504,6 +509,8 @@ def validate(cfg: DictConfig | RunConfig) -> None:
                        ("exploration.episode_length", ex.episode_length), ("evaluation.episodes", ev.episodes)):
         if value < 1:
             fail(key, value, "a positive integer")
+    if ex.deploy not in ("deterministic", "stochastic"):
+        fail("exploration.deploy", ex.deploy, "'deterministic' or 'stochastic'")
     if ex.observation_noise < 0:
         fail("exploration.observation_noise", ex.observation_noise, "a non-negative std")
     if ev.observation_noise < 0:
@@ -512,6 +519,9 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("exploration.utility.name", ex.utility.name, f"one of {utility_names()}")
     if ex.utility.name == "prediction_error" and ex.mode == "active":
         fail("exploration.mode", ex.mode, "'reactive' for the prediction_error utility (it needs the true next state)")
+    for key in ("squash_scale", "squash_temperature"):
+        if not getattr(ex.utility, key) > 0:
+            fail(f"exploration.utility.{key}", getattr(ex.utility, key), "a positive number")
     if ex.utility.error_space not in ("state", "delta"):
         fail("exploration.utility.error_space", ex.utility.error_space, "'state' or 'delta'")
     if ev.model not in EVALUATION_MODELS:
@@ -525,8 +535,8 @@ def validate(cfg: DictConfig | RunConfig) -> None:
     validate_train_noise(ev.train_noise, "evaluation.train_noise")
     for prefix, section in (("exploration", ex), ("evaluation", ev)):
         policy = section.policy
-        if policy.sampling not in ("ts1", "moments"):
-            fail(f"{prefix}.policy.sampling", policy.sampling, "'ts1' or 'moments'")
+        if policy.sampling not in ("ts1", "moments", "mean"):
+            fail(f"{prefix}.policy.sampling", policy.sampling, "'ts1', 'moments' or 'mean'")
         if policy.sac.version not in (1, 2):
             fail(f"{prefix}.policy.sac.version", policy.sac.version, "1 (with a value network, the authors') or 2")
         if policy.update_schedule not in UPDATE_SCHEDULES:

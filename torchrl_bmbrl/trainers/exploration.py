@@ -179,7 +179,7 @@ class ExplorationTrainer:
                 self._phase = "env"
                 return agent
 
-            policy = PlanningPolicy(plan, device=self.device)
+            policy = PlanningPolicy(plan, device=self.device, deterministic=ex.deploy == "deterministic")
             refit = RefitWorldModel(
                 lambda step: self._refit(model, transitions(self.buffer), step, metrics),
                 warmup_steps=ex.warmup_steps, every=ex.replan_every, fitted=fitted, start_step=start_step,

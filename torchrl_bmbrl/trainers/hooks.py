@@ -60,12 +60,15 @@ class PlanningPolicy(TensorDictModuleBase):
     Args:
         plan: ``plan(observation, fallback) -> SACAgent``.
         device: where the actor runs.
+        deterministic: act with the tanh of the Gaussian mean (the authors'); ``False`` samples
+            the stochastic policy the agent was trained as.
     """
 
-    def __init__(self, plan: Callable, *, device: torch.device):
+    def __init__(self, plan: Callable, *, device: torch.device, deterministic: bool = True):
         super().__init__()
         self.plan = plan
         self.device = torch.device(device)
+        self.deterministic = bool(deterministic)
         self.in_keys, self.out_keys = ["observation"], ["action"]
         self.agent = self.last_agent = None
         self._actor = None
@@ -80,7 +83,7 @@ class PlanningPolicy(TensorDictModuleBase):
             # Collectors act under no_grad; planning trains an agent.
             with torch.enable_grad():
                 self.agent = self.plan(tensordict["observation"], self.last_agent)
-            self._actor = self.agent.policy(deterministic=True)
+            self._actor = self.agent.policy(deterministic=self.deterministic)
         with torch.no_grad():
             return self._actor(tensordict)
 

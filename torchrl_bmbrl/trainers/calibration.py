@@ -31,7 +31,6 @@ Example:
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import logging
 import pathlib
@@ -46,6 +45,8 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
+from torchrl_bmbrl.trainers.run_files import replace_atomically, write_text
+from torchrl_bmbrl.trainers.run_files import write_csv as write_csv_file
 from torchrl_bmbrl.trainers.config import ConfigError, ModelConfig, UtilityConfig, compose_recipe, fail, validate_model
 
 __all__ = [
@@ -591,7 +592,7 @@ def _run(cfg: DictConfig) -> CalibrationResult:
     device = torch.device(cfg.device)
     output_dir = pathlib.Path(cfg.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg))
 
     names = list(cfg.select) or list(cfg.models)
     data, sources = _load_data(cfg, names, output_dir)
@@ -657,7 +658,7 @@ def _run(cfg: DictConfig) -> CalibrationResult:
     table = format_calibration_table(rows)
     csv_path = write_csv(rows, output_dir / "calibration.csv")
     figure_path = plot_sparsification(curves, output_dir / "sparsification.png")
-    (output_dir / "table.txt").write_text(table + "\n")
+    write_text(output_dir / "table.txt", table + "\n")
     return CalibrationResult(
         rows=rows, errors=errors, uncertainties=uncertainties, curves=curves, models=models, table=table,
         csv_path=csv_path, figure_path=figure_path, output_dir=output_dir, data_source=source,
@@ -668,12 +669,7 @@ def _run(cfg: DictConfig) -> CalibrationResult:
 # --- outputs -----------------------------------------------------------------------------------
 def write_csv(rows: list[CalibrationRow], path: pathlib.Path) -> pathlib.Path:
     """Writes one line per row, columns named as the :class:`CalibrationRow` fields."""
-    fields = [f.name for f in dataclasses.fields(CalibrationRow)]
-    with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow(dataclasses.asdict(row))
+    write_csv_file(path, [dataclasses.asdict(row) for row in rows], fields=[f.name for f in dataclasses.fields(CalibrationRow)])
     return path
 
 
@@ -766,8 +762,10 @@ def plot_sparsification(curves: dict, path: pathlib.Path) -> pathlib.Path:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        replace_atomically(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -18,6 +18,7 @@ from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
 from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.trainers.results import append_rows, carried_hyperparameters, read_rows, write_summary
+from torchrl_bmbrl.trainers.run_files import save_tensors
 
 logger = logging.getLogger(__name__)
 
@@ -108,7 +109,7 @@ class EvaluationTrainer:
                 model.set_hyperparameters(**carried)
             fit_model(model, data, model_cfg, seed=cfg.seed + step)
             # Kept for held-out checks on other runs' buffers (tensors only: load with weights_only).
-            torch.save({"step": step, "model": model.state_dict()}, self.run_dir / f"evaluation_model_{step}.pt")
+            save_tensors({"step": step, "model": model.state_dict()}, self.run_dir / f"evaluation_model_{step}.pt")
             logger.info("step %d: evaluation model (%s) fitted in %.1f s", step, model_cfg.kind, time.perf_counter() - start)
             for task in self.tasks:
                 env = make_env(

@@ -9,7 +9,6 @@ from __future__ import annotations
 import copy
 import json
 import logging
-import os
 import pathlib
 import time
 
@@ -30,6 +29,7 @@ from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, Refi
 from torchrl_bmbrl.trainers.logging import make_logger
 from torchrl_bmbrl.trainers.policy import preserved_rng
 from torchrl_bmbrl.trainers.results import HYPERPARAMETERS_CSV, write_metrics_row
+from torchrl_bmbrl.trainers.run_files import save_tensors, write_text
 from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
 logger = logging.getLogger(__name__)
@@ -116,7 +116,7 @@ class ExplorationTrainer:
                     "resuming needs the same env, method, seed and exploration settings (only exploration.steps "
                     "and save_every may change); use another run_dir."
                 )
-        config_path.write_text(text)
+        write_text(config_path, text)
         self.buffer = new_buffer(self.cfg.exploration.steps)
         if (self.run_dir / HEADER).exists():
             self.log = TransitionLog.open(self.run_dir, fsync=self.cfg.exploration.fsync)
@@ -253,10 +253,7 @@ class ExplorationTrainer:
 
     def _save_checkpoint(self, model, step: int) -> None:
         # The model only: a resumed run starts a new real episode, which re-plans anyway.
-        state = {"step": step, "model": model.state_dict()}
-        tmp = self.checkpoint_path.with_suffix(".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, self.checkpoint_path)
+        save_tensors({"step": step, "model": model.state_dict()}, self.checkpoint_path)
 
     def _load_checkpoint(self, model, step: int) -> bool:
         """Restores the model of the last re-plan; False when there is none (then the run refits)."""
@@ -295,7 +292,7 @@ class ExplorationTrainer:
 
     def save(self, step: int, metrics=None) -> None:
         save_buffer(self.buffer, self.snapshot_path)
-        self.state_path.write_text(json.dumps({"step": step, "timings": self.timings}))
+        write_text(self.state_path, json.dumps({"step": step, "timings": self.timings}))
         quality = exploration_metrics(self.cfg.env, transitions(self.buffer, step))
         write_metrics_row(self.run_dir / "exploration_metrics.csv", {"step": step, **quality})
         if metrics is not None:

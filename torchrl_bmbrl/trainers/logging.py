@@ -7,6 +7,8 @@ import pathlib
 
 from tqdm.auto import tqdm
 
+from torchrl_bmbrl.trainers.run_files import writing
+
 logger = logging.getLogger(__name__)
 
 
@@ -29,10 +31,26 @@ def make_logger(cfg, run_dir: pathlib.Path, experiment: str):
 
     backend = cfg.logger
     try:
-        return get_logger(backend, logger_name=str(run_dir / "logs"), experiment_name=experiment)
+        metrics = get_logger(backend, logger_name=str(run_dir / "logs"), experiment_name=experiment)
     except ImportError as err:
         logger.warning("Logger %r unavailable (%s); logging to CSV instead.", backend, err)
-        return get_logger("csv", logger_name=str(run_dir / "logs"), experiment_name=experiment)
+        backend, metrics = "csv", get_logger("csv", logger_name=str(run_dir / "logs"), experiment_name=experiment)
+    return ReportingLogger(metrics, run_dir / "logs" / experiment, csv=backend == "csv")
+
+
+class ReportingLogger:
+    """A TorchRL logger whose failed writes (a full disk) are a
+    :class:`~torchrl_bmbrl.trainers.run_files.RunWriteError` naming the file."""
+
+    def __init__(self, inner, folder: pathlib.Path, *, csv: bool):
+        self.inner, self.folder, self.csv = inner, folder, csv
+
+    def log_scalar(self, name, value, step=None):
+        with writing(self.folder / "scalars" / f"{name}.csv" if self.csv else self.folder):
+            self.inner.log_scalar(name, value, step)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
 
 
 def progress_bar(*, total: int, initial: int = 0, desc: str = "", enabled: bool = True):

@@ -17,6 +17,7 @@ from torchrl_bmbrl.trainers.builders import sac_config
 from torchrl_bmbrl.trainers.config import RunConfig
 from torchrl_bmbrl.trainers.evaluation import run_real_episode
 from torchrl_bmbrl.trainers.results import append_rows, read_rows, write_summary
+from torchrl_bmbrl.trainers.run_files import write_text
 from torchrl_bmbrl.trainers.hooks import EvaluateTasks
 from torchrl_bmbrl.trainers.logging import make_logger
 from torchrl_bmbrl.trainers.policy import make_sac_trainer
@@ -49,7 +50,7 @@ class ModelFreeTrainer:
         cfg, ex, ev = self.cfg, self.cfg.exploration, self.cfg.evaluation
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # The run's settings beside its results, as the exploration pipeline writes them.
-        (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+        write_text(self.run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
         metrics = make_logger(cfg, self.run_dir, "model_free")
         done = {(int(r["step"]), r["task"]) for r in read_rows(self.csv_path) if r["method"] == cfg.method}
         for task_name in ev.tasks:

@@ -6,6 +6,7 @@ import pathlib
 from collections import defaultdict
 
 from torchrl_bmbrl.trainers.results import read_rows
+from torchrl_bmbrl.trainers.run_files import replace_atomically
 
 
 def collect_rows(paths: list[str | pathlib.Path]) -> list[dict]:
@@ -87,8 +88,10 @@ def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
     fig.tight_layout()
     out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    try:
+        replace_atomically(out, lambda tmp: fig.savefig(tmp, dpi=120, format=out.suffix.lstrip(".") or "png"))
+    finally:
+        plt.close(fig)
     return out
 
 

@@ -16,10 +16,12 @@ Example:
 from __future__ import annotations
 
 import csv
-import os
+import io
 import pathlib
 
 import torch
+
+from torchrl_bmbrl.trainers.run_files import append_text, write_csv
 
 __all__ = [
     "CSV_FIELDS", "HYPERPARAMETERS_CSV", "append_rows", "carried_hyperparameters", "format_table", "read_rows",
@@ -32,21 +34,29 @@ HYPERPARAMETERS_CSV = "model_hyperparameters.csv"
 
 
 def append_rows(path: pathlib.Path, rows: list[dict]) -> None:
-    """Appends evaluation rows to the CSV at ``path`` (with a header if it is new)."""
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        if new:
-            writer.writeheader()
-        writer.writerows(rows)
+    """Appends evaluation rows to the CSV at ``path`` (with a header if it is new), in one write:
+    a failed append (a full disk) is cut back off, so the file always ends on a whole row."""
+    out = io.StringIO(newline="")
+    writer = csv.DictWriter(out, fieldnames=CSV_FIELDS)
+    if not path.exists() or path.stat().st_size == 0:
+        writer.writeheader()
+    writer.writerows(rows)
+    append_text(path, out.getvalue())
 
 
 def read_rows(path: pathlib.Path) -> list[dict]:
-    """The rows of a CSV (an empty list if it does not exist)."""
+    """The rows of a CSV (an empty list if it does not exist).
+
+    A last line without its newline was cut short (a kill or a full disk mid-write, before this
+    library wrote each row in one write): it is left out, so it is computed again.
+    """
     if not path.exists():
         return []
     with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+        text = f.read()
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    return list(csv.DictReader(io.StringIO(text, newline="")))
 
 
 def write_metrics_row(path: pathlib.Path, row: dict) -> None:
@@ -54,13 +64,7 @@ def write_metrics_row(path: pathlib.Path, row: dict) -> None:
     (a resumed run recomputes them)."""
     rows = [r for r in read_rows(path) if int(r["step"]) < row["step"]]
     rows.append(row)
-    fields = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(tmp, path)
+    write_csv(path, rows, fields=dict.fromkeys(k for r in rows for k in r))
 
 
 def carried_hyperparameters(run_dir: pathlib.Path, step: int) -> dict[str, float] | None:
@@ -103,10 +107,7 @@ def summarize(rows: list[dict]) -> list[dict]:
 def write_summary(rows: list[dict], path: pathlib.Path) -> list[dict]:
     """Writes :func:`summarize` of ``rows`` to ``path``; returns it."""
     summary = summarize(rows)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=("method", "task", "step", "mean", "std", "n", "sum_of_best"))
-        writer.writeheader()
-        writer.writerows(summary)
+    write_csv(path, summary, fields=("method", "task", "step", "mean", "std", "n", "sum_of_best"))
     return summary
 
 

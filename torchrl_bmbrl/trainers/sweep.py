@@ -36,7 +36,6 @@ Example::
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import logging
@@ -50,6 +49,7 @@ from collections import defaultdict
 
 from torchrl_bmbrl.trainers.config import ConfigError, load_config
 from torchrl_bmbrl.trainers.results import read_rows
+from torchrl_bmbrl.trainers.run_files import append_text, write_csv
 
 logger = logging.getLogger(__name__)
 
@@ -247,8 +247,7 @@ def run_cell(recipe: str, overrides: tuple[str, ...], *, sweep_id: str, num_cpus
     run_dir = pathlib.Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     start_time = time.time()
-    with open(run_dir / ATTEMPTS, "a") as f:
-        f.write(json.dumps({"sweep": sweep_id, "pid": os.getpid(), "host": socket.gethostname(), "time": start_time}) + "\n")
+    append_text(run_dir / ATTEMPTS, json.dumps({"sweep": sweep_id, "pid": os.getpid(), "host": socket.gethostname(), "time": start_time}) + "\n")
     torch.set_num_threads(cfg.threads or max(1, int(num_cpus)))
     package_logger = logging.getLogger("torchrl_bmbrl")
     handler = logging.FileHandler(log_file)
@@ -280,12 +279,8 @@ def read_state(path: str | pathlib.Path) -> dict[str, dict]:
 
 
 def _write_state(path: pathlib.Path, rows: dict[str, dict]) -> None:
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=STATE_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows.values())
-    os.replace(tmp, path)  # readers (a `watch cat`, a second driver) never see half a file
+    # Whole: readers (a `watch cat`, a second driver) never see half a file.
+    write_csv(path, rows.values(), fields=STATE_FIELDS, extrasaction="ignore")
 
 
 def _import_ray():
@@ -442,10 +437,7 @@ def run_sweep(
     names = {c.name for c in cells}
     kept = [r for r in read_rows(sweep_dir / "summary.csv") if r["cell"] not in names]
     if summary or kept:
-        with (sweep_dir / "summary.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows([*kept, *summary])
+        write_csv(sweep_dir / "summary.csv", [*kept, *summary], fields=SUMMARY_FIELDS, extrasaction="ignore")
     complete = [c.run_dir for c, cfg in zip(cells, configs) if cell_done(cfg)]
     keys = {c.key for c in cells}
     complete += [pathlib.Path(r["run_dir"]) for k, r in state.items() if k not in keys and r["status"] in ("done", "skipped")]

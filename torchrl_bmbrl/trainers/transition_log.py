@@ -4,8 +4,10 @@ Real-robot steps are the most expensive thing a run has. Every transition is app
 ``transitions.bin`` (fixed-size binary records: the fields, a step index and a CRC32) and
 handed to the kernel before the next real step, so killing the process at any moment loses
 at most the step in flight; ``fsync=True`` also survives a power cut, at ~1 ms a step.
-A torn last record (a kill mid-write) is dropped on opening; a corrupt record elsewhere,
-a missing header or a log of another shape raises an error naming the file.
+A torn last record (a kill mid-write) is dropped on opening; an append that fails (a full disk)
+is cut back off before the error (:class:`~torchrl_bmbrl.trainers.run_files.RunWriteError`), so
+the log always ends on a whole record. A corrupt record elsewhere, a missing header or a log of
+another shape raises an error naming the file.
 
 Example:
     >>> import tempfile, torch
@@ -29,6 +31,8 @@ import zlib
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+
+from torchrl_bmbrl.trainers.run_files import write_all, write_text, writing
 
 logger = logging.getLogger(__name__)
 
@@ -82,10 +86,9 @@ class TransitionLog:
             value = example.get(key)
             fields.append((_field_name(key), np.dtype(_numpy_dtype(value.dtype)).str, tuple(value.shape)))
         header = {"version": _VERSION, "fields": fields, "meta": meta or {}}
-        tmp = path / (HEADER + ".tmp")
-        tmp.write_text(json.dumps(header, indent=1))
-        os.replace(tmp, path / HEADER)
-        (path / DATA).touch()
+        with writing(path / DATA):
+            (path / DATA).touch()
+        write_text(path / HEADER, json.dumps(header, indent=1))  # last: a log exists once it has a header
         return cls(path, [(n, d, tuple(s)) for n, d, s in fields], meta or {}, fsync=fsync, count=0)
 
     @classmethod
@@ -111,10 +114,18 @@ class TransitionLog:
             raise FileNotFoundError(f"{header_path} does not exist: no transition log in {path}.")
         try:
             header = json.loads(header_path.read_text())
-            fields = [(n, d, tuple(s)) for n, d, s in header["fields"]]
+            fields = [(str(n), np.dtype(d).str, tuple(int(k) for k in s)) for n, d, s in header["fields"]]
+            meta = header.get("meta", {})
+            if not isinstance(meta, dict):
+                raise TypeError(f"meta is a {type(meta).__name__}")
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
             raise CorruptLogError(f"{header_path} is not a transition-log header ({err}).") from None
-        log = cls(path, fields, header.get("meta", {}), fsync=fsync, count=0)
+        for name, dtype, shape in fields:
+            # Plain numbers only: an object field would make numpy read pickles.
+            if np.dtype(dtype).kind not in "biuf" or any(k < 0 for k in shape):
+                raise CorruptLogError(f"{header_path}: field {name!r} has dtype {dtype!r} and shape {shape}; "
+                                      "a transition log holds booleans and numbers only.")
+        log = cls(path, fields, meta, fsync=fsync, count=0)
         data_path = path / DATA
         size = data_path.stat().st_size if data_path.exists() else 0
         whole, torn = divmod(size, log._record.itemsize)
@@ -137,16 +148,23 @@ class TransitionLog:
             record["payload"][name] = value.detach().cpu().numpy()
         record["step"] = self._count
         record["crc"] = zlib.crc32(record["payload"].tobytes() + record["step"].tobytes())
-        if self._file is None:
-            self._file = open(self.path / DATA, "ab", buffering=0)
-        self._file.write(record.tobytes())
-        if self.fsync:
-            os.fsync(self._file.fileno())
+        with writing(self.path / DATA):
+            if self._file is None:
+                self._file = os.open(self.path / DATA, os.O_WRONLY | os.O_APPEND)
+            try:
+                write_all(self._file, record.tobytes())
+                if self.fsync:
+                    os.fsync(self._file)
+            except OSError:
+                # A full disk may have taken part of the record: cut it off, so the log ends on
+                # its last whole record and the next append (after freeing space) follows it.
+                os.ftruncate(self._file, self._count * self._record.itemsize)
+                raise
         self._count += 1
 
     def close(self) -> None:
         if self._file is not None:
-            self._file.close()
+            os.close(self._file)
             self._file = None
 
     def __del__(self):

@@ -2,8 +2,9 @@
 
 A run dir holds its real transitions twice: the durable append-only log
 (:class:`~torchrl_bmbrl.trainers.transition_log.TransitionLog`, ``transitions.bin``), written
-before every next step, and a replay-buffer snapshot (``buffer/``, TorchRL's ``dumps``) saved
-every ``save_every`` steps. :func:`load_buffer` reads either.
+before every next step, and a replay-buffer snapshot (``buffer/``, in TorchRL's ``dumps``
+layout, :mod:`~torchrl_bmbrl.trainers.snapshot`) saved every ``save_every`` steps.
+:func:`load_buffer` reads either, without unpickling anything.
 
 Example:
     >>> import torch
@@ -16,13 +17,14 @@ Example:
 
 from __future__ import annotations
 
-import json
 import pathlib
 import shutil
 
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from torchrl_bmbrl.trainers.run_files import writing
+from torchrl_bmbrl.trainers.snapshot import read_snapshot, write_snapshot
 from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
 __all__ = ["TRANSITION_KEYS", "load_buffer", "new_buffer", "save_buffer", "transitions"]
@@ -49,11 +51,15 @@ def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> Tensor
 
     Args:
         path: a run dir (its durable ``transitions.bin`` log is read), a folder holding a
-            transition log, or a buffer snapshot saved with ``ReplayBuffer.dumps``.
+            transition log, or a buffer snapshot (:func:`save_buffer`'s, or TorchRL's
+            ``ReplayBuffer.dumps`` of a tensor storage), read as data only
+            (:func:`~torchrl_bmbrl.trainers.snapshot.read_snapshot`).
         capacity: the buffer's capacity (default: the number of transitions).
 
     Raises:
         FileNotFoundError: if ``path`` holds neither a log nor a snapshot.
+        UnsafeSnapshotError: a snapshot holding a pickle that would run code, or files that
+            are not its layout's (the message names the file).
     """
     path = pathlib.Path(path)
     for folder in (path, path.parent):
@@ -61,13 +67,9 @@ def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> Tensor
             data = TransitionLog.open(folder, repair=False).read()
             break
     else:
-        meta = path / "storage" / "storage_metadata.json"
-        if not meta.exists():
+        if not (path / "storage" / "storage_metadata.json").exists():
             raise FileNotFoundError(f"{path} holds no transition log ({HEADER}) and no replay-buffer snapshot.")
-        n = json.loads(meta.read_text())["len"]
-        snapshot = new_buffer(n)
-        snapshot.loads(str(path))
-        data = snapshot.storage[:n]
+        data = read_snapshot(path)
     buffer = new_buffer(max(capacity or 0, len(data)))
     if len(data):
         buffer.extend(data)
@@ -75,19 +77,32 @@ def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> Tensor
 
 
 def save_buffer(buffer: TensorDictReplayBuffer, path: pathlib.Path) -> None:
-    """Snapshots ``buffer`` with TorchRL's ``dumps``; the previous snapshot survives a failed save."""
+    """Snapshots the transitions of ``buffer`` to the folder ``path`` (TorchRL's ``dumps`` layout,
+    :func:`~torchrl_bmbrl.trainers.snapshot.write_snapshot`); the previous snapshot survives a
+    failed save.
+
+    Raises:
+        RunWriteError: the snapshot could not be written (a full disk): its partial copy is
+            removed, the previous snapshot is kept.
+    """
+    path = pathlib.Path(path)
     tmp = path.with_name(path.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    buffer.dumps(str(tmp))
-    old = path.with_name(path.name + ".old")
-    if path.exists():
-        # A save killed before its clean-up leaves a stale ``.old`` beside the newer ``path``;
-        # renaming onto it would fail on every resume after such a kill. (Without ``path``, a
-        # save killed between its renames, ``.old`` is the only snapshot: kept until replaced.)
+    with writing(path):
+        try:
+            write_snapshot(transitions(buffer), tmp)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)  # frees what the partial copy took
+            raise
+        old = path.with_name(path.name + ".old")
+        if path.exists():
+            # A save killed before its clean-up leaves a stale ``.old`` beside the newer ``path``;
+            # renaming onto it would fail on every resume after such a kill. (Without ``path``, a
+            # save killed between its renames, ``.old`` is the only snapshot: kept until replaced.)
+            shutil.rmtree(old, ignore_errors=True)
+            path.rename(old)
+        tmp.rename(path)
         shutil.rmtree(old, ignore_errors=True)
-        path.rename(old)
-    tmp.rename(path)
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def transitions(buffer: TensorDictReplayBuffer, upto: int | None = None) -> TensorDictBase:

@@ -260,6 +260,7 @@ def _read_saved(data: str, *, key: str = "data") -> TensorDictBase:
     ``key`` names the config key in the error of a missing or unreadable path.
     """
     from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+    from torchrl_bmbrl.trainers.snapshot import UnsafeSnapshotError
     from torchrl_bmbrl.trainers.transition_log import CorruptLogError
 
     path = pathlib.Path(data)
@@ -275,6 +276,8 @@ def _read_saved(data: str, *, key: str = "data") -> TensorDictBase:
         raise ConfigError(
             f"{key}={data!r}: expected a run dir, a transition log or a replay-buffer snapshot ({err})"
         ) from None
+    except UnsafeSnapshotError as err:
+        raise ConfigError(f"{key}={data!r}: {err}") from None
     return transitions(buffer)
 
 

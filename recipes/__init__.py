@@ -12,7 +12,9 @@ points. From a checkout or an installed package::
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import sys
 
 from omegaconf import DictConfig
 
@@ -29,6 +31,24 @@ def hydra_run_config(composed: DictConfig) -> DictConfig:
     cfg = checked(typed_config(composed, [], RunConfig))
     start(cfg)
     return cfg
+
+
+@contextlib.contextmanager
+def exit_status():
+    """Ends a recipe script as ``bmbrl`` ends: a run dir in use by another command exits with
+    status 2, a run file that could not be written (a full disk) with status 1, each with its
+    message and no traceback."""
+    from torchrl_bmbrl.trainers.run_files import RunWriteError
+    from torchrl_bmbrl.trainers.run_lock import RunDirLockedError
+
+    try:
+        yield
+    except RunDirLockedError as err:
+        logging.getLogger("torchrl_bmbrl").error("%s", err)
+        sys.exit(2)
+    except RunWriteError as err:
+        logging.getLogger("torchrl_bmbrl").error("%s", err)
+        sys.exit(1)
 
 
 def start(cfg) -> None:

@@ -31,9 +31,12 @@ def main(composed) -> None:
     from torchrl_bmbrl.trainers.calibration import CalibrationConfig, validate_calibration_config
     from torchrl_bmbrl.trainers.config import typed_config
 
+    from torchrl_bmbrl.recipes import exit_status
+
     cfg = typed_config(composed, [], CalibrationConfig)
     validate_calibration_config(cfg)
-    logger.info("\n%s", calibrate(cfg))
+    with exit_status():
+        logger.info("\n%s", calibrate(cfg))
 
 
 if __name__ == "__main__":

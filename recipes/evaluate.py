@@ -12,21 +12,25 @@ import pathlib
 
 import hydra
 
-from torchrl_bmbrl.recipes import hydra_run_config
+from torchrl_bmbrl.recipes import exit_status, hydra_run_config
 
 logger = logging.getLogger("torchrl_bmbrl")
 
 
 def evaluate(cfg) -> list[dict]:
-    """The evaluation rows of ``cfg``'s run dir, computing the missing ones."""
-    if cfg.exploration.mode == "model_free":
-        logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
-        from torchrl_bmbrl.trainers.results import read_rows
+    """The evaluation rows of ``cfg``'s run dir, computing the missing ones, holding the run dir's
+    lock (:func:`~torchrl_bmbrl.trainers.run_lock.locked_run_dir`)."""
+    from torchrl_bmbrl.trainers.run_lock import locked_run_dir
 
-        return read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv")
-    from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
+    with locked_run_dir(cfg.run_dir, command="evaluate"):
+        if cfg.exploration.mode == "model_free":
+            logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
+            from torchrl_bmbrl.trainers.results import read_rows
 
-    return EvaluationTrainer(cfg).run()
+            return read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv")
+        from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
+
+        return EvaluationTrainer(cfg).run()
 
 
 def report(cfg) -> str:
@@ -38,7 +42,9 @@ def report(cfg) -> str:
 
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(composed) -> None:
-    logger.info("\n%s", report(hydra_run_config(composed)))
+    cfg = hydra_run_config(composed)
+    with exit_status():
+        logger.info("\n%s", report(cfg))
 
 
 if __name__ == "__main__":

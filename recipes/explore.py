@@ -13,27 +13,32 @@ import pathlib
 
 import hydra
 
-from torchrl_bmbrl.recipes import hydra_run_config
+from torchrl_bmbrl.recipes import exit_status, hydra_run_config
 
 logger = logging.getLogger("torchrl_bmbrl")
 
 
 def explore(cfg):
-    """Runs the exploration of ``cfg`` (the model-free baseline trains and evaluates here);
-    returns its buffer (model-free: its evaluation rows)."""
-    if cfg.exploration.mode == "model_free":
-        from torchrl_bmbrl.trainers.model_free import ModelFreeTrainer
+    """Runs the exploration of ``cfg`` (the model-free baseline trains and evaluates here), holding
+    its run dir's lock (:func:`~torchrl_bmbrl.trainers.run_lock.locked_run_dir`); returns its
+    buffer (model-free: its evaluation rows)."""
+    from torchrl_bmbrl.trainers.run_lock import locked_run_dir
 
-        return ModelFreeTrainer(cfg).run()
-    from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+    with locked_run_dir(cfg.run_dir, command="explore"):
+        if cfg.exploration.mode == "model_free":
+            from torchrl_bmbrl.trainers.model_free import ModelFreeTrainer
 
-    return ExplorationTrainer(cfg).run()
+            return ModelFreeTrainer(cfg).run()
+        from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+
+        return ExplorationTrainer(cfg).run()
 
 
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(composed) -> None:
     cfg = hydra_run_config(composed)
-    explore(cfg)
+    with exit_status():
+        explore(cfg)
     logger.info("buffer: %s", pathlib.Path(cfg.run_dir) / "buffer")
 
 

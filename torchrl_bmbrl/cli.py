@@ -110,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("torchrl").setLevel(logging.WARNING)
 
     from torchrl_bmbrl.trainers.exploration import EnvironmentStepError
+    from torchrl_bmbrl.trainers.run_files import RunWriteError
+    from torchrl_bmbrl.trainers.run_lock import RunDirLockedError
 
     try:
         if args.command == "recipes":
@@ -150,10 +152,10 @@ def main(argv: list[str] | None = None) -> int:
                 from torchrl_bmbrl.recipes.run import run
 
                 print(run(cfg))
-    except (ValueError, FileNotFoundError) as err:  # bad config, data or run dir: the message says which
+    except (ValueError, FileNotFoundError, RunDirLockedError) as err:  # bad config, data or run dir, or a dir in use
         print(f"bmbrl: error: {err}", file=sys.stderr)
         return 2
-    except EnvironmentStepError as err:
+    except (EnvironmentStepError, RunWriteError) as err:  # the data so far is intact: rerun to resume
         print(f"bmbrl: error: {err}", file=sys.stderr)
         return 1
     return 0

@@ -579,14 +579,17 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
     """
     if not isinstance(cfg, DictConfig):
         cfg = OmegaConf.structured(cfg)
+    from torchrl_bmbrl.trainers.run_lock import locked_run_dir
+
     validate_calibration_config(cfg)
     threads = torch.get_num_threads()
-    if cfg.num_threads is not None:
-        torch.set_num_threads(cfg.num_threads)
-    try:
-        return _run(cfg)
-    finally:
-        torch.set_num_threads(threads)
+    with locked_run_dir(cfg.output_dir, command="calibrate"):
+        if cfg.num_threads is not None:
+            torch.set_num_threads(cfg.num_threads)
+        try:
+            return _run(cfg)
+        finally:
+            torch.set_num_threads(threads)
 
 
 def _run(cfg: DictConfig) -> CalibrationResult:
@@ -777,7 +780,8 @@ def main(argv: list[str] | None = None) -> int:
     """``bmbrl calibrate <recipe> key=value ...``: runs, prints the table and the output paths.
 
     Returns:
-        0 on success, 2 on a config error (printed to stderr).
+        0 on success; 2 on a config error or an ``output_dir`` in use by another command, 1 when
+        a file could not be written (a full disk); the message goes to stderr.
 
     Example:
         A bad override is a config error (exit status 2), reported before any work:
@@ -793,12 +797,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     from torchrl_bmbrl.recipes.calibrate import calibrate
 
+    from torchrl_bmbrl.trainers.run_files import RunWriteError
+    from torchrl_bmbrl.trainers.run_lock import RunDirLockedError
+
     try:
         cfg = load_calibration_config(args.recipe, args.overrides)
         report = calibrate(cfg)
-    except ConfigError as err:
+    except (ConfigError, RunDirLockedError) as err:
         print(f"bmbrl calibrate: error: {err}", file=sys.stderr)
         return 2
+    except RunWriteError as err:
+        print(f"bmbrl calibrate: error: {err}", file=sys.stderr)
+        return 1
     print(report)
     return 0
 

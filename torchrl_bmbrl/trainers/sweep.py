@@ -67,6 +67,8 @@ STATE_FIELDS = ("cell", "recipe", "seed", "run_dir", "status", "attempts", "wall
 #: Columns of ``summary.csv``: ``mean``/``std`` over seeds of each seed's mean episode return.
 SUMMARY_FIELDS = ("cell", "method", "env", "task", "step", "mean", "std", "seeds")
 ATTEMPTS = "sweep_attempts.jsonl"
+#: How long a cell's task waits for its run dir's lock before failing (see :func:`run_cell`).
+LOCK_WAIT_S = 10.0
 INSTALL_HINT = "bmbrl sweep needs Ray: pip install -e .[ray]  (or: pip install 'ray>=2.9,<3')"
 
 
@@ -259,12 +261,16 @@ def run_cell(recipe: str, overrides: tuple[str, ...], *, sweep_id: str, num_cpus
         from torchrl_bmbrl.recipes import start
         from torchrl_bmbrl.recipes.evaluate import evaluate
         from torchrl_bmbrl.recipes.explore import explore
+        from torchrl_bmbrl.trainers.run_lock import locked_run_dir
 
-        start(cfg)
-        logger.info("cell %s seed %s: pid %d on %s, %d torch threads", recipe, cfg.seed, os.getpid(),
-                    socket.gethostname(), torch.get_num_threads())
-        explore(cfg)
-        evaluate(cfg)
+        # One writer per run dir: a retry whose killed attempt is still exiting waits a moment;
+        # a stale worker still running (a partitioned node) makes the cell fail, naming it.
+        with locked_run_dir(run_dir, command="sweep", wait_s=LOCK_WAIT_S):
+            start(cfg)
+            logger.info("cell %s seed %s: pid %d on %s, %d torch threads", recipe, cfg.seed, os.getpid(),
+                        socket.gethostname(), torch.get_num_threads())
+            explore(cfg)
+            evaluate(cfg)
         logger.info("cell %s seed %s: done in %.0f s", recipe, cfg.seed, time.time() - start_time)
     finally:
         package_logger.removeHandler(handler)

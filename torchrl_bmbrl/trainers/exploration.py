@@ -148,6 +148,9 @@ class ExplorationTrainer:
                 trainer = self.make_trainer(step, metrics)
                 self._train(trainer, step)
                 step = ex.steps
+            elif self._saved_step() < step:
+                # Every step is logged, but the last save was cut short (a kill, a full disk).
+                self.save(step, metrics)
         finally:
             if self.log is not None:
                 self.log.close()
@@ -290,11 +293,19 @@ class ExplorationTrainer:
         self.log.append(transition)
         self.buffer.extend(transition.unsqueeze(0))
 
+    def _saved_step(self) -> int:
+        """The step of the last complete save (``exploration.json``, written last); -1 if none."""
+        try:
+            return int(json.loads(self.state_path.read_text())["step"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return -1
+
     def save(self, step: int, metrics=None) -> None:
         save_buffer(self.buffer, self.snapshot_path)
-        write_text(self.state_path, json.dumps({"step": step, "timings": self.timings}))
         quality = exploration_metrics(self.cfg.env, transitions(self.buffer, step))
         write_metrics_row(self.run_dir / "exploration_metrics.csv", {"step": step, **quality})
+        # Last: a save is complete once exploration.json has its step.
+        write_text(self.state_path, json.dumps({"step": step, "timings": self.timings}))
         if metrics is not None:
             for name, value in quality.items():
                 metrics.log_scalar(f"explore/{name}", value, step)

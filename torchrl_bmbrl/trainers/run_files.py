@@ -63,7 +63,7 @@ class RunWriteError(OSError):
         if isinstance(cause, OSError) and cause.errno is not None:
             reason = os.strerror(cause.errno)
         else:
-            reason = f"{type(cause).__name__}: {str(cause).strip().splitlines()[0] if str(cause).strip() else ''}"
+            reason = f"{type(cause).__name__}: {(str(cause).strip().splitlines() or [''])[0]}: how torch.save reports a failed write, e.g. a full disk"
         if log_dir is None:
             safe = "No transition log is at risk"
         elif self.logged is None:

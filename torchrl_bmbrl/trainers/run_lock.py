@@ -85,6 +85,8 @@ def describe_holder(holder: dict | None) -> str:
     """
     if not holder:
         return "another process (its record is not written yet)"
+    if "unreadable" in holder:
+        return f"a holder whose record is unreadable ({holder['unreadable']!r})"
     return f"pid {holder.get('pid')} on host {holder.get('host')} since {holder.get('started')} (bmbrl {holder.get('command')})"
 
 
@@ -164,17 +166,21 @@ def _acquire(run_dir: pathlib.Path, command: str, wait_s: float) -> tuple[int, d
             logger.warning(
                 "%s: taking over the lock of %s, which ended without releasing it (killed?).%s",
                 path, describe_holder(previous),
-                "" if previous.get("host") == socket.gethostname() else
+                "" if previous.get("host") in (socket.gethostname(), None) else
                 " It ran on another host: this is safe only if flock on this filesystem is shared between hosts "
                 "(docs/reliability.md).",
             )
         now = time.time()
         record = {"pid": os.getpid(), "host": socket.gethostname(), "command": command, "time": now,
                   "started": datetime.datetime.fromtimestamp(now, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")}
-        with writing(path):
-            os.ftruncate(fd, 0)
-            os.lseek(fd, 0, os.SEEK_SET)
-            write_all(fd, (json.dumps(record) + "\n").encode())
+        try:
+            with writing(path):
+                os.ftruncate(fd, 0)
+                os.lseek(fd, 0, os.SEEK_SET)
+                write_all(fd, (json.dumps(record) + "\n").encode())
+        except BaseException:
+            os.ftruncate(fd, 0)  # no half record for the next command to puzzle over
+            raise
         if not has_flock:
             time.sleep(0.05)  # two starters at once: the last record written wins, the other refuses
             if _read_record(fd) != record:
@@ -216,7 +222,7 @@ def _read_record(fd: int) -> dict | None:
         record = json.loads(raw)
     except ValueError:
         record = None
-    return record if isinstance(record, dict) else {"pid": "?", "host": "?", "started": "?", "command": "? (unreadable record)"}
+    return record if isinstance(record, dict) else {"unreadable": raw[:80].decode(errors="replace")}
 
 
 def _may_be_alive(record: dict) -> bool:

@@ -13,7 +13,7 @@ import time
 import pytest
 import torch
 
-from tiny import EXPLORATION
+from tiny import EVALUATION, EXPLORATION
 
 from torchrl_bmbrl.cli import main
 from torchrl_bmbrl.trainers.sweep import ATTEMPTS, cell_name, parse_seeds, read_state, run_sweep
@@ -22,12 +22,7 @@ from torchrl_bmbrl.trainers.transition_log import TransitionLog
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 # A cell in a few seconds on HalfCheetah (the Ray workers import only the package, so no test env).
-TINY = [
-    *EXPLORATION, "evaluation.tasks=[halfcheetah-running]", "evaluation.episodes=1", "evaluation.epochs=2",
-    "evaluation.ensemble.num_samples=2", "evaluation.ensemble.hidden_sizes=[16]", "evaluation.policy.episodes=1",
-    "evaluation.policy.horizon=5", "evaluation.policy.num_actors=8", "evaluation.policy.reactive_updates=2",
-    "evaluation.policy.sac.hidden_sizes=[16]", "evaluation.policy.sac.batch_size=32",
-]
+TINY = [*EXPLORATION, *EVALUATION]
 
 
 @pytest.fixture(scope="module")

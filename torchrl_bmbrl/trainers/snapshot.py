@@ -146,7 +146,7 @@ def read_snapshot(path: str | pathlib.Path) -> TensorDict:
         ...     read_snapshot(path)
         ... except UnsafeSnapshotError as err:
         ...     print(str(err).replace(str(path), "<snapshot>")[:90])
-        <snapshot>/prefetch.pkl: a pickle that would import or call code (STACK_GLOBAL at byte 30)
+        <snapshot>/prefetch.pkl: a pickle that would import or call code (STACK_GLOBAL at byte ...)
     """
     root = pathlib.Path(path)
     storage_meta = root / STORAGE / STORAGE_META

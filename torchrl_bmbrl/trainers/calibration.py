@@ -31,7 +31,6 @@ Example:
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import logging
 import pathlib
@@ -46,6 +45,8 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
+from torchrl_bmbrl.trainers.run_files import replace_atomically, write_text
+from torchrl_bmbrl.trainers.run_files import write_csv as write_csv_file
 from torchrl_bmbrl.trainers.config import ConfigError, ModelConfig, UtilityConfig, compose_recipe, fail, validate_model
 
 __all__ = [
@@ -259,6 +260,7 @@ def _read_saved(data: str, *, key: str = "data") -> TensorDictBase:
     ``key`` names the config key in the error of a missing or unreadable path.
     """
     from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+    from torchrl_bmbrl.trainers.snapshot import UnsafeSnapshotError
     from torchrl_bmbrl.trainers.transition_log import CorruptLogError
 
     path = pathlib.Path(data)
@@ -274,6 +276,8 @@ def _read_saved(data: str, *, key: str = "data") -> TensorDictBase:
         raise ConfigError(
             f"{key}={data!r}: expected a run dir, a transition log or a replay-buffer snapshot ({err})"
         ) from None
+    except UnsafeSnapshotError as err:
+        raise ConfigError(f"{key}={data!r}: {err}") from None
     return transitions(buffer)
 
 
@@ -575,14 +579,17 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
     """
     if not isinstance(cfg, DictConfig):
         cfg = OmegaConf.structured(cfg)
+    from torchrl_bmbrl.trainers.run_lock import locked_run_dir
+
     validate_calibration_config(cfg)
     threads = torch.get_num_threads()
-    if cfg.num_threads is not None:
-        torch.set_num_threads(cfg.num_threads)
-    try:
-        return _run(cfg)
-    finally:
-        torch.set_num_threads(threads)
+    with locked_run_dir(cfg.output_dir, command="calibrate"):
+        if cfg.num_threads is not None:
+            torch.set_num_threads(cfg.num_threads)
+        try:
+            return _run(cfg)
+        finally:
+            torch.set_num_threads(threads)
 
 
 def _run(cfg: DictConfig) -> CalibrationResult:
@@ -591,7 +598,7 @@ def _run(cfg: DictConfig) -> CalibrationResult:
     device = torch.device(cfg.device)
     output_dir = pathlib.Path(cfg.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg))
 
     names = list(cfg.select) or list(cfg.models)
     data, sources = _load_data(cfg, names, output_dir)
@@ -657,7 +664,7 @@ def _run(cfg: DictConfig) -> CalibrationResult:
     table = format_calibration_table(rows)
     csv_path = write_csv(rows, output_dir / "calibration.csv")
     figure_path = plot_sparsification(curves, output_dir / "sparsification.png")
-    (output_dir / "table.txt").write_text(table + "\n")
+    write_text(output_dir / "table.txt", table + "\n")
     return CalibrationResult(
         rows=rows, errors=errors, uncertainties=uncertainties, curves=curves, models=models, table=table,
         csv_path=csv_path, figure_path=figure_path, output_dir=output_dir, data_source=source,
@@ -668,12 +675,7 @@ def _run(cfg: DictConfig) -> CalibrationResult:
 # --- outputs -----------------------------------------------------------------------------------
 def write_csv(rows: list[CalibrationRow], path: pathlib.Path) -> pathlib.Path:
     """Writes one line per row, columns named as the :class:`CalibrationRow` fields."""
-    fields = [f.name for f in dataclasses.fields(CalibrationRow)]
-    with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow(dataclasses.asdict(row))
+    write_csv_file(path, [dataclasses.asdict(row) for row in rows], fields=[f.name for f in dataclasses.fields(CalibrationRow)])
     return path
 
 
@@ -766,8 +768,10 @@ def plot_sparsification(curves: dict, path: pathlib.Path) -> pathlib.Path:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        replace_atomically(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -776,7 +780,8 @@ def main(argv: list[str] | None = None) -> int:
     """``bmbrl calibrate <recipe> key=value ...``: runs, prints the table and the output paths.
 
     Returns:
-        0 on success, 2 on a config error (printed to stderr).
+        0 on success; 2 on a config error or an ``output_dir`` in use by another command, 1 when
+        a file could not be written (a full disk); the message goes to stderr.
 
     Example:
         A bad override is a config error (exit status 2), reported before any work:
@@ -792,12 +797,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     from torchrl_bmbrl.recipes.calibrate import calibrate
 
+    from torchrl_bmbrl.trainers.run_files import RunWriteError
+    from torchrl_bmbrl.trainers.run_lock import RunDirLockedError
+
     try:
         cfg = load_calibration_config(args.recipe, args.overrides)
         report = calibrate(cfg)
-    except ConfigError as err:
+    except (ConfigError, RunDirLockedError) as err:
         print(f"bmbrl calibrate: error: {err}", file=sys.stderr)
         return 2
+    except RunWriteError as err:
+        print(f"bmbrl calibrate: error: {err}", file=sys.stderr)
+        return 1
     print(report)
     return 0
 

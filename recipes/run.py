@@ -28,7 +28,7 @@ def run(cfg) -> str:
     """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside), holding the lock
     of every run dir throughout; returns the printed report."""
     from torchrl_bmbrl.trainers.config import comparison_configs
-    from torchrl_bmbrl.trainers.plotting import collect_rows, format_coverage, plot_returns
+    from torchrl_bmbrl.trainers.plotting import collect_rows, format_coverage, plot_coverage, plot_returns
     from torchrl_bmbrl.trainers.results import format_table, summarize
 
     from torchrl_bmbrl.trainers.run_lock import locked_run_dir
@@ -45,11 +45,12 @@ def run(cfg) -> str:
             explore(c)
             rows += evaluate(c)
         figure = plot_returns(collect_rows(run_dirs), run_dirs[0] / "returns.png")
+        states = plot_coverage(configs, run_dirs[0] / "coverage.png")
     dirs = "\n".join(f"run dir: {d}  (evaluation.csv, summary.csv, exploration_metrics.csv, logs/)" for d in run_dirs)
     return (
         f"{format_table(summarize(rows), score=cfg.evaluation.score)}\n\n"
         f"{format_coverage(configs)}\n\n"
-        f"{dirs}\nfigure:  {figure}\nwall time: {time.perf_counter() - start:.0f} s"
+        f"{dirs}\nfigures: {figure}" + (f", {states}" if states else "") + f"\nwall time: {time.perf_counter() - start:.0f} s"
     )
 
 

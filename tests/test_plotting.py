@@ -31,3 +31,22 @@ def test_several_evaluation_steps_are_lines(monkeypatch, tmp_path):
     bars, lines = _calls(monkeypatch, "bar"), _calls(monkeypatch, "plot")
     plot_returns(_rows([1000, 2000]), tmp_path / "returns.png")
     assert bars == [] and [list(a[0]) for a in lines] == [[1000, 2000], [1000, 2000]]
+
+
+def test_coverage_figure_has_a_panel_per_explored_run(monkeypatch, tmp_path):
+    from tiny import EXPLORATION
+
+    from torchrl_bmbrl.trainers.config import comparison_configs, load_config
+    from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+    from torchrl_bmbrl.trainers.plotting import plot_coverage
+
+    cfg = load_config("quickstart", [f"run_dir={tmp_path}/LapMCEnt/seed0", "progress=false", *EXPLORATION])
+    configs = [cfg, *comparison_configs(cfg)]
+    for c in configs:
+        ExplorationTrainer(c).run()
+    scatters = _calls(monkeypatch, "scatter")
+    out = plot_coverage(configs, tmp_path / "coverage.png")
+    assert out.exists() and out.stat().st_size > 0
+    # Body angle (s[1]) against x-velocity (s[8]) of each run's 30 next states.
+    assert [(len(x), len(y)) for x, y in scatters] == [(30, 30), (30, 30)]
+    assert plot_coverage([load_config("quickstart", [f"run_dir={tmp_path}/none"])], tmp_path / "c.png") is None

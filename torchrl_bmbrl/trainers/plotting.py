@@ -123,3 +123,51 @@ def format_coverage(configs) -> str:
         return "coverage: no exploration log"
     grid = get_probe(next(iter(data.values()))[0])
     return f"exploration coverage ({grid.grid if grid else 'no grid'}):\n" + "\n".join(lines)
+
+
+def plot_coverage(configs, out: str | pathlib.Path) -> pathlib.Path | None:
+    """Where each run's real states fall: one panel per run (side by side, shared axes), the
+    next states of its transition log on the first two axes of its env's coverage grid (for
+    HalfCheetah: body angle × x-velocity), coloured by real step, the grid's cells as lines and
+    the occupied cells of the full grid in the title. Writes a PNG; ``None`` when no run has a
+    log or the env has no coverage grid.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from torchrl_bmbrl.metrics.coverage import get_probe, wrap_angle
+    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+
+    runs = []
+    for cfg in configs:
+        probe = get_probe(cfg.env)
+        if probe is None or len(probe.grid.axes) < 2 or not (pathlib.Path(cfg.run_dir) / "transitions.bin").exists():
+            continue
+        runs.append((cfg.method, probe.grid, transitions(load_buffer(cfg.run_dir))["next", "observation"]))
+    if not runs:
+        return None
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 4.0), squeeze=False, sharex=True, sharey=True)
+    for ax, (method, grid, states) in zip(axes[0], runs):
+        y_axis, x_axis = grid.axes[0], grid.axes[1]
+        values = []
+        for axis in (x_axis, y_axis):
+            v = states[:, axis.index].double()
+            values.append((wrap_angle(v) if axis.wrap else v).numpy())
+        points = ax.scatter(values[0], values[1], c=np.arange(len(states)), s=4, cmap="viridis", alpha=0.7)
+        for axis, draw in ((x_axis, ax.axvline), (y_axis, ax.axhline)):
+            for edge in np.linspace(axis.low, axis.high, axis.bins + 1):
+                draw(edge, color="grey", lw=0.3, alpha=0.5)
+        ax.set_xlim(x_axis.low, x_axis.high)
+        ax.set_ylim(y_axis.low, y_axis.high)
+        ax.set_title(f"{method}: {int(grid.occupied(states).numel())} cells, {len(states)} steps", fontsize=9)
+        ax.set_xlabel(f"{x_axis.name} (s[{x_axis.index}])")
+        ax.set_ylabel(f"{y_axis.name} (s[{y_axis.index}])")
+    fig.colorbar(points, ax=axes[0].tolist(), label="real step")
+    out = pathlib.Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

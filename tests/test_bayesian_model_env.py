@@ -120,8 +120,8 @@ def test_same_seed_same_rollout_and_bad_arguments():
     torch.manual_seed(0)
     rb = b.rollout(3)
     assert torch.equal(ra["next", "observation"], rb["next", "observation"])
-    with pytest.raises(ValueError, match="sampling='mean'"):
-        BayesianModelEnv(model, obs, sampling="mean")
+    with pytest.raises(ValueError, match="sampling='median'"):
+        BayesianModelEnv(model, obs, sampling="median")
     with pytest.raises(ValueError, match="start_states of shape"):
         BayesianModelEnv(model, torch.randn(5, 4))
     with pytest.raises(ValueError, match="batch_size=0"):

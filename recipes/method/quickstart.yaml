@@ -1,11 +1,19 @@
 # @package _global_
 # CPU-sized end-to-end run on HalfCheetah (about 4 minutes on 2 cores) that shows what the
 # library is for: explore 1000 real steps with subnetwork Laplace + entropy (the authors'
-# algorithm at a small size, docs/fidelity.md: a fresh SAC agent per refit and per real episode,
-# imagined actors starting from the current real state), and, side by side, 1000 steps of
-# random actions. Then print the state-space coverage of both, fit each method's evaluation
-# model on its buffer (Random: a small ensemble), train running and flipping policies inside it
-# from each real episode's reset state, and score 2 real episodes per task. At this size the
+# algorithm at a small size, docs/fidelity.md: their SAC, a fresh agent per refit and per real
+# episode, imagined actors starting from the current real state), and, side by side, 1000 steps
+# of random actions. Two settings depart from the authors' (docs/results.md, "Why the small
+# explorer stalled"): at this size the model's aleatoric noise is ~95% of its predictive
+# variance, so moment-sampled imagined states diffuse whatever the policy does and the imagined
+# utility barely depends on the actions; and the deterministic mean of a policy trained for 100
+# updates is close to a constant action, which parks the real cheetah in one posture. So the
+# imagined step follows the predictive mean (policy.sampling: mean) and the real env gets the
+# stochastic policy's samples (exploration.deploy: stochastic); `exploration.policy.sampling=moments
+# exploration.deploy=deterministic` restores the authors' (it stalls at 41-43 cells here).
+# Then print the state-space coverage of both, fit each method's evaluation model on its buffer
+# (Random: a small ensemble), train running and flipping policies inside it from each real
+# episode's reset state, and score 2 real episodes per task. At this size the
 # exploration policy trains for little more than a minute: see docs/results.md for the study.
 # Paper-scale settings: the method recipes (e.g. LapMCEnt.yaml); CPU study sizes: scale=cpu;
 # the Panda scene: env=panda (method_env/quickstart_panda.yaml).
@@ -26,6 +34,7 @@ exploration:
   warmup_steps: 200
   replan_every: 100
   save_every: 200
+  deploy: stochastic
   model:
     hidden_sizes: [64, 64]
     subnet_size: 200
@@ -37,7 +46,7 @@ exploration:
     num_actors: 32
     warmup_episodes: 1
     reactive_updates: 20
-    sampling: moments
+    sampling: mean
     sac:
       hidden_sizes: [64, 64]
       batch_size: 256

@@ -370,3 +370,21 @@ def test_transitions_with_nan_or_inf_never_reach_the_replay(monkeypatch, caplog)
     assert all(torch.isfinite(v.float()).all() for v in stored.values(True, True))
     assert all(math.isfinite(x) for x in stats["loss_qvalue"])
     assert "dropped 18 of 72" in caplog.text
+
+
+def test_v1_value_target_reads_the_live_q_networks_and_only_the_value_network_has_a_polyak_copy():
+    torch.manual_seed(0)
+    agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(16,), batch_size=64, tau=0.5))
+    loss = agent.loss
+    assert loss.delay_qvalue is False and loss.delay_value is True
+    value_before = [p.clone() for p in loss.target_value_network_params.values(True, True)]
+    for _ in range(3):
+        agent.update(_batch())
+    # The "target" Q parameters the value loss reads are the live ones (the authors keep no Q targets)...
+    for live, target in zip(loss.qvalue_network_params.values(True, True), loss.target_qvalue_network_params.values(True, True)):
+        assert torch.equal(live, target)
+    # ... while the value network's target trails it by Polyak averaging.
+    live_v = list(loss.value_network_params.values(True, True))
+    target_v = list(loss.target_value_network_params.values(True, True))
+    assert any(not torch.equal(a, b) for a, b in zip(live_v, target_v))
+    assert any(not torch.equal(a, b) for a, b in zip(value_before, target_v))

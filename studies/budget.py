@@ -124,9 +124,10 @@ def main() -> None:
     if args.report:
         report(args.out, args.report_dir)
         return
-    # Seed by seed and cheap budgets first, so a partial study has whole rows to report.
-    for seed in args.seeds:
-        for budget in BUDGETS:
+    # Budget by budget, cheap ones first, every seed of a budget before the next: a partial
+    # study reports whole points of the curve.
+    for budget in BUDGETS:
+        for seed in args.seeds:
             for method in METHODS:
                 if method == "Random" and budget != "b100":
                     continue

@@ -262,3 +262,25 @@ def test_own_gymnasium_ids_are_imported_lazily():
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "torch.Size([2])" in result.stdout
+
+
+def test_mujoco_warnings_go_to_logging_not_the_console(capfd, caplog):
+    import logging
+
+    import mujoco
+
+    from torchrl_bmbrl.envs.real import route_mujoco_warnings
+
+    with caplog.at_level(logging.DEBUG, logger="torchrl_bmbrl.envs.real"):
+        make_env("HalfCheetah-v5", seed=0)
+        # gymnasium's XML sets the deprecated settotalmass: logged at debug level, not printed.
+        printed = capfd.readouterr()
+        assert "settotalmass" not in printed.out + printed.err
+        handler = mujoco.get_mju_user_warning()
+        assert handler is not None
+        handler("something else went wrong")
+    levels = {r.getMessage(): r.levelno for r in caplog.records if r.getMessage().startswith("MuJoCo: ")}
+    assert levels["MuJoCo: something else went wrong"] == logging.WARNING
+    assert any("settotalmass" in m and level == logging.DEBUG for m, level in levels.items())
+    route_mujoco_warnings()  # a handler is installed already: left alone
+    assert mujoco.get_mju_user_warning() is handler

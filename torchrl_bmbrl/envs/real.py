@@ -125,6 +125,7 @@ def make_env(
             "integer >= 1 or None."
         )
     device = torch.device(device)
+    route_mujoco_warnings()
     base = _make_base_env(env_id, device=device, max_episode_steps=max_episode_steps, **kwargs)
 
     env = TransformedEnv(base)
@@ -151,6 +152,36 @@ def make_env(
         env.set_seed(seed)
     logger.debug("make_env(%r): %s", env_id, env.transform)
     return env
+
+
+#: MuJoCo warnings about the env's own model file, not ours to fix: logged at debug level.
+#: gymnasium's HalfCheetah XML still sets ``settotalmass``, which MuJoCo 3.3+ deprecates.
+_KNOWN_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+
+
+def route_mujoco_warnings() -> None:
+    """Sends MuJoCo's warnings to :mod:`logging` instead of printing them, unless the process
+    already installed its own handler (``mujoco.set_mju_user_warning``).
+
+    MuJoCo prints a warning from C every time gymnasium compiles an XML that uses a deprecated
+    attribute (six times per quickstart); known ones about the envs' own model files go to
+    ``logger.debug``, any other to ``logger.warning``. A no-op without MuJoCo.
+
+    Example:
+        >>> route_mujoco_warnings()  # idempotent
+    """
+    try:
+        import mujoco
+    except ImportError:
+        return
+    if mujoco.get_mju_user_warning() is not None:
+        return
+
+    def handler(message: str) -> None:
+        known = any(message.startswith(text) for text in _KNOWN_MUJOCO_WARNINGS)
+        logger.log(logging.DEBUG if known else logging.WARNING, "MuJoCo: %s", message)
+
+    mujoco.set_mju_user_warning(handler)
 
 
 def _derived_seed(seed: int | None) -> int | None:

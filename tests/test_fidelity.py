@@ -638,8 +638,10 @@ def test_mean_sampling_steps_to_the_predictive_mean_without_noise():
 
 
 def test_squash_settings_and_the_stochastic_deployment_reach_the_library():
+    # TorchRL's softplus log-std (std ≈ 1 when fresh): the authors' −9 would make a fresh
+    # policy's samples differ by ~1e-4 only.
     cfg = load_config("quickstart", ["exploration.utility.squash_temperature=10", "exploration.utility.squash_scale=2",
-                                     "exploration.deploy=stochastic"])
+                                     "exploration.deploy=stochastic", "exploration.policy.sac.log_std=softplus"])
     utility = make_utility_module(cfg.exploration.utility, DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,)))
     assert (utility.squash, utility.squash_scale, utility.squash_temperature) == (True, 2.0, 10.0)
     from torchrl_bmbrl.trainers.hooks import PlanningPolicy
@@ -652,6 +654,7 @@ def test_squash_settings_and_the_stochastic_deployment_reach_the_library():
     for deterministic in (True, False):
         policy = PlanningPolicy(lambda obs, fallback: agent, device="cpu", deterministic=deterministic)
         actions = policy(td.clone())["action"]
-        assert (actions.std(0).max() == 0) == deterministic  # the same state: one action, or samples
+        spread = actions.std(0).max().item()  # the same state: one action, or samples of the policy
+        assert spread < 1e-6 if deterministic else spread > 0.05, (deterministic, spread)
     with pytest.raises(Exception, match="exploration.deploy"):
         load_config("quickstart", ["exploration.deploy=greedy"])

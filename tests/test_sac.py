@@ -388,3 +388,19 @@ def test_v1_value_target_reads_the_live_q_networks_and_only_the_value_network_ha
     target_v = list(loss.target_value_network_params.values(True, True))
     assert any(not torch.equal(a, b) for a, b in zip(live_v, target_v))
     assert any(not torch.equal(a, b) for a, b in zip(value_before, target_v))
+
+
+def test_bad_schedule_and_sac_options_are_named_before_any_step():
+    env = ToyTargetEnv(batch_size=(4,), seed=7)
+    agent = _agent(env, batch_size=8)
+    with pytest.raises(ValueError, match="update_schedule='batch'"):
+        train_policy_in_env(env, agent, episodes=1, steps_per_episode=2, update_schedule="batch")
+    for field, value in (("init", "xavier"), ("log_std", "exp"), ("grad_clip", 0.0), ("action_penalty", -1.0)):
+        with pytest.raises(ValueError, match=f"SACConfig.{field}"):
+            SACConfig(**{field: value})
+    assert len(agent.replay_buffer) == 0 and agent.num_updates == 0
+    from torchrl_bmbrl.trainers.config import ConfigError, load_config
+
+    for key, value in (("update_schedule", "batch"), ("sac.init", "xavier"), ("sac.grad_clip", "0")):
+        with pytest.raises(ConfigError, match=f"exploration.policy.{key}"):
+            load_config("quickstart", [f"exploration.policy.{key}={value}"])

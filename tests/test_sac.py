@@ -42,7 +42,7 @@ def test_toy_env_specs():
 def test_sac_reaches_known_optimum_in_batched_env(variant, precision):
     env = ToyTargetEnv(batch_size=(64,), gain=GAIN, seed=0)
     agent = _agent(env, precision=precision, **(TORCHRL_V2 if variant == "torchrl_v2" else {}))
-    assert ("value" in agent.optimizers) == (variant == "authors")
+    assert (agent.loss.value_network_params is not None) == (variant == "authors")
     deterministic = agent.policy(deterministic=True)
     before = policy_error(deterministic, gain=GAIN)
     stats = train_policy_in_env(env, agent, episodes=10, steps_per_episode=30, warmup_episodes=1)
@@ -69,7 +69,9 @@ def test_sac_v1_trains_its_value_network():
     # The authors' SAC (a fork of MAX) is the original version with a state-value network.
     env = ToyTargetEnv(batch_size=(64,), gain=GAIN, seed=0)
     agent = _agent(env, version=1)
-    assert agent.loss.value_network_params is not None and "value" in agent.optimizers
+    trained = {id(p) for g in agent.optimizer.param_groups for p in g["params"]}
+    assert agent.loss.value_network_params is not None
+    assert all(id(p) in trained for p in agent.loss.value_network_params.values(True, True))
     value_before = [p.clone() for p in agent.loss.value_network_params.values(True, True)]
     deterministic = agent.policy(deterministic=True)
     before = policy_error(deterministic, gain=GAIN)
@@ -160,7 +162,10 @@ def test_auto_tuned_alpha_moves_fixed_alpha_does_not():
     for _ in range(20):
         fixed_losses, tuned_losses = fixed.update(batch), tuned.update(batch)
     assert fixed_losses["alpha"] == pytest.approx(0.02)
-    assert "alpha" in tuned.optimizers and "alpha" not in fixed.optimizers
+    def trains_alpha(agent):
+        return any(p is agent.loss.log_alpha for g in agent.optimizer.param_groups for p in g["params"])
+
+    assert trains_alpha(tuned) and not trains_alpha(fixed)
     assert not math.isclose(tuned_losses["alpha"], 1.0, rel_tol=1e-3)
 
 
@@ -304,15 +309,16 @@ def test_gradients_are_clipped_by_value_at_5(monkeypatch, grad_clip):
     torch.manual_seed(0)
     agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(16,), batch_size=64, grad_clip=grad_clip))
     seen = {}
-    for name, optimizer in agent.optimizers.items():
-        original = optimizer.step
+    networks = {"actor": agent.loss.actor_network_params, "qvalue": agent.loss.qvalue_network_params,
+                "value": agent.loss.value_network_params}
+    original = agent.optimizer.step
 
-        def recording(*args, _name=name, _opt=optimizer, _step=original, **kwargs):
-            grads = [p.grad.abs().max() for g in _opt.param_groups for p in g["params"] if p.grad is not None]
-            seen[_name] = max(grads).item()
-            return _step(*args, **kwargs)
+    def recording(*args, **kwargs):
+        for name, params in networks.items():
+            seen[name] = max(p.grad.abs().max() for p in params.values(True, True)).item()
+        return original(*args, **kwargs)
 
-        monkeypatch.setattr(optimizer, "step", recording)
+    monkeypatch.setattr(agent.optimizer, "step", recording)
     # Huge rewards and states: every network's gradients far above 5.
     agent.update(_batch(reward_scale=1e4, obs_scale=1e3))
     assert set(seen) == {"actor", "qvalue", "value"}
@@ -404,3 +410,64 @@ def test_bad_schedule_and_sac_options_are_named_before_any_step():
     for key, value in (("update_schedule", "batch"), ("sac.init", "xavier"), ("sac.grad_clip", "0")):
         with pytest.raises(ConfigError, match=f"exploration.policy.{key}"):
             load_config("quickstart", [f"exploration.policy.{key}={value}"])
+
+
+@pytest.mark.parametrize("options, low", [
+    ({}, -1.0),  # the authors' SAC: log-std range, regulariser, fixed α
+    ({"log_std": "softplus", "action_penalty": 0.0, "loss_function": "smooth_l1"}, -1.0),
+    ({"fixed_alpha": False, "alpha": 0.5, "activation": "elu"}, -2.0),  # tuned α, affine bounds
+])
+def test_fused_v1_loss_matches_torchrl_sacloss(options, low):
+    # The fast path is the same math as TorchRL's SACLoss v1 from the same draws: same losses,
+    # same gradients of every network (one update: Adam's first steps amplify float noise).
+    spec = Bounded(low * torch.ones(2), torch.ones(2), shape=(2,))
+    batch = _batch(n=64)
+    batch["next", "terminated"][::5] = True
+    results = []
+    for fused in (False, True):
+        torch.manual_seed(0)
+        agent = make_sac(3, spec, config=SACConfig(hidden_sizes=(16, 16), batch_size=64, fused=fused, **options))
+        assert (agent.fused_loss is not None) == fused
+        torch.manual_seed(1)
+        losses = agent._losses(batch.clone())
+        total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_value"] + losses["loss_alpha"]
+        total.backward()
+        grads = {name: p.grad.clone() for name, p in agent.loss.named_parameters() if p.grad is not None}
+        results.append(({k: v.detach() for k, v in losses.items()}, grads))
+    (plain, plain_grads), (fused, fused_grads) = results
+    assert set(plain.keys()) == set(fused.keys())
+    for key in plain.keys():
+        torch.testing.assert_close(fused[key].reshape(()), plain[key].reshape(()), rtol=1e-5, atol=1e-6)
+    assert set(plain_grads) == set(fused_grads) and len(plain_grads) >= 18
+    for name, grad in plain_grads.items():
+        # With the authors' σ ≈ e⁻⁹ the Normal's log-density term ``(pre − loc)² / 2σ²`` has a zero
+        # gradient that autograd forms as a difference of O(1/σ) terms: either path carries
+        # rounding noise of ~1e-3 of the actor gradient's scale, in whatever order it sums them.
+        noisy = name.startswith("actor") and options.get("log_std", "tanh_range") == "tanh_range"
+        scale = grad.abs().max().item()
+        torch.testing.assert_close(fused_grads[name], grad, rtol=1e-4, atol=(2e-3 if noisy else 1e-5) * scale + 1e-8)
+    # And the update's bookkeeping around it: a whole update() agrees on its reported losses.
+    agents = []
+    for fused in (False, True):
+        torch.manual_seed(0)
+        agents.append(make_sac(3, spec, config=SACConfig(hidden_sizes=(16, 16), batch_size=64, fused=fused, **options)))
+    torch.manual_seed(2)
+    first = agents[0].update(batch.clone())
+    torch.manual_seed(2)
+    second = agents[1].update(batch.clone())
+    assert first == pytest.approx(second, rel=1e-5, abs=1e-6)
+
+
+def test_fused_loss_rejects_what_it_does_not_reproduce():
+    spec = Bounded(-torch.ones(2), torch.ones(2), shape=(2,))
+    v2 = make_sac(3, spec, config=SACConfig(hidden_sizes=(8,), version=2))
+    assert v2.fused_loss is None  # v2 always runs TorchRL's SACLoss
+    from torchrl_bmbrl.objectives.fused_sac import FusedSACv1Loss
+
+    with pytest.raises(ValueError, match="SAC v1"):
+        FusedSACv1Loss(v2.loss)
+    agent = make_sac(3, spec, config=SACConfig(hidden_sizes=(8,)))
+    with pytest.raises(ValueError, match="batch of 63 transitions, expected an even number"):
+        agent.update(_batch(n=63))
+    with pytest.raises(ValueError, match=r"SACConfig.fused='yes', expected a bool"):
+        SACConfig(fused="yes")

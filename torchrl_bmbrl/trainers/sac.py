@@ -42,9 +42,9 @@ import time
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
-from tensordict.utils import NestedKey, unravel_key
+from tensordict.utils import NestedKey, unravel_key, unravel_key_to_tuple
 from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
 from torchrl.envs import Transform
@@ -54,6 +54,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.trainers import OptimizationStepper
 
 from torchrl_bmbrl.models.precision import autocast, check_precision
+from torchrl_bmbrl.objectives.fused_sac import FusedSACv1Loss
 from torchrl_bmbrl.objectives.optim import make_adam
 
 __all__ = ["PenalizedSACLoss", "SACConfig", "SACAgent", "SACOptimizationStepper", "TanhRangeNormalParams", "make_sac", "orthogonal_init_"]
@@ -112,6 +113,11 @@ class SACConfig:
         action_penalty: ``c`` of the authors' actor regulariser
             ``c · mean(tanh(μ)²) + c · mean(log σ²)`` (pre-squash mean ``μ``, log-std after its
             squash) added to the actor loss (authors: 0.001); 0 disables.
+        fused: compute SAC v1's losses with
+            :class:`~torchrl_bmbrl.objectives.fused_sac.FusedSACv1Loss` (the same losses from
+            the same draws as the ``SACLoss``, in one pass over plain tensors: 2–3× faster at
+            the pipeline's sizes, ``benchmarks/sac_update.py``); ``False`` calls the
+            ``SACLoss`` itself. SAC v2 always calls the ``SACLoss``.
         device: device of the networks and of the replay storage.
         precision: ``"fp32"`` (default) or ``"bf16"``: the loss's forward pass (and so its
             backward) runs under bfloat16 autocast; parameters, gradients and Adam's states
@@ -138,6 +144,7 @@ class SACConfig:
     log_std: str = "tanh_range"
     grad_clip: float | None = 5.0
     action_penalty: float = 0.001
+    fused: bool = True
     device: str | torch.device = "cpu"
     precision: str = "fp32"
 
@@ -173,6 +180,7 @@ class SACConfig:
             "log_std": (self.log_std in LOG_STD_MAPPINGS, f"one of {LOG_STD_MAPPINGS}"),
             "grad_clip": (self.grad_clip is None or self.grad_clip > 0, "> 0 or None"),
             "action_penalty": (self.action_penalty >= 0, ">= 0"),
+            "fused": (isinstance(self.fused, bool), "a bool"),
         }
         for name, (ok, expected) in checks.items():
             if not ok:
@@ -216,9 +224,8 @@ class SACAgent:
         qvalue: ``ValueOperator`` ``(observation, action) -> state_action_value``; the loss
             holds two independent parameter sets of it.
         loss: the TorchRL :class:`~torchrl.objectives.SACLoss`.
-        target_updater: :class:`~torchrl.objectives.SoftUpdate` on the Q targets.
-        optimizers: Adam optimisers, ``{"actor", "qvalue"}`` (+ ``"value"`` for SAC v1, +
-            ``"alpha"`` when tuned).
+        target_updater: :class:`ForeachSoftUpdate` on the targets (of V in v1, of Q in v2).
+        optimizer: one Adam over actor, critics, the value network (v1) and α (when tuned).
         replay_buffer: ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` on
             ``config.device``, sampling ``config.batch_size`` transitions.
         observation_transform: a TorchRL transform that writes ``observation_key`` from what
@@ -247,20 +254,15 @@ class SACAgent:
         self.qvalue = qvalue
         self.loss = loss
         self.observation_key = observation_key
-        self.target_updater = SoftUpdate(loss, eps=1.0 - config.tau)
-        self.optimizers = {
-            "actor": make_adam(loss.actor_network_params.values(True, True), lr=config.lr),
-            "qvalue": make_adam(loss.qvalue_network_params.values(True, True), lr=config.lr),
-        }
-        if loss.value_network_params is not None:
-            self.optimizers["value"] = make_adam(loss.value_network_params.values(True, True), lr=config.lr)
-        if not config.fixed_alpha:
-            self.optimizers["alpha"] = make_adam([loss.log_alpha], lr=config.lr)
+        self.target_updater = ForeachSoftUpdate(loss, eps=1.0 - config.tau)
         # What gradient clipping touches: every network, not the temperature (authors: clip 5).
         self._clipped = [
-            p for name in ("actor", "qvalue", "value") if name in self.optimizers
-            for group in self.optimizers[name].param_groups for p in group["params"]
+            p for params in (loss.actor_network_params, loss.qvalue_network_params, loss.value_network_params)
+            if params is not None for p in params.values(True, True)
         ]
+        # One Adam for every network (and α when tuned): Adam is elementwise and all share one
+        # learning rate, so this is the per-network optimisers' arithmetic in one fused step.
+        self.optimizer = make_adam(self._clipped + ([] if config.fixed_alpha else [loss.log_alpha]), lr=config.lr)
         self.replay_buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(config.replay_capacity, device=torch.device(config.device)),
             batch_size=config.batch_size,
@@ -268,6 +270,7 @@ class SACAgent:
         self.num_updates = 0
         self.update_time_s = 0.0
         self.set_reward_key(reward_key)
+        self.fused_loss = FusedSACv1Loss(loss) if config.fused and config.version == 1 else None
 
     @property
     def device(self) -> torch.device:
@@ -320,7 +323,7 @@ class SACAgent:
         start = time.perf_counter()
         batch = batch.to(self.device)
         with autocast(self.config.precision, self.device):
-            losses = self.loss(batch)
+            losses = self._losses(batch)
         # The three losses touch disjoint parameters (SACLoss detaches the critics inside the
         # actor loss), so one backward pass serves all optimisers.
         total = losses["loss_actor"].float() + losses["loss_qvalue"].float()
@@ -328,16 +331,31 @@ class SACAgent:
             total = total + losses["loss_value"]
         if not self.config.fixed_alpha:
             total = total + losses["loss_alpha"]
-        for optimizer in self.optimizers.values():
-            optimizer.zero_grad(set_to_none=True)
+        self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if self.config.grad_clip is not None:
-            torch.nn.utils.clip_grad_value_(self._clipped, self.config.grad_clip, foreach=True)
-        for optimizer in self.optimizers.values():
-            optimizer.step()
+            # clip_grad_value_ without its per-call grouping: one foreach clamp each way.
+            grads = [p.grad for p in self._clipped if p.grad is not None]
+            torch._foreach_clamp_min_(grads, -self.config.grad_clip)
+            torch._foreach_clamp_max_(grads, self.config.grad_clip)
+        self.optimizer.step()
         self.num_updates += 1
         self.update_time_s += time.perf_counter() - start
         return losses.select(*(key for key, value in losses.items() if value.numel() == 1)).detach()
+
+    def _losses(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.fused_loss is None:
+            return self.loss(batch)
+        keys = self.loss.tensor_keys
+        observation_key = self.actor.in_keys[0]
+        losses = self.fused_loss(
+            batch.get(observation_key),
+            batch.get(keys.action),
+            batch.get(("next", keys.reward)),
+            batch.get(("next", observation_key)),
+            batch.get(("next", keys.terminated)),
+        )
+        return TensorDict(losses, [])
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """:meth:`optimize`, then a target update: one SAC update outside a trainer.
@@ -361,7 +379,7 @@ class SACAgent:
         (the replay is saved separately)."""
         state = {
             "loss": self.loss.state_dict(),
-            "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()},
+            "optimizer": self.optimizer.state_dict(),
             "num_updates": self.num_updates,
         }
         if self.observation_transform is not None:
@@ -373,14 +391,32 @@ class SACAgent:
         self.loss.load_state_dict(state["loss"])
         if self.observation_transform is not None:
             self.observation_transform.load_state_dict(state["observation_transform"])
-        for name, opt in self.optimizers.items():
-            opt.load_state_dict(state["optimizers"][name])
+        self.optimizer.load_state_dict(state["optimizer"])
         self.num_updates = state["num_updates"]
+
+
+class ForeachSoftUpdate(SoftUpdate):
+    """TorchRL's :class:`~torchrl.objectives.SoftUpdate` as one ``_foreach_lerp_`` over all
+    target tensors (its per-tensor loop costs more than the arithmetic at small sizes); the
+    same ``θ' ← θ' + (1 − eps)(θ − θ')``."""
+
+    def step(self) -> None:
+        if not self.initialized:
+            raise RuntimeError("ForeachSoftUpdate must be initialized (init_()) before step().")
+        if not hasattr(self, "_pairs"):
+            for name in self._target_names:
+                getattr(self.loss_module, name)
+            keys = [unravel_key_to_tuple(key) for key in self._sources.keys(True, True)]
+            self._pairs = (
+                [self._targets.get((f"target_{key[0]}", *key[1:])).data for key in keys],
+                [self._sources.get(key).data for key in keys],
+            )
+        torch._foreach_lerp_(*self._pairs, 1 - self.eps)
 
 
 class SACOptimizationStepper(OptimizationStepper):
     """A TorchRL optimisation stepper running :meth:`SACAgent.optimize`: one backward pass
-    and a step of each of the agent's optimisers (register a target-update hook beside it)."""
+    and a step of the agent's optimiser (register a target-update hook beside it)."""
 
     def __init__(self, agent: SACAgent):
         self.agent = agent

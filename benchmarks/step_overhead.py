@@ -8,7 +8,7 @@ imagined step of
 
 - the bare forward: the model and the utility on one batch of ``num_actors`` states (what a
   hand-written loop would run), the baseline;
-- the env: ``TransformedEnv.step`` + ``step_mdp`` (horizon counter, utility reward,
+- the env: ``TransformedEnv.step_and_maybe_reset`` (horizon counter, utility reward,
   observation normalisation) with a fixed action batch;
 - the collector: a TorchRL ``Collector`` driving the env with the SAC actor, one batch per step
   (what the SAC trainer runs, without its updates);
@@ -27,7 +27,6 @@ import time
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
-from torchrl.envs.utils import step_mdp
 
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
@@ -81,9 +80,11 @@ def measure(cfg, model, utility, start_states, action_spec, device, steps, *, op
         return actor(acting_input.clone())
 
     def env_step():
+        # Reset at the horizon, as a rollout does: a fixed action run past it drives the
+        # imagined state (and the model's predictions) to non-finite values.
         nonlocal td
         td["action"] = action
-        td = step_mdp(env.step(td))
+        _, td = env.step_and_maybe_reset(td)
 
     collector = Collector(env, agent.policy(deterministic=False), frames_per_batch=b, total_frames=-1,
                           policy_device=device, env_device=device, storing_device=device, track_traj_ids=False,

@@ -13,15 +13,21 @@ imagined step of
 - the collector: a TorchRL ``Collector`` driving the env with the SAC actor, one batch per step
   (what the SAC trainer runs, without its updates);
 
-each as a ratio against the bare forward measured in the same run (target: 1.5 or less), for
-the eager path, with ``--compile`` for the model step compiled by ``torch.compile``, and on
+each as a ratio against the bare forward measured in the same run (target: 1.5 or less), and the
+env step against the plain-PyTorch imagined step of ``../shared/bench/step_reference.py`` with as
+many samples, timed in the same interleaved rounds (issue 20's target: 2 or less), for the eager path, with ``--compile`` for the model step compiled by ``torch.compile``, and on
 CUDA for the model step replayed as a CUDA graph (``policy.cudagraphs``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import pathlib
+import runpy
 import statistics
+import sys
 import time
 
 import torch
@@ -32,6 +38,25 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
 from torchrl_bmbrl.trainers.builders import fit_model, make_agent, make_imagined_env, make_model, make_utility_module
 from torchrl_bmbrl.trainers.config import load_config
+
+
+SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench"
+
+
+def reference_step(num_samples: int):
+    """The shared reference's ``step`` at ``num_samples`` samples, ready to call (its own
+    timing loop runs once on load, silenced)."""
+    path = SHARED / "step_reference.py"
+    if not path.exists():
+        return None
+    argv, sys.argv = sys.argv, [str(path), str(num_samples)]
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), torch.random.fork_rng():
+            ref = runpy.run_path(str(path))
+    finally:
+        sys.argv = argv
+    step, s, a = ref["step"], ref["s"], ref["a"]
+    return torch.no_grad()(lambda: step(s, a))
 
 
 def per_step(fns: dict, steps: int, device: torch.device, repeats: int = 5) -> dict[str, float]:
@@ -90,8 +115,12 @@ def measure(cfg, model, utility, start_states, action_spec, device, steps, *, op
                           policy_device=device, env_device=device, storing_device=device, track_traj_ids=False,
                           trust_policy=True, auto_register_policy_transforms=False)
     batches = iter(collector)
-    out = per_step({"bare model + utility": bare, "env step": env_step, "actor forward alone": act,
-                    "collector batch (with the actor)": lambda: next(batches)}, steps, device)
+    fns = {"bare model + utility": bare, "env step": env_step, "actor forward alone": act,
+           "collector batch (with the actor)": lambda: next(batches)}
+    reference = reference_step(model.num_samples) if device.type == "cpu" else None
+    if reference is not None:
+        fns["shared reference step"] = reference
+    out = per_step(fns, steps, device)
     collector.shutdown()
     return out
 
@@ -123,8 +152,11 @@ def main() -> None:
         print(f"{label} (measured in {time.perf_counter() - start:.0f} s, compilation included):")
         base = times["bare model + utility"]
         for name, seconds in times.items():
-            target = "" if name.startswith(("bare", "actor")) else f"  (target <= 1.5: {'ok' if seconds / base <= 1.5 else 'MISSED'})"
+            target = "" if name.startswith(("bare", "actor", "shared")) else f"  (target <= 1.5: {'ok' if seconds / base <= 1.5 else 'MISSED'})"
             print(f"  {name:<34} {seconds * 1e3:8.2f} ms  x{seconds / base:5.2f} of the bare forward{target}")
+        if "shared reference step" in times:
+            ratio = times["env step"] / times["shared reference step"]
+            print(f"  env step against the shared reference: x{ratio:.2f} (target <= 2: {'ok' if ratio <= 2 else 'MISSED'})")
         bookkeeping = times["collector batch (with the actor)"] - times["env step"] - times["actor forward alone"]
         print(f"  the collector's own bookkeeping: {bookkeeping * 1e3:.2f} ms per batch")
 

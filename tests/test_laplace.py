@@ -262,8 +262,13 @@ def test_mc_samples_carry_the_map_variance_and_differ():
     assert not torch.equal(pred.loc, again.loc)
 
 
-def test_mc_forward_equals_setting_the_sampled_weights():
-    """Each MC sample equals a plain forward pass with the sampled subnet written into the weights."""
+@pytest.mark.parametrize("path", ["sparse", "dense"])
+def test_mc_forward_equals_setting_the_sampled_weights(monkeypatch, path):
+    """Each MC sample equals a plain forward pass with the sampled subnet written into the
+    weights, on either path of ``mc_forward`` (per-sample weights, or sparse corrections)."""
+    from torchrl_bmbrl.models.laplace import predictive
+
+    monkeypatch.setattr(predictive, "DENSE_MC_LIMIT", 1 << 30 if path == "dense" else 0)
     model = _model(prior_precision=1.0, num_samples=3, subnet_selection="layer_normalized_magnitude")
     data = _data(40, dtype=F64)
     model.fit(data, epochs=3, batch_size=16, seed=0)
@@ -272,6 +277,8 @@ def test_mc_forward_equals_setting_the_sampled_weights():
     offsets = model._posterior_offsets(3)
     torch.manual_seed(5)
     mean, var = model._sample_normalized(x)
+    again = model._posterior_offsets(3)  # the cached θ_MAP − θ: the same centre, fresh draws
+    assert not torch.equal(again, offsets)
     for n in range(3):
         params = {name: p.detach().clone() for name, p in model.named_parameters()}
         start = 0
@@ -283,6 +290,23 @@ def test_mc_forward_equals_setting_the_sampled_weights():
         sample_mean, _ = functional_call(model.net, net_params, (x,))
         torch.testing.assert_close(mean[:, n], sample_mean, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(var[:, 0], model.net(x)[1].exp().detach())
+
+
+def test_cached_mean_offset_follows_the_network_and_the_posterior():
+    model = _model(prior_precision=1.0, num_samples=3)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=2, batch_size=16, seed=0)
+    first = model._mean_offset()
+    assert model._mean_offset() is first  # cached between imagined steps
+    torch.testing.assert_close(first, model.posterior_mean.double() - model._current_subnet())
+    with torch.no_grad():  # an in-place change of the weights, as an optimiser step makes
+        for p in model.net.parameters():
+            p.add_(0.25)
+    moved = model._mean_offset()
+    torch.testing.assert_close(moved, model.posterior_mean.double() - model._current_subnet())
+    assert not torch.allclose(moved, first)
+    model.fit(data, epochs=1, batch_size=16, seed=1)  # a refit: a new posterior
+    torch.testing.assert_close(model._mean_offset(), model.posterior_mean.double() - model._current_subnet())
 
 
 def test_forward_writes_the_linearized_covariance():

@@ -325,3 +325,26 @@ def test_epistemic_variance_grows_in_the_gap_and_outside_the_data(build, outside
     outside = epistemic_variance(model, torch.tensor([[-8.0], [-6.4], [6.4], [8.0]])).mean()
     assert in_gap > 3 * on_data, (in_gap, on_data)
     assert outside > outside_factor * on_data, (outside, on_data)
+
+
+def test_normalizer_std_follows_updates_resets_and_loads():
+    from torchrl_bmbrl.models.normalizer import Normalizer
+
+    def brute(x):
+        return x.std(0, unbiased=True)
+
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(50, 3, generator=g) * 4, torch.randn(30, 3, generator=g) + 2
+    norm = Normalizer(3, 1)
+    norm.update(a, a[:, :1])
+    first = norm.inputs.std
+    assert norm.inputs.std is first  # cached while the statistics stand still
+    torch.testing.assert_close(first, brute(a))
+    norm.update(b, b[:, :1])
+    torch.testing.assert_close(norm.inputs.std, brute(torch.cat([a, b])))
+    norm.fit(b, b[:, :1])
+    torch.testing.assert_close(norm.inputs.std, brute(b))
+    other = Normalizer(3, 1)
+    other.fit(a, a[:, :1])
+    norm.load_state_dict(other.state_dict())
+    torch.testing.assert_close(norm.inputs.std, brute(a))

@@ -208,7 +208,10 @@ class BayesianModelEnv(ModelBasedEnvBase):
             noise = torch.randn(loc.shape, generator=self._generator, device=self.device, dtype=loc.dtype)
             next_observation = loc + std * noise
         elif self.sampling == "mean":
-            next_observation = self._moments(pred, observation, action).loc
+            if model.closed_form_moments:
+                next_observation = model.predict_moments(observation, action).loc
+            else:  # the moments' mean alone: no covariance to form
+                next_observation = pred.get(model.prediction_keys["loc"]).mean(-2)
         elif self.moments_covariance == "diagonal":
             moments = self._moments(pred, observation, action)
             std = (moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) + moments.aleatoric_var).clamp_min(0).sqrt()

@@ -19,6 +19,7 @@ class _RunningMoments(nn.Module):
         self.register_buffer("count", torch.zeros((), **factory))
         self.register_buffer("mean", torch.zeros(size, **factory))
         self.register_buffer("m2", torch.zeros(size, **factory))
+        self._std_cache: tuple | None = None
 
     def reset(self) -> None:
         self.count.zero_()
@@ -41,6 +42,15 @@ class _RunningMoments(nn.Module):
 
     @property
     def std(self) -> torch.Tensor:
+        if torch.compiler.is_compiling():
+            return self._std()
+        # Kept until the statistics change (an imagined step normalises three times).
+        key = (self.m2.data_ptr(), self.m2._version, self.count.data_ptr(), self.count._version)
+        if self._std_cache is None or self._std_cache[0] != key:
+            self._std_cache = (key, self._std())
+        return self._std_cache[1]
+
+    def _std(self) -> torch.Tensor:
         # Tensor ops only, no branch on the count: no host sync per prediction, and the
         # imagined step stays capturable (torch.compile without a graph break, CUDA graphs).
         std = (self.m2 / (self.count - 1).clamp_min(1)).sqrt()

@@ -340,6 +340,7 @@ class SubnetLaplace(BayesianWorldModel):
         self._base_out_keys = list(self.out_keys)
         # A memo of the subnet layout, keyed by the identity and version of subnet_index.
         self._layout_cache: tuple | None = None
+        self._mean_offset_cache: tuple | None = None
         self.predictive = predictive
 
     # --- configuration -------------------------------------------------------------
@@ -596,9 +597,17 @@ class SubnetLaplace(BayesianWorldModel):
 
     def _posterior_offsets(self, num_samples: int) -> torch.Tensor:
         """``θ_sub^(n) − θ_current`` for ``n`` fresh posterior samples, ``[S, n]`` in the model dtype."""
-        return posterior_offsets(
-            self.posterior_scale_tril, self.posterior_mean, self._current_subnet(), num_samples, dtype=self.dtype
-        )
+        return posterior_offsets(self.posterior_scale_tril, self._mean_offset(), num_samples, dtype=self.dtype)
+
+    def _mean_offset(self) -> torch.Tensor:
+        """``θ_MAP − θ_current`` at the subnet (float64 ``[S]``), recomputed only after the
+        posterior or the network changed (an imagined rollout asks for it every step)."""
+        tensors = (self.posterior_mean, self.subnet_index, *self.net.parameters())
+        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        if self._mean_offset_cache is None or self._mean_offset_cache[0] != key:
+            offset = self.posterior_mean.double() - self._current_subnet()
+            self._mean_offset_cache = (key, offset)
+        return self._mean_offset_cache[1]
 
     def _chunks(self, x: torch.Tensor) -> list[torch.Tensor]:
         return [x[i : i + self.chunk_size] for i in range(0, x.shape[0], self.chunk_size)]
@@ -630,8 +639,8 @@ class SubnetLaplace(BayesianWorldModel):
             outs = [
                 linearized_samples(self.net, layout, xc, offsets, scale_tril=scale_tril) for xc in self._chunks(x)
             ]
-        mean, var = (torch.cat([o[i] for o in outs]) for i in (0, 1))
-        cov = torch.cat([o[2] for o in outs]) if with_covariance and self.predictive == "linearized" else None
+        mean, var = (_cat([o[i] for o in outs]) for i in (0, 1))
+        cov = _cat([o[2] for o in outs]) if with_covariance and self.predictive == "linearized" else None
         return mean, var, cov
 
     @torch.no_grad()
@@ -640,7 +649,7 @@ class SubnetLaplace(BayesianWorldModel):
             return super()._moments_normalized(x)
         self._require_posterior()
         layout = self._layout()
-        offset = (self.posterior_mean.double() - self._current_subnet()).to(self.dtype)
+        offset = self._mean_offset().to(self.dtype)
         outs = [linearized_moments(self.net, layout, xc, offset, self.posterior_scale_tril) for xc in self._chunks(x)]
         return tuple(torch.cat([o[i] for o in outs]) for i in (0, 1, 2))
 
@@ -653,3 +662,8 @@ class SubnetLaplace(BayesianWorldModel):
             if isinstance(incoming, torch.Tensor) and incoming.shape != current.shape:
                 setattr(self, name, current.new_empty(incoming.shape))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+
+def _cat(chunks: list[torch.Tensor]) -> torch.Tensor:
+    # One chunk (the usual imagined batch) needs no copy.
+    return chunks[0] if len(chunks) == 1 else torch.cat(chunks)

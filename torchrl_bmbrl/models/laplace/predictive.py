@@ -19,30 +19,51 @@ PREDICTIVES = ("mc", "linearized")
 
 def posterior_offsets(
     scale_tril: torch.Tensor,
-    posterior_mean: torch.Tensor,
-    current: torch.Tensor,
+    mean_offset: torch.Tensor,
     num_samples: int,
     *,
     dtype: torch.dtype,
 ) -> torch.Tensor:
-    """``θ_sub^(n) − θ_current`` for ``n`` fresh posterior samples (global RNG), ``[S, n]`` in ``dtype``."""
+    """``θ_sub^(n) − θ_current`` for ``n`` fresh posterior samples (global RNG), ``[S, n]`` in ``dtype``.
+
+    Args:
+        scale_tril: ``L`` of the posterior precision ``H = L Lᵀ``, ``[S, S]``.
+        mean_offset: ``θ_MAP − θ_current`` at the subnet, float64 ``[S]``.
+    """
     scale_tril = scale_tril.double()
-    eps = torch.randn(scale_tril.shape[0], num_samples, dtype=torch.float64, device=scale_tril.device)
+    # Standard normals drawn in float32 (a quarter of float64's cost) and solved in float64.
+    eps = torch.randn(scale_tril.shape[0], num_samples, device=scale_tril.device).double()
     # L⁻ᵀ ε has covariance (L Lᵀ)⁻¹ = H⁻¹.
     draws = torch.linalg.solve_triangular(scale_tril.T, eps, upper=True)
-    offsets = draws + (posterior_mean.double() - current).unsqueeze(-1)
-    return offsets.to(dtype)
+    return (draws + mean_offset.unsqueeze(-1)).to(dtype)
+
+
+#: :func:`mc_forward` materialises every sample's weights (``"dense"``) while they number at
+#: most this many entries: one batched matmul per layer then beats the sparse corrections,
+#: whose scatter costs more per entry than a matmul's multiply-add (``benchmarks/step_overhead.py``).
+DENSE_MC_LIMIT = 1 << 20
 
 
 def mc_forward(
-    net: GaussianMLP, layout: Layout, x: torch.Tensor, offsets: torch.Tensor
+    net: GaussianMLP, layout: Layout, x: torch.Tensor, offsets: torch.Tensor, *, path: str = "auto"
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(mean, var)`` ``[B, n − 1, D]`` of the network with each column of ``offsets [S, n]`` added
     to the subnet, the first column being the zero offset whose variance head every sample carries.
 
-    All samples run in one pass, feature-major ``[units, B, n]``, so the sparse corrections are
-    contiguous row updates (``index_add_`` over output units).
+    Args:
+        path: ``"dense"``: every sample's weights of the subnet's layers, one batched matmul per
+            layer; ``"sparse"``: one pass feature-major ``[units, B, n]``, the subnet's entries as
+            contiguous row updates (``index_add_`` over output units), no per-sample weights;
+            ``"auto"``: dense while the per-sample weights number at most
+            :data:`DENSE_MC_LIMIT`. Both give the same numbers up to float rounding.
     """
+    if path == "auto":
+        per_sample = sum(layer.weight.numel() for layer, ls in zip(net.layers, layout.layers) if not ls.empty)
+        path = "dense" if per_sample * offsets.shape[1] <= DENSE_MC_LIMIT else "sparse"
+    if path == "dense":
+        return _mc_forward_dense(net, layout, x, offsets)
+    if path != "sparse":
+        raise ValueError(f"mc_forward: path={path!r}, expected 'auto', 'dense' or 'sparse'.")
     layers = net.layers
     last = len(layers) - 1
     num = offsets.shape[1]
@@ -69,6 +90,34 @@ def mc_forward(
         h = h.unsqueeze(-1).expand(*h.shape, num)
     mean, logvar = net.split(h.permute(1, 2, 0))  # [B, n, D]
     return mean[:, 1:], logvar[:, :1].exp().expand_as(mean[:, 1:])
+
+
+def _mc_forward_dense(net: GaussianMLP, layout: Layout, x: torch.Tensor, offsets: torch.Tensor):
+    """:func:`mc_forward` sample-major ``[n, B, units]``, each Bayesian layer's weights per sample."""
+    layers = net.layers
+    last = len(layers) - 1
+    num = offsets.shape[1]
+    h = x  # [B, in], shared by every sample until the first Bayesian layer
+    for l, (layer, ls) in enumerate(zip(layers, layout.layers)):
+        if ls.empty:
+            y = torch.nn.functional.linear(h, layer.weight, layer.bias)
+        else:
+            weight = layer.weight.detach().unsqueeze(0).repeat(num, 1, 1)  # [n, out, in]
+            bias = layer.bias.detach().unsqueeze(0).repeat(num, 1)
+            # The subnet's entries are distinct: a plain indexed add, no accumulation needed.
+            if ls.weight_rows.numel():
+                weight[:, ls.weight_rows, ls.weight_cols] += offsets[ls.weight_slice].T.to(weight.dtype)
+            if ls.bias_rows.numel():
+                bias[:, ls.bias_rows] += offsets[ls.bias_slice].T.to(bias.dtype)
+            if h.dim() == 2:
+                h = h.expand(num, *h.shape)
+            y = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
+        h = net.activation(y) if l < last else y
+    if h.dim() == 2:
+        h = h.expand(num, *h.shape)
+    mean, logvar = net.split(h)  # [n, B, D]
+    mean = mean[1:].transpose(0, 1)
+    return mean, logvar[:1].exp().transpose(0, 1).expand_as(mean)
 
 
 def linearized_cov(scale_tril: torch.Tensor, flat_jac: torch.Tensor, batch: int, *, dtype: torch.dtype) -> torch.Tensor:

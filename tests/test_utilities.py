@@ -562,6 +562,19 @@ def test_utility_reward_new_key_and_relabel():
         UtilityReward(TensorDictModule(lambda x: (x, x), in_keys=["x"], out_keys=["a", "b"]))
 
 
+def test_utility_reward_passes_a_diverged_prediction_on_as_nan_not_an_error():
+    # In imagination a non-finite prediction becomes a non-finite utility that DropNonFinite
+    # drops with its transition; called directly, the utility still names the bad input.
+    module = make_utility("entropy", squash=True)
+    rollout = TransformedEnv(_PredictionEnv(batch_size=(3,)), UtilityReward(module)).rollout(2)
+    batch = rollout["next"].select(DELTA_LOC_KEY).clone()
+    batch[DELTA_LOC_KEY][1, 0, 0, 0] = float("nan")  # actor 1, step 0, sample 0, feature 0
+    out = UtilityReward(module, out_key="u")(batch.clone())["u"]
+    assert torch.isnan(out[1, 0]).all() and torch.isfinite(out).sum() == out.numel() - 1
+    with pytest.raises(ValueError, match="loc contains 1 non-finite"):
+        module(batch.clone())
+
+
 @pytest.mark.gpu
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_utilities_on_cuda():

@@ -18,6 +18,8 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
+
 import math
 import warnings
 from typing import Literal
@@ -41,7 +43,28 @@ def _check_tensor(name: str, value) -> torch.Tensor:
     return value
 
 
+_FINITE_CHECKS = [True]
+
+
+@contextlib.contextmanager
+def without_finite_checks():
+    """A context in which the utilities take non-finite inputs without raising.
+
+    :class:`~torchrl_bmbrl.utilities.transforms.UtilityReward` computes inside it: in an
+    imagined step a diverged prediction becomes a non-finite utility, which the policy
+    trainer drops with its transition (``DropNonFinite``) instead of ending the run, and no
+    step pays the check's host synchronisation.
+    """
+    _FINITE_CHECKS.append(False)
+    try:
+        yield
+    finally:
+        _FINITE_CHECKS.pop()
+
+
 def _check_finite(name: str, value: torch.Tensor) -> None:
+    if not _FINITE_CHECKS[-1]:
+        return
     finite = torch.isfinite(value)
     if not bool(finite.all()):
         num_bad = int((~finite).sum())

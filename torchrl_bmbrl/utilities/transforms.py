@@ -9,6 +9,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
+from torchrl_bmbrl.utilities import functional as F
+
 __all__ = ["UtilityReward"]
 
 
@@ -76,7 +78,8 @@ class UtilityReward(Transform):
             )
         # A shallow selection, so the utility's own out-key does not leak into the data.
         inputs = next_tensordict.select(*self.in_keys)
-        value = self.utility(inputs).get(self.utility.out_keys[0])
+        with F.without_finite_checks():
+            value = self.utility(inputs).get(self.utility.out_keys[0])
         next_tensordict.set(self.out_keys[0], value)
         return next_tensordict
 

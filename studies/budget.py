@@ -14,7 +14,7 @@ Resumable: finished runs are skipped.
 
 Usage::
 
-    python studies/budget.py --seeds 0 1 2 --out runs/budget
+    python studies/budget.py --seeds 0 1 2 --out runs/budget [--budgets b40 b100]
     python studies/budget.py --report --out runs/budget --report-dir docs/results
 """
 
@@ -32,6 +32,7 @@ from stall import run_one  # noqa: E402  (the diagnosed exploration of the stall
 #: Policy budget per fresh agent: (reactive updates, imagined episodes after 1 random, horizon,
 #: actors); with the per-episode schedule an agent makes reactive + episodes × horizon updates.
 BUDGETS = {
+    "b40": (10, 2, 15, 32),  # below the quickstart's: does even less policy explore more?
     "b100": (20, 4, 20, 32),  # the quickstart's
     "b320": (50, 9, 30, 32),
     "b1050": (100, 19, 50, 64),
@@ -118,6 +119,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/budget"))
+    parser.add_argument("--budgets", nargs="+", default=list(BUDGETS), choices=list(BUDGETS))
     parser.add_argument("--report", action="store_true")
     parser.add_argument("--report-dir", type=pathlib.Path, default=pathlib.Path("docs/results"))
     args = parser.parse_args()
@@ -126,7 +128,7 @@ def main() -> None:
         return
     # Budget by budget, cheap ones first, every seed of a budget before the next: a partial
     # study reports whole points of the curve.
-    for budget in BUDGETS:
+    for budget in args.budgets:
         for seed in args.seeds:
             for method in METHODS:
                 if method == "Random" and budget != "b100":

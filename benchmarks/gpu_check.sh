@@ -23,4 +23,5 @@ step replan 60 python benchmarks/replan.py --device cuda --data 5120 --steps 20 
 step replan_laplace 45 python benchmarks/replan.py --device cuda --model laplace --data 2560 --steps 10 --updates 5
 step step_overhead 60 python benchmarks/step_overhead.py quickstart device=cuda --compile --steps 50
 step models 30 python benchmarks/models.py --device cuda
+step sac_update 90 python benchmarks/sac_update.py --device cuda --rounds 5
 step pipeline 45 python benchmarks/pipeline.py quickstart device=cuda

@@ -7,7 +7,9 @@ batch 4096, the authors') and each SAC version, prints the median ms of
 log-std range, regulariser, clip at 5) and of the reference's ``PlainSAC.update`` of the same
 version, timed in interleaved rounds of the same run, and their ratio (targets: 1.3× or less at
 2 × 64, 1.1× or less at 2 × 256). The reference has no gradient clipping and no regulariser;
-v2 is TorchRL's ``SACLoss`` v2 (``version=2``), against the reference's v2.
+v2 is TorchRL's ``SACLoss`` v2 (``version=2``), against the reference's v2. For v1 it also
+times the plain path (``fused=False``: TorchRL's ``SACLoss`` itself) in the same rounds, so the
+fast path's gain is measured on the device where it runs.
 """
 
 from __future__ import annotations
@@ -89,12 +91,18 @@ def main() -> None:
                                                            device=str(device)))
             plain = ref.PlainSAC(OBS, ACT, hidden=hidden, version=version).to(device)
             calls = 20 if hidden <= 64 else 3
-            ms = interleaved({"ours": lambda: agent.update(td), "reference": lambda: plain.update(s, a, r, s2, d)},
-                             calls=calls, rounds=args.rounds, device=device)
+            fns = {"ours": lambda: agent.update(td), "reference": lambda: plain.update(s, a, r, s2, d)}
+            if version == 1:
+                torch.manual_seed(0)
+                loss_module = make_sac(OBS, spec, config=SACConfig(hidden_sizes=(hidden, hidden), batch_size=n,
+                                                                    fused=False, device=str(device)))
+                fns["SACLoss"] = lambda: loss_module.update(td)
+            ms = interleaved(fns, calls=calls, rounds=args.rounds, device=device)
             target = 1.3 if hidden <= 64 else 1.1
             ratio = ms["ours"] / ms["reference"]
+            plain_path = f"  (fused=False: {ms['SACLoss']:.2f} ms, x{ms['SACLoss'] / ms['ours']:.2f} of the default)" if "SACLoss" in ms else ""
             print(f"2x{hidden}, b {n:<6}{version:>8}{ms['ours']:>10.2f}{ms['reference']:>14.2f}{ratio:>8.2f}  "
-                  f"<= {target} {'met' if ratio <= target else 'missed'}")
+                  f"<= {target} {'met' if ratio <= target else 'missed'}{plain_path}")
 
 
 if __name__ == "__main__":

@@ -471,3 +471,18 @@ def test_fused_loss_rejects_what_it_does_not_reproduce():
         agent.update(_batch(n=63))
     with pytest.raises(ValueError, match=r"SACConfig.fused='yes', expected a bool"):
         SACConfig(fused="yes")
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_fused_v1_loss_matches_torchrl_sacloss_on_cuda():
+    spec = Bounded(-torch.ones(2, device="cuda"), torch.ones(2, device="cuda"), shape=(2,), device="cuda")
+    batch = _batch(n=64).to("cuda")
+    out = []
+    for fused in (False, True):
+        torch.manual_seed(0)
+        agent = make_sac(3, spec, config=SACConfig(hidden_sizes=(16, 16), batch_size=64, fused=fused, device="cuda",
+                                                    log_std="softplus"))
+        torch.manual_seed(1)
+        out.append(agent.update(batch.clone()))
+    assert out[0] == pytest.approx(out[1], rel=1e-4, abs=1e-5)

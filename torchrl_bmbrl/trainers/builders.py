@@ -157,7 +157,8 @@ def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:
         hidden_sizes=tuple(s.hidden_sizes), activation=s.activation, lr=s.lr, alpha=s.alpha,
         fixed_alpha=s.fixed_alpha, gamma=s.gamma, tau=s.tau, batch_size=s.batch_size,
         replay_capacity=s.replay_capacity, version=s.version, init=s.init, log_std=s.log_std,
-        grad_clip=s.grad_clip, action_penalty=s.action_penalty, device=str(device), precision=cfg.precision,
+        grad_clip=s.grad_clip, action_penalty=s.action_penalty, fused=s.fused, device=str(device),
+        precision=cfg.precision,
     )
 
 

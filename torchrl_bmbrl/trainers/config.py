@@ -156,6 +156,8 @@ class SACSettings:
     log_std: str = "tanh_range"
     grad_clip: Optional[float] = 5.0  # by value, every network (authors); null disables
     action_penalty: float = 0.001  # c · (mean tanh(μ)² + mean log σ²) on the actor loss (authors)
+    # v1's losses through FusedSACv1Loss (SACLoss's math on plain tensors, 2.3x faster at 2x64); false: SACLoss itself.
+    fused: bool = True
 
 
 @dataclasses.dataclass

@@ -106,12 +106,12 @@ class FusedSACv1Loss(nn.Module):
         self.gamma = loss.value_estimator.gamma
         self._clamped_alpha = loss.min_log_alpha is not None or loss.max_log_alpha is not None
 
-    def _sample(self, loc, scale, log_scale) -> tuple[torch.Tensor, torch.Tensor]:
-        """TorchRL's ``TanhNormal.rsample_and_log_prob`` at these parameters."""
+    def _sample(self, loc, scale, log_scale, two_var) -> tuple[torch.Tensor, torch.Tensor]:
+        """TorchRL's ``TanhNormal.rsample_and_log_prob`` at these parameters (``two_var = 2σ²``)."""
         pre = loc + torch.empty_like(loc).normal_() * scale
         # As torch's Normal computes it: ``pre − loc`` is not ``noise · scale`` in float32 when
         # the scale is tiny (the authors' log-std starts at −9), and the two paths must agree.
-        log_prob = -((pre - loc) ** 2) / (2 * scale**2) - log_scale - _HALF_LOG_2PI
+        log_prob = -((pre - loc) ** 2) / two_var - log_scale - _HALF_LOG_2PI
         log_prob = log_prob - 2.0 * (math.log(2.0) - pre - nn.functional.softplus(-2.0 * pre))
         # TorchRL's safe tanh (tanh clamped inside ±1 so that atanh stays finite) without its
         # autograd.Function, whose Python dispatch costs more than the op here: the same
@@ -160,15 +160,15 @@ class FusedSACv1Loss(nn.Module):
         loss_qvalue = regression(_twin(self.critics, halves, act), target.reshape(2, n // 2))
 
         loc, scale = self.head(_mlp(self.actor, observation, act))
-        log_scale = scale.log()
+        log_scale, two_var = scale.log(), 2 * scale**2
         detached = [(w.detach(), b.detach()) for w, b in self.critics]
         copies = len(detached[0][0])
         # SACLoss draws the value target's action first (with detached actor weights), then the actor's.
         with torch.no_grad():
-            action_v, log_prob_v = self._sample(loc, scale, log_scale)
+            action_v, log_prob_v = self._sample(loc, scale, log_scale, two_var)
             scored = torch.cat([observation, action_v], -1).expand(copies, -1, -1)
             value_target = _twin(detached, scored, act).min(0)[0] - alpha * log_prob_v
-        action_pi, log_prob = self._sample(loc, scale, log_scale)
+        action_pi, log_prob = self._sample(loc, scale, log_scale, two_var)
         scored = torch.cat([observation.detach(), action_pi], -1).expand(copies, -1, -1)
         min_q_pi = _twin(detached, scored, act).min(0)[0]
         loss_value = regression(_mlp(self.value, observation.detach(), act).squeeze(-1), value_target)

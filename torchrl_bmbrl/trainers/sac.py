@@ -325,7 +325,7 @@ class SACAgent:
         with autocast(self.config.precision, self.device):
             losses = self._losses(batch)
         # The three losses touch disjoint parameters (SACLoss detaches the critics inside the
-        # actor loss), so one backward pass serves all optimisers.
+        # actor loss), so one backward pass serves them all.
         total = losses["loss_actor"].float() + losses["loss_qvalue"].float()
         if "loss_value" in losses.keys():
             total = total + losses["loss_value"]
@@ -341,21 +341,22 @@ class SACAgent:
         self.optimizer.step()
         self.num_updates += 1
         self.update_time_s += time.perf_counter() - start
+        if self.fused_loss is not None:  # its losses are all scalars
+            return TensorDict({key: value.detach() for key, value in losses.items()}, [])
         return losses.select(*(key for key, value in losses.items() if value.numel() == 1)).detach()
 
-    def _losses(self, batch: TensorDictBase) -> TensorDictBase:
+    def _losses(self, batch: TensorDictBase) -> TensorDictBase | dict[str, torch.Tensor]:
         if self.fused_loss is None:
             return self.loss(batch)
         keys = self.loss.tensor_keys
         observation_key = self.actor.in_keys[0]
-        losses = self.fused_loss(
+        return self.fused_loss(
             batch.get(observation_key),
             batch.get(keys.action),
             batch.get(("next", keys.reward)),
             batch.get(("next", observation_key)),
             batch.get(("next", keys.terminated)),
         )
-        return TensorDict(losses, [])
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """:meth:`optimize`, then a target update: one SAC update outside a trainer.

@@ -102,22 +102,32 @@ def _mc_forward_dense(net: GaussianMLP, layout: Layout, x: torch.Tensor, offsets
         if ls.empty:
             y = torch.nn.functional.linear(h, layer.weight, layer.bias)
         else:
-            weight = layer.weight.detach().unsqueeze(0).repeat(num, 1, 1)  # [n, out, in]
-            bias = layer.bias.detach().unsqueeze(0).repeat(num, 1)
-            # The subnet's entries are distinct: a plain indexed add, no accumulation needed.
+            weight, bias = layer.weight.detach(), layer.bias.detach()
+            out_features, in_features = weight.shape
+            # Each sample's weights as W + ΔW_n, ΔW_n zero but at the subnet's (distinct)
+            # entries: one index_copy_ into zeros, a third of an indexed add's cost.
             if ls.weight_rows.numel():
-                weight[:, ls.weight_rows, ls.weight_cols] += offsets[ls.weight_slice].T.to(weight.dtype)
+                delta = weight.new_zeros(num, out_features * in_features)
+                delta.index_copy_(1, ls.weight_rows * in_features + ls.weight_cols, offsets[ls.weight_slice].T.to(weight.dtype))
+                weight = delta.view(num, out_features, in_features) + weight
+            else:
+                weight = weight.expand(num, out_features, in_features)
             if ls.bias_rows.numel():
-                bias[:, ls.bias_rows] += offsets[ls.bias_slice].T.to(bias.dtype)
+                delta = bias.new_zeros(num, out_features)
+                delta.index_copy_(1, ls.bias_rows, offsets[ls.bias_slice].T.to(bias.dtype))
+                bias = delta + bias
+            else:
+                bias = bias.expand(num, out_features)
             if h.dim() == 2:
                 h = h.expand(num, *h.shape)
             y = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
         h = net.activation(y) if l < last else y
     if h.dim() == 2:
         h = h.expand(num, *h.shape)
-    mean, logvar = net.split(h)  # [n, B, D]
-    mean = mean[1:].transpose(0, 1)
-    return mean, logvar[:1].exp().transpose(0, 1).expand_as(mean)
+    # Means of the samples; the variance head of the MAP network (the zero offset) alone.
+    mean = h[1:, :, : net.out_features].transpose(0, 1)  # [B, n − 1, D]
+    logvar = net.split(h[:1])[1]
+    return mean, logvar.exp().transpose(0, 1).expand_as(mean)
 
 
 def linearized_cov(scale_tril: torch.Tensor, flat_jac: torch.Tensor, batch: int, *, dtype: torch.dtype) -> torch.Tensor:

@@ -1,5 +1,5 @@
 # @package _global_
-# CPU-sized end-to-end run on HalfCheetah (about 2.5 minutes on 2 idle cores) that shows what the
+# CPU-sized end-to-end run on HalfCheetah (about 75 seconds on 2 idle cores) that shows what the
 # library is for: explore 1000 real steps with subnetwork Laplace + entropy (the authors'
 # algorithm at a small size, docs/fidelity.md: their SAC, a fresh agent per refit and per real
 # episode, imagined actors starting from the current real state), and, side by side, 1000 steps
@@ -40,6 +40,15 @@ exploration:
     subnet_size: 200
     noise_multiplier: 5.0
     epochs: 20
+  # The policy budget per fresh agent: 20 reactive updates + 4 episodes x 20 imagined steps
+  # (one update per step after each frozen-policy episode) = 100 SAC updates, from 32 imagined
+  # actors (the authors': 100 + 47 x 50 = 2450 from 128). Issue 20's speed round made it ~2x
+  # cheaper, and the budget curve (docs/results.md, studies/budget.py, 3 seeds) says not to spend
+  # that on it: at 1000 real steps LapMCEnt covers 84 / 123 / 82 / 71 cells at 40 / 100 / 320 /
+  # 1050 updates per agent (a longer-trained SAC policy is less random, and at this size its
+  # randomness is what covers). 100 is the best of the curve at this run's length. The curve
+  # grows horizon and actors with the updates (320: 30 steps; 1050: 50 steps x 64 actors), so
+  # it does not tell them apart: they stay the quickstart's.
   policy:
     episodes: 4
     horizon: 20

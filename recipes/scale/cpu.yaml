@@ -3,8 +3,8 @@
 # hours on 2 cores. The same for every method; a method recipe keeps its own settings (model
 # kind, utility, sampling, ...), only the sizes below change. 2000 real steps, refit every 100
 # (and, with 100-step real episodes, a fresh agent every 100 steps), 8 members / samples of
-# 2 x 128, SAC 2 x 64 trained by 30 reactive updates + 7 imagined episodes x 40 steps x 32
-# actors per fresh agent (about 12 s on one core); evaluation at 1000 and 2000 steps, one real
+# 2 x 128, SAC 2 x 64 trained by 30 reactive updates + 6 imagined episodes x 40 steps x 32
+# actors per fresh agent (plus 1 random); evaluation at 1000 and 2000 steps, one real
 # episode per task and seed (the spread is over seeds). About 5 minutes per active run.
 scale: cpu
 threads: 1
@@ -15,6 +15,12 @@ exploration:
   save_every: 200
   # Two hidden layers: MC-dropout follows the second (the method recipes' third of four).
   model: {num_samples: 8, hidden_sizes: [128, 128], dropout_after: 2, subnet_size: 200, epochs: 20}
+  # 30 reactive + 6 policy episodes x 40 steps = 270 SAC updates per fresh agent, from 32 actors.
+  # Kept after issue 20's speed round (the update is ~2x cheaper): the quickstart-sized budget
+  # curve (docs/results.md) covers less at 320 updates per agent than at 100, for LapMCEnt and
+  # for the no-utility control, so more budget here would not buy exploration. The curve ran
+  # with the quickstart's two departures (mean imagination, stochastic deployment); this scale
+  # keeps the method recipes' settings, which the curve does not measure.
   policy:
     episodes: 6
     warmup_episodes: 1

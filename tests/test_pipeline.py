@@ -172,3 +172,26 @@ def test_model_free_sac_baseline_writes_the_evaluation_csv(tmp_path):
     assert [(int(r["step"]), r["task"], r["method"]) for r in rows] == [(30, "halfcheetah-running", "SAC"), (60, "halfcheetah-running", "SAC")]
     assert len(ModelFreeTrainer(cfg).run()) == 2  # done steps are not trained again
     assert load_config(tmp_path / "config.yaml").method == "SAC"  # its settings beside its results
+
+
+def test_every_method_of_a_seed_explores_from_the_same_warm_up(tmp_path):
+    # Through the CLI, as a user compares methods: LapMCEnt (Laplace), MAX (ensemble) and
+    # Random at one seed take the same 20 random warm-up steps; only after it do they differ.
+    from tiny import EXPLORATION
+
+    from torchrl_bmbrl.cli import main
+
+    base = [o for o in EXPLORATION if not o.startswith("exploration.model.kind")]
+    runs = {"LapMCEnt": ["exploration.model.kind=laplace", "exploration.model.subnet_size=20"],
+            "MAX": ["exploration.model.kind=ensemble"], "Random": []}
+    buffers = {}
+    for method, extra in runs.items():
+        run_dir = tmp_path / method
+        assert main(["explore", method, *base, *extra, "seed=3", f"run_dir={run_dir}", "progress=false"]) == 0
+        buffers[method] = transitions(load_buffer(run_dir))
+    first = buffers["LapMCEnt"]
+    for method, data in buffers.items():
+        assert data.shape[0] == 30
+        for key in ("observation", "action", ("next", "observation")):
+            torch.testing.assert_close(data[key][:20], first[key][:20], rtol=0, atol=0, msg=f"{method} {key}")
+    assert not torch.equal(buffers["Random"]["action"][20:], first["action"][20:])

@@ -168,8 +168,12 @@ class ExplorationTrainer:
         remaining = ex.steps - start_step
         policy = refit = None
         if ex.mode in ("active", "reactive"):
-            model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
-            utility = make_utility_module(ex.utility, model)
+            # Building the model draws its initial weights; the global stream is restored after,
+            # so the real env's random warm-up actions are the same draws for every method of a
+            # seed (Random builds no model) and comparisons start from one warm-up.
+            with preserved_rng(self.device):
+                model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
+                utility = make_utility_module(ex.utility, model)
             fitted = self._load_checkpoint(model, start_step)
 
             def plan(observation, fallback):

@@ -3,7 +3,7 @@ the config's ``compare`` section alongside.
 
 Example::
 
-    python recipes/run.py                       # the quickstart (about 75 seconds on 2 cores)
+    python recipes/run.py                       # the quickstart (about a minute on 2 cores)
     python recipes/run.py scale=cpu             # the quickstart at the CPU study's size
     python recipes/run.py method=MAX env=panda scale=cpu seed=1
 """

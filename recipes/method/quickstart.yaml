@@ -1,5 +1,5 @@
 # @package _global_
-# CPU-sized end-to-end run on HalfCheetah (about 75 seconds on 2 idle cores) that shows what the
+# CPU-sized end-to-end run on HalfCheetah (about a minute on 2 idle cores) that shows what the
 # library is for: explore 1000 real steps with subnetwork Laplace + entropy (the authors'
 # algorithm at a small size, docs/fidelity.md: their SAC, a fresh agent per refit and per real
 # episode, imagined actors starting from the current real state), and, side by side, 1000 steps

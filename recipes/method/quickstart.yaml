@@ -14,7 +14,7 @@
 # Then print the state-space coverage of both, fit each method's evaluation model on its buffer
 # (Random: a small ensemble), train running and flipping policies inside it from each real
 # episode's reset state, and score 2 real episodes per task. At this size the
-# exploration policy trains for little more than a minute: see docs/results.md for the study.
+# exploration policy trains for under 10 s in all: see docs/results.md for the study.
 # Paper-scale settings: the method recipes (e.g. LapMCEnt.yaml); CPU study sizes: scale=cpu;
 # the Panda scene: env=panda (method_env/quickstart_panda.yaml).
 defaults:

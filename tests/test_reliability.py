@@ -779,3 +779,25 @@ def test_kill_soak_20_sigkills_across_exploration_and_evaluation(tmp_path):
           f"buffer; {rows_equal}/{len(rows)} rows equal to its rows")
     print("kills (phase, (logged, models, rows)):", kills)
     assert in_explore >= explore_kills - 2 and len(kills) - in_explore >= kills_wanted - explore_kills
+
+
+def test_a_direct_exploration_call_is_not_a_second_writer(tmp_path):
+    # Studies and scripts call ExplorationTrainer.run() without a recipe's lock: it takes the
+    # run dir's lock itself (re-entrant for a recipe that already holds it).
+    cfg = load_config("quickstart", [*EXPLORATION, f"run_dir={tmp_path}", "progress=false", "compare={}"])
+    errors = []
+    with locked_run_dir(tmp_path, command="explore"):
+        thread = threading.Thread(target=lambda: errors.append(_try(lambda: ExplorationTrainer(cfg).run())))
+        thread.start()
+        thread.join()
+        assert isinstance(errors[0], RunDirLockedError) and "another thread of this process" in str(errors[0])
+        assert not (tmp_path / "transitions.bin").exists()  # refused before writing anything
+        ExplorationTrainer(cfg).run()  # the holder itself re-enters
+    assert len(load_buffer(tmp_path)) == 30
+
+
+def _try(fn):
+    try:
+        fn()
+    except Exception as err:  # noqa: BLE001  (the test inspects what was raised)
+        return err

@@ -30,6 +30,7 @@ from torchrl_bmbrl.trainers.logging import make_logger
 from torchrl_bmbrl.trainers.policy import preserved_rng
 from torchrl_bmbrl.trainers.results import HYPERPARAMETERS_CSV, write_metrics_row
 from torchrl_bmbrl.trainers.run_files import save_tensors, write_text
+from torchrl_bmbrl.trainers.run_lock import locked_run_dir
 from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
 
 logger = logging.getLogger(__name__)
@@ -137,7 +138,15 @@ class ExplorationTrainer:
         Raises:
             EnvironmentStepError: the real env raised or returned non-finite values; every
                 transition before it is in the log, nothing of the failed step is.
+            RunDirLockedError: another process or thread runs in this run dir (the lock is
+                re-entrant: a recipe holding it already may call this).
         """
+        # The recipes lock their run dirs; a study or a script that calls this directly must
+        # not become a second writer either.
+        with locked_run_dir(self.run_dir, command="explore"):
+            return self._run()
+
+    def _run(self) -> TensorDictReplayBuffer:
         cfg, ex = self.cfg, self.cfg.exploration
         step = self._prepare_run_dir()
         torch.manual_seed(cfg.seed + step)

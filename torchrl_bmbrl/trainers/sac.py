@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -546,10 +547,13 @@ def make_sac(
         for params in (loss.actor_network_params, loss.qvalue_network_params, loss.value_network_params):
             if params is not None:
                 orthogonal_init_(params)
-        for name in ("actor", "qvalue", "value"):
-            target = getattr(loss, f"target_{name}_network_params", None)
-            if target is not None:
-                target.update_(getattr(loss, f"{name}_network_params").detach())
+        with warnings.catch_warnings():
+            # The agent's SoftUpdate comes after: TorchRL would warn that none is associated yet.
+            warnings.filterwarnings("ignore", message="No target network updater")
+            for name in ("actor", "qvalue", "value"):
+                target = getattr(loss, f"target_{name}_network_params", None)
+                if target is not None:
+                    target.update_(getattr(loss, f"{name}_network_params").detach())
     loss.set_keys(action=action_key)
     loss.make_value_estimator(gamma=config.gamma)
     logger.debug(

@@ -58,7 +58,10 @@ from torchrl_bmbrl.models.precision import autocast, check_precision
 from torchrl_bmbrl.objectives.fused_sac import FusedSACv1Loss
 from torchrl_bmbrl.objectives.optim import make_adam
 
-__all__ = ["PenalizedSACLoss", "SACConfig", "SACAgent", "SACOptimizationStepper", "TanhRangeNormalParams", "make_sac", "orthogonal_init_"]
+__all__ = [
+    "ForeachSoftUpdate", "PenalizedSACLoss", "SACConfig", "SACAgent", "SACOptimizationStepper", "TanhRangeNormalParams",
+    "make_sac", "orthogonal_init_",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -116,8 +119,8 @@ class SACConfig:
             squash) added to the actor loss (authors: 0.001); 0 disables.
         fused: compute SAC v1's losses with
             :class:`~torchrl_bmbrl.objectives.fused_sac.FusedSACv1Loss` (the same losses from
-            the same draws as the ``SACLoss``, in one pass over plain tensors: 2–3× faster at
-            the pipeline's sizes, ``benchmarks/sac_update.py``); ``False`` calls the
+            the same draws as the ``SACLoss``, in one pass over plain tensors: 2.3× faster at
+            2 × 64 / batch 256, 1.4× at 2 × 256 / 4096, ``benchmarks/sac_update.py``); ``False`` calls the
             ``SACLoss`` itself. SAC v2 always calls the ``SACLoss``.
         device: device of the networks and of the replay storage.
         precision: ``"fp32"`` (default) or ``"bf16"``: the loss's forward pass (and so its

@@ -88,10 +88,12 @@ def measure(cfg, model, utility, start_states, action_spec, device, steps, *, op
     action = action_spec.rand((b,)).to(device)
     model_inputs = TensorDict({"observation": obs, "action": action}, [b], device=device)
     forward = env.base_env._predict  # the env's own (eager or compiled) model forward
+    pool = env.base_env._draw_pool  # and its posterior draws, made for many steps at once
 
     @torch.no_grad()
     def bare():
-        pred = forward(model_inputs["observation"], model_inputs["action"])
+        with model.drawing_from(pool):
+            pred = forward(model_inputs["observation"], model_inputs["action"])
         if policy_cfg.sampling == "moments" and not model.closed_form_moments:
             PredictiveMoments.from_samples(pred["prediction", "loc"], pred["prediction", "var"])
         return utility(pred)

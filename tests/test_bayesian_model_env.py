@@ -138,6 +138,8 @@ def test_moments_step_draws_once_and_samples_around_its_own_predictions(kind, co
     model._sample_normalized = lambda x: calls.append(1) or original(x)
     td = env.reset()
     td["action"] = env.action_spec.rand()
+    env.step(td.clone())  # fills a Laplace model's draw pool from the generator
+    calls.clear()
     noise_state = env._generator.get_state()
     out = env.step(td)["next"]
     assert len(calls) == 1  # one pass of the model per imagined step
@@ -154,3 +156,32 @@ def test_moments_step_draws_once_and_samples_around_its_own_predictions(kind, co
     else:
         expected = mean + (torch.linalg.cholesky(cov) @ noise.unsqueeze(-1)).squeeze(-1)
     torch.testing.assert_close(out["observation"], expected, rtol=1e-4, atol=1e-4)
+
+
+def test_laplace_steps_draw_their_posterior_samples_from_the_env_generator():
+    """With the draw pool (the default) a Laplace MC env's rollout depends on its seed alone,
+    not on the global RNG; reseeding drops the draws not taken yet; every step's samples are
+    fresh; a pool of one draws at every step."""
+    model, obs = fitted("laplace-mc")
+    a = BayesianModelEnv(model, obs, batch_size=4, sampling="moments", seed=3)
+    b = BayesianModelEnv(model, obs, batch_size=4, sampling="moments", seed=3)
+    action = torch.rand(4, a.action_spec.shape[-1]) * 2 - 1
+
+    def rollout(env, steps):  # fixed actions: spec.rand() would draw from the global RNG
+        return env.rollout(steps, policy=lambda td: td.set("action", action))
+
+    torch.manual_seed(0)
+    ra = rollout(a, 20)  # past one refill of the pool
+    torch.manual_seed(1)
+    rb = rollout(b, 20)
+    assert torch.equal(ra["next", "observation"], rb["next", "observation"])
+    loc = ra["next", "prediction", "delta_loc"]
+    assert not torch.equal(loc[:, 0], loc[:, 1])
+    rollout(a, 3)  # leaves draws in a's pool
+    a.set_seed(3)
+    assert torch.equal(rollout(a, 20)["next", "observation"], ra["next", "observation"])
+    single = BayesianModelEnv(model, obs, batch_size=4, sampling="moments", seed=3, draw_pool_size=1)
+    rs = rollout(single, 3)["next", "prediction", "delta_loc"]
+    assert not torch.equal(rs[:, 1], rs[:, 2])
+    with pytest.raises(ValueError, match="draw_pool_size=0"):
+        BayesianModelEnv(model, obs, draw_pool_size=0)

@@ -493,3 +493,74 @@ def test_epistemic_variance_grows_off_the_data(predictive, prior):
     # Measured: gap / on-data 77 (linearised), 3.1 (MC); outside / on-data 3046 and 46.
     assert gap > 2.5 * on_data, (gap, on_data)
     assert outside > 3 * on_data, (outside, on_data)
+
+
+@pytest.mark.parametrize("path", ["sparse", "dense"])
+def test_a_draw_pool_gives_each_forward_fresh_posterior_samples(monkeypatch, path):
+    """Forwards inside ``drawing_from(pool)``: each takes its own draw; a draw is the network
+    with a posterior sample written into the subnet (brute force); the pool's draws have the
+    posterior's covariance ``H⁻¹``; a refill after the pool ran out rewrites only the subnet;
+    a change of the network is followed at the next forward."""
+    from torchrl_bmbrl.models.laplace import predictive
+
+    monkeypatch.setattr(predictive, "DENSE_MC_LIMIT", 1 << 30 if path == "dense" else 0)
+    model = _model(prior_precision=1.0, num_samples=3, subnet_size=8)
+    data = _data(40, dtype=F64)
+    model.fit(data, epochs=3, batch_size=16, seed=0)
+    x = _normalized_inputs(model, data)[:4]
+    pool = model.draw_pool(5, generator=torch.Generator().manual_seed(0))
+    layout = model._layout()
+
+    def offsets_of(draw):
+        """The draw's subnet offsets ``[S, N + 1]`` (read back from its weights on the dense path)."""
+        if not isinstance(draw, list):
+            return draw
+        rows = []
+        for layer, ls, sample in zip(model.net.layers, layout.layers, draw):
+            if sample is None:
+                continue
+            weight, bias = sample
+            flat = ls.weight_rows * weight.shape[-1] + ls.weight_cols
+            # Every entry off the subnet is the network's own.
+            off = torch.ones_like(weight[0], dtype=torch.bool).view(-1)
+            off[flat] = False
+            assert torch.equal(weight.reshape(weight.shape[0], -1)[:, off], layer.weight.detach().reshape(1, -1)[:, off].expand(weight.shape[0], -1))
+            rows.append((ls.weight_slice, (weight.reshape(weight.shape[0], -1)[:, flat] - layer.weight.detach().reshape(-1)[flat]).T))
+            rows.append((ls.bias_slice, (bias[:, ls.bias_rows] - layer.bias.detach()[ls.bias_rows]).T))
+        out = torch.zeros(model.subnet_index.numel(), rows[0][1].shape[1], dtype=F64)
+        for where, value in rows:
+            out[where] = value
+        return out
+
+    seen = []
+    for _ in range(12):  # more than two refills
+        pool_before = pool._next
+        with model.drawing_from(pool):
+            mean, var = model._sample_normalized(x)
+        draw = pool._draws[pool_before if pool._next > pool_before else 0]
+        offsets = offsets_of(draw).clone()
+        assert torch.equal(offsets[:, 0], torch.zeros_like(offsets[:, 0]))  # the MAP column
+        reference, _ = predictive.mc_forward(model.net, layout, x, offsets, path="sparse")
+        torch.testing.assert_close(mean, reference, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(var[:, 0], model.net(x)[1].exp().detach())
+        seen.append(offsets[:, 1:])
+    assert len({tuple(s[:, 0].tolist()) for s in seen}) == 12  # fresh samples at every forward
+
+    # The pool's draws have covariance H⁻¹ (8 subnet weights, 6000 draws).
+    big = model.draw_pool(500, generator=torch.Generator().manual_seed(1))
+    samples = torch.cat([offsets_of(big.take())[:, 1:] for _ in range(2000)], 1)
+    empirical = torch.cov(samples)
+    expected = model.posterior_covariance()
+    scale = expected.diagonal().sqrt()
+    torch.testing.assert_close(empirical / scale / scale.unsqueeze(-1), expected / scale / scale.unsqueeze(-1), atol=0.06, rtol=0)
+
+    # A changed network: the next forward samples around the new weights.
+    with torch.no_grad():
+        model.net.layers[0].weight.add_(0.5)
+    with model.drawing_from(pool):
+        mean, _ = model._sample_normalized(x)
+    offsets = offsets_of(pool._draws[pool._next - 1])
+    reference, _ = predictive.mc_forward(model.net, layout, x, offsets, path="sparse")
+    torch.testing.assert_close(mean, reference, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="size=0"):
+        model.draw_pool(0)

@@ -71,6 +71,11 @@ class BayesianModelEnv(ModelBasedEnvBase):
         cudagraphs: on CUDA, replay the model's forward as a CUDA graph
             (:class:`tensordict.nn.CudaGraphModule`, recorded on the third step): one launch
             per step instead of one per kernel.
+        draw_pool_size: a model that draws at every forward (Laplace MC: ``N`` fresh
+            posterior samples per step) draws for this many steps at once, from the env's
+            generator (:meth:`~torchrl_bmbrl.models.BayesianWorldModel.draw_pool`); every step
+            still gets its own fresh samples. ``1`` draws at each step. Not used with
+            ``compile`` or ``cudagraphs``, whose forwards draw inside the compiled graph.
 
     Example:
         >>> from torchrl.envs.utils import check_env_specs
@@ -98,6 +103,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
         precision: str = "fp32",
         compile: bool = False,
         cudagraphs: bool = False,
+        draw_pool_size: int = 16,
     ):
         if sampling not in SAMPLINGS:
             raise ValueError(f"sampling={sampling!r}: expected one of {SAMPLINGS}.")
@@ -115,7 +121,10 @@ class BayesianModelEnv(ModelBasedEnvBase):
         self.sampling = sampling
         self.moments_covariance = moments_covariance
         self.reward_fn = reward_fn
+        if not isinstance(draw_pool_size, int) or draw_pool_size < 1:
+            raise ValueError(f"draw_pool_size={draw_pool_size!r}: expected a positive integer.")
         self._generator = torch.Generator(device=self.device)
+        self._draw_pool = None if compile or cudagraphs else world_model.draw_pool(draw_pool_size, generator=self._generator)
         self._set_seed(seed)
         obs_dim, act_dim = world_model.observation_dim, world_model.action_dim
         self.set_start_states(start_states)
@@ -155,6 +164,8 @@ class BayesianModelEnv(ModelBasedEnvBase):
         self.start_states = start_states.to(self.device, self.world_model.dtype)
 
     def _set_seed(self, seed: int | None) -> None:
+        if getattr(self, "_draw_pool", None) is not None:
+            self._draw_pool.clear()
         if seed is None:
             self._generator.seed()
         else:
@@ -199,7 +210,8 @@ class BayesianModelEnv(ModelBasedEnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         model = self.world_model
         observation, action = tensordict.get("observation"), tensordict.get("action")
-        pred = self._predict(observation, action)
+        with model.drawing_from(self._draw_pool):
+            pred = self._predict(observation, action)
         if self.sampling == "ts1":
             loc, var = pred.get(model.prediction_keys["loc"]), pred.get(model.prediction_keys["var"])
             member = torch.randint(loc.shape[-2], self.batch_size, generator=self._generator, device=self.device)

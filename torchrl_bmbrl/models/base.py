@@ -9,6 +9,7 @@ public methods speak raw units unless asked otherwise.
 from __future__ import annotations
 
 import abc
+import contextlib
 import logging
 from typing import Any, NamedTuple, Sequence
 
@@ -498,6 +499,37 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         for key, value in extras.items():
             tensordict.set(key, value.reshape(*batch, *value.shape[1:]))
         return tensordict
+
+    def draw_pool(self, size: int, *, generator: torch.Generator | None = None) -> Any | None:
+        """A pool of the random draws of the next ``size`` forwards, made together (one per
+        forward, each as fresh as a forward's own), for forwards run inside :meth:`drawing_from`;
+        ``None`` where a forward draws nothing worth pooling (members, dropout masks).
+
+        Args:
+            size: forwards per refill.
+            generator: the draws' source (``None``: the global RNG).
+        """
+        return None
+
+    @contextlib.contextmanager
+    def drawing_from(self, pool: Any | None):
+        """Forwards inside take their random draws from ``pool`` (of :meth:`draw_pool`; ``None``:
+        their own), e.g. each step of an imagined rollout.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> from torchrl_bmbrl.models import DeepEnsemble
+            >>> model = DeepEnsemble(3, 1, num_members=4, hidden_sizes=(8,))
+            >>> td = TensorDict({"observation": torch.zeros(2, 3), "action": torch.zeros(2, 1)}, [2])
+            >>> with model.drawing_from(model.draw_pool(16)):
+            ...     model(td)["prediction", "loc"].shape
+            torch.Size([2, 4, 3])
+        """
+        previous, self._draw_pool = getattr(self, "_draw_pool", None), pool
+        try:
+            yield self
+        finally:
+            self._draw_pool = previous
 
     def num_stored_parameters(self) -> int:
         """Numbers stored to make predictions: network weights plus any posterior factor."""

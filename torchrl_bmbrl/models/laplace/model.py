@@ -42,6 +42,9 @@ from torchrl_bmbrl.models.laplace.predictive import (
     PREDICTIVES,
     linearized_moments,
     linearized_samples,
+    PosteriorDrawPool,
+    covariance_factor,
+    dense_forward,
     mc_forward,
     posterior_offsets,
 )
@@ -341,6 +344,9 @@ class SubnetLaplace(BayesianWorldModel):
         # A memo of the subnet layout, keyed by the identity and version of subnet_index.
         self._layout_cache: tuple | None = None
         self._mean_offset_cache: tuple | None = None
+        self._draw_pool: PosteriorDrawPool | None = None
+        self._cov_factor_cache: tuple | None = None
+        self._parameter_list: tuple | None = None
         self.predictive = predictive
 
     # --- configuration -------------------------------------------------------------
@@ -597,13 +603,28 @@ class SubnetLaplace(BayesianWorldModel):
 
     def _posterior_offsets(self, num_samples: int) -> torch.Tensor:
         """``θ_sub^(n) − θ_current`` for ``n`` fresh posterior samples, ``[S, n]`` in the model dtype."""
-        return posterior_offsets(self.posterior_scale_tril, self._mean_offset(), num_samples, dtype=self.dtype)
+        return posterior_offsets(self._covariance_factor(), self._mean_offset(), num_samples)
+
+    def _state_key(self) -> tuple:
+        """Changes whenever the posterior or the network does (a refit, a loaded state)."""
+        if self._parameter_list is None or self._parameter_list[0] is not self.net:
+            self._parameter_list = (self.net, *self.net.parameters())
+        tensors = (self.posterior_mean, self.posterior_scale_tril, self.subnet_index, *self._parameter_list[1:])
+        return (self.num_samples, self.dtype, *((t.data_ptr(), t._version) for t in tensors))
+
+    def _covariance_factor(self) -> torch.Tensor:
+        """:func:`~torchrl_bmbrl.models.laplace.predictive.covariance_factor` of the posterior,
+        recomputed only after the posterior changed."""
+        tril = self.posterior_scale_tril
+        key = (tril.data_ptr(), tril._version, tril.shape, self.dtype)
+        if self._cov_factor_cache is None or self._cov_factor_cache[0] != key:
+            self._cov_factor_cache = (key, covariance_factor(tril, dtype=self.dtype))
+        return self._cov_factor_cache[1]
 
     def _mean_offset(self) -> torch.Tensor:
         """``θ_MAP − θ_current`` at the subnet (float64 ``[S]``), recomputed only after the
         posterior or the network changed (an imagined rollout asks for it every step)."""
-        tensors = (self.posterior_mean, self.subnet_index, *self.net.parameters())
-        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        key = self._state_key()
         if self._mean_offset_cache is None or self._mean_offset_cache[0] != key:
             offset = self.posterior_mean.double() - self._current_subnet()
             self._mean_offset_cache = (key, offset)
@@ -629,19 +650,28 @@ class SubnetLaplace(BayesianWorldModel):
         """``(mean, var, epistemic_cov or None)`` of ``N`` fresh samples, in chunks of inputs."""
         self._require_posterior()
         layout = self._layout()
+        chunks = self._chunks(x)
+        if self.predictive == "mc" and self._draw_pool is not None and len(chunks) == 1:
+            draw = self._draw_pool.take()
+            mean, var = dense_forward(self.net, draw, x) if isinstance(draw, list) else mc_forward(self.net, layout, x, draw)
+            return mean, var, None
         offsets = self._posterior_offsets(self.num_samples)
         if self.predictive == "mc":
             # A zero offset first: that column is the MAP network, whose variance every sample carries.
             offsets = torch.cat([offsets.new_zeros(offsets.shape[0], 1), offsets], 1)
-            outs = [mc_forward(self.net, layout, xc, offsets) for xc in self._chunks(x)]
+            outs = [mc_forward(self.net, layout, xc, offsets) for xc in chunks]
         else:
             scale_tril = self.posterior_scale_tril if with_covariance else None
-            outs = [
-                linearized_samples(self.net, layout, xc, offsets, scale_tril=scale_tril) for xc in self._chunks(x)
-            ]
+            outs = [linearized_samples(self.net, layout, xc, offsets, scale_tril=scale_tril) for xc in chunks]
         mean, var = (_cat([o[i] for o in outs]) for i in (0, 1))
         cov = _cat([o[2] for o in outs]) if with_covariance and self.predictive == "linearized" else None
         return mean, var, cov
+
+    def draw_pool(self, size: int, *, generator: torch.Generator | None = None) -> PosteriorDrawPool | None:
+        """With ``predictive="mc"``, a :class:`~torchrl_bmbrl.models.laplace.predictive.PosteriorDrawPool`
+        that forwards inside :meth:`drawing_from` take their samples from; ``None`` for the
+        linearised predictive (its samples are cheap)."""
+        return PosteriorDrawPool(self, size, generator=generator) if self.predictive == "mc" else None
 
     @torch.no_grad()
     def _moments_normalized(self, x):

@@ -50,10 +50,11 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from torchrl.trainers import ReplayBufferTrainer, SelectKeys, TargetNetUpdaterHook, Trainer, TrainerHookBase
 
+from torchrl_bmbrl.collectors import ImaginedEpisodeCollector, episode_collector_unsupported
 from torchrl_bmbrl.trainers.sac import SACAgent
 
 __all__ = [
-    "DropNonFinite", "EpisodeStats", "SACTrainer", "UPDATE_SCHEDULES", "make_sac_trainer", "preserved_rng",
+    "COLLECTORS", "DropNonFinite", "EpisodeStats", "SACTrainer", "UPDATE_SCHEDULES", "make_sac_trainer", "preserved_rng",
     "train_policy_in_env",
 ]
 
@@ -63,6 +64,8 @@ _LOG = logging.getLogger(__name__)
 _LOGGED = ("loss_actor", "loss_qvalue", "loss_value", "loss_alpha", "alpha", "entropy")
 #: When the SAC updates run: after each frozen-policy episode (the authors') or each step.
 UPDATE_SCHEDULES = ("episode", "step")
+#: Which collector a trainer uses (see :func:`make_sac_trainer`).
+COLLECTORS = ("auto", "imagined", "torchrl")
 
 
 class SACTrainer(Trainer):
@@ -217,6 +220,7 @@ def make_sac_trainer(
     update_schedule: str = "episode",
     stats: dict | None = None,
     progress: bool = False,
+    collector: str = "auto",
 ) -> SACTrainer:
     """A TorchRL trainer for SAC on ``("next", reward_key)`` of a (batched) env.
 
@@ -243,6 +247,13 @@ def make_sac_trainer(
         update_schedule: ``"episode"`` or ``"step"`` (see above).
         stats: a dict in which :class:`DropNonFinite` counts ``"dropped_nonfinite"``.
         progress: TorchRL's progress bar.
+        collector: ``"imagined"``: an
+            :class:`~torchrl_bmbrl.collectors.ImaginedEpisodeCollector` (the ``"episode"``
+            schedule on an imagined env of
+            :func:`~torchrl_bmbrl.trainers.builders.make_imagined_env`: the same batches
+            without TorchRL's per-step machinery); ``"torchrl"``: TorchRL's
+            :class:`~torchrl.collectors.Collector`; ``"auto"`` (default): the first where it
+            applies.
 
     Returns:
         A :class:`SACTrainer` with its replay, optimisation and target-update hooks registered;
@@ -253,26 +264,37 @@ def make_sac_trainer(
         raise ValueError(f"make_sac_trainer: update_schedule={update_schedule!r}, expected one of {UPDATE_SCHEDULES}.")
     if update_schedule == "episode" and steps_per_episode is None:
         raise ValueError("make_sac_trainer: update_schedule='episode' needs steps_per_episode (the batch is an episode).")
+    if collector not in COLLECTORS:
+        raise ValueError(f"make_sac_trainer: collector={collector!r}, expected one of {COLLECTORS}.")
+    why_not = "the schedule is per step" if update_schedule != "episode" else episode_collector_unsupported(env, steps_per_episode)
+    if collector == "imagined" and why_not is not None:
+        raise ValueError(f"make_sac_trainer: collector='imagined', but {why_not}.")
     agent.set_reward_key(reward_key)
     actors = env.batch_size.numel()
     steps_per_batch = steps_per_episode if update_schedule == "episode" else 1
     has_step_counter = any("step_count" in _as_tuple(key) for key in env.output_spec.keys(True, True))
-    with preserved_rng(agent.device):
-        collector = Collector(
-            env,
-            agent.policy(deterministic=False),
-            frames_per_batch=actors * steps_per_batch,
-            total_frames=total_steps * actors,
-            init_random_frames=random_steps * actors,
-            max_frames_per_traj=0 if has_step_counter or steps_per_episode is None else steps_per_episode,
-            policy_device=agent.device,
-            env_device=env.device,
-            storing_device=agent.device,
-            track_traj_ids=False,
-            trust_policy=True,
-            # The actor is a feed-forward MLP: no recurrent-state transform to add to the env.
-            auto_register_policy_transforms=False,
+    if collector != "torchrl" and why_not is None:
+        collector = ImaginedEpisodeCollector(
+            env, agent.policy(deterministic=False), total_frames=total_steps * actors,
+            init_random_frames=random_steps * actors, storing_device=agent.device,
         )
+    else:
+        with preserved_rng(agent.device):
+            collector = Collector(
+                env,
+                agent.policy(deterministic=False),
+                frames_per_batch=actors * steps_per_batch,
+                total_frames=total_steps * actors,
+                init_random_frames=random_steps * actors,
+                max_frames_per_traj=0 if has_step_counter or steps_per_episode is None else steps_per_episode,
+                policy_device=agent.device,
+                env_device=env.device,
+                storing_device=agent.device,
+                track_traj_ids=False,
+                trust_policy=True,
+                # The actor is a feed-forward MLP: no recurrent-state transform to add to the env.
+                auto_register_policy_transforms=False,
+            )
     trainer = SACTrainer(
         collector=collector,
         total_frames=collector.total_frames,
@@ -309,6 +331,7 @@ def train_policy_in_env(
     reset_replay: bool = False,
     progress: bool = False,
     logger=None,
+    collector: str = "auto",
 ) -> dict:
     """Trains ``agent`` with SAC on ``("next", reward_key)`` of a (batched) TorchRL env.
 
@@ -335,6 +358,7 @@ def train_policy_in_env(
         progress: show TorchRL's trainer progress bar.
         logger: an optional TorchRL logger (``log_scalar(name, value, step)``); per-episode
             means are logged under ``"sac/<name>"`` with the episode index as step.
+        collector: which collector runs the episodes, as in :func:`make_sac_trainer`.
 
     Returns:
         A dict with ``episode_returns`` (per policy episode: the batch mean of the summed
@@ -407,7 +431,7 @@ def train_policy_in_env(
             env, agent, total_steps=(warmup_episodes + episodes) * steps_per_episode,
             random_steps=warmup_episodes * steps_per_episode, updates_per_step=updates_per_step,
             reward_key=reward_key, steps_per_episode=steps_per_episode, update_schedule=update_schedule,
-            stats=episode_stats.stats, progress=progress,
+            stats=episode_stats.stats, progress=progress, collector=collector,
         )
         episode_stats.register(trainer)
         train_start, updates_time = time.perf_counter(), agent.update_time_s

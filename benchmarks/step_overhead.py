@@ -10,12 +10,14 @@ imagined step of
   hand-written loop would run), the baseline;
 - the env: ``TransformedEnv.step_and_maybe_reset`` (horizon counter, utility reward,
   observation normalisation) with a fixed action batch;
-- the collector: a TorchRL ``Collector`` driving the env with the SAC actor, one batch per step
-  (what the SAC trainer runs, without its updates);
+- the collector: a TorchRL ``Collector`` driving the env with the SAC actor, one batch per step;
+- the episode collector: :class:`~torchrl_bmbrl.collectors.ImaginedEpisodeCollector`, what the
+  SAC trainer runs by default for the episode schedule (without its updates), whole episodes
+  timed and divided by the horizon, with the env step's fixed actions and with the actor;
 
 each as a ratio against the bare forward measured in the same run (target: 1.5 or less), and the
-env step against the plain-PyTorch imagined step of ``../shared/bench/step_reference.py`` with as
-many samples, timed in the same interleaved rounds (issue 20's target: 2 or less), for the eager path, with ``--compile`` for the model step compiled by ``torch.compile``, and on
+env step and the episode collector's step against the plain-PyTorch imagined step of
+``../shared/bench/step_reference.py`` with as many samples, timed in the same interleaved rounds (issue 20's target: 2 or less), for the eager path, with ``--compile`` for the model step compiled by ``torch.compile``, and on
 CUDA for the model step replayed as a CUDA graph (``policy.cudagraphs``).
 """
 
@@ -34,6 +36,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 
+from torchrl_bmbrl.collectors import ImaginedEpisodeCollector
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
 from torchrl_bmbrl.trainers.builders import fit_model, make_agent, make_imagined_env, make_model, make_utility_module
@@ -59,8 +62,14 @@ def reference_step(num_samples: int):
     return torch.no_grad()(lambda: step(s, a))
 
 
-def per_step(fns: dict, steps: int, device: torch.device, repeats: int = 5) -> dict[str, float]:
-    """Median seconds per call of each ``fns`` entry over ``repeats`` runs of ``steps`` calls,
+#: The imagined step of the trainer's default collector (:class:`ImaginedEpisodeCollector`), with
+#: fixed actions as the env step has (the issue's figure against the reference), and with the actor.
+EPISODE_STEP = "episode collector step"
+EPISODE_STEP_WITH_ACTOR = "episode collector step (with the actor)"
+
+
+def per_step(fns: dict, calls: dict[str, int], device: torch.device, repeats: int = 5) -> dict[str, float]:
+    """Median seconds per call of each ``fns`` entry over ``repeats`` runs of ``calls[name]`` calls,
     the runs interleaved so that a change in machine load hits every variant alike."""
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     for fn in fns.values():
@@ -70,10 +79,10 @@ def per_step(fns: dict, steps: int, device: torch.device, repeats: int = 5) -> d
     for _ in range(repeats):
         for name, fn in fns.items():
             start = time.perf_counter()
-            for _ in range(steps):
+            for _ in range(calls[name]):
                 fn()
             sync()
-            times[name].append((time.perf_counter() - start) / steps)
+            times[name].append((time.perf_counter() - start) / calls[name])
     return {name: statistics.median(values) for name, values in times.items()}
 
 
@@ -113,16 +122,25 @@ def measure(cfg, model, utility, start_states, action_spec, device, steps, *, op
         td["action"] = action
         _, td = env.step_and_maybe_reset(td)
 
+    # Whole episodes of the trainer's default collector, one call per episode (divided below).
+    horizon = policy_cfg.horizon
+    fixed = ImaginedEpisodeCollector(env, lambda td: td.set("action", action), total_frames=b * horizon * 10**6)
+    with_actor = ImaginedEpisodeCollector(env, agent.policy(deterministic=False), total_frames=b * horizon * 10**6)
+    fixed_episodes, actor_episodes = iter(fixed), iter(with_actor)
     collector = Collector(env, agent.policy(deterministic=False), frames_per_batch=b, total_frames=-1,
                           policy_device=device, env_device=device, storing_device=device, track_traj_ids=False,
                           trust_policy=True, auto_register_policy_transforms=False)
     batches = iter(collector)
     fns = {"bare model + utility": bare, "env step": env_step, "actor forward alone": act,
-           "collector batch (with the actor)": lambda: next(batches)}
+           "collector batch (with the actor)": lambda: next(batches),
+           EPISODE_STEP: lambda: next(fixed_episodes), EPISODE_STEP_WITH_ACTOR: lambda: next(actor_episodes)}
     reference = reference_step(model.num_samples) if device.type == "cpu" else None
     if reference is not None:
         fns["shared reference step"] = reference
-    out = per_step(fns, steps, device)
+    calls = {name: max(1, steps // horizon) if name in (EPISODE_STEP, EPISODE_STEP_WITH_ACTOR) else steps for name in fns}
+    out = per_step(fns, calls, device)
+    for name in (EPISODE_STEP, EPISODE_STEP_WITH_ACTOR):
+        out[name] /= horizon
     collector.shutdown()
     return out
 
@@ -154,11 +172,12 @@ def main() -> None:
         print(f"{label} (measured in {time.perf_counter() - start:.0f} s, compilation included):")
         base = times["bare model + utility"]
         for name, seconds in times.items():
-            target = "" if name.startswith(("bare", "actor", "shared")) else f"  (target <= 1.5: {'ok' if seconds / base <= 1.5 else 'MISSED'})"
+            target = "" if name.startswith(("bare", "actor", "shared", "episode")) else f"  (target <= 1.5: {'ok' if seconds / base <= 1.5 else 'MISSED'})"
             print(f"  {name:<34} {seconds * 1e3:8.2f} ms  x{seconds / base:5.2f} of the bare forward{target}")
         if "shared reference step" in times:
-            ratio = times["env step"] / times["shared reference step"]
-            print(f"  env step against the shared reference: x{ratio:.2f} (target <= 2: {'ok' if ratio <= 2 else 'MISSED'})")
+            for name in ("env step", EPISODE_STEP):
+                ratio = times[name] / times["shared reference step"]
+                print(f"  {name} against the shared reference: x{ratio:.2f} (target <= 2: {'ok' if ratio <= 2 else 'MISSED'})")
         bookkeeping = times["collector batch (with the actor)"] - times["env step"] - times["actor forward alone"]
         print(f"  the collector's own bookkeeping: {bookkeeping * 1e3:.2f} ms per batch")
 

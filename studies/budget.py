@@ -57,7 +57,8 @@ def updates(budget: str) -> int:
 def overrides(method: str, budget: str) -> list[str]:
     reactive, episodes, horizon, actors = BUDGETS[budget]
     return [
-        "exploration.steps=2000", "evaluation.steps=[2000]", *METHODS[method],
+        # The curve was measured with the squash σ(H/100), before the quickstart's σ(H/10).
+        "exploration.steps=2000", "evaluation.steps=[2000]", "exploration.utility.squash_temperature=100", *METHODS[method],
         f"exploration.policy.reactive_updates={reactive}", f"exploration.policy.episodes={episodes}",
         f"exploration.policy.horizon={horizon}", f"exploration.policy.num_actors={actors}",
     ]

@@ -49,8 +49,10 @@ from torchrl_bmbrl.trainers.config import load_config
 from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
 
 #: Every variant starts from the quickstart's LapMCEnt run as the authors' algorithm (moment-
-#: matched imagination, deterministic deployment); the quickstart itself now runs ``mean_stochastic``.
-AUTHORS = ["exploration.policy.sampling=moments", "exploration.deploy=deterministic"]
+#: matched imagination, deterministic deployment, the squash σ(H/100)); the quickstart itself now
+#: runs ``mean_stochastic_squash_t10``.
+AUTHORS = ["exploration.policy.sampling=moments", "exploration.deploy=deterministic",
+           "exploration.utility.squash_temperature=100"]
 #: One setting changed at a time against the authors' (the first is the reference).
 VARIANTS = {
     "authors": [],
@@ -72,11 +74,25 @@ VARIANTS = {
     "sample_mean": ["exploration.policy.sampling=mean"],
     # Act in the real env with the stochastic policy the agent was trained as.
     "act_stochastic": ["exploration.deploy=stochastic"],
-    "mean_stochastic": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic"],
+    "mean_stochastic": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic",
+                        "exploration.utility.squash_temperature=100"],
     # The same, with the utility scaled to ~0: SAC then maximises only its entropy bonus. What
     # mean_stochastic gains over this is the utility's part.
     "mean_stochastic_no_utility": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic",
-                                   "exploration.utility.squash_scale=1e-6"],
+                                   "exploration.utility.squash_temperature=100", "exploration.utility.squash_scale=1e-6"],
+    # The utility's spread between states made larger than SAC's entropy bonus (α·H(π) ≈ 0.17
+    # per step against a squashed spread of 0.03–0.08): a sharper squash (the quickstart since
+    # this study), or a smaller α.
+    "mean_stochastic_squash_t10": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic",
+                                   "exploration.utility.squash_temperature=10"],
+    # The quickstart (σ(H/10)) at the budget curve's larger budgets: does a utility that
+    # matters make more policy pay?
+    "quickstart_b320": ["exploration.policy.reactive_updates=50", "exploration.policy.episodes=9",
+                        "exploration.policy.horizon=30"],
+    "quickstart_b1050": ["exploration.policy.reactive_updates=100", "exploration.policy.episodes=19",
+                         "exploration.policy.horizon=50", "exploration.policy.num_actors=64"],
+    "mean_stochastic_alpha_0.002": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic",
+                                    "exploration.utility.squash_temperature=100", "exploration.policy.sac.alpha=0.002"],
 }
 AGENT_FIELDS = (
     "step", "end", "imagined_utility", "deployed_utility", "random_action_utility", "zero_action_utility", "real_utility", "warmup_utility", "model_nmse",

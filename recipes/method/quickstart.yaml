@@ -11,6 +11,12 @@
 # imagined step follows the predictive mean (policy.sampling: mean) and the real env gets the
 # stochastic policy's samples (exploration.deploy: stochastic); `exploration.policy.sampling=moments
 # exploration.deploy=deterministic` restores the authors' (it stalls at 41-43 cells here).
+# A third departure, the utility's squash 3.5·σ(H/10) instead of the authors' σ(H/100): the
+# entropy of this small model spans a few nats between states (std 4-9), which σ(H/100) turns
+# into ~0.05 of reward, a third of SAC's entropy bonus α·H(π) ≈ 0.17; with the temperature at
+# 10 it spans ~0.33, and the policy then seeks uncertain states (on 9 untuned seeds the real
+# transitions it collects score 1.90 under the model against the warm-up's 1.49, where σ(H/100)
+# gave 1.75 against 1.72); `exploration.utility.squash_temperature=100` restores the authors'.
 # Then print the state-space coverage of both, fit each method's evaluation model on its buffer
 # (Random: a small ensemble), train running and flipping policies inside it from each real
 # episode's reset state, and score 2 real episodes per task. At this size the
@@ -40,6 +46,8 @@ exploration:
     subnet_size: 200
     noise_multiplier: 5.0
     epochs: 20
+  utility:
+    squash_temperature: 10.0
   # The policy budget per fresh agent: 20 reactive updates + 4 episodes x 20 imagined steps
   # (one update per step after each frozen-policy episode) = 100 SAC updates, from 32 imagined
   # actors (the authors': 100 + 47 x 50 = 2450 from 128). Issue 20's speed round made it ~2x

@@ -91,6 +91,8 @@ VARIANTS = {
                         "exploration.policy.horizon=30"],
     "quickstart_b1050": ["exploration.policy.reactive_updates=100", "exploration.policy.episodes=19",
                          "exploration.policy.horizon=50", "exploration.policy.num_actors=64"],
+    # 310 updates on the quickstart's 20-step episodes: the update count without the horizon.
+    "quickstart_u310_h20": ["exploration.policy.reactive_updates=50", "exploration.policy.episodes=13"],
     "mean_stochastic_alpha_0.002": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic",
                                     "exploration.utility.squash_temperature=100", "exploration.policy.sac.alpha=0.002"],
 }

@@ -57,8 +57,9 @@ exploration:
   # randomness is what covers). 100 is the best of the curve at this run's length. The curve
   # grows horizon and actors with the updates (320: 30 steps; 1050: 50 steps x 64 actors), so
   # it does not tell them apart: they stay the quickstart's. With the squash at temperature 10,
-  # 320 and 1050 updates per agent (horizons 30 and 50) stall on the tuning seeds (27-44 cells):
-  # over 30+ imagined steps random actions earn as much utility as the policy (docs/results.md).
+  # 310 (at this horizon), 320 and 1050 updates per agent stall on the tuning seeds (27-44 cells):
+  # the longer-trained policy's entropy falls and its samples stop moving the cheetah
+  # (docs/results.md).
   policy:
     episodes: 4
     horizon: 20

@@ -696,8 +696,10 @@ def soak_phase(run_dir, pid):
 
 @pytest.mark.slow
 def test_kill_soak_20_sigkills_across_exploration_and_evaluation(tmp_path):
-    steps, episodes, kills_wanted, explore_kills = 200, 4, 20, 12
-    eval_steps = [50, 100, 150, 200]
+    # 400 steps: an exploration long enough to take its 12 kills (at 200 steps it no longer was,
+    # once the episode collector made each re-plan about twice as fast).
+    steps, episodes, kills_wanted, explore_kills = 400, 4, 20, 12
+    eval_steps = [100, 200, 300, 400]
     args = [*EXPLORATION, *EVALUATION, f"exploration.steps={steps}", "exploration.save_every=25",
             f"evaluation.steps=[{','.join(map(str, eval_steps))}]", f"evaluation.episodes={episodes}", "progress=false",
             "threads=1"]

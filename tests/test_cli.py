@@ -33,3 +33,19 @@ def test_recipes_and_plot(tmp_path, capsys):
 def test_plot_without_rows_is_a_clear_error(tmp_path, capsys):
     assert main(["plot", str(tmp_path)]) == 2
     assert "No evaluation rows" in capsys.readouterr().err
+
+
+def test_every_subpackage_is_listed_for_installation():
+    """pyproject.toml lists the packages explicitly: one left out would be missing from a
+    non-editable install (``pip install .``), though every test of an editable one passes."""
+    import pathlib
+    import tomllib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {
+        ".".join(init.parent.relative_to(root).parts)
+        for init in (root / "torchrl_bmbrl").rglob("__init__.py")
+        if "__pycache__" not in init.parts
+    }
+    assert found <= listed, sorted(found - listed)

@@ -21,7 +21,7 @@ from torchrl.data import Bounded
 B, T = 4, 5
 
 
-def _setup(kind: str, sampling: str):
+def _setup(kind: str, sampling: str, device: str = "cpu"):
     g = torch.Generator().manual_seed(0)
     obs, act = torch.randn(96, 3, generator=g), torch.rand(96, 2, generator=g) * 2 - 1
     data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + 0.1 * act.sum(-1, keepdim=True)}, [96])
@@ -31,24 +31,26 @@ def _setup(kind: str, sampling: str):
         "laplace": lambda: SubnetLaplace(3, 2, num_samples=4, subnet_size=20, hidden_sizes=(16, 16)),
     }[kind]()
     model.fit(data, epochs=2, batch_size=32, seed=0)
-    spec = Bounded(-torch.ones(2), torch.ones(2), shape=(2,))
+    model.to(device)
+    spec = Bounded(-torch.ones(2, device=device), torch.ones(2, device=device), shape=(2,), device=device)
     cfg = PolicyConfig(episodes=2, horizon=T, num_actors=B, warmup_episodes=1, reactive_updates=0, sampling=sampling,
                        sac=SACSettings(hidden_sizes=[16, 16], batch_size=16))
-    agent = make_agent(model, spec, cfg)
+    agent = make_agent(model, spec, cfg, device=device)
     utility = make_utility("entropy", squash=True)
 
     def env():
-        return make_imagined_env(model, obs, spec, cfg, utility=utility, observation_transform=agent.observation_transform, seed=4)
+        return make_imagined_env(model, obs.to(device), spec, cfg, utility=utility,
+                                 observation_transform=agent.observation_transform, device=device, seed=4)
 
     return env, agent, cfg
 
 
 @pytest.mark.parametrize("kind,sampling", [("ensemble", "ts1"), ("laplace", "moments"), ("laplace", "mean")])
 @pytest.mark.parametrize("deterministic", [True, False])
-def test_episode_batches_equal_torchrl_collector_batches(kind, sampling, deterministic):
+def test_episode_batches_equal_torchrl_collector_batches(kind, sampling, deterministic, device="cpu"):
     """One random and two policy episodes: every entry TorchRL's collector yields (but the
     root copies of the predictions) is there, equal from the same seeds."""
-    env, agent, _ = _setup(kind, sampling)
+    env, agent, _ = _setup(kind, sampling, device)
     policy = agent.policy(deterministic=deterministic)
     torch.manual_seed(1)
     with torch.random.fork_rng():  # as make_sac_trainer builds it: its probe of the policy draws
@@ -114,3 +116,10 @@ def test_the_trainer_picks_the_episode_collector_only_where_it_applies():
     with pytest.raises(ValueError, match="policy=None"):
         ImaginedEpisodeCollector(env(), None, total_frames=2 * B * T, init_random_frames=B * T)
     assert dataclasses.is_dataclass(PolicyConfig)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("kind,sampling", [("ensemble", "ts1"), ("laplace", "moments")])
+def test_episode_batches_equal_torchrl_collector_batches_on_cuda(kind, sampling):
+    test_episode_batches_equal_torchrl_collector_batches(kind, sampling, deterministic=False, device="cuda")

@@ -93,6 +93,11 @@ VARIANTS = {
                          "exploration.policy.horizon=50", "exploration.policy.num_actors=64"],
     # 310 updates on the quickstart's 20-step episodes: the update count without the horizon.
     "quickstart_u310_h20": ["exploration.policy.reactive_updates=50", "exploration.policy.episodes=13"],
+    # The same 310 updates with a larger entropy bonus: does keeping the policy's entropy up let
+    # the budget pay? And the quickstart's budget with a larger α.
+    "quickstart_u310_h20_alpha_0.1": ["exploration.policy.reactive_updates=50", "exploration.policy.episodes=13",
+                                      "exploration.policy.sac.alpha=0.1"],
+    "quickstart_alpha_0.05": ["exploration.policy.sac.alpha=0.05"],
     "mean_stochastic_alpha_0.002": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic",
                                     "exploration.utility.squash_temperature=100", "exploration.policy.sac.alpha=0.002"],
 }

@@ -98,6 +98,9 @@ VARIANTS = {
     "quickstart_u310_h20_alpha_0.1": ["exploration.policy.reactive_updates=50", "exploration.policy.episodes=13",
                                       "exploration.policy.sac.alpha=0.1"],
     "quickstart_alpha_0.05": ["exploration.policy.sac.alpha=0.05"],
+    # TorchRL's softplus log-std (σ ≈ 1 when fresh) for the quickstart's exploration policy: an
+    # std that does not hinge on where 100 updates take the authors' −9.
+    "quickstart_softplus": ["exploration.policy.sac.log_std=softplus"],
     "mean_stochastic_alpha_0.002": ["exploration.policy.sampling=mean", "exploration.deploy=stochastic",
                                     "exploration.utility.squash_temperature=100", "exploration.policy.sac.alpha=0.002"],
 }

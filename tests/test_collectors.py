@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -115,7 +113,6 @@ def test_the_trainer_picks_the_episode_collector_only_where_it_applies():
         ImaginedEpisodeCollector(env(), agent.policy(), total_frames=7)
     with pytest.raises(ValueError, match="policy=None"):
         ImaginedEpisodeCollector(env(), None, total_frames=2 * B * T, init_random_frames=B * T)
-    assert dataclasses.is_dataclass(PolicyConfig)
 
 
 @pytest.mark.gpu

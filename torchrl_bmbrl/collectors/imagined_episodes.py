@@ -28,7 +28,7 @@ def episode_collector_unsupported(env: EnvBase, steps_per_episode: int | None) -
     """
     if not isinstance(env, TransformedEnv) or not isinstance(env.base_env, BayesianModelEnv):
         return f"{type(env).__name__} is not a TransformedEnv over a BayesianModelEnv"
-    transforms = list(env.transform) if isinstance(env.transform, Compose) else [env.transform]
+    transforms = _transforms(env)
     if not transforms or not isinstance(transforms[0], StepCounter):
         return "its first transform is not a StepCounter"
     if transforms[0].max_steps is None or transforms[0].max_steps != steps_per_episode:
@@ -37,6 +37,10 @@ def episode_collector_unsupported(env: EnvBase, steps_per_episode: int | None) -
     if others:
         return f"it has transforms {others} that an episode-wide pass cannot replace"
     return None
+
+
+def _transforms(env: TransformedEnv) -> list:
+    return list(env.transform) if isinstance(env.transform, Compose) else [env.transform]
 
 
 class ImaginedEpisodeCollector:
@@ -84,13 +88,13 @@ class ImaginedEpisodeCollector:
         init_random_frames: int = 0,
         storing_device: torch.device | str | None = None,
     ):
-        transforms = list(env.transform) if isinstance(env.transform, Compose) else [env.transform]
-        counter = transforms[0] if transforms and isinstance(transforms[0], StepCounter) else None
-        why = episode_collector_unsupported(env, counter.max_steps if counter is not None else None)
+        transforms = _transforms(env) if isinstance(env, TransformedEnv) else []
+        horizon = transforms[0].max_steps if transforms and isinstance(transforms[0], StepCounter) else None
+        why = episode_collector_unsupported(env, horizon)
         if why is not None:
             raise ValueError(f"ImaginedEpisodeCollector: {why}.")
         self.env, self.policy = env, policy
-        self.horizon = counter.max_steps
+        self.horizon = horizon
         self.frames_per_batch = env.batch_size.numel() * self.horizon
         for name, frames in (("total_frames", total_frames), ("init_random_frames", init_random_frames)):
             if not isinstance(frames, int) or frames < 0 or frames % self.frames_per_batch:

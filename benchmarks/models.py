@@ -23,7 +23,8 @@ from tensordict import TensorDict
 from torch import nn
 
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
-from torchrl_bmbrl.models.base import gaussian_nll
+from torchrl_bmbrl.objectives import WorldModelLoss
+from torchrl_bmbrl.objectives.world_model import gaussian_nll
 
 
 def timeit(fn, *, repeats: int = 5, warmup: int = 1, device="cpu") -> float:
@@ -61,10 +62,11 @@ def bench_ensemble(args, obs_dim, act_dim):
     model = DeepEnsemble(obs_dim, act_dim, num_members=e, hidden_sizes=(args.width,) * 4, device=args.device)
     x = torch.randn(e, b, d_in, device=args.device)
     t = torch.randn(e, b, obs_dim, device=args.device)
+    loss = WorldModelLoss(model)
 
     def stacked():
         model.zero_grad(set_to_none=True)
-        model._map_loss(x, t).backward()
+        loss.objective_loss(x, t).backward()
 
     members = looped_members(model)
 

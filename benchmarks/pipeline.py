@@ -16,9 +16,10 @@ import time
 
 import torch
 
+from torchrl_bmbrl.configs.factories import make_model, make_utility_module
+from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
-from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel
-from torchrl_bmbrl.trainers.config import load_config
+from torchrl_bmbrl.pipelines.planning import fit_model, plan_in_model, relabel
 
 
 def main(argv: list[str]) -> None:

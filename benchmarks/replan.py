@@ -37,10 +37,10 @@ from torchrl.envs import Compose, StepCounter, TransformedEnv
 from torchrl.envs.utils import step_mdp
 
 import torchrl_bmbrl.objectives.optim as optim
+from torchrl_bmbrl.agents.sac import SACConfig, make_sac
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
 from torchrl_bmbrl.utilities import UtilityReward, make_utility
 
 OBS, ACT = 17, 6  # HalfCheetah
@@ -255,8 +255,8 @@ def main() -> None:
     ref_img = matmul_rate((args.members, args.actors, args.width), (args.members, args.width, args.width), device)
 
     def sac(precision):
-        agent = make_sac(OBS, spec, config=SACConfig(hidden_sizes=(args.sac_width,) * 2, batch_size=args.sac_batch,
-                                                     device=device, precision=precision, replay_capacity=args.sac_batch))
+        agent = make_sac(OBS, spec, config=SACConfig(hidden_sizes=[args.sac_width] * 2, batch_size=args.sac_batch,
+                                                     replay_capacity=args.sac_batch), device=device, precision=precision)
         b = args.sac_batch
         batch = TensorDict({
             "observation": torch.randn(b, OBS, device=device), "action": spec.rand((b,)),
@@ -278,7 +278,7 @@ def main() -> None:
         t_jrd = timeit(lambda: jrd(predicted.clone()), device)
     t_sac, f_sac = sac("fp32")
 
-    print(f"\n1. one paper re-plan, per-part cost (fp32) vs a plain fp32 matmul of the part's shape, same run")
+    print("\n1. one paper re-plan, per-part cost (fp32) vs a plain fp32 matmul of the part's shape, same run")
     report(f"model fit epoch ({n} transitions)", epoch, fit_flops, ref_fit)
     report(f"imagined step + JRD ({args.actors} actors)", t_img, f_img, ref_img)
     report("  of which the model's forward", t_fwd, f_fwd, ref_img)

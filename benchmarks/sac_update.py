@@ -24,7 +24,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
+from torchrl_bmbrl.agents.sac import SACConfig, make_sac
 
 SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench"
 OBS, ACT = 17, 6
@@ -87,15 +87,15 @@ def main() -> None:
         s, a, r, s2, d = (x.to(device) for x in ref.batch(n, OBS, ACT))
         for version in (1, 2):
             torch.manual_seed(0)
-            agent = make_sac(OBS, spec, config=SACConfig(hidden_sizes=(hidden, hidden), batch_size=n, version=version,
-                                                           device=str(device)))
+            agent = make_sac(OBS, spec, config=SACConfig(hidden_sizes=[hidden, hidden], batch_size=n, version=version),
+                             device=device)
             plain = ref.PlainSAC(OBS, ACT, hidden=hidden, version=version).to(device)
             calls = 20 if hidden <= 64 else 3
             fns = {"ours": lambda: agent.update(td), "reference": lambda: plain.update(s, a, r, s2, d)}
             if version == 1:
                 torch.manual_seed(0)
-                loss_module = make_sac(OBS, spec, config=SACConfig(hidden_sizes=(hidden, hidden), batch_size=n,
-                                                                    fused=False, device=str(device)))
+                loss_module = make_sac(OBS, spec, config=SACConfig(hidden_sizes=[hidden, hidden], batch_size=n, fused=False),
+                                       device=device)
                 fns["SACLoss"] = lambda: loss_module.update(td)
             ms = interleaved(fns, calls=calls, rounds=args.rounds, device=device)
             target = 1.3 if hidden <= 64 else 1.1

@@ -17,7 +17,8 @@ imagined step of
 
 each as a ratio against the bare forward measured in the same run (target: 1.5 or less), and the
 env step and the episode collector's step against the plain-PyTorch imagined step of
-``../shared/bench/step_reference.py`` with as many samples, timed in the same interleaved rounds (issue 20's target: 2 or less), for the eager path, with ``--compile`` for the model step compiled by ``torch.compile``, and on
+``../shared/bench/step_reference.py`` with as many samples, timed in the same interleaved rounds (issue 20's
+target: 2 or less), for the eager path, with ``--compile`` for the model step compiled by ``torch.compile``, and on
 CUDA for the model step replayed as a CUDA graph (``policy.cudagraphs``).
 """
 
@@ -37,11 +38,11 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from torchrl_bmbrl.collectors import ImaginedEpisodeCollector
+from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env, make_model, make_utility_module
+from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
-from torchrl_bmbrl.trainers.builders import fit_model, make_agent, make_imagined_env, make_model, make_utility_module
-from torchrl_bmbrl.trainers.config import load_config
-
+from torchrl_bmbrl.pipelines.planning import fit_model
 
 SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench"
 
@@ -172,7 +173,8 @@ def main() -> None:
         print(f"{label} (measured in {time.perf_counter() - start:.0f} s, compilation included):")
         base = times["bare model + utility"]
         for name, seconds in times.items():
-            target = "" if name.startswith(("bare", "actor", "shared", "episode")) else f"  (target <= 1.5: {'ok' if seconds / base <= 1.5 else 'MISSED'})"
+            verdict = "ok" if seconds / base <= 1.5 else "MISSED"
+            target = "" if name.startswith(("bare", "actor", "shared", "episode")) else f"  (target <= 1.5: {verdict})"
             print(f"  {name:<34} {seconds * 1e3:8.2f} ms  x{seconds / base:5.2f} of the bare forward{target}")
         if "shared reference step" in times:
             for name in ("env step", EPISODE_STEP):

@@ -29,13 +29,14 @@ from torchrl.collectors import Collector
 from torchrl.envs import StepCounter, TransformedEnv
 from torchrl.trainers import Trainer, TrainerHookBase
 
+from torchrl_bmbrl.agents.sac import SACConfig, make_sac
 from torchrl_bmbrl.envs import BayesianModelEnv, make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models import DeepEnsemble
-from torchrl_bmbrl.trainers.buffers import TRANSITION_KEYS, new_buffer, transitions
+from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, transitions
+from torchrl_bmbrl.trainers.exploration import PlanningState
 from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, RefitWorldModel, Replan
-from torchrl_bmbrl.trainers.policy import train_policy_in_env
-from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
+from torchrl_bmbrl.trainers.sac import train_policy_in_env
 from torchrl_bmbrl.utilities import UtilityReward, make_utility
 
 
@@ -102,7 +103,10 @@ def main(argv: list[str] | None = None) -> dict:
     trainer = Trainer(collector=collector, total_frames=steps, frame_skip=1, optim_steps_per_batch=0,
                       loss_module=None, progress_bar=args.full)
     AppendTransitions(lambda t: buffer.extend(t.unsqueeze(0)), TRANSITION_KEYS, check=lambda t, step: None).register(trainer)
-    refit_hook = RefitWorldModel(refit, warmup_steps=warmup, every=every)
+    # What the hooks share: the model and whether it is fitted (a module of the trainer, so checkpointed).
+    state = PlanningState(model=model, utility=utility)
+    trainer.register_module("planning_state", state)
+    refit_hook = RefitWorldModel(refit, state, warmup_steps=warmup, every=every)
     refit_hook.register(trainer)
     Replan(policy, refit_hook).register(trainer)
     probe = CoverageProbe(args.env, buffer, every=every)

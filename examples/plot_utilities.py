@@ -51,7 +51,7 @@ names = {"jrd": "Jensen–Rényi divergence", "entropy": "Gaussian entropy",
 fig, axes = plt.subplots(1, 4, figsize=(13, 3))
 for ax, (name, title) in zip(axes, names.items()):
     with torch.no_grad():
-        u = make_utility(name)(td.clone())["utility"].squeeze(-1)
+        u = make_utility(name, squash=False)(td.clone())["utility"].squeeze(-1)  # the raw utility
     ax.plot(grid[:, 0], u)
     ax.axvspan(-1.5, 1.5, color="grey", alpha=0.15, label="no data")
     ax.set_title(title)

@@ -33,9 +33,9 @@ import torch
 from omegaconf import OmegaConf
 
 from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
-from torchrl_bmbrl.trainers.results import read_rows
-from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
-from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
+from torchrl_bmbrl.storage.buffers import load_buffer, transitions
+from torchrl_bmbrl.storage.results import read_rows
+from torchrl_bmbrl.studies.figures import collect_rows, plot_returns
 
 
 def runs(study: pathlib.Path) -> list[dict]:
@@ -104,9 +104,10 @@ def return_rows(all_runs: list[dict]) -> list[dict]:
 def evaluation_model(run: dict, step: int, data):
     """The run's evaluation model at ``step``: loaded from ``evaluation_model_<step>.pt``, or
     fitted again on the first ``step`` transitions when the file is missing."""
-    from torchrl_bmbrl.trainers.builders import fit_model, make_model
-    from torchrl_bmbrl.trainers.config import load_config
-    from torchrl_bmbrl.trainers.evaluation import evaluation_model_config
+    from torchrl_bmbrl.configs.factories import make_model
+    from torchrl_bmbrl.configs.recipes import load_config
+    from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config
+    from torchrl_bmbrl.pipelines.planning import fit_model
 
     cfg = load_config(run["dir"] / "config.yaml", ["progress=false"])
     model_cfg = evaluation_model_config(cfg)

@@ -9,7 +9,8 @@ runs the exploration only (no evaluation) into ``<out>/<variant>/seed<k>`` and w
   ``imagined_utility`` (mean utility per step of its last stochastic imagined episode),
   ``deployed_utility`` (the same for one imagined episode of the deterministic policy it
   deploys), ``random_action_utility`` and ``zero_action_utility`` (of uniform random and of zero
-  actions: how much the imagined reward depends on the actions at all), ``real_utility`` (the model's utility of the real transitions it then collected),
+  actions: how much the imagined reward depends on the actions at all), ``real_utility`` (the model's utility of the
+real transitions it then collected),
   ``warmup_utility`` (of the random warm-up's transitions), ``model_nmse`` (the normalised
   squared error of the mean prediction on those real transitions), ``epistemic_share``
   (epistemic / (epistemic + aleatoric) variance of the next state there), ``entropy_std`` and
@@ -43,10 +44,10 @@ import time
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_bmbrl.trainers.builders import make_imagined_env
-from torchrl_bmbrl.trainers.buffers import transitions
-from torchrl_bmbrl.trainers.config import load_config
-from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+from torchrl_bmbrl.configs.factories import make_imagined_env
+from torchrl_bmbrl.configs.recipes import load_config
+from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+from torchrl_bmbrl.storage.buffers import transitions
 
 #: Every variant starts from the quickstart's LapMCEnt run as the authors' algorithm (moment-
 #: matched imagination, deterministic deployment, the squash σ(H/100)); the quickstart itself now
@@ -105,7 +106,8 @@ VARIANTS = {
                                     "exploration.utility.squash_temperature=100", "exploration.policy.sac.alpha=0.002"],
 }
 AGENT_FIELDS = (
-    "step", "end", "imagined_utility", "deployed_utility", "random_action_utility", "zero_action_utility", "real_utility", "warmup_utility", "model_nmse",
+    "step", "end", "imagined_utility", "deployed_utility", "random_action_utility", "zero_action_utility", "real_utility",
+    "warmup_utility", "model_nmse",
     "epistemic_share", "entropy_std", "utility_std", "policy_entropy", "alpha_entropy", "plan_s",
 )
 
@@ -118,7 +120,7 @@ def _zero_policy(action_spec):
     return policy
 
 
-class DiagnosedExploration(ExplorationTrainer):
+class DiagnosedExploration(ExplorationRun):
     """The exploration trainer, recording each fresh agent's model, imagined and deployed utility."""
 
     def __init__(self, cfg, **kwargs):
@@ -150,7 +152,8 @@ class DiagnosedExploration(ExplorationTrainer):
                 rollout = env.rollout(policy_cfg.horizon, policy)
                 returns[name] = rollout["next", "reward"].float().mean().item()
         self.agents.append({
-            "step": step, "random_action_utility": returns["random"], "zero_action_utility": returns["zero"], "state": {k: v.detach().clone() for k, v in model.state_dict().items()},
+            "step": step, "random_action_utility": returns["random"], "zero_action_utility": returns["zero"],
+            "state": {k: v.detach().clone() for k, v in model.state_dict().items()},
             "imagined_utility": returns["imagined"], "deployed_utility": returns["deployed"], "plan_s": plan_s,
             "policy_entropy": entropy, "alpha_entropy": agent.config.alpha * entropy,
         })
@@ -194,7 +197,7 @@ def run_one(run_dir: pathlib.Path, seed: int, overrides: list[str]) -> None:
     data = transitions(buffer)
     rows = []
     if cfg.exploration.mode == "active":
-        from torchrl_bmbrl.trainers.builders import make_model, make_utility_module
+        from torchrl_bmbrl.configs.factories import make_model, make_utility_module
 
         ex = cfg.exploration
         model = make_model(ex.model, data["observation"].shape[-1], data["action"].shape[-1])
@@ -223,7 +226,7 @@ def report(out: pathlib.Path, report_dir: pathlib.Path) -> None:
     import matplotlib.pyplot as plt
 
     from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
-    from torchrl_bmbrl.trainers.buffers import load_buffer
+    from torchrl_bmbrl.storage.buffers import load_buffer
 
     report_dir.mkdir(parents=True, exist_ok=True)
     table, agents_table, seeds_table = [], [], []

@@ -9,8 +9,8 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
-from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.models.base import BayesianWorldModel
+from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.utilities import UtilityReward, make_utility
 
 
@@ -31,8 +31,8 @@ class KnownDynamics(BayesianWorldModel):
         mean = (0.1 * x[..., d:]).unsqueeze(-2).expand(*x.shape[:-1], self.num_samples, d)
         return mean, torch.full_like(mean, self.noise_var)
 
-    def _map_loss(self, x, t):
-        return self.dummy * 0
+    def training_output(self, x):
+        raise NotImplementedError("a fixed test double: never trained")
 
 
 def fitted(kind, obs_dim=3, act_dim=2):

@@ -13,20 +13,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl_bmbrl.configs.factories import make_model
 from torchrl_bmbrl.metrics import SparsificationCurves, ause
-from torchrl_bmbrl.trainers.calibration import (
-    WARMUP_CALLS,
-    CalibrationConfig,
-    CalibrationModelConfig,
-    CalibrationUtilityConfig,
-    ConfigError,
-    collect_random_transitions,
-    load_calibration_config,
-    main,
-    run_calibration,
-)
-from torchrl_bmbrl.trainers.builders import make_model
-from torchrl_bmbrl.trainers.buffers import load_buffer, new_buffer, save_buffer, transitions
+from torchrl_bmbrl.storage.buffers import load_buffer, new_buffer, save_buffer, transitions
+from torchrl_bmbrl.studies.calibration.command import main
+from torchrl_bmbrl.studies.calibration.measure import WARMUP_CALLS, ConfigError, collect_random_transitions, run_calibration
+from torchrl_bmbrl.studies.calibration.schema import CalibrationConfig, CalibrationModelConfig, CalibrationUtilityConfig, load_calibration_config
 from torchrl_bmbrl.utilities import functional as UF
 
 OBS, ACT = 3, 2
@@ -197,7 +189,7 @@ def test_raw_error_space_is_the_mae_of_the_mean_next_state(recipe, data_dir, tmp
 
 
 def test_a_run_dir_with_a_transition_log_gives_the_same_result(recipe, result, tmp_path):
-    from torchrl_bmbrl.trainers.transition_log import TransitionLog
+    from torchrl_bmbrl.storage.transition_log import TransitionLog
 
     data = synthetic_transitions(N_BUFFER)
     log = TransitionLog.create(tmp_path / "run", data[0], meta={"env": "synthetic"})
@@ -289,9 +281,9 @@ def test_missing_or_short_model_data_names_its_key(recipe, data_dir, tmp_path):
 
 @pytest.mark.filterwarnings("ignore:uncertainties are constant")
 def test_raw_error_is_a_hand_computed_mae(recipe, data_dir, tmp_path, monkeypatch):
-    import torchrl_bmbrl.trainers.builders as builders
+    import torchrl_bmbrl.pipelines.planning as planning
 
-    real_fit = builders.fit_model
+    real_fit = planning.fit_model
 
     def fit_then_zero(model, data, cfg, **kwargs):
         out = real_fit(model, data, cfg, **kwargs)
@@ -300,7 +292,7 @@ def test_raw_error_is_a_hand_computed_mae(recipe, data_dir, tmp_path, monkeypatc
                 p.zero_()
         return out
 
-    monkeypatch.setattr(builders, "fit_model", fit_then_zero)
+    monkeypatch.setattr(planning, "fit_model", fit_then_zero)
     # An all-zero network predicts the normalised Δs 0, i.e. the training mean of Δs: raw
     # next state ŝ' = s + mean(Δs_train), for every member.
     cfg = load_calibration_config(recipe, [f"data={data_dir}", f"output_dir={tmp_path}", "error_space=raw",
@@ -316,7 +308,7 @@ def test_raw_error_is_a_hand_computed_mae(recipe, data_dir, tmp_path, monkeypatc
 
 
 def test_inference_time_covers_the_whole_test_set(recipe, data_dir, tmp_path, monkeypatch):
-    import torchrl_bmbrl.trainers.builders as builders
+    import torchrl_bmbrl.configs.factories as builders
 
     calls = {"model": [], "utility": []}
     real_make_model, real_make_utility = builders.make_model, builders.make_utility_module
@@ -402,12 +394,12 @@ def test_bad_data_path_is_a_config_error(recipe, tmp_path):
 
 
 def test_run_fails_before_training(monkeypatch, data_dir, tmp_path):
-    import torchrl_bmbrl.trainers.builders as builders
+    import torchrl_bmbrl.pipelines.planning as planning
 
     def no_fit(*args, **kwargs):
         raise AssertionError("training started")
 
-    monkeypatch.setattr(builders, "fit_model", no_fit)
+    monkeypatch.setattr(planning, "fit_model", no_fit)
     small = CalibrationModelConfig(kind="laplace", hidden_sizes=[4], epochs=1,
                                    utilities=[CalibrationUtilityConfig(name="entropy")])
     too_short = CalibrationConfig(data=str(data_dir), train_size=250, test_size=60, models={"L": small},

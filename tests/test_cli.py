@@ -39,7 +39,11 @@ def test_every_subpackage_is_listed_for_installation():
     """pyproject.toml lists the packages explicitly: one left out would be missing from a
     non-editable install (``pip install .``), though every test of an editable one passes."""
     import pathlib
-    import tomllib
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
 
     root = pathlib.Path(__file__).resolve().parents[1]
     listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])

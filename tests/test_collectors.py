@@ -6,15 +6,16 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
+from torchrl.data import Bounded
 from torchrl.envs import RewardScaling
 
+from torchrl_bmbrl.agents.sac import SACConfig
 from torchrl_bmbrl.collectors import ImaginedEpisodeCollector
+from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env
+from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.models import DeepEnsemble, SubnetLaplace
-from torchrl_bmbrl.trainers.builders import make_agent, make_imagined_env
-from torchrl_bmbrl.trainers.config import PolicyConfig, SACSettings
-from torchrl_bmbrl.trainers.policy import make_sac_trainer, train_policy_in_env
+from torchrl_bmbrl.trainers.sac import make_sac_trainer, train_policy_in_env
 from torchrl_bmbrl.utilities import make_utility
-from torchrl.data import Bounded
 
 B, T = 4, 5
 
@@ -32,7 +33,7 @@ def _setup(kind: str, sampling: str, device: str = "cpu"):
     model.to(device)
     spec = Bounded(-torch.ones(2, device=device), torch.ones(2, device=device), shape=(2,), device=device)
     cfg = PolicyConfig(episodes=2, horizon=T, num_actors=B, warmup_episodes=1, reactive_updates=0, sampling=sampling,
-                       sac=SACSettings(hidden_sizes=[16, 16], batch_size=16))
+                       sac=SACConfig(hidden_sizes=[16, 16], batch_size=16))
     agent = make_agent(model, spec, cfg, device=device)
     utility = make_utility("entropy", squash=True)
 

@@ -11,17 +11,11 @@ from hydra.core.config_store import ConfigStore
 from hydra.utils import instantiate
 from tiny import EXPLORATION
 
+from torchrl_bmbrl.configs.factories import make_model, make_utility_module
+from torchrl_bmbrl.configs.recipes import ConfigError, list_options, load_config, recipes_dir
+from torchrl_bmbrl.configs.schema import MODEL_CONFIGS, UTILITY_CONFIGS
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.trainers.builders import make_model, make_utility_module
-from torchrl_bmbrl.trainers.config import (
-    MODEL_CONFIGS,
-    UTILITY_CONFIGS,
-    ConfigError,
-    list_options,
-    load_config,
-    recipes_dir,
-)
 from torchrl_bmbrl.utilities import GaussianEntropy, JensenRenyiDivergence, PredictionError, utility_names
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent

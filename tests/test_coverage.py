@@ -7,10 +7,10 @@ import torch
 from tensordict import TensorDict
 
 import torchrl_bmbrl.envs.halfcheetah as halfcheetah
+from torchrl_bmbrl.configs.factories import make_model, make_utility_module
+from torchrl_bmbrl.configs.recipes import ConfigError, load_config
 from torchrl_bmbrl.metrics.coverage import GridAxis, StateGrid, coverage, exploration_metrics
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.trainers.builders import make_model, make_utility_module
-from torchrl_bmbrl.trainers.config import ConfigError, load_config
 from torchrl_bmbrl.utilities import functional as UF
 
 
@@ -52,12 +52,12 @@ def test_wrapped_angle_axis_and_halfcheetah_upside_down_steps():
 
 
 def test_exploration_log_writes_coverage_per_save(tmp_path):
-    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
-    from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+    from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+    from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
     cfg = load_config("Random", [f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=40", "exploration.warmup_steps=10",
                                  "exploration.save_every=20", "evaluation.steps=[40]"])
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     rows = (tmp_path / "exploration_metrics.csv").read_text().splitlines()
     assert rows[0].split(",")[:3] == ["step", "transitions", "cells"]
     assert [r.split(",")[0] for r in rows[1:]] == ["20", "40"]
@@ -128,7 +128,7 @@ def test_quickstart_runs_active_and_random_side_by_side_at_a_tiny_size(tmp_path,
 
 
 def transitions_of(run_dir):
-    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+    from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
     return transitions(load_buffer(run_dir))
 

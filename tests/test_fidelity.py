@@ -7,22 +7,23 @@ import torch
 import yaml
 from tensordict import TensorDict
 
+from torchrl_bmbrl.agents.sac import SACAgent
 from torchrl_bmbrl.cli import main as cli
+from torchrl_bmbrl.configs.factories import make_agent, make_utility_module
+from torchrl_bmbrl.configs.recipes import comparison_configs, load_config
+from torchrl_bmbrl.configs.schema import MODEL_CONFIGS
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.trainers.sac import SACAgent
-from torchrl_bmbrl.trainers import evaluation as evaluation_module
-from torchrl_bmbrl.trainers import exploration as exploration_module
-from torchrl_bmbrl.trainers.builders import make_agent, make_utility_module, relabel
-from torchrl_bmbrl.trainers.config import comparison_configs, load_config
 from torchrl_bmbrl.objectives import WorldModelLoss
-from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer, evaluation_model_config
-from torchrl_bmbrl.trainers.results import HYPERPARAMETERS_CSV, format_table, read_rows, summarize
-from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
-from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+from torchrl_bmbrl.pipelines import evaluation as evaluation_module
+from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer, evaluation_model_config
+from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+from torchrl_bmbrl.pipelines.planning import relabel
+from torchrl_bmbrl.storage.buffers import load_buffer, transitions
+from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, format_table, read_rows, summarize
 
 TINY_MODEL = ["hidden_sizes=[16,16]", "num_samples=4", "epochs=3", "batch_size=64", "subnet_size=20"]
 TINY_POLICY = ["episodes=2", "horizon=4", "num_actors=6", "warmup_episodes=1", "reactive_updates=3",
@@ -62,7 +63,7 @@ def plans(monkeypatch, imagined_resets):
     """Records, per fresh exploration agent: the step, the real state it plans for, the imagined
     start states of its training and the agent."""
     record = []
-    original = ExplorationTrainer._train_agent
+    original = ExplorationRun._train_agent
 
     def recording(self, model, utility, observation, step, metrics):
         before = len(imagined_resets)
@@ -72,13 +73,13 @@ def plans(monkeypatch, imagined_resets):
                        "agent": agent, "utility": utility_of_real})
         return agent
 
-    monkeypatch.setattr(ExplorationTrainer, "_train_agent", recording)
+    monkeypatch.setattr(ExplorationRun, "_train_agent", recording)
     return record
 
 
 # 1. Start states -------------------------------------------------------------------------
 def test_every_imagined_actor_starts_from_the_current_real_state(tmp_path, plans):
-    ExplorationTrainer(tiny(tmp_path, steps=40)).run()
+    ExplorationRun(tiny(tmp_path, steps=40)).run()
     real = transitions(load_buffer(tmp_path))
     assert plans, "no re-plan happened"
     for plan in plans:
@@ -92,7 +93,7 @@ def test_every_imagined_actor_starts_from_the_current_real_state(tmp_path, plans
 
 
 def test_buffer_start_states_draw_from_the_real_buffer(tmp_path, plans):
-    ExplorationTrainer(tiny(tmp_path, "exploration.policy.start_states=buffer", steps=30)).run()
+    ExplorationRun(tiny(tmp_path, "exploration.policy.start_states=buffer", steps=30)).run()
     real = transitions(load_buffer(tmp_path))
     for plan in plans:
         pool = real["observation"][: plan["step"]]
@@ -103,7 +104,7 @@ def test_buffer_start_states_draw_from_the_real_buffer(tmp_path, plans):
 
 def test_evaluation_actors_start_from_the_real_episode_reset_state(tmp_path, monkeypatch, imagined_resets):
     cfg = tiny(tmp_path, steps=30)
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     imagined_resets.clear()
     episodes = []
     original = evaluation_module.run_real_episode
@@ -126,16 +127,16 @@ def test_evaluation_actors_start_from_the_real_episode_reset_state(tmp_path, mon
 # 2. Fresh agents ---------------------------------------------------------------------------
 def test_a_fresh_agent_after_every_refit_and_every_real_episode_end(tmp_path, plans, monkeypatch):
     refits = []
-    original = ExplorationTrainer._refit
+    original = ExplorationRun._refit
 
     def recording(self, model, data, step, metrics=None):
         refits.append(step)
         assert len(data) == step  # on all real data
         return original(self, model, data, step, metrics)
 
-    monkeypatch.setattr(ExplorationTrainer, "_refit", recording)
+    monkeypatch.setattr(ExplorationRun, "_refit", recording)
     # Warm-up 20, refits every 10; real episodes of 15 steps end after steps 15, 30 and 45.
-    ExplorationTrainer(tiny(tmp_path, steps=50, episode_length=15)).run()
+    ExplorationRun(tiny(tmp_path, steps=50, episode_length=15)).run()
     assert refits == [20, 30, 40]
     # Episode ends at 30 coincides with a refit: one fresh agent there.
     assert [p["step"] for p in plans] == [20, 30, 40, 45]
@@ -161,7 +162,7 @@ def updates(monkeypatch):
 
 def test_active_agent_trains_on_relabelled_real_data_then_only_on_imagined_data(tmp_path, updates, plans):
     cfg = tiny(tmp_path, steps=21)
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     assert [p["step"] for p in plans] == [20]
     reactive, imagined = updates[:3], updates[3:]
     # Reactive updates: the replay holds exactly the 20 real transitions relabelled by the utility.
@@ -177,13 +178,13 @@ def test_active_agent_trains_on_relabelled_real_data_then_only_on_imagined_data(
 
 
 def test_keep_replay_option_keeps_the_real_data(tmp_path, updates):
-    ExplorationTrainer(tiny(tmp_path, "exploration.policy.reset_replay=false", steps=21)).run()
+    ExplorationRun(tiny(tmp_path, "exploration.policy.reset_replay=false", steps=21)).run()
     assert updates[3]["size"] == 20 + (4 + 4) * 6
 
 
 def test_reactive_mode_builds_a_new_agent_per_replan_with_only_reactive_updates(tmp_path, updates, plans):
     cfg = tiny(tmp_path, "exploration.mode=reactive", "exploration.utility.name=prediction_error", steps=45)
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     steps = [p["step"] for p in plans]
     assert steps == [20, 25, 30, 40]  # refits at 20, 30, 40; an episode ends after step 25
     assert len({id(p["agent"]) for p in plans}) == len(plans)
@@ -198,7 +199,7 @@ def test_reactive_mode_builds_a_new_agent_per_replan_with_only_reactive_updates(
 # 4. Evaluation per real episode ---------------------------------------------------------------
 def test_evaluation_agent_prefills_task_rewards_and_keeps_its_replay(tmp_path, updates, monkeypatch):
     cfg = tiny(tmp_path, steps=30)
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     updates.clear()
     agents = []
     original = evaluation_module.plan_in_model
@@ -278,10 +279,15 @@ def test_each_recipe_resolves_to_the_authors_settings(capsys, recipe):
         assert ex["policy"]["reset_replay"] is True and ev["policy"]["reset_replay"] is False
         assert ex["policy"]["warmup_episodes"] + ex["policy"]["episodes"] == 50
         assert (ev["policy"]["warmup_episodes"], ev["policy"]["episodes"]) == (3, 247)  # 250 in all
-        assert ex["model"]["marglik_prior_init"] == pytest.approx(math.e) and ex["model"]["marglik_noise_init"] == pytest.approx(math.e)
-        assert ex["model"]["marglik_carry_over"] is False
-        assert (ex["model"]["prior_precision_init"], ex["model"]["noise_std_init"]) == (5.0, 1.0)
-        assert ex["model"]["carry_hyperparameters"] is True and ex["model"]["variance_offset"] is True
+        if ex["model"]["kind"] == "laplace":
+            assert ex["model"]["marglik_prior_init"] == pytest.approx(math.e) and ex["model"]["marglik_noise_init"] == pytest.approx(math.e)
+            assert ex["model"]["marglik_carry_over"] is False
+            assert (ex["model"]["prior_precision_init"], ex["model"]["noise_std_init"]) == (5.0, 1.0)
+            assert ex["model"]["carry_hyperparameters"] is True and ex["model"]["variance_offset"] is True
+        else:  # a section lists its own kind's fields only
+            assert not {"marglik_prior_init", "subnet_size", "predictive"} & set(ex["model"]), prefix + recipe
+        assert ("dropout" in ex["model"]) == (ex["model"]["kind"] == "dropout")
+        assert set(ev["ensemble"]) == set(MODEL_CONFIGS["ensemble"].__dataclass_fields__)
         assert ex["model"]["init"] == "authors"
         assert (ex["warmup_steps"], ex["replan_every"], ex["model"]["epochs"], ev["epochs"]) == (256, 25, 50, 200)
         # The evaluation model is trained without input noise (the Panda's 0.002 is exploration's).
@@ -324,7 +330,7 @@ def test_evaluation_model_is_the_methods_own_unless_asked_for_the_ensemble(tmp_p
 
     monkeypatch.setattr(evaluation_module, "make_model", recording)
     cfg = tiny(tmp_path, "evaluation.episodes=1", kind="dropout", steps=21)
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     EvaluationTrainer(cfg).run()
     assert built == [("dropout", 3)]
 
@@ -385,7 +391,7 @@ def test_marglik_keeps_the_values_of_its_last_evaluation():
     data = small_data()
     model = SubnetLaplace(3, 2, num_samples=4, hidden_sizes=(16, 16), subnet_size=30, marglik_steps=0)
     model.fit(data, epochs=2, batch_size=32, seed=0)
-    x, t = model._normalized_batch(*model._training_tensors(data))
+    x, t = model.normalized_batch(*model.training_tensors(data))
     curv = model._curvature(x, t)
     eig = torch.linalg.eigvalsh(curv.ggn)
     sq_norm = model._current_subnet().pow(2).sum()
@@ -424,7 +430,7 @@ def test_the_variance_head_predicts_with_the_log_noise_offset_inside_its_bound()
 
 def test_the_evaluation_model_starts_from_the_explorations_last_carried_hyperparameters(tmp_path, monkeypatch):
     cfg = tiny(tmp_path, kind="laplace", steps=40)
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     rows = {int(r["step"]): r for r in read_rows(tmp_path / HYPERPARAMETERS_CSV)}
     assert sorted(rows) == [20, 30]  # one per refit before the last step (the last one at 40 is not run)
     seen = []
@@ -462,13 +468,13 @@ def test_map_objective_is_the_authors_summed_nll_plus_the_whole_prior_on_every_m
 def test_training_noise_perturbs_each_minibatch_with_the_given_stds(monkeypatch):
     model = DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,))
     seen = []
-    original = DeepEnsemble._map_loss
+    original = WorldModelLoss.objective_loss
 
     def recording(self, x, t):
         seen.append((x.detach().clone(), t.detach().clone()))
         return original(self, x, t)
 
-    monkeypatch.setattr(DeepEnsemble, "_map_loss", recording)
+    monkeypatch.setattr(WorldModelLoss, "objective_loss", recording)
     data = small_data(n=4000)
     model.fit(data, epochs=1, batch_size=4000, seed=0)
     clean_x, clean_t = seen[-1]
@@ -538,8 +544,8 @@ class FixedGaussians(BayesianWorldModel):
         loc = self.locs.view(1, -1, 1).expand(shape)
         return loc, (self.stds.view(1, -1, 1) ** 2).expand(shape)
 
-    def _map_loss(self, x, t):
-        return self.dummy * 0
+    def training_output(self, x):
+        raise NotImplementedError("a fixed test double: never trained")
 
 
 def test_ts1_step_samples_the_chosen_members_gaussian():
@@ -596,7 +602,7 @@ def test_config_command_prints_the_resolved_config(capsys):
 # Fidelity II: evaluation imagines like exploration; the refit schedule ---------------------------
 def test_an_entropy_methods_task_policies_imagine_with_the_moment_matched_predictive(tmp_path, monkeypatch):
     cfg = tiny(tmp_path, "evaluation.episodes=1", kind="laplace", steps=21)
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     built = []
     original = BayesianModelEnv.__init__
 
@@ -615,15 +621,15 @@ def test_an_entropy_methods_task_policies_imagine_with_the_moment_matched_predic
 
 def test_refits_at_the_warmup_end_then_at_every_multiple_of_replan_every(tmp_path, monkeypatch):
     refits = []
-    original = ExplorationTrainer._refit
+    original = ExplorationRun._refit
 
     def recording(self, model, data, step, metrics=None):
         refits.append(step)
         return original(self, model, data, step, metrics)
 
-    monkeypatch.setattr(ExplorationTrainer, "_refit", recording)
+    monkeypatch.setattr(ExplorationRun, "_refit", recording)
     # The authors' 256 / 25 gives 256, 275, 300: here warm-up 25, every 10 gives 25, 30, 40.
-    ExplorationTrainer(tiny(tmp_path, "exploration.warmup_steps=25", steps=45, episode_length=100)).run()
+    ExplorationRun(tiny(tmp_path, "exploration.warmup_steps=25", steps=45, episode_length=100)).run()
     assert refits == [25, 30, 40]
 
 
@@ -644,8 +650,9 @@ def test_squash_settings_and_the_stochastic_deployment_reach_the_library():
                                      "exploration.deploy=stochastic", "exploration.policy.sac.log_std=softplus"])
     utility = make_utility_module(cfg.exploration.utility, DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,)))
     assert (utility.squash, utility.squash_scale, utility.squash_temperature) == (True, 2.0, 10.0)
-    from torchrl_bmbrl.trainers.hooks import PlanningPolicy
     from torchrl.data import Bounded
+
+    from torchrl_bmbrl.trainers.hooks import PlanningPolicy
 
     model = DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,))
     model.fit(small_data(), epochs=1, batch_size=32, seed=0)

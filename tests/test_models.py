@@ -77,13 +77,13 @@ def test_ensemble_equals_each_member_run_alone():
 def _rows_seen(monkeypatch, model_cls, model, data, **fit):
     """The data rows of every minibatch of a fit, ``[N, B]`` (ensemble) or ``[B]``, per step."""
     seen = []
-    original = model_cls._map_loss
+    original = model_cls.training_output
 
-    def recording(self, x, t):
+    def recording(self, x):
         seen.append(x[..., 0].detach().clone())
-        return original(self, x, t)
+        return original(self, x)
 
-    monkeypatch.setattr(model_cls, "_map_loss", recording)
+    monkeypatch.setattr(model_cls, "training_output", recording)
     model.fit(data, **fit)
     key = model.normalizer.normalize_input(torch.cat([data["observation"], data["action"]], -1))[:, 0]
     return [torch.searchsorted(key.sort().values, batch.contiguous()).clone() for batch in seen], key.sort().indices

@@ -2,14 +2,14 @@
 
 import csv
 
+import corridor  # noqa: F401  (registers "toy-corridor")
 import pytest
 import torch
 
-import corridor  # noqa: F401  (registers "toy-corridor")
-from torchrl_bmbrl.trainers.config import ConfigError, load_config
-from torchrl_bmbrl.trainers.evaluation import EvaluationTrainer
-from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
-from torchrl_bmbrl.trainers.exploration import ExplorationTrainer
+from torchrl_bmbrl.configs.recipes import ConfigError, load_config
+from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
 TINY_MODEL = ["hidden_sizes=[16,16]", "num_samples=4", "epochs=5", "batch_size=64"]
 TINY_POLICY = ["episodes=1", "horizon=5", "num_actors=8", "warmup_episodes=1", "reactive_updates=2", "sac.hidden_sizes=[16]", "sac.batch_size=32"]
@@ -63,7 +63,8 @@ def test_recipe_without_method_and_unknown_recipe(tmp_path):
         load_config("LapMCEnd")
 
 
-@pytest.mark.parametrize("name", ["LapMCEnt", "LapLinEnt", "LapMCRenyi", "MCDropEnt", "MCDropRenyi", "MAX", "EnsEnt", "PERX", "Random", "SAC", "SAC_200k", "quickstart"])
+@pytest.mark.parametrize("name", ["LapMCEnt", "LapLinEnt", "LapMCRenyi", "MCDropEnt", "MCDropRenyi", "MAX", "EnsEnt", "PERX",
+                                  "Random", "SAC", "SAC_200k", "quickstart"])
 def test_every_preset_loads(name):
     cfg = load_config(name, ["device=cuda"])  # device is a value: nothing is built here
     assert cfg.method == name.replace("quickstart", "LapMCEnt") and cfg.device == "cuda"
@@ -71,11 +72,11 @@ def test_every_preset_loads(name):
 
 def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_per_episode(tmp_path):
     torch.manual_seed(0)
-    ExplorationTrainer(tiny(tmp_path, steps=30)).run()
+    ExplorationRun(tiny(tmp_path, steps=30)).run()
     first = transitions(load_buffer(tmp_path)).clone()
     assert first.shape == (30,)
     # A longer run on the same dir continues the buffer: the first 30 transitions are kept.
-    ExplorationTrainer(tiny(tmp_path, steps=50)).run()
+    ExplorationRun(tiny(tmp_path, steps=50)).run()
     buffer = transitions(load_buffer(tmp_path))
     assert buffer.shape == (50,)
     assert torch.equal(buffer[:30]["observation"], first["observation"])
@@ -88,7 +89,7 @@ def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_
     assert chained[inside].all() and not chained[done[:-1]].any()
     # A different run may not reuse the dir.
     with pytest.raises(ValueError, match="different run"):
-        ExplorationTrainer(tiny(tmp_path, "seed=3", steps=50)).run()
+        ExplorationRun(tiny(tmp_path, "seed=3", steps=50)).run()
 
     cfg = tiny(tmp_path, steps=50)
     rows = EvaluationTrainer(cfg).run()
@@ -103,17 +104,20 @@ def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_
     (tmp_path / "evaluation.csv").write_text("\n".join(lines[:-1]) + "\n")
     rows = EvaluationTrainer(cfg).run()
     assert len(rows) == 4 and len({(r["task"], r["episode"]) for r in rows}) == 4
+    # The recomputed episode draws from its own stream, (seed, "evaluation", step, episode): the
+    # same task agent and the same score as the uninterrupted evaluation's.
+    assert (tmp_path / "evaluation.csv").read_text().splitlines() == lines
 
 
 @pytest.mark.parametrize("kind", ["laplace", "dropout"])
 def test_exploration_runs_with_each_model(tmp_path, kind):
-    ExplorationTrainer(tiny(tmp_path, kind=kind, steps=30)).run()
+    ExplorationRun(tiny(tmp_path, kind=kind, steps=30)).run()
     assert len(load_buffer(tmp_path)) == 30
 
 
 def test_reactive_and_random_modes(tmp_path):
-    ExplorationTrainer(tiny(tmp_path / "perx", "exploration.mode=reactive", "exploration.utility.name=prediction_error", steps=30)).run()
-    ExplorationTrainer(tiny(tmp_path / "random", "exploration.mode=random", steps=30)).run()
+    ExplorationRun(tiny(tmp_path / "perx", "exploration.mode=reactive", "exploration.utility.name=prediction_error", steps=30)).run()
+    ExplorationRun(tiny(tmp_path / "random", "exploration.mode=random", steps=30)).run()
     a = transitions(load_buffer(tmp_path / "random"))
     assert (a["action"].abs() <= 1).all() and a["action"].std() > 0.3
 
@@ -140,8 +144,8 @@ def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path):
                                         "exploration.utility.name=jrd", "exploration.utility.squash=false"])
     random = load_config("quickstart", [*base, f"run_dir={tmp_path / 'random'}", *common, "exploration.mode=random"])
     torch.manual_seed(0)
-    cov_active = coverage(transitions(ExplorationTrainer(active).run())["next", "observation"])
-    cov_random = coverage(transitions(ExplorationTrainer(random).run())["next", "observation"])
+    cov_active = coverage(transitions(ExplorationRun(active).run())["next", "observation"])
+    cov_random = coverage(transitions(ExplorationRun(random).run())["next", "observation"])
     assert cov_active >= cov_random + 0.25, (cov_active, cov_random)
 
 
@@ -152,7 +156,7 @@ def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_pa
         *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.ensemble.{o}" for o in TINY_MODEL),
         *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
     ])
-    ExplorationTrainer(cfg).run()
+    ExplorationRun(cfg).run()
     rows = EvaluationTrainer(cfg).run()
     assert sorted(r["task"] for r in rows) == ["panda-move-block", "panda-push-button"]
     # The paper's Panda score is the best reward of the episode, within the rewards' range.
@@ -161,7 +165,7 @@ def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_pa
 
 
 def test_model_free_sac_baseline_writes_the_evaluation_csv(tmp_path):
-    from torchrl_bmbrl.trainers.model_free import ModelFreeTrainer
+    from torchrl_bmbrl.pipelines.model_free import ModelFreeTrainer
 
     cfg = load_config("SAC", [
         f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=60", "exploration.warmup_steps=20",
@@ -175,15 +179,18 @@ def test_model_free_sac_baseline_writes_the_evaluation_csv(tmp_path):
 
 
 def test_every_method_of_a_seed_explores_from_the_same_warm_up(tmp_path):
-    # Through the CLI, as a user compares methods: LapMCEnt (Laplace), MAX (ensemble) and
-    # Random at one seed take the same 20 random warm-up steps; only after it do they differ.
+    # Through the CLI, as a user compares methods: LapMCEnt (Laplace), MAX (ensemble),
+    # MCDropEnt (MC dropout) and Random at one seed take the same 20 random warm-up steps, whatever
+    # each built before them (a model's initial weights come from their own stream); only after
+    # the warm-up do they differ.
     from tiny import EXPLORATION
 
     from torchrl_bmbrl.cli import main
 
     base = [o for o in EXPLORATION if not o.startswith("exploration.model.kind")]
     runs = {"LapMCEnt": ["exploration.model.kind=laplace", "exploration.model.subnet_size=20"],
-            "MAX": ["exploration.model.kind=ensemble"], "Random": []}
+            "MAX": ["exploration.model.kind=ensemble"],
+            "MCDropEnt": ["exploration.model.kind=dropout", "exploration.model.dropout_after=1"], "Random": []}
     buffers = {}
     for method, extra in runs.items():
         run_dir = tmp_path / method

@@ -13,12 +13,13 @@ from tensordict import TensorDict
 from test_bayesian_model_env import fitted
 from torchrl.data import Bounded
 
+from torchrl_bmbrl.agents.sac import SACConfig
+from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env
+from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.models.precision import autocast
-from torchrl_bmbrl.trainers.builders import make_agent, make_imagined_env
-from torchrl_bmbrl.trainers.config import PolicyConfig, SACSettings
 from torchrl_bmbrl.utilities import make_utility
 
 
@@ -123,9 +124,9 @@ def test_bf16_compile_and_cudagraphs_on_cuda_match_fp32_eager():
 def test_policy_config_options_reach_the_agent_and_the_imagined_env():
     model, obs = fitted("ensemble")
     spec = Bounded(-torch.ones(2), torch.ones(2), shape=(2,))
-    cfg = PolicyConfig(num_actors=4, horizon=3, precision="bf16", compile=False, sac=SACSettings(hidden_sizes=[8], batch_size=4))
+    cfg = PolicyConfig(num_actors=4, horizon=3, precision="bf16", compile=False, sac=SACConfig(hidden_sizes=[8], batch_size=4))
     agent = make_agent(model, spec, cfg, capacity=16)
     env = make_imagined_env(model, obs, spec, cfg, observation_transform=agent.observation_transform, seed=0)
-    assert agent.config.precision == "bf16" and env.base_env.precision == "bf16"
+    assert agent.precision == "bf16" and env.base_env.precision == "bf16"
     rollout = env.rollout(3, agent.policy())
     assert rollout["next", "observation"].dtype == torch.float32 and torch.isfinite(rollout["next", "observation"]).all()

@@ -17,24 +17,25 @@ import sys
 import threading
 import time
 
+import corridor  # noqa: F401  (registers "toy-corridor")
 import numpy as np
 import pytest
 import torch
-
-import corridor  # noqa: F401  (registers "toy-corridor")
 from tensordict import TensorDict
-from torchrl_bmbrl.cli import main
-from torchrl_bmbrl.envs.real import make_env, register_env
-from torchrl_bmbrl.trainers.config import load_config
-from torchrl_bmbrl.trainers.buffers import TRANSITION_KEYS, load_buffer, new_buffer, save_buffer, transitions
-from torchrl_bmbrl.trainers.results import read_rows
 from tiny import EVALUATION, EXPLORATION
-from torchrl_bmbrl.trainers import run_files, run_lock, snapshot, transition_log
-from torchrl_bmbrl.trainers.exploration import EnvironmentStepError, ExplorationTrainer
-from torchrl_bmbrl.trainers.run_files import RunWriteError
-from torchrl_bmbrl.trainers.run_lock import LOCK_FILE, RunDirLockedError, locked_run_dir
-from torchrl_bmbrl.trainers.snapshot import UnsafeSnapshotError
-from torchrl_bmbrl.trainers.transition_log import DATA, CorruptLogError, TransitionLog
+
+from torchrl_bmbrl.cli import main
+from torchrl_bmbrl.configs.recipes import load_config
+from torchrl_bmbrl.envs.real import make_env, register_env
+from torchrl_bmbrl.pipelines.exploration import EnvironmentStepError, ExplorationRun
+from torchrl_bmbrl.seeding import stream_generator
+from torchrl_bmbrl.storage import run_files, run_lock, snapshot, transition_log
+from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, load_buffer, new_buffer, save_buffer, transitions
+from torchrl_bmbrl.storage.results import read_rows
+from torchrl_bmbrl.storage.run_files import RunWriteError
+from torchrl_bmbrl.storage.run_lock import LOCK_FILE, RunDirLockedError, locked_run_dir
+from torchrl_bmbrl.storage.snapshot import UnsafeSnapshotError
+from torchrl_bmbrl.storage.transition_log import DATA, CorruptLogError, TransitionLog
 
 TESTS = pathlib.Path(__file__).resolve().parent
 
@@ -92,18 +93,18 @@ def test_sigkill_at_random_moments_loses_nothing_and_resume_leaves_no_gap(tmp_pa
 
 
 def test_same_seed_same_buffer_on_cpu(tmp_path):
-    ExplorationTrainer(config(tmp_path / "a")).run()
-    ExplorationTrainer(config(tmp_path / "b")).run()
+    ExplorationRun(config(tmp_path / "a")).run()
+    ExplorationRun(config(tmp_path / "b")).run()
     assert records(tmp_path / "a") == records(tmp_path / "b")
-    ExplorationTrainer(config(tmp_path / "c", 60, "seed=1")).run()
+    ExplorationRun(config(tmp_path / "c", 60, "seed=1")).run()
     assert records(tmp_path / "a") != records(tmp_path / "c")
 
 
 def test_nan_in_model_weights_is_recovered_by_a_fresh_fit(tmp_path, caplog):
-    trainer = ExplorationTrainer(config(tmp_path, 60, "exploration.model.reinitialize=false"))
+    trainer = ExplorationRun(config(tmp_path, 60, "exploration.model.reinitialize=false"))
     trainer.run()
     data = transitions(trainer.buffer)
-    from torchrl_bmbrl.trainers.builders import make_model
+    from torchrl_bmbrl.configs.factories import make_model
 
     model = make_model(trainer.cfg.exploration.model, 1, 1)
     trainer._refit(model, data, step=60)
@@ -117,10 +118,10 @@ def test_nan_in_model_weights_is_recovered_by_a_fresh_fit(tmp_path, caplog):
 
 
 def test_a_fit_that_keeps_failing_keeps_the_last_good_model(tmp_path, caplog, monkeypatch):
-    trainer = ExplorationTrainer(config(tmp_path))
+    trainer = ExplorationRun(config(tmp_path))
     trainer.run()
     data = transitions(trainer.buffer)
-    from torchrl_bmbrl.trainers.builders import make_model
+    from torchrl_bmbrl.configs.factories import make_model
 
     model = make_model(trainer.cfg.exploration.model, 1, 1)
     trainer._refit(model, data, step=60)
@@ -140,10 +141,10 @@ def test_a_fit_that_keeps_failing_keeps_the_last_good_model(tmp_path, caplog, mo
 
 
 def test_corrupt_checkpoint_is_named_and_the_run_refits(tmp_path, caplog):
-    ExplorationTrainer(config(tmp_path, 40)).run()
+    ExplorationRun(config(tmp_path, 40)).run()
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with caplog.at_level(logging.WARNING):
-        ExplorationTrainer(config(tmp_path, 60)).run()
+        ExplorationRun(config(tmp_path, 60)).run()
     assert "checkpoint.pt is unreadable" in caplog.text
     assert len(TransitionLog.open(tmp_path)) == 60
 
@@ -159,14 +160,14 @@ class _Payload:
 
 
 def test_a_crafted_pickle_in_the_checkpoint_is_refused_without_running(tmp_path, caplog):
-    ExplorationTrainer(config(tmp_path, 40)).run()
+    ExplorationRun(config(tmp_path, 40)).run()
     marker = tmp_path.parent / f"{tmp_path.name}_pwned"
     # A full torch.save pickle whose loading (with weights_only=False) would call Path.touch.
     crafted = tmp_path.parent / f"{tmp_path.name}_crafted.pt"
     torch.save({"step": 40, "model": _Payload(marker)}, crafted)
     shutil.copy(crafted, tmp_path / "checkpoint.pt")
     with caplog.at_level(logging.WARNING):
-        ExplorationTrainer(config(tmp_path, 60)).run()
+        ExplorationRun(config(tmp_path, 60)).run()
     assert not marker.exists()  # the payload never ran
     assert "checkpoint.pt is unreadable" in caplog.text and "weights_only" in caplog.text.lower()
     assert len(TransitionLog.open(tmp_path)) == 60  # and the run went on, refitting instead
@@ -176,7 +177,7 @@ def test_a_crafted_pickle_in_the_checkpoint_is_refused_without_running(tmp_path,
 
 
 def test_corrupt_or_truncated_log(tmp_path, caplog):
-    ExplorationTrainer(config(tmp_path, 30)).run()
+    ExplorationRun(config(tmp_path, 30)).run()
     path = tmp_path / DATA
     raw = bytearray(path.read_bytes())
     record = len(raw) // 30
@@ -187,27 +188,27 @@ def test_corrupt_or_truncated_log(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         assert len(TransitionLog.open(tmp_path)) == 29
     assert "torn last record" in caplog.text
-    ExplorationTrainer(config(tmp_path, 40)).run()
+    ExplorationRun(config(tmp_path, 40)).run()
     assert torch.equal(TransitionLog.open(tmp_path).read()["step"], torch.arange(40))
     # A flipped byte inside the log is reported with the file and the record.
     raw = bytearray(path.read_bytes())
     raw[5 * record + 3] ^= 0xFF
     path.write_bytes(bytes(raw))
     with pytest.raises(CorruptLogError, match=r"transitions.bin: record 5 fails its checksum"):
-        ExplorationTrainer(config(tmp_path, 50)).run()
+        ExplorationRun(config(tmp_path, 50)).run()
     (tmp_path / "transitions.json").write_text("{oops")
     with pytest.raises(CorruptLogError, match="transitions.json is not a transition-log header"):
         TransitionLog.open(tmp_path)
 
 
 def test_log_from_another_env_or_run_is_refused(tmp_path):
-    ExplorationTrainer(config(tmp_path, 30)).run()
+    ExplorationRun(config(tmp_path, 30)).run()
     with pytest.raises(ValueError, match="config.yaml holds a different run"):
-        ExplorationTrainer(config(tmp_path, 30, "exploration.replan_every=5")).run()
+        ExplorationRun(config(tmp_path, 30, "exploration.replan_every=5")).run()
     (tmp_path / "config.yaml").unlink()
     cfg = load_config("quickstart", [f"run_dir={tmp_path}", "exploration.steps=300", "evaluation.steps=[300]", "logger=none", "progress=false"])
     with pytest.raises(ValueError, match="transitions.json was written for .*toy-corridor.*observation_dim': 1"):
-        ExplorationTrainer(cfg).run()
+        ExplorationRun(cfg).run()
     assert len(TransitionLog.open(tmp_path)) == 30  # untouched
 
 
@@ -231,35 +232,42 @@ class FaultyCorridor(corridor.Corridor):
 def test_env_failure_mid_run_keeps_the_data(tmp_path, mode, match):
     register_env("toy-faulty", lambda **kw: FaultyCorridor(13, mode), overwrite=True)
     with pytest.raises(EnvironmentStepError, match=match):
-        ExplorationTrainer(config(tmp_path, 40, "env=toy-faulty")).run()
+        ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
     log = TransitionLog.open(tmp_path)
     assert len(log) == 12 and torch.isfinite(log.read()["next", "observation"]).all()
     # The same command resumes after the fault (this env fails again 13 steps later).
     with pytest.raises(EnvironmentStepError, match="at step 24"):
-        ExplorationTrainer(config(tmp_path, 40, "env=toy-faulty")).run()
+        ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
     assert len(TransitionLog.open(tmp_path)) == 24
 
 
 
 
-def test_random_actions_are_the_seeds_own_draws_whatever_the_collector_does(tmp_path):
-    # The collector's construction runs a policy once; the run's random stream must not shift,
-    # so a random run's actions are the draws of a plain env.rand_action loop at its seed.
-    ExplorationTrainer(config(tmp_path, 40, "exploration.mode=random", "seed=3")).run()
-    actions = TransitionLog.open(tmp_path).read()["action"]
+def test_random_actions_are_the_seeds_own_stream_whatever_else_draws(tmp_path):
+    # Step k's random action is the seed's "warmup" stream at k (torchrl_bmbrl.seeding): neither
+    # the global RNG, nor the collector's construction, nor a resume shifts it.
+    torch.manual_seed(123)
+    ExplorationRun(config(tmp_path / "whole", 40, "exploration.mode=random", "seed=3")).run()
+    torch.manual_seed(456)
+    ExplorationRun(config(tmp_path / "resumed", 25, "exploration.mode=random", "seed=3")).run()
+    torch.rand(1000)
+    ExplorationRun(config(tmp_path / "resumed", 40, "exploration.mode=random", "seed=3")).run()
     spec = make_env("toy-corridor").action_spec
-    torch.manual_seed(3)
-    expected = torch.stack([spec.rand() for _ in range(40)])
-    torch.testing.assert_close(actions, expected, rtol=0, atol=0)
+    low, high = spec.space.low, spec.space.high
+    expected = torch.stack([
+        low + (high - low) * torch.rand(low.shape, generator=stream_generator(3, "warmup", step=k)) for k in range(40)
+    ])
+    for run in ("whole", "resumed"):
+        torch.testing.assert_close(TransitionLog.open(tmp_path / run).read()["action"], expected, rtol=0, atol=0)
 
 
 def test_resume_after_a_kill_between_two_snapshots_on_disk(tmp_path):
     # A kill after a snapshot's rename but before its clean-up leaves buffer.old beside buffer/
     # (the likely cause of one failed retry of tests/test_sweep.py, whose kill comes at a snapshot
     # step): the resumed run must still save its snapshots.
-    ExplorationTrainer(config(tmp_path, 60)).run()
+    ExplorationRun(config(tmp_path, 60)).run()
     shutil.copytree(tmp_path / "buffer", tmp_path / "buffer.old")
-    ExplorationTrainer(config(tmp_path, 80)).run()
+    ExplorationRun(config(tmp_path, 80)).run()
     assert len(load_buffer(tmp_path)) == 80 and not (tmp_path / "buffer.old").exists()
     assert torch.equal(TransitionLog.open(tmp_path).read()["step"], torch.arange(80))
 
@@ -284,7 +292,7 @@ class Gated(corridor.Corridor):
 
 register_env("toy-gated", lambda **kw: Gated(), overwrite=True)
 from torchrl_bmbrl.cli import main
-import torchrl_bmbrl.trainers.config  # the imports take seconds: done before waiting for GO
+import torchrl_bmbrl.configs.recipes  # the imports take seconds: done before waiting for GO
 while "GO" in os.environ and not os.path.exists(os.environ["GO"]):
     time.sleep(0.02)
 sys.exit(main(["explore", "quickstart", *sys.argv[1:]]))
@@ -557,8 +565,7 @@ FULL_DISK_SITES = [  # (file, command, writes of it that succeed first), in the 
 
 
 def test_a_full_disk_at_each_write_site_is_one_clear_error_and_the_rerun_resumes(tmp_path, monkeypatch, capsys):
-    from torchrl_bmbrl.recipes.evaluate import evaluate
-    from torchrl_bmbrl.recipes.explore import explore
+    from torchrl_bmbrl.pipelines.commands import evaluate, explore
 
     # HalfCheetah at the tiny sizes of tests/tiny.py, evaluated twice at step 30.
     args = [*EXPLORATION, *EVALUATION, "evaluation.episodes=2", "exploration.save_every=10", "progress=false",
@@ -784,17 +791,17 @@ def test_kill_soak_20_sigkills_across_exploration_and_evaluation(tmp_path):
 
 
 def test_a_direct_exploration_call_is_not_a_second_writer(tmp_path):
-    # Studies and scripts call ExplorationTrainer.run() without a recipe's lock: it takes the
+    # Studies and scripts call ExplorationRun.run() without a recipe's lock: it takes the
     # run dir's lock itself (re-entrant for a recipe that already holds it).
     cfg = load_config("quickstart", [*EXPLORATION, f"run_dir={tmp_path}", "progress=false", "compare={}"])
     errors = []
     with locked_run_dir(tmp_path, command="explore"):
-        thread = threading.Thread(target=lambda: errors.append(_try(lambda: ExplorationTrainer(cfg).run())))
+        thread = threading.Thread(target=lambda: errors.append(_try(lambda: ExplorationRun(cfg).run())))
         thread.start()
         thread.join()
         assert isinstance(errors[0], RunDirLockedError) and "another thread of this process" in str(errors[0])
         assert not (tmp_path / "transitions.bin").exists()  # refused before writing anything
-        ExplorationTrainer(cfg).run()  # the holder itself re-enters
+        ExplorationRun(cfg).run()  # the holder itself re-enters
     assert len(load_buffer(tmp_path)) == 30
 
 

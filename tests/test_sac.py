@@ -8,6 +8,7 @@ one earns ≈ −0.417 per step.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -18,8 +19,8 @@ from torchrl.envs.utils import check_env_specs
 from torchrl.record.loggers import CSVLogger
 from toy_envs import ToyTargetEnv, policy_error
 
-from torchrl_bmbrl.trainers.sac import SACAgent, SACConfig, make_sac
-from torchrl_bmbrl.trainers.policy import train_policy_in_env
+from torchrl_bmbrl.agents.sac import SACAgent, SACConfig, make_sac
+from torchrl_bmbrl.trainers.sac import make_sac_trainer, train_policy_in_env
 
 GAIN = 0.5
 SMALL = dict(hidden_sizes=(32, 32), batch_size=256)
@@ -27,9 +28,9 @@ SMALL = dict(hidden_sizes=(32, 32), batch_size=256)
 TORCHRL_V2 = dict(version=2, activation="relu", init="torchrl", log_std="softplus", grad_clip=None, action_penalty=0.0)
 
 
-def _agent(env, **overrides):
+def _agent(env, precision="fp32", **overrides):
     torch.manual_seed(0)
-    return make_sac(1, env.action_spec, config=SACConfig(**{**SMALL, **overrides}))
+    return make_sac(1, env.action_spec, config=SACConfig(**{**SMALL, **overrides}), precision=precision)
 
 
 def test_toy_env_specs():
@@ -84,7 +85,7 @@ def test_sac_v1_trains_its_value_network():
     with pytest.raises(ValueError, match="SACConfig.version=3"):
         SACConfig(version=3)
     with pytest.raises(ValueError, match="precision='fp16'"):
-        SACConfig(precision="fp16")
+        make_sac(1, env.action_spec, config=SACConfig(**SMALL), precision="fp16")
 
 
 def test_set_keys_trains_on_another_reward_key():
@@ -186,6 +187,30 @@ def test_state_dict_round_trip():
     assert clone.num_updates == 3
 
 
+def test_a_trainer_checkpoint_carries_the_optimiser_state():
+    # The trainer's state (TorchRL's checkpoint content) holds the agent's Adam moments: loading
+    # it into a fresh agent's trainer makes the next update the same.
+    env = ToyTargetEnv(batch_size=(8,), seed=7)
+    agent = _agent(env, batch_size=16)
+    trainer = make_sac_trainer(env, agent, total_steps=6, steps_per_episode=3)
+    saved = []
+    # A checkpoint as TorchRL's save_trainer takes it, mid-run (the collector is shut down after).
+    trainer.register_op("post_optim", lambda: saved.append(copy.deepcopy(trainer.state_dict())))
+    trainer.train()
+    state = saved[-1]["optimization_stepper"]
+    moments = [s["exp_avg"] for s in state["optimizer"]["state"].values()]
+    assert moments and any(m.abs().sum() > 0 for m in moments)
+    fresh = _agent(env, batch_size=16)
+    restored = make_sac_trainer(env, fresh, total_steps=6, steps_per_episode=3)
+    restored.load_state_dict(saved[-1])
+    assert fresh.num_updates == agent.num_updates > 0
+    batch = env.rollout(2).reshape(-1)
+    torch.manual_seed(5)
+    expected = agent.update(batch.clone())
+    torch.manual_seed(5)
+    assert fresh.update(batch.clone()) == pytest.approx(expected)
+
+
 def test_logger_receives_episode_scalars(tmp_path):
     env = ToyTargetEnv(batch_size=(8,), seed=6)
     agent = _agent(env, batch_size=16)
@@ -223,7 +248,7 @@ def test_bad_inputs_fail_before_any_step():
 def test_sac_trains_on_cuda():
     env = ToyTargetEnv(batch_size=(128,), gain=GAIN, seed=0, device="cuda")
     torch.manual_seed(0)
-    agent = make_sac(1, env.action_spec, config=SACConfig(**SMALL, device="cuda"))
+    agent = make_sac(1, env.action_spec, config=SACConfig(**SMALL), device="cuda")
     stats = train_policy_in_env(env, agent, episodes=10, steps_per_episode=30, warmup_episodes=1)
     assert agent.replay_buffer.sample()["observation"].device.type == "cuda"
     assert stats["updates"] == 300
@@ -275,7 +300,7 @@ def test_a_fresh_actor_has_log_std_minus_9_at_a_zero_input_and_torchrl_softplus_
     out = authors.actor(zero.clone())
     torch.testing.assert_close(out["scale"].log(), torch.full((5, 2), -9.0))
     # The squash stays inside [-20, 2] for any pre-activation.
-    from torchrl_bmbrl.trainers.sac import TanhRangeNormalParams
+    from torchrl_bmbrl.agents.sac import TanhRangeNormalParams
 
     _, scale = TanhRangeNormalParams()(torch.tensor([[0.0, -1e4], [0.0, 1e4]]))
     torch.testing.assert_close(scale.log().squeeze(-1), torch.tensor([-20.0, 2.0]))
@@ -405,7 +430,7 @@ def test_bad_schedule_and_sac_options_are_named_before_any_step():
         with pytest.raises(ValueError, match=f"SACConfig.{field}"):
             SACConfig(**{field: value})
     assert len(agent.replay_buffer) == 0 and agent.num_updates == 0
-    from torchrl_bmbrl.trainers.config import ConfigError, load_config
+    from torchrl_bmbrl.configs.recipes import ConfigError, load_config
 
     for key, value in (("update_schedule", "batch"), ("sac.init", "xavier"), ("sac.grad_clip", "0")):
         with pytest.raises(ConfigError, match=f"exploration.policy.{key}"):
@@ -481,8 +506,8 @@ def test_fused_v1_loss_matches_torchrl_sacloss_on_cuda():
     out = []
     for fused in (False, True):
         torch.manual_seed(0)
-        agent = make_sac(3, spec, config=SACConfig(hidden_sizes=(16, 16), batch_size=64, fused=fused, device="cuda",
-                                                    log_std="softplus"))
+        agent = make_sac(3, spec, config=SACConfig(hidden_sizes=(16, 16), batch_size=64, fused=fused, log_std="softplus"),
+                         device="cuda")
         torch.manual_seed(1)
         out.append(agent.update(batch.clone()))
     assert out[0] == pytest.approx(out[1], rel=1e-4, abs=1e-5)

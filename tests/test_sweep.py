@@ -12,12 +12,12 @@ import time
 
 import pytest
 import torch
-
 from tiny import EVALUATION, EXPLORATION
 
 from torchrl_bmbrl.cli import main
-from torchrl_bmbrl.trainers.sweep import ATTEMPTS, cell_name, parse_seeds, read_state, run_sweep
-from torchrl_bmbrl.trainers.transition_log import TransitionLog
+from torchrl_bmbrl.storage.transition_log import TransitionLog
+from torchrl_bmbrl.studies.sweep.scheduler import read_state, run_sweep
+from torchrl_bmbrl.studies.sweep.schema import ATTEMPTS, cell_name, parse_seeds
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -445,7 +445,7 @@ def _prediction_td(batch=(5,), num_members=6, dim=3, seed=15):
 @pytest.mark.parametrize("batch", [(5,), (2, 3)])
 def test_modules_match_functions(name, kwargs, reference, batch):
     td = _prediction_td(batch=batch)
-    module = make_utility(name, **kwargs)
+    module = make_utility(name, squash=False, **kwargs)
     out = module(td.clone())["utility"]
     assert out.shape == (*batch, 1)
     torch.testing.assert_close(out.squeeze(-1), reference(td))
@@ -460,7 +460,7 @@ def test_module_classes_keys_and_errors():
     assert isinstance(make_utility("disagreement"), Disagreement)
     assert PredictionError().in_keys == [DELTA_LOC_KEY, DELTA_TARGET_KEY]
     assert GaussianEntropy(source="covariance").in_keys == [DELTA_EPISTEMIC_COV_KEY]
-    module = Disagreement(loc_key="means", out_key=("next", "u"))
+    module = Disagreement(loc_key="means", out_key=("next", "u"), squash=False)
     td = TensorDict({"means": torch.tensor([[1.0], [3.0]])}, batch_size=[])
     assert module(td)["next", "u"].tolist() == [1.0]
     with pytest.raises(KeyError, match="means"):

@@ -148,11 +148,13 @@ def test_fit_is_a_loop_around_the_loss_module():
 
     torch.manual_seed(1)
     fitted_normalizer(manual, data)
-    loss_module = WorldModelLoss(manual, train_noise=noise)
+    # The fit's one stream: minibatch order and training noise, then (seeded from it) the dropout masks.
+    generator = torch.Generator().manual_seed(7)
+    loss_module = WorldModelLoss(manual, train_noise=noise, generator=generator)
     # The library's own optimiser factory, as fit() uses: a plain torch.optim.Adam rounds
     # differently from the fused kernel on some CPUs (e.g. AMD EPYC without AVX-512).
     optimizer = make_adam(manual.parameters(), lr=1e-3)
-    generator = torch.Generator().manual_seed(7)
+    manual.sample_generator = torch.Generator().manual_seed(int(torch.randint(2**62, (), generator=generator)))
     expected = []
     for _ in range(2):
         epoch = []

@@ -1,7 +1,7 @@
 """Command line: ``bmbrl explore|evaluate|run|sweep|config|plot|calibrate|recipes``.
 
-``explore``, ``evaluate``, ``run`` and ``calibrate`` call the entry points of the recipe scripts
-(``recipes/explore.py`` ..., installed as :mod:`torchrl_bmbrl.recipes`); a recipe is a
+``explore``, ``evaluate``, ``run`` and ``calibrate`` call the commands the recipe scripts call
+(:mod:`torchrl_bmbrl.pipelines.commands`, :mod:`torchrl_bmbrl.studies.calibration.command`); a recipe is a
 ``method/`` option, ``env=`` and ``scale=`` select those groups' options.
 
 Examples::
@@ -27,13 +27,15 @@ logger = logging.getLogger("torchrl_bmbrl")
 
 
 def _load(args):
-    from torchrl_bmbrl.trainers.config import load_config
+    from torchrl_bmbrl.configs.recipes import load_config
 
     return load_config(args.recipe, args.overrides)
 
 
 def _sweep(args) -> int:
-    from torchrl_bmbrl.trainers.sweep import RayMissingError, format_sweep_table, run_sweep
+    from torchrl_bmbrl.studies.sweep.report import format_sweep_table
+    from torchrl_bmbrl.studies.sweep.scheduler import run_sweep
+    from torchrl_bmbrl.studies.sweep.schema import RayMissingError
 
     recipes = [item for item in args.items if "=" not in item]
     overrides = [item for item in args.items if "=" in item]
@@ -109,48 +111,42 @@ def main(argv: list[str] | None = None) -> int:
 
         logging.getLogger("torchrl").setLevel(logging.WARNING)
 
-    from torchrl_bmbrl.trainers.exploration import EnvironmentStepError
-    from torchrl_bmbrl.trainers.run_files import RunWriteError
-    from torchrl_bmbrl.trainers.run_lock import RunDirLockedError
+    from torchrl_bmbrl.pipelines.exploration import EnvironmentStepError
+    from torchrl_bmbrl.storage.run_files import RunWriteError
+    from torchrl_bmbrl.storage.run_lock import RunDirLockedError
 
     try:
         if args.command == "recipes":
-            from torchrl_bmbrl.trainers.config import list_options, list_recipes
+            from torchrl_bmbrl.configs.recipes import list_options, list_recipes
 
             print("explore / evaluate / run:\n  " + "\n  ".join(list_recipes()))
             print("  env=" + "|".join(list_options("env")) + "   scale=" + "|".join(list_options("scale")))
             print("calibrate:\n  " + "\n  ".join(list_recipes("calibration")))
         elif args.command == "plot":
-            from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
+            from torchrl_bmbrl.studies.figures import collect_rows, plot_returns
 
             print(f"figure: {plot_returns(collect_rows(args.paths), args.out)}")
         elif args.command == "sweep":
             return _sweep(args)
         elif args.command == "config":
-            from torchrl_bmbrl.trainers.config import to_yaml
+            from torchrl_bmbrl.configs.recipes import to_yaml
 
             print(to_yaml(_load(args)), end="")
         elif args.command == "calibrate":
-            from torchrl_bmbrl.trainers.calibration import main as calibrate
+            from torchrl_bmbrl.studies.calibration.command import main as calibrate
 
             return calibrate([args.recipe, *args.overrides])
         else:
-            from torchrl_bmbrl.recipes import start
+            from torchrl_bmbrl.pipelines.commands import explore, report, run, start
 
             cfg = _load(args)
             start(cfg)
             if args.command == "explore":
-                from torchrl_bmbrl.recipes.explore import explore
-
                 explore(cfg)
                 print(f"buffer: {pathlib.Path(cfg.run_dir) / 'buffer'}")
             elif args.command == "evaluate":
-                from torchrl_bmbrl.recipes.evaluate import report
-
                 print(report(cfg))
             else:
-                from torchrl_bmbrl.recipes.run import run
-
                 print(run(cfg))
     except (ValueError, FileNotFoundError, RunDirLockedError) as err:  # bad config, data or run dir, or a dir in use
         print(f"bmbrl: error: {err}", file=sys.stderr)

@@ -17,7 +17,6 @@ import torch
 from tensordict import TensorDictBase, tensorclass
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torch import nn
 
 from torchrl_bmbrl.models.networks import INITS, GaussianMLP
 from torchrl_bmbrl.models.normalizer import Normalizer
@@ -88,16 +87,6 @@ def minibatches(n: int, batch_size: int) -> int:
     return max(n // batch_size, 1)
 
 
-def gaussian_nll_terms(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Per entry ``(μ − t)² / σ² + log σ²``: twice the Gaussian NLL, up to ``log 2π``."""
-    return (mean - target) ** 2 * torch.exp(-logvar) + logvar
-
-
-def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """The training loss ``mean((μ − t)² / σ² + log σ²)`` (Gaussian NLL up to constants)."""
-    return gaussian_nll_terms(mean, logvar, target).mean()
-
-
 class FitPlan(NamedTuple):
     """What :meth:`BayesianWorldModel._before_fit` decided for one :meth:`~BayesianWorldModel.fit`.
 
@@ -116,9 +105,9 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     """Base class of the world models: normalisation, fitting, prediction, TensorDict I/O.
 
     Subclasses implement :meth:`_sample_normalized` (``N`` Gaussians over the normalised
-    ``Δs``), :meth:`_map_loss` (the ``"nll"`` training loss on a normalised batch) and
-    :meth:`reset_parameters`; they may override :meth:`_objective_loss` (further objectives,
-    listed in :attr:`objectives`), :meth:`_fit_epoch` (how a minibatch epoch is drawn),
+    ``Δs``), :meth:`training_output` (what the training loss scores on a normalised batch) and
+    :meth:`reset_parameters`; they may list further :attr:`objectives` (with the public
+    outputs those need, e.g. :meth:`SubnetLaplace.prior_terms`), override :meth:`_fit_epoch` (how a minibatch epoch is drawn),
     :meth:`_before_fit` (returns a :class:`FitPlan`) / :meth:`_after_fit` (e.g. fit a
     posterior), :meth:`_sample_for_forward` (extra outputs of :meth:`forward`) and
     :meth:`_moments_normalized` (closed-form moments).
@@ -145,6 +134,13 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         init: the networks' weight initialisation, ``"authors"`` (default) or ``"torch"``
             (see :class:`~torchrl_bmbrl.models.networks.GaussianMLP`).
         device, dtype: where the parameters live.
+        generator: the initial weights' source (``None``: torch's global generator, as any
+            ``nn.Module``).
+
+    Attributes:
+        sample_generator: the source of the forward's random draws (dropout masks, posterior
+            samples) outside a :meth:`drawing_from` block; ``None`` (default): torch's
+            global generator.
 
     Forward:
         ``forward(td)`` reads ``observation`` and ``action`` (``[*batch, D]``) and writes the
@@ -155,7 +151,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     #: Gaussians that :meth:`forward` writes (an imagined step then reuses the forward's draw).
     closed_form_moments: bool = False
 
-    #: The training objectives the model supports (see :meth:`_objective_loss`).
+    #: The training objectives the model supports (see :class:`~torchrl_bmbrl.objectives.WorldModelLoss`).
     objectives: tuple[str, ...] = ("nll",)
 
     def __init__(
@@ -171,11 +167,14 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         init: str = "authors",
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
+        generator: torch.Generator | None = None,
     ):
         super().__init__()
         if init not in INITS:
             raise ValueError(f"init={init!r}: expected one of {INITS}.")
         self.init = init
+        self._init_generator = generator  # read by _gaussian_mlp while the subclass builds its network
+        self.sample_generator: torch.Generator | None = None
         for name, value in (("observation_dim", observation_dim), ("action_dim", action_dim)):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r}: expected a positive integer.")
@@ -197,22 +196,23 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
 
     # --- to implement ---------------------------------------------------------------
     @abc.abstractmethod
-    def reset_parameters(self) -> None:
-        """Re-initialises the network weights (and forgets any posterior)."""
+    def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:
+        """Re-initialises the network weights from ``generator`` (``None``: torch's global
+        generator) and forgets any posterior."""
 
     @abc.abstractmethod
     def _sample_normalized(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mean, var)`` of the normalised ``Δs``, ``[B, N, D]``, for normalised inputs ``[B, in]``."""
 
     @abc.abstractmethod
-    def _map_loss(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """The ``"nll"`` training loss on a normalised batch, ``x`` and ``t`` as :meth:`_fit_epoch` draws them."""
+    def training_output(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The network's ``(mean, logvar)`` of the normalised ``Δs`` that the training loss
+        scores, on a normalised batch as :meth:`_fit_epoch` draws it (a deep ensemble: one
+        output per member; MC dropout: one dropout mask)."""
 
-    def _objective_loss(
-        self, x: torch.Tensor, t: torch.Tensor, *, objective: str
-    ) -> torch.Tensor:
-        """The training loss under ``objective`` (one of :attr:`objectives`) on a normalised batch."""
-        return self._map_loss(x, t)
+    #: Members trained independently by one loss: the NLL is summed over them, so each
+    #: member gets its standalone gradient (a deep ensemble's ``num_members``).
+    independent_members: int = 1
 
     def _sample_for_forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """:meth:`_sample_normalized` plus any extra outputs :meth:`forward` writes, as
@@ -225,14 +225,16 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         moments = PredictiveMoments.from_samples(*self._sample_normalized(x))
         return moments.loc, moments.epistemic_cov, moments.aleatoric_var
 
-    def _fit_epoch(self, loss_module, x, t, context, *, batch_size, optimizer, grad_clip, generator) -> float:
-        """One epoch of minibatch training over a fresh random order of the data.
+    def _fit_epoch(self, trainer, x, t, context, *, batch_size, generator) -> float:
+        """Fit hook: one epoch of minibatch training over a fresh random order of the data.
 
         The last partial minibatch is dropped unless it is the only one (the authors'
         ``train_batches``), so every step sees ``batch_size`` rows.
 
         Args:
-            loss_module: the :class:`~torchrl_bmbrl.objectives.WorldModelLoss` of this fit.
+            trainer: the :class:`~torchrl_bmbrl.trainers.world_model.WorldModelTrainer` of this
+                fit: its ``loss_module`` scores a minibatch, its ``step(loss)`` takes an
+                optimiser step.
             x, t: the normalised training inputs and targets.
             context: the :attr:`FitPlan.context` of :meth:`_before_fit`.
 
@@ -243,7 +245,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         total, batches = 0.0, minibatches(x.shape[0], batch_size)
         for b in range(batches):
             idx = order[b * batch_size : (b + 1) * batch_size]
-            total += self._optimizer_step(loss_module.normalized_loss(x[idx], t[idx]), optimizer, grad_clip)
+            total += trainer.step(trainer.loss_module.normalized_loss(x[idx], t[idx]))
         return total / batches
 
     def _before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> FitPlan:
@@ -271,6 +273,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             init=self.init,
             device=self.device,
             dtype=self.dtype,
+            generator=self._init_generator,
         )
 
     @property
@@ -280,16 +283,6 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     @property
     def dtype(self) -> torch.dtype:
         return self.normalizer.inputs.mean.dtype
-
-    def _optimizer_step(self, loss: torch.Tensor, optimizer, grad_clip: float | None) -> float:
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"Non-finite training loss {loss.item()} in {type(self).__name__}.fit.")
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if grad_clip is not None:
-            nn.utils.clip_grad_value_(self.parameters(), grad_clip)
-        optimizer.step()
-        return loss.item()
 
     def fit(
         self,
@@ -304,73 +297,20 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         seed: int | None = None,
         train_noise: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> list[float]:
-        """Fits the normaliser and the model on transitions.
-
-        A convenience loop around :class:`~torchrl_bmbrl.objectives.WorldModelLoss`: the data
-        are normalised once, and every minibatch loss is that module's
-        :meth:`~torchrl_bmbrl.objectives.WorldModelLoss.normalized_loss`, with the model's
-        objective.
-
-        Args:
-            data: a TensorDict or a TorchRL replay buffer holding ``observation``, ``action``
-                and ``("next", "observation")`` (keys as configured), batch dims first.
-
-        Keyword Args:
-            epochs: passes over the data.
-            batch_size: minibatch size.
-            lr: Adam learning rate.
-            weight_decay: Adam weight decay.
-            grad_clip: clip gradients by value (``None`` disables).
-            reinitialize: start from fresh weights (the authors' choice at every refit)
-                instead of warm-starting from the current ones.
-            seed: seeds the minibatch order (and the re-initialisation).
-            train_noise: stds ``(state, action, target)`` of Gaussian noise added to every
-                minibatch in normalised units, a regulariser (the authors' Panda runs: 0.002).
+        """Fits the normaliser and the model on transitions: one
+        :class:`~torchrl_bmbrl.trainers.world_model.WorldModelTrainer` run (see its
+        :meth:`~torchrl_bmbrl.trainers.world_model.WorldModelTrainer.fit` for the arguments).
 
         Returns:
             The mean training loss of each epoch.
-
-        Raises:
-            ValueError: on missing keys, wrong feature sizes, non-finite values, empty data
-                or bad options.
         """
-        if not isinstance(epochs, int) or epochs < 0:
-            raise ValueError(f"epochs={epochs!r}: expected a non-negative integer.")
-        if not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
-        if lr <= 0:
-            raise ValueError(f"lr={lr!r}: expected a positive learning rate.")
-        # The loss module builds on the models; imported here, where both are complete.
-        from torchrl_bmbrl.objectives.optim import make_adam
-        from torchrl_bmbrl.objectives.world_model import WorldModelLoss, check_train_noise
+        # The trainer builds on the models (it calls their fit hooks): imported where both are complete.
+        from torchrl_bmbrl.trainers.world_model import WorldModelTrainer
 
-        noise = check_train_noise(train_noise)
-        obs, act, next_obs = self._training_tensors(data)
-        generator = torch.Generator()
-        generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
-        if reinitialize:
-            with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
-                torch.manual_seed(int(torch.randint(2**62, (), generator=generator)))
-                self.reset_parameters()
-        self.normalizer.fit(torch.cat([obs, act], -1), next_obs - obs)
-        x, t = self._normalized_batch(obs, act, next_obs)
-        optimizer = make_adam(self.parameters(), lr=lr, weight_decay=weight_decay)
-        self.train()
-        plan = self._before_fit(x, t, generator=generator)
-        x_train, t_train = (x, t) if plan.train_index is None else (x[plan.train_index], t[plan.train_index])
-        loss_module = WorldModelLoss(self, train_noise=noise)
-        losses = [
-            self._fit_epoch(
-                loss_module, x_train, t_train, plan.context, batch_size=batch_size, optimizer=optimizer,
-                grad_clip=grad_clip, generator=generator,
-            )
-            for _ in range(epochs)
-        ]
-        self._after_fit(x, t, plan.context, generator=generator)
-        logger.debug("%s.fit: %d transitions, %d epochs, final loss %s", type(self).__name__, len(x), epochs, losses[-1:])
-        return losses
+        trainer = WorldModelTrainer(self, lr=lr, weight_decay=weight_decay, grad_clip=grad_clip, train_noise=train_noise)
+        return trainer.fit(data, epochs=epochs, batch_size=batch_size, reinitialize=reinitialize, seed=seed)
 
-    def _training_tensors(self, data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def training_tensors(self, data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         td = _as_tensordict(data)
         keys = (self.observation_key, self.action_key, self.next_observation_key)
         missing = [k for k in keys if k not in td.keys(include_nested=True)]
@@ -400,7 +340,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         if value.shape[-1] != expected:
             raise ValueError(f"{name} has {value.shape[-1]} features (shape {tuple(value.shape)}); expected {expected}.")
 
-    def _normalized_batch(
+    def normalized_batch(
         self, observation: torch.Tensor, action: torch.Tensor, next_observation: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(x, t)``: the normalised network input ``(s, a)`` and target ``Δs`` of raw

@@ -7,7 +7,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, check_hidden_sizes, check_num_samples, gaussian_nll
+from torchrl_bmbrl.models.base import BayesianWorldModel, check_hidden_sizes, check_num_samples
 
 
 class MCDropout(BayesianWorldModel):
@@ -69,19 +69,27 @@ class MCDropout(BayesianWorldModel):
         self.dropout = nn.Dropout(dropout)
         self.dropout_after = dropout_after
 
-    def reset_parameters(self) -> None:
-        self.net.reset_parameters()
+    def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:
+        self.net.reset_parameters(generator=generator)
 
     def _forward(self, x: torch.Tensor, num_samples: int | None) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.net.hidden(x, stop=self.dropout_after)
         if num_samples is not None:
             h = h.unsqueeze(-2).expand(*h.shape[:-1], num_samples, h.shape[-1])
-        h = self.net.hidden(self.dropout(h), start=self.dropout_after)
+        h = self.net.hidden(self._drop(h), start=self.dropout_after)
         return self.net.head(h)
+
+    def _drop(self, h: torch.Tensor) -> torch.Tensor:
+        if self.sample_generator is None or not self.training:
+            return self.dropout(h)
+        # nn.Dropout's mask and scaling, drawn from the model's sample generator.
+        keep = 1.0 - self.dropout.p
+        mask = torch.empty(h.shape, device=self.sample_generator.device, dtype=h.dtype).bernoulli_(keep, generator=self.sample_generator)
+        return h * mask.to(h.device) / keep
 
     def _sample_normalized(self, x):
         mean, logvar = self._forward(x, self.num_samples)
         return mean, logvar.exp()
 
-    def _map_loss(self, x, t):
-        return gaussian_nll(*self._forward(x, None), t)
+    def training_output(self, x):
+        return self._forward(x, None)

@@ -6,7 +6,7 @@ from typing import Sequence
 
 import torch
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, check_num_samples, gaussian_nll, minibatches
+from torchrl_bmbrl.models.base import BayesianWorldModel, check_num_samples, minibatches
 
 
 class DeepEnsemble(BayesianWorldModel):
@@ -59,19 +59,21 @@ class DeepEnsemble(BayesianWorldModel):
     def num_members(self) -> int:
         return self.num_samples
 
-    def reset_parameters(self) -> None:
-        self.net.reset_parameters()
+    def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:
+        self.net.reset_parameters(generator=generator)
 
     def _sample_normalized(self, x):
         mean, logvar = self.net(x)  # [N, B, D]
         return mean.transpose(0, 1), logvar.exp().transpose(0, 1)
 
-    def _map_loss(self, x, t):
-        mean, logvar = self.net(x)
-        # Summing the members' mean losses gives each member exactly its standalone gradient.
-        return gaussian_nll(mean, logvar, t) * self.num_members
+    def training_output(self, x):
+        return self.net(x)
 
-    def _fit_epoch(self, loss_module, x, t, context, *, batch_size, optimizer, grad_clip, generator):
+    @property
+    def independent_members(self) -> int:
+        return self.num_members
+
+    def _fit_epoch(self, trainer, x, t, context, *, batch_size, generator):
         """One epoch in which every member sees its own fresh permutation of the data."""
         n = x.shape[0]
         member_order = torch.stack([torch.randperm(n, generator=generator) for _ in range(self.num_members)]).to(x.device)
@@ -79,5 +81,5 @@ class DeepEnsemble(BayesianWorldModel):
         total = 0.0
         for b in range(num_batches):
             idx = member_order[:, b * batch_size : (b + 1) * batch_size]  # [N, batch]
-            total += self._optimizer_step(loss_module.normalized_loss(x[idx], t[idx]), optimizer, grad_clip)
+            total += trainer.step(trainer.loss_module.normalized_loss(x[idx], t[idx]))
         return total / num_batches / self.num_members

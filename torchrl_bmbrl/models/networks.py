@@ -8,7 +8,8 @@ from typing import Callable, Sequence
 import torch
 from torch import nn
 
-_ACTIVATIONS: dict[str, type[nn.Module]] = {
+#: Activations by name, for the world models and the SAC networks alike.
+ACTIVATIONS: dict[str, type[nn.Module]] = {
     "silu": nn.SiLU,
     "swish": nn.SiLU,
     "relu": nn.ReLU,
@@ -34,10 +35,10 @@ def make_activation(activation: str | type[nn.Module] | Callable[[], nn.Module])
     """
     if isinstance(activation, str):
         try:
-            return _ACTIVATIONS[activation.lower()]()
+            return ACTIVATIONS[activation.lower()]()
         except KeyError:
             raise ValueError(
-                f"Unknown activation {activation!r}; expected one of {sorted(_ACTIVATIONS)} "
+                f"Unknown activation {activation!r}; expected one of {sorted(ACTIVATIONS)} "
                 "or an nn.Module class."
             ) from None
     return activation()
@@ -55,6 +56,7 @@ class EnsembleLinear(nn.Module):
 
     Keyword Args:
         device, dtype: where the parameters live.
+        generator: the initial weights' source (``None``: torch's global generator).
 
     Inputs are ``(E, B, in)`` (one batch per member) or ``(B, in)`` (shared by all members);
     the output is ``(E, B, out)``.
@@ -65,7 +67,8 @@ class EnsembleLinear(nn.Module):
         torch.Size([4, 10, 2])
     """
 
-    def __init__(self, num_members: int, in_features: int, out_features: int, *, device=None, dtype=None):
+    def __init__(self, num_members: int, in_features: int, out_features: int, *, device=None, dtype=None,
+                 generator: torch.Generator | None = None):
         super().__init__()
         factory = {"device": device, "dtype": dtype}
         self.num_members = num_members
@@ -73,14 +76,14 @@ class EnsembleLinear(nn.Module):
         self.out_features = out_features
         self.weight = nn.Parameter(torch.empty(num_members, in_features, out_features, **factory))
         self.bias = nn.Parameter(torch.empty(num_members, 1, out_features, **factory))
-        self.reset_parameters()
+        self.reset_parameters(generator=generator)
 
     @torch.no_grad()
-    def reset_parameters(self) -> None:
+    def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:
         # Same distribution as nn.Linear's default init, drawn independently per member.
         bound = 1.0 / math.sqrt(self.in_features)
-        self.weight.uniform_(-bound, bound)
-        self.bias.uniform_(-bound, bound)
+        self.weight.uniform_(-bound, bound, generator=generator)
+        self.bias.uniform_(-bound, bound, generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() == 2:
@@ -117,6 +120,7 @@ class GaussianMLP(nn.Module):
             separate head layers); ``"torch"``: :class:`torch.nn.Linear`'s default. Every
             ensemble member is drawn independently.
         device, dtype: where the parameters live.
+        generator: the initial weights' source (``None``: torch's global generator).
 
     Example:
         >>> net = GaussianMLP(5, 2, hidden_sizes=(8, 8))
@@ -138,6 +142,7 @@ class GaussianMLP(nn.Module):
         init: str = "authors",
         device=None,
         dtype=None,
+        generator: torch.Generator | None = None,
     ):
         super().__init__()
         if init not in INITS:
@@ -145,9 +150,11 @@ class GaussianMLP(nn.Module):
         sizes = [in_features, *hidden_sizes, 2 * out_features]
         factory = {"device": device, "dtype": dtype}
         if num_members is None:
-            layers = [nn.Linear(i, o, **factory) for i, o in zip(sizes[:-1], sizes[1:])]
+            # Built without drawing: reset_parameters draws every weight from `generator`.
+            at = {"device": torch.get_default_device() if device is None else device, "dtype": dtype}
+            layers = [nn.utils.skip_init(nn.Linear, i, o, **at) for i, o in zip(sizes[:-1], sizes[1:])]
         else:
-            layers = [EnsembleLinear(num_members, i, o, **factory) for i, o in zip(sizes[:-1], sizes[1:])]
+            layers = [EnsembleLinear(num_members, i, o, **factory, generator=generator) for i, o in zip(sizes[:-1], sizes[1:])]
         self.layers = nn.ModuleList(layers)
         self.activation = make_activation(activation)
         self.out_features = out_features
@@ -156,30 +163,36 @@ class GaussianMLP(nn.Module):
         self.init = init
         self.register_buffer("logvar_offset", torch.zeros((), **factory))
         self._xavier_hidden = isinstance(activation, str) and activation.lower() in _XAVIER_HIDDEN
-        self.reset_parameters()
+        self.reset_parameters(generator=generator)
 
     @property
     def num_hidden(self) -> int:
         return len(self.layers) - 1
 
     @torch.no_grad()
-    def reset_parameters(self) -> None:
-        """Draws fresh weights (and biases) with the ``init`` rule, from the global RNG."""
-        for layer in self.layers:
-            layer.reset_parameters()
+    def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:
+        """Draws fresh weights (and biases) with the ``init`` rule from ``generator`` (``None``:
+        torch's global generator)."""
         if self.init == "torch":
+            for layer in self.layers:
+                if isinstance(layer, EnsembleLinear):
+                    layer.reset_parameters(generator=generator)
+                else:  # nn.Linear.reset_parameters, from `generator`
+                    nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
+                    bound = 1.0 / math.sqrt(layer.in_features)
+                    layer.bias.uniform_(-bound, bound, generator=generator)
             return
         for index, layer in enumerate(self.layers):
             # nn.Linear stores (out, in), EnsembleLinear (E, in, out): one (in, out) view per matrix.
             weights = layer.weight.unsqueeze(0).transpose(-1, -2) if isinstance(layer, nn.Linear) else layer.weight
             fan_in = weights.shape[-2]
             if index == self.num_hidden:  # the heads: each of mean and log-variance its own fan-out
-                weights.normal_().mul_(math.sqrt(2.0 / (fan_in + self.out_features)))
+                weights.normal_(generator=generator).mul_(math.sqrt(2.0 / (fan_in + self.out_features)))
             elif self._xavier_hidden:
                 bound = math.sqrt(6.0 / (fan_in + weights.shape[-1]))
-                weights.uniform_(-bound, bound)
+                weights.uniform_(-bound, bound, generator=generator)
             else:
-                weights.normal_().mul_(math.sqrt(2.0 / fan_in))
+                weights.normal_(generator=generator).mul_(math.sqrt(2.0 / fan_in))
             layer.bias.zero_()
 
     def hidden(self, x: torch.Tensor, *, start: int = 0, stop: int | None = None) -> torch.Tensor:

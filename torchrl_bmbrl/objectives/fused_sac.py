@@ -1,4 +1,4 @@
-"""The SAC v1 loss of :func:`~torchrl_bmbrl.trainers.sac.make_sac` in one pass over plain tensors.
+"""The SAC v1 loss of :func:`~torchrl_bmbrl.agents.sac.make_sac` in one pass over plain tensors.
 
 TorchRL's :class:`~torchrl.objectives.SACLoss` v1 is the reference: this module reads *its*
 parameters, temperature and keys and returns the same losses from the same random draws (the
@@ -18,7 +18,7 @@ than its arithmetic (``benchmarks/sac_update.py``). What it saves:
 Example:
     >>> import torch
     >>> from torchrl.data import Bounded
-    >>> from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
+    >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
     >>> agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(8, 8)))
     >>> fused = FusedSACv1Loss(agent.loss)
     >>> o, a = torch.randn(4, 3), torch.rand(4, 2) * 2 - 1
@@ -72,8 +72,8 @@ class FusedSACv1Loss(nn.Module):
     """SACLoss v1's forward (value network, no Q targets, fixed or tuned α) on plain tensors.
 
     Args:
-        loss: the :class:`~torchrl_bmbrl.trainers.sac.PenalizedSACLoss` (or a ``SACLoss``)
-            that :func:`~torchrl_bmbrl.trainers.sac.make_sac` built with ``version=1``: MLP
+        loss: the :class:`~torchrl_bmbrl.objectives.sac.PenalizedSACLoss` (or a ``SACLoss``)
+            that :func:`~torchrl_bmbrl.agents.sac.make_sac` built with ``version=1``: MLP
             actor, critics and value network, ``delay_qvalue=False``, a TD(0) estimator.
 
     Raises:
@@ -87,7 +87,7 @@ class FusedSACv1Loss(nn.Module):
         if loss.delay_qvalue:
             raise ValueError("FusedSACv1Loss: expected delay_qvalue=False (the authors' SAC v1).")
         actor_net = loss.actor_network.module[0].module
-        mlps = [actor_net[0], loss.qvalue_network.module.mlp, loss.value_network.module]
+        mlps = [actor_net[0], loss.qvalue_network.module, loss.value_network.module]
         if not all(isinstance(m, MLP) for m in mlps):
             raise ValueError("FusedSACv1Loss: expected the MLP networks that make_sac builds.")
         self.__dict__["loss"] = loss  # not a submodule: its parameters are the loss's

@@ -15,7 +15,51 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
-from torchrl_bmbrl.models.base import BayesianWorldModel
+
+def gaussian_nll_terms(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per entry ``(μ − t)² / σ² + log σ²``: twice the Gaussian NLL, up to ``log 2π``."""
+    return (mean - target) ** 2 * torch.exp(-logvar) + logvar
+
+
+def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """The training loss ``mean((μ − t)² / σ² + log σ²)`` (Gaussian NLL up to constants)."""
+    return gaussian_nll_terms(mean, logvar, target).mean()
+
+
+
+
+def map_objective(
+    mean: torch.Tensor,
+    logvar: torch.Tensor,
+    target: torch.Tensor,
+    *,
+    sq_norm: torch.Tensor,
+    num_parameters: int,
+    prior_precision: float,
+) -> torch.Tensor:
+    """The authors' LapMCRenyi minibatch loss (their ``DynamicsModel.loss`` with a prior):
+    ``Σ_batch Σ_d ((μ − t)²/σ² + log σ²) − Σ_θ log N(θ; 0, 1/λ)``.
+
+    The prior's negative log density is ``λ/2 · ‖θ‖² + P/2 · log(2π/λ)`` over the ``P``
+    parameters, added whole to every minibatch (not a ``B/n`` share of it).
+
+    Args:
+        mean, logvar: the network's outputs on the minibatch.
+        target: the normalised targets.
+
+    Keyword Args:
+        sq_norm: ``‖θ‖²`` over the parameters under the prior.
+        num_parameters: ``P``, how many parameters ``sq_norm`` sums over.
+        prior_precision: ``λ``.
+
+    Example:
+        >>> z = torch.zeros(2, 1)
+        >>> map_objective(z, z, z, sq_norm=torch.tensor(0.0), num_parameters=1, prior_precision=2 * math.pi)
+        tensor(0.)
+    """
+    nll = gaussian_nll_terms(mean, logvar, target).sum()
+    prior = 0.5 * prior_precision * sq_norm + 0.5 * num_parameters * math.log(2 * math.pi / prior_precision)
+    return nll + prior
 
 
 def check_train_noise(train_noise: Sequence[float]) -> tuple[float, float, float]:
@@ -61,7 +105,9 @@ class WorldModelLoss(LossModule):
         objective: ``"nll"`` or ``"map"``; default: the model's own ``objective`` (``"nll"``
             for the models without one).
         train_noise: stds ``(state, action, target)`` of Gaussian noise added to every batch
-            in normalised units, a regulariser (default none). Drawn from the global RNG.
+            in normalised units, a regulariser (default none).
+        generator: the training noise's source (``None``: torch's global generator);
+            :meth:`BayesianWorldModel.fit` passes its seeded generator.
 
     Keys:
         ``in_keys`` are the model's ``observation_key``, ``action_key`` and
@@ -116,12 +162,15 @@ class WorldModelLoss(LossModule):
 
     def __init__(
         self,
-        world_model: BayesianWorldModel,
+        world_model,
         *,
         objective: str | None = None,
         train_noise: Sequence[float] = (0.0, 0.0, 0.0),
+        generator: torch.Generator | None = None,
     ):
-        if not isinstance(world_model, BayesianWorldModel):
+        # Duck-typed: the loss reads only the model's public training outputs (and the
+        # models import this module, not the other way round).
+        if not all(hasattr(world_model, name) for name in ("training_output", "objectives", "normalized_batch")):
             raise ValueError(f"world_model of type {type(world_model).__name__}: expected a BayesianWorldModel.")
         if objective is None:
             objective = getattr(world_model, "objective", "nll")
@@ -137,6 +186,7 @@ class WorldModelLoss(LossModule):
         self.world_model = world_model
         self.objective = objective
         self.train_noise = noise
+        self.generator = generator
         self.set_keys(
             observation=world_model.observation_key,
             action=world_model.action_key,
@@ -169,10 +219,27 @@ class WorldModelLoss(LossModule):
         if state or action:
             d = self.world_model.observation_dim
             scale = torch.cat([x.new_full((d,), state), x.new_full((x.shape[-1] - d,), action)])
-            x = x + scale * torch.randn_like(x)
+            x = x + scale * self._noise(x)
         if target:
-            t = t + target * torch.randn_like(t)
-        return self.world_model._objective_loss(x, t, objective=self.objective)
+            t = t + target * self._noise(t)
+        return self.objective_loss(x, t)
+
+    def objective_loss(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """The objective on a normalised batch, without training noise: ``"nll"``, the mean
+        Gaussian NLL of the model's :meth:`~BayesianWorldModel.training_output` (summed over a
+        deep ensemble's members), or ``"map"``, :func:`map_objective` at the model's
+        :meth:`~torchrl_bmbrl.models.laplace.SubnetLaplace.prior_terms`."""
+        mean, logvar = self.world_model.training_output(x)
+        if self.objective == "map":
+            sq_norm, num_parameters, prior_precision = self.world_model.prior_terms()
+            return map_objective(mean, logvar, t, sq_norm=sq_norm, num_parameters=num_parameters, prior_precision=prior_precision)
+        return gaussian_nll(mean, logvar, t) * self.world_model.independent_members
+
+    def _noise(self, like: torch.Tensor) -> torch.Tensor:
+        if self.generator is None:
+            return torch.randn_like(like)
+        # The generator lives on the CPU (a fit's minibatch order): draw there, then move.
+        return torch.randn(like.shape, generator=self.generator, dtype=like.dtype).to(like.device)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The loss of the transitions in ``tensordict``, as ``TensorDict(loss_world_model=...)``."""
@@ -180,5 +247,5 @@ class WorldModelLoss(LossModule):
         missing = [key for key, value in zip(self.in_keys, values) if value is None]
         if missing:
             raise ValueError(f"The batch lacks the keys {missing}; expected {list(self.in_keys)}.")
-        loss = self.normalized_loss(*self.world_model._normalized_batch(*values))
+        loss = self.normalized_loss(*self.world_model.normalized_batch(*values))
         return TensorDict({self.loss_key: loss}, batch_size=[])

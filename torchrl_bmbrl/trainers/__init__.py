@@ -1,0 +1,1 @@
+"""Trainers: TorchRL ``Trainer`` subclasses, their hooks and the SAC optimisation stepper."""

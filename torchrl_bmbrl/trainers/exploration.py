@@ -1,405 +1,168 @@
-"""The exploration pipeline: random warm-up, then refit → re-plan → act, saving the real buffer.
+"""The exploration loop as a TorchRL :class:`~torchrl.trainers.Trainer`: refit → re-plan → act.
 
-It is a TorchRL :class:`~torchrl.trainers.Trainer` over a collector of the real env (one
-transition per batch), assembled from the hooks of :mod:`torchrl_bmbrl.trainers.hooks`.
+:class:`ExplorationTrainer` collects one real transition per batch and runs the hooks of
+:mod:`torchrl_bmbrl.trainers.hooks` around it. The hooks share one :class:`PlanningState`
+(the world model, its utility, whether it is fitted, the real data relabelled for the next
+plan), a module of the trainer, so its state goes through TorchRL's checkpointing
+(:meth:`Trainer.state_dict`). The run dir it writes to (log, snapshots, checkpoints) is its
+run's: :class:`~torchrl_bmbrl.pipelines.exploration.ExplorationRun` builds it once the run dir
+is prepared.
 """
 
 from __future__ import annotations
 
-import copy
-import json
-import logging
-import pathlib
-import time
+import dataclasses
+from typing import Any, Protocol
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.data import TensorDictReplayBuffer
 from torchrl.trainers import Trainer
 
-from torchrl_bmbrl.envs.real import make_env
-from torchrl_bmbrl.metrics.coverage import exploration_metrics
-from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.trainers.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
-from torchrl_bmbrl.trainers.builders import fit_model, make_model, make_utility_module, plan_in_model, relabel, train_reactive
-from torchrl_bmbrl.trainers.config import RunConfig
-from torchrl_bmbrl.trainers.hooks import AppendTransitions, PlanningPolicy, RefitWorldModel, RelabelWithUtility, Replan, SaveSnapshots
-from torchrl_bmbrl.trainers.logging import make_logger
-from torchrl_bmbrl.trainers.policy import preserved_rng
-from torchrl_bmbrl.trainers.results import HYPERPARAMETERS_CSV, write_metrics_row
-from torchrl_bmbrl.trainers.run_files import save_tensors, write_text
-from torchrl_bmbrl.trainers.run_lock import locked_run_dir
-from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
-
-logger = logging.getLogger(__name__)
+from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS
+from torchrl_bmbrl.trainers.hooks import (
+    AppendTransitions,
+    PlanningPolicy,
+    RandomActions,
+    RefitWorldModel,
+    RelabelWithUtility,
+    Replan,
+    SaveSnapshots,
+)
 
 
-class EnvironmentStepError(RuntimeError):
-    """The real environment failed during a step; the collected data is intact."""
+@dataclasses.dataclass
+class PlanningState:
+    """What the exploration hooks share, one object per run.
 
-
-def _resumable_part(cfg) -> dict:
-    """The settings a resumed run must share with the original (it may run longer)."""
-    part = {"env": cfg.env, "method": cfg.method, "seed": cfg.seed, **_without_targets(OmegaConf.to_container(cfg.exploration))}
-    part.pop("steps")
-    part.pop("save_every")
-    return part
-
-
-def _without_targets(settings):
-    # `_target_` follows the compared `kind` / `name`, and runs saved before it existed lack it.
-    if isinstance(settings, dict):
-        return {k: _without_targets(v) for k, v in settings.items() if k != "_target_"}
-    return settings
-
-
-class ExplorationTrainer:
-    """Explores a real environment with a Bayesian model and an exploration policy.
-
-    The loop (the authors' ``main.py``): ``warmup_steps`` uniformly random
-    actions; then every ``replan_every`` steps a world model is refitted on all real data and
-    the policy is discarded. Whenever there is no policy (after a refit, and after a real
-    episode ends) a **fresh** SAC agent is trained, from the current real state:
-
-    - ``mode="active"``: its replay is pre-filled with every real transition relabelled by
-      the utility, ``reactive_updates`` SAC updates run on it, the replay is emptied (with
-      ``policy.reset_replay``), and the agent trains inside the model on the utility (the
-      imagined env with a :class:`~torchrl_bmbrl.utilities.UtilityReward`), every imagined
-      actor starting from the current real state (``policy.start_states="current"``) or from
-      buffer states (``"buffer"``);
-    - ``mode="reactive"``: only the reactive updates on the relabelled real transitions
-      (PERX's prediction error needs the true next state);
-    - ``mode="random"``: never fit, act uniformly at random.
-
-    The deterministic policy then acts in the real env. The loop is a TorchRL
-    :class:`~torchrl.trainers.Trainer` (:meth:`make_trainer`) over a collector of the real
-    env, with the hooks of :mod:`torchrl_bmbrl.trainers.hooks`. Every real transition is appended
-    to ``<run_dir>/transitions.bin`` (a :class:`TransitionLog`) before the next step, and
-    lives in a TorchRL replay buffer whose snapshot is saved to ``<run_dir>/buffer`` every
-    ``save_every`` steps and at the end. A run restarted on the same ``run_dir`` (after a
-    kill, or with a larger ``exploration.steps``) resumes from the log's last transition.
-
-    Args:
-        cfg: a validated :class:`~torchrl_bmbrl.trainers.config.RunConfig`.
-
-    Keyword Args:
-        run_dir: overrides ``cfg.run_dir``.
+    Attributes:
+        model: the world model (``None`` for a random run).
+        utility: its utility module.
+        fitted: whether the model holds a fit (set by :class:`~torchrl_bmbrl.trainers.hooks.RefitWorldModel`).
+        refitted_at: the real step of the last refit.
+        relabelled: the real transitions rewarded by the utility under the current model, for
+            the next plan (set by :class:`~torchrl_bmbrl.trainers.hooks.RelabelWithUtility`,
+            taken by the planner).
+        timings: seconds spent fitting (``fit_s``), planning (``plan_s``) and acting (``act_s``).
     """
 
-    def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None):
-        self.cfg = cfg
-        self.run_dir = pathlib.Path(run_dir or cfg.run_dir)
-        self.device = torch.device(cfg.device)
-        ex = cfg.exploration
-        self.env = make_env(
-            cfg.env, seed=cfg.seed, observation_noise_std=ex.observation_noise, max_episode_steps=ex.episode_length
-        )
-        self.observation_dim = self.env.observation_spec["observation"].shape[-1]
-        self.action_dim = self.env.action_spec.shape[-1]
-        self.snapshot_path = self.run_dir / "buffer"
-        self.state_path = self.run_dir / "exploration.json"
-        self.checkpoint_path = self.run_dir / "checkpoint.pt"
-        self.timings: dict[str, float] = {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
-        self._phase = "hooks"  # where the trainer is: "env" (collecting), "plan" or "hooks"
-        self._step_started, self._planned_in_step = 0.0, 0.0
+    model: Any = None
+    utility: Any = None
+    fitted: bool = False
+    refitted_at: int | None = None
+    relabelled: TensorDictBase | None = None
+    timings: dict = dataclasses.field(default_factory=lambda: {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0})
 
-    def _prepare_run_dir(self) -> int:
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        config_path = self.run_dir / "config.yaml"
-        text = OmegaConf.to_yaml(self.cfg)
-        if config_path.exists() and config_path.read_text() != text:
-            old = OmegaConf.load(config_path)
-            if _resumable_part(old) != _resumable_part(self.cfg):
-                raise ValueError(
-                    f"{config_path} holds a different run (method {old.method!r}, env {old.env!r}, seed {old.seed}): "
-                    "resuming needs the same env, method, seed and exploration settings (only exploration.steps "
-                    "and save_every may change); use another run_dir."
-                )
-        write_text(config_path, text)
-        self.buffer = new_buffer(self.cfg.exploration.steps)
-        if (self.run_dir / HEADER).exists():
-            self.log = TransitionLog.open(self.run_dir, fsync=self.cfg.exploration.fsync)
-            self._check_log_matches_env()
-            if len(self.log):
-                self.buffer.extend(self.log.read().exclude("step"))
-            logger.info("Resuming exploration from %s at step %d", self.run_dir / "transitions.bin", len(self.log))
-        else:
-            self.log = None  # created from the first transition, which fixes the layout
-        return len(self.buffer)
-
-    def run(self) -> TensorDictReplayBuffer:
-        """Runs (or resumes) the exploration until ``exploration.steps`` real steps.
-
-        Returns:
-            The buffer of real transitions.
-
-        Raises:
-            EnvironmentStepError: the real env raised or returned non-finite values; every
-                transition before it is in the log, nothing of the failed step is.
-            RunDirLockedError: another process or thread runs in this run dir (the lock is
-                re-entrant: a recipe holding it already may call this).
-        """
-        # The recipes lock their run dirs; a study or a script that calls this directly must
-        # not become a second writer either.
-        with locked_run_dir(self.run_dir, command="explore"):
-            return self._run()
-
-    def _run(self) -> TensorDictReplayBuffer:
-        cfg, ex = self.cfg, self.cfg.exploration
-        step = self._prepare_run_dir()
-        torch.manual_seed(cfg.seed + step)
-        metrics = make_logger(cfg, self.run_dir, "explore")
-        self.env.set_seed(cfg.seed + step)
-        try:
-            if step < ex.steps:
-                trainer = self.make_trainer(step, metrics)
-                self._train(trainer, step)
-                step = ex.steps
-            elif self._saved_step() < step:
-                # Every step is logged, but the last save was cut short (a kill, a full disk).
-                self.save(step, metrics)
-        finally:
-            if self.log is not None:
-                self.log.close()
-        metrics.log_scalar("explore/steps", step, step)
-        return self.buffer
-
-    def make_trainer(self, start_step: int, metrics) -> Trainer:
-        """The TorchRL trainer of the rest of the run, from real step ``start_step``.
-
-        Its collector steps the real env with a :class:`~torchrl_bmbrl.trainers.hooks.PlanningPolicy`
-        (random actions until the warm-up's end); the hooks append every transition to the
-        log, refit the model, re-plan and save snapshots. A random run has no model hooks.
-        """
-        cfg, ex = self.cfg, self.cfg.exploration
-        remaining = ex.steps - start_step
-        policy = refit = None
-        if ex.mode in ("active", "reactive"):
-            # Building the model draws its initial weights; the global stream is restored after,
-            # so the real env's random warm-up actions are the same draws for every method of a
-            # seed (Random builds no model) and comparisons start from one warm-up.
-            with preserved_rng(self.device):
-                model = make_model(ex.model, self.observation_dim, self.action_dim, device=self.device)
-                utility = make_utility_module(ex.utility, model)
-            fitted = self._load_checkpoint(model, start_step)
-
-            def plan(observation, fallback):
-                self._phase = "plan"
-                started = time.perf_counter()
-                step = start_step + trainer.collected_frames
-                agent = self._plan(model, utility, observation, step, metrics, fallback=fallback)
-                self._save_checkpoint(model, step)
-                self._planned_in_step += time.perf_counter() - started
-                self._phase = "env"
-                return agent
-
-            policy = PlanningPolicy(plan, device=self.device, deterministic=ex.deploy == "deterministic")
-            refit = RefitWorldModel(
-                lambda step: self._refit(model, transitions(self.buffer), step, metrics),
-                warmup_steps=ex.warmup_steps, every=ex.replan_every, fitted=fitted, start_step=start_step,
-            )
-        with preserved_rng(self.device):
-            collector = Collector(
-                self.env,
-                policy,
-                frames_per_batch=1,
-                total_frames=remaining,
-                init_random_frames=remaining if policy is None else max(0, ex.warmup_steps - start_step),
-                policy_device=self.device,
-                env_device=self.env.device,
-                storing_device="cpu",
-                track_traj_ids=False,
-                trust_policy=True,
-                auto_register_policy_transforms=False,
-                # Without preallocated buffers the collector takes the policy's out_keys as they
-                # are, instead of calling it once at construction (which would plan an agent).
-                use_buffers=False,
-                # Tell an env failure from a planning one (see _train), and time the acting.
-                pre_collect_hook=self._before_step,
-                post_collect_hook=self._after_step,
-            )
-        trainer = Trainer(
-            collector=collector, total_frames=remaining, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
-            progress_bar=cfg.progress, auto_log_optim_steps=False,
-        )
-        AppendTransitions(self._record, TRANSITION_KEYS, check=self._check_transition, start_step=start_step).register(trainer)
-        if refit is not None:
-            refit.register(trainer)
-            Replan(policy, refit).register(trainer)
-            self._relabel_hook = RelabelWithUtility(
-                lambda step: self._relabel(model, utility, step), policy, refit, start_step=start_step
-            )
-            self._relabel_hook.register(trainer)
-        SaveSnapshots(lambda step: self.save(step, metrics), every=ex.save_every, total_steps=ex.steps,
-                      start_step=start_step).register(trainer)
-        return trainer
-
-    def _before_step(self) -> None:
-        self._phase, self._step_started, self._planned_in_step = "env", time.perf_counter(), 0.0
-
-    def _after_step(self, batch: TensorDictBase) -> None:
-        # Acting time: the policy and the env step, without a re-plan that happened inside.
-        self.timings["act_s"] += time.perf_counter() - self._step_started - self._planned_in_step
-        self._phase = "hooks"
-
-    def _train(self, trainer: Trainer, start_step: int) -> None:
-        self._phase = "hooks"
-        try:
-            trainer.train()
-        except EnvironmentStepError:
-            raise
-        except Exception as err:
-            if self._phase != "env":
-                raise
-            step = start_step + trainer.collected_frames
-            raise EnvironmentStepError(
-                f"The real env {self.cfg.env!r} raised at step {step}: {err!r}. The {step} transitions "
-                f"before it are in {self.run_dir / 'transitions.bin'}; rerun the same command to resume."
-            ) from err
-
-    def _check_transition(self, transition: TensorDictBase, step: int) -> None:
-        bad = [k for k in TRANSITION_KEYS if not torch.isfinite(transition.get(k).float()).all()]
-        if bad:
-            raise EnvironmentStepError(
-                f"The real env {self.cfg.env!r} returned non-finite {bad} at step {step}; nothing of that step "
-                f"was written. The {step} transitions before it are in {self.run_dir / 'transitions.bin'}."
-            )
-
-    def _save_checkpoint(self, model, step: int) -> None:
-        # The model only: a resumed run starts a new real episode, which re-plans anyway.
-        save_tensors({"step": step, "model": model.state_dict()}, self.checkpoint_path)
-
-    def _load_checkpoint(self, model, step: int) -> bool:
-        """Restores the model of the last re-plan; False when there is none (then the run refits)."""
-        if not self.checkpoint_path.exists() or step < self.cfg.exploration.warmup_steps:
-            return False
-        try:
-            # A run dir may come from elsewhere: tensors only, never unpickled code.
-            state = torch.load(self.checkpoint_path, map_location=self.device, weights_only=True)
-            model.load_state_dict(state["model"])
-        except Exception as err:  # a torn or foreign file must not cost the collected data
-            logger.warning(
-                "%s is unreadable (%s: %s); expected a checkpoint of this run. Refitting from the %d logged transitions.",
-                self.checkpoint_path, type(err).__name__, err, step,
-            )
-            return False
-        logger.info("Restored the model of step %d from %s", state["step"], self.checkpoint_path)
-        return True
-
-    def _check_log_matches_env(self) -> None:
-        meta = self.log.meta
-        expected = {"env": self.cfg.env, "observation_dim": self.observation_dim, "action_dim": self.action_dim}
-        found = {k: meta.get(k) for k in expected}
-        if found != expected:
-            raise ValueError(
-                f"{self.run_dir / HEADER} was written for {found}; this run expects {expected}. "
-                "Use another run_dir for another environment."
-            )
-
-    def _record(self, transition: TensorDictBase) -> None:
-        # The log first: once it returns, the transition survives a kill of this process.
-        if self.log is None:
-            meta = {"env": self.cfg.env, "observation_dim": self.observation_dim, "action_dim": self.action_dim}
-            self.log = TransitionLog.create(self.run_dir, transition, meta=meta, fsync=self.cfg.exploration.fsync)
-        self.log.append(transition)
-        self.buffer.extend(transition.unsqueeze(0))
-
-    def _saved_step(self) -> int:
-        """The step of the last complete save (``exploration.json``, written last); -1 if none."""
-        try:
-            return int(json.loads(self.state_path.read_text())["step"])
-        except (OSError, ValueError, KeyError, TypeError):
-            return -1
-
-    def save(self, step: int, metrics=None) -> None:
-        save_buffer(self.buffer, self.snapshot_path)
-        quality = exploration_metrics(self.cfg.env, transitions(self.buffer, step))
-        write_metrics_row(self.run_dir / "exploration_metrics.csv", {"step": step, **quality})
-        # Last: a save is complete once exploration.json has its step.
-        write_text(self.state_path, json.dumps({"step": step, "timings": self.timings}))
-        if metrics is not None:
-            for name, value in quality.items():
-                metrics.log_scalar(f"explore/{name}", value, step)
-        logger.info("Saved a snapshot of %d transitions to %s (%s)", step, self.snapshot_path, quality)
-
-    def _refit(self, model, data, step, metrics=None) -> list[float]:
-        """Fits the model on ``data``; on non-finite numbers retries from fresh weights, then
-        keeps the last good model."""
-        cfg, ex = self.cfg, self.cfg.exploration
-        start = time.perf_counter()
-        last_good = copy.deepcopy(model.state_dict()) if model.normalizer.fitted else None
-        probe = data[: min(len(data), 256)]
-        losses = []
-        for attempt, reinit in enumerate((ex.model.reinitialize, True)):
-            try:
-                losses = fit_model(model, data, ex.model, seed=cfg.seed * 1_000_003 + step + attempt, reinitialize=reinit)
-                with torch.no_grad():
-                    pred = model.predict(probe["observation"], probe["action"])
-                if not (torch.isfinite(pred.loc).all() and torch.isfinite(pred.var).all()):
-                    raise FloatingPointError("non-finite predictions after the fit")
-                break
-            except (FloatingPointError, torch.linalg.LinAlgError, RuntimeError) as err:
-                logger.warning("step %d: model fit failed (%s)%s", step, err, "; retrying from fresh weights" if attempt == 0 else "")
-                losses = []
-        else:
-            if last_good is None:
-                raise FloatingPointError(f"step {step}: the world model could not be fitted to finite values, even from fresh weights.")
-            model.load_state_dict(last_good)
-            logger.warning("step %d: keeping the last good model (skipping this refit).", step)
-        self.timings["fit_s"] += time.perf_counter() - start
-        if isinstance(model, SubnetLaplace):
-            # What the authors' buffer carries into the next fit and into the evaluation model.
-            prior, noise = model.hyperparameters
-            write_metrics_row(self.run_dir / HYPERPARAMETERS_CSV, {"step": step, "prior_precision": prior, "noise_std": noise})
-        if metrics is not None:
-            metrics.log_scalar("explore/model_loss", losses[-1] if losses else float("nan"), step)
-        logger.info("step %d: refit on %d transitions (loss %.3f)", step, len(data), losses[-1] if losses else float("nan"))
-        return losses
-
-    def _plan(self, model, utility, observation: torch.Tensor, step: int, metrics, *, fallback=None):
-        """A fresh agent for the state ``observation`` the policy is about to act in.
-
-        If SAC diverges (non-finite parameters), ``fallback`` (the previous agent) acts instead.
-        """
-        try:
-            return self._train_agent(model, utility, observation, step, metrics)
-        except FloatingPointError as err:
-            if fallback is None:
-                raise
-            logger.warning("step %d: re-planning failed (%s); acting with the previous policy.", step, err)
-            return fallback
-
-    def _relabel(self, model, utility, step: int) -> TensorDictBase:
-        start = time.perf_counter()
-        relabelled = relabel(model, utility, transitions(self.buffer, step))
-        self.timings["plan_s"] += time.perf_counter() - start
+    def take_relabelled(self) -> TensorDictBase | None:
+        """The relabelled data, once: a plan without fresh relabelling is an error upstream."""
+        relabelled, self.relabelled = self.relabelled, None
         return relabelled
 
-    def _train_agent(self, model, utility, observation, step, metrics):
-        cfg, ex = self.cfg, self.cfg.exploration
-        data = transitions(self.buffer)
-        start = time.perf_counter()
-        # The RelabelWithUtility hook rewarded the real data under this model just before.
-        relabelled, self._relabel_hook.relabelled = self._relabel_hook.relabelled, None
-        if relabelled is None or len(relabelled) != len(data):
-            raise RuntimeError(f"step {step}: planning without the real data relabelled at this step.")
-        if ex.mode == "active":
-            if ex.policy.start_states == "current":
-                start_states = observation.reshape(1, -1)
-            else:
-                start_states = data["observation"]
-            agent, stats = plan_in_model(
-                model, start_states, self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
-                device=self.device, seed=cfg.seed + step,
+    def state_dict(self) -> dict:
+        """The model's weights and the refit bookkeeping (the relabelled data is rebuilt by the
+        next plan)."""
+        return {
+            "model": self.model.state_dict() if self.model is not None else {},
+            "fitted": self.fitted,
+            "refitted_at": -1 if self.refitted_at is None else self.refitted_at,
+            "timings": dict(self.timings),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.model is not None and state["model"]:
+            self.model.load_state_dict(state["model"])
+        self.fitted = bool(state["fitted"])
+        self.refitted_at = None if state["refitted_at"] < 0 else int(state["refitted_at"])
+        self.timings.update(state["timings"])
+
+
+class ExplorationRunHooks(Protocol):
+    """What an :class:`ExplorationTrainer` calls back into its run (the run dir's owner)."""
+
+    def record(self, transition: TensorDictBase) -> None: ...
+    def check_transition(self, transition: TensorDictBase, step: int) -> None: ...
+    def refit(self, step: int) -> None: ...
+    def relabel(self, step: int) -> TensorDictBase: ...
+    def plan(self, observation: torch.Tensor, step: int, fallback): ...
+    def save(self, step: int) -> None: ...
+    def before_step(self) -> None: ...
+    def after_step(self, batch: TensorDictBase) -> None: ...
+
+
+class ExplorationTrainer(Trainer):
+    """Explores a real env: random warm-up, then refit → re-plan → act, one transition a batch.
+
+    The loop (the authors' ``main.py``): ``warmup_steps`` uniformly random actions
+    (:class:`~torchrl_bmbrl.trainers.hooks.RandomActions`); then every ``replan_every`` steps
+    the world model is refitted on all real data and the policy discarded; whenever there is
+    no policy (after a refit, and after a real episode ends) the run plans a fresh agent from
+    the current real state (:class:`~torchrl_bmbrl.trainers.hooks.PlanningPolicy`). A random
+    run (``state=None``) has no model hooks. Every transition goes to ``run.record`` (the
+    durable log) before the next step; ``run.save`` snapshots every ``save_every`` steps.
+
+    Args:
+        run: the run dir's owner (:class:`ExplorationRunHooks`, e.g.
+            :class:`~torchrl_bmbrl.pipelines.exploration.ExplorationRun`).
+        env: the real env.
+        state: the :class:`PlanningState` of a model-based run; ``None`` for a random one.
+
+    Keyword Args:
+        start_step: real steps logged before this trainer (a resumed run).
+        total_steps, warmup_steps, replan_every, save_every: the schedule.
+        seed: the run's seed (its random streams, :mod:`torchrl_bmbrl.seeding`).
+        deterministic: act with the agent's deterministic policy (the authors') or sample it.
+        device: where the policy runs.
+        progress: show TorchRL's progress bar.
+    """
+
+    def __init__(self, run: ExplorationRunHooks, env, state: PlanningState | None, *, start_step: int, total_steps: int,
+                 warmup_steps: int, replan_every: int, save_every: int, seed: int, deterministic: bool = True,
+                 device: str | torch.device = "cpu", progress: bool = False):
+        device = torch.device(device)
+        remaining = total_steps - start_step
+        space = env.action_spec.space
+        low, high = (b.reshape(-1, env.action_spec.shape[-1])[0].to(device) for b in (space.low, space.high))
+        policy = RandomActions(low, high, seed=seed, start_step=start_step)
+        if state is not None:
+            policy = PlanningPolicy(
+                lambda observation, fallback: run.plan(observation, self.step, fallback), device=device,
+                deterministic=deterministic, random_actions=policy, warmup_steps=warmup_steps, seed=seed, start_step=start_step,
             )
-        else:
-            agent, stats = train_reactive(model, self.env.action_spec, ex.policy, relabelled, device=self.device)
-        self.timings["plan_s"] += time.perf_counter() - start
-        utility_mean = relabelled["next", "reward"].mean().item()
-        metrics.log_scalar("explore/utility_real_mean", utility_mean, step)
-        if stats.get("episode_returns"):
-            metrics.log_scalar("explore/imagined_return", stats["episode_returns"][-1], step)
-        logger.info("step %d: fresh %s agent, mean utility of real data %.4f", step, ex.mode, utility_mean)
-        return agent
+        self.start_step, self.planning_state, self.policy = start_step, state, policy
+        collector = Collector(
+            env, policy, frames_per_batch=1, total_frames=remaining, policy_device=device, env_device=env.device,
+            storing_device="cpu", track_traj_ids=False, trust_policy=True, auto_register_policy_transforms=False,
+            # Without preallocated buffers the collector takes the policy's out_keys as they are,
+            # instead of calling it once at construction (which would plan an agent).
+            use_buffers=False,
+            # Tell an env failure from a planning one, and time the acting.
+            pre_collect_hook=run.before_step, post_collect_hook=run.after_step,
+        )
+        super().__init__(
+            collector=collector, total_frames=remaining, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
+            progress_bar=progress, auto_log_optim_steps=False,
+        )
+        AppendTransitions(run.record, TRANSITION_KEYS, check=run.check_transition, start_step=start_step).register(self)
+        if state is not None:
+            self.register_module("planning_state", state)
+            refit = RefitWorldModel(run.refit, state, warmup_steps=warmup_steps, every=replan_every, start_step=start_step)
+            refit.register(self)
+            Replan(policy, refit).register(self)
+            RelabelWithUtility(run.relabel, policy, refit, start_step=start_step).register(self)
+        SaveSnapshots(run.save, every=save_every, total_steps=total_steps, start_step=start_step).register(self)
+
+    @property
+    def step(self) -> int:
+        """The real step the next transition will have."""
+        return self.start_step + self.collected_frames
+
+    def checkpoint_state(self) -> dict:
+        """The state of every module but the collector (the real env cannot be restored: a
+        resumed run starts a new real episode, which re-plans anyway): what TorchRL's
+        :meth:`~torchrl.trainers.Trainer.state_dict` holds of the hooks and the planning state."""
+        return {name: module.state_dict() for name, module in self._modules.items() if name != "collector"}
+
+    def load_checkpoint_state(self, state: dict) -> None:
+        """Restores what :meth:`checkpoint_state` returned (unknown modules are an error)."""
+        for name, module_state in state.items():
+            self._modules[name].load_state_dict(module_state)

@@ -4,7 +4,7 @@ The exploration pipeline is a :class:`~torchrl.trainers.Trainer` whose collector
 real env one transition per batch with a :class:`PlanningPolicy`; everything else is a hook:
 
 - :class:`AppendTransitions` (``batch_process``): every real transition goes to the durable
-  :class:`~torchrl_bmbrl.trainers.transition_log.TransitionLog` and the real replay buffer
+  :class:`~torchrl_bmbrl.storage.transition_log.TransitionLog` and the real replay buffer
   before the next step;
 - :class:`RefitWorldModel` (``setup``, ``post_steps``): refits the world model on all real
   data after the warm-up and every ``every`` real steps;
@@ -30,6 +30,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.trainers import Trainer, TrainerHookBase
 
+from torchrl_bmbrl.seeding import drawing_from, stream_generator
+
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -50,10 +52,48 @@ def replan_due(step: int, *, warmup_steps: int, every: int) -> bool:
     return step == warmup_steps or (step > warmup_steps and step % every == 0)
 
 
-class PlanningPolicy(TensorDictModuleBase):
-    """The real env's policy: the deterministic actor of the current SAC agent.
+class RandomActions(TensorDictModuleBase):
+    """Uniformly random actions in ``[low, high]``, real step ``k``'s drawn from the run's
+    ``"warmup"`` stream at ``k`` (:func:`~torchrl_bmbrl.seeding.stream_generator`).
 
-    When it has no agent (at the start, after :meth:`forget`), it plans a fresh one with
+    So every method of a seed takes the same warm-up actions, whatever it built before
+    (a model's initial weights), and a run resumed at step ``k`` takes the actions the
+    uninterrupted run took from ``k``.
+
+    Args:
+        low, high: the action bounds, ``[action_dim]``.
+        seed: the run's seed.
+
+    Keyword Args:
+        start_step: the real step of the first call (a resumed run's logged steps).
+
+    Example:
+        >>> first = RandomActions(-torch.ones(2), torch.ones(2), seed=0)
+        >>> resumed = RandomActions(-torch.ones(2), torch.ones(2), seed=0, start_step=1)
+        >>> from tensordict import TensorDict
+        >>> td = lambda: TensorDict({"observation": torch.zeros(3)}, [])
+        >>> _, second = first(td())["action"], first(td())["action"]
+        >>> bool(torch.equal(resumed(td())["action"], second))
+        True
+    """
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor, *, seed: int, start_step: int = 0):
+        super().__init__()
+        self.low, self.high, self.seed, self.step = low, high, int(seed), int(start_step)
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        generator = stream_generator(self.seed, "warmup", step=self.step)
+        self.step += 1
+        u = torch.rand(self.low.shape, generator=generator, dtype=self.low.dtype)
+        return tensordict.set("action", (self.low.cpu() + (self.high - self.low).cpu() * u).to(self.low.device))
+
+
+class PlanningPolicy(TensorDictModuleBase):
+    """The real env's policy: random warm-up actions, then the actor of the current SAC agent.
+
+    Until real step ``warmup_steps`` it acts with ``random_actions``. When it has no agent
+    (after the warm-up, after :meth:`forget`), it plans a fresh one with
     ``plan(observation, fallback)`` from the observation it is asked to act on: the current
     real state. ``fallback`` is the previous agent, which acts if planning diverges.
 
@@ -61,10 +101,16 @@ class PlanningPolicy(TensorDictModuleBase):
         plan: ``plan(observation, fallback) -> SACAgent``.
         device: where the actor runs.
         deterministic: act with the tanh of the Gaussian mean (the authors'); ``False`` samples
-            the stochastic policy the agent was trained as.
+            the stochastic policy the agent was trained as, step ``k``'s sample drawn from the
+            run's ``"act"`` stream at ``k``.
+        random_actions: the warm-up's policy (:class:`RandomActions`).
+        warmup_steps: real steps of random actions.
+        seed: the run's seed (the ``"act"`` stream's).
+        start_step: the real step of the first call.
     """
 
-    def __init__(self, plan: Callable, *, device: torch.device, deterministic: bool = True):
+    def __init__(self, plan: Callable, *, device: torch.device, deterministic: bool = True,
+                 random_actions: RandomActions | None = None, warmup_steps: int = 0, seed: int = 0, start_step: int = 0):
         super().__init__()
         self.plan = plan
         self.device = torch.device(device)
@@ -72,6 +118,8 @@ class PlanningPolicy(TensorDictModuleBase):
         self.in_keys, self.out_keys = ["observation"], ["action"]
         self.agent = self.last_agent = None
         self._actor = None
+        self.random_actions, self.warmup_steps = random_actions, int(warmup_steps)
+        self.seed, self.step = int(seed), int(start_step)
 
     def forget(self) -> None:
         """Drops the current agent; the next action is taken by a freshly planned one."""
@@ -79,13 +127,20 @@ class PlanningPolicy(TensorDictModuleBase):
             self.last_agent, self.agent, self._actor = self.agent, None, None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        step, self.step = self.step, self.step + 1
+        if step < self.warmup_steps and self.random_actions is not None:
+            self.random_actions.step = step
+            return self.random_actions(tensordict)
         if self.agent is None:
             # Collectors act under no_grad; planning trains an agent.
             with torch.enable_grad():
                 self.agent = self.plan(tensordict["observation"], self.last_agent)
             self._actor = self.agent.policy(deterministic=self.deterministic)
         with torch.no_grad():
-            return self._actor(tensordict)
+            if self.deterministic:
+                return self._actor(tensordict)
+            with drawing_from(stream_generator(self.seed, "act", step=step, device=self.device)):
+                return self._actor(tensordict)
 
 
 class _StatelessHook(TrainerHookBase):
@@ -164,25 +219,33 @@ class _BeforeActing(_StepHook):
 class RefitWorldModel(_BeforeActing):
     """Refits the world model on all real data, at the warm-up's end and every ``every`` steps.
 
-    At ``setup`` it refits a run that resumes past the warm-up without a restored model.
+    At ``setup`` it refits a run that resumes past the warm-up without a restored model. It
+    keeps ``fitted`` and ``refitted_at`` in the run's shared planning state.
 
     Args:
         refit: ``refit(step)`` fits the model on the first ``step`` real transitions.
+        state: the shared :class:`~torchrl_bmbrl.trainers.exploration.PlanningState`.
         warmup_steps, every: the schedule (:func:`replan_due`).
-        fitted: whether the model already holds a fit (restored from a checkpoint).
         start_step: real steps logged before this trainer started.
     """
 
-    def __init__(self, refit: Callable[[int], None], *, warmup_steps: int, every: int, fitted: bool = False, start_step: int = 0):
+    def __init__(self, refit: Callable[[int], None], state, *, warmup_steps: int, every: int, start_step: int = 0):
         super().__init__(start_step)
-        self.refit, self.warmup_steps, self.every, self.fitted = refit, warmup_steps, every, fitted
-        self.refitted_at: int | None = None
+        self.refit, self.state, self.warmup_steps, self.every = refit, state, warmup_steps, every
+
+    @property
+    def fitted(self) -> bool:
+        return self.state.fitted
+
+    @property
+    def refitted_at(self) -> int | None:
+        return self.state.refitted_at
 
     def act(self) -> None:
         step = self.step
         if step >= self.warmup_steps and (not self.fitted or replan_due(step, warmup_steps=self.warmup_steps, every=self.every)):
             self.refit(step)
-            self.fitted, self.refitted_at = True, step
+            self.state.fitted, self.state.refitted_at = True, step
 
 
 class Replan(_StatelessHook):
@@ -218,13 +281,13 @@ class RelabelWithUtility(_BeforeActing):
     """Rewards every real transition with the utility under the current model, before a plan.
 
     Whenever the policy is about to plan a fresh agent (it has none, and the model is fitted),
-    at ``setup`` and ``post_steps``, it calls ``relabel(step)`` and keeps the result as
-    :attr:`relabelled`, the data the planner pre-fills the agent's replay with. Register it after
-    :class:`Replan`, whose ``forget`` it follows.
+    at ``setup`` and ``post_steps``, it calls ``relabel(step)`` and keeps the result as the
+    shared planning state's ``relabelled``, the data the planner pre-fills the agent's replay
+    with. Register it after :class:`Replan`, whose ``forget`` it follows.
 
     Args:
         relabel: ``relabel(step)`` returns the first ``step`` real transitions rewarded by the
-            utility (see :func:`~torchrl_bmbrl.trainers.builders.relabel`).
+            utility (see :func:`~torchrl_bmbrl.pipelines.planning.relabel`).
         policy: the :class:`PlanningPolicy` of the collector.
         refit: the trainer's :class:`RefitWorldModel` hook (whether the model is fitted).
         start_step: real steps logged before this trainer started.
@@ -233,11 +296,10 @@ class RelabelWithUtility(_BeforeActing):
     def __init__(self, relabel: Callable[[int], TensorDictBase], policy: PlanningPolicy, refit: RefitWorldModel, *, start_step: int = 0):
         super().__init__(start_step)
         self.relabel, self.policy, self.refit = relabel, policy, refit
-        self.relabelled: TensorDictBase | None = None
 
     def act(self) -> None:
         if self.policy.agent is None and self.refit.fitted:
-            self.relabelled = self.relabel(self.step)
+            self.refit.state.relabelled = self.relabel(self.step)
 
 
 class SaveSnapshots(_StepHook):

@@ -1,427 +1,68 @@
-"""Soft actor-critic, assembled from TorchRL parts with the authors' defaults.
+"""Train a SAC agent inside a batched TorchRL environment (real or imagined), on TorchRL's
+:class:`~torchrl.trainers.Trainer` and :class:`~torchrl.collectors.Collector`.
 
-The defaults are the authors' SAC (MAX's ``sac.py``): SAC v1 with a state-value network,
-LeakyReLU networks with orthogonal weights and zero biases, a log-std squashed into
-``[−20, 2]``, a small actor regulariser and gradients clipped by value at 5; TorchRL's own SAC
-v2 is ``SACConfig(version=2, activation="relu", init="torchrl", log_std="softplus",
-grad_clip=None, action_penalty=0)``.
+This is the inner loop of the pipeline: after every model refit the exploration policy is
+trained in the imagined MDP on a utility reward, and at evaluation a task policy is trained in
+it on a task reward. The loop is the authors' schedule:
 
-:func:`make_sac` builds a tanh-Gaussian :class:`~torchrl.modules.ProbabilisticActor` scaled to
-the action bounds, a Q network (TorchRL's :class:`~torchrl.objectives.SACLoss` keeps two
-independent copies and their target copies), the loss with a TD(0) value estimator,
-:class:`~torchrl.objectives.SoftUpdate` for the targets, Adam optimisers and a
-``TensorDictReplayBuffer``. Nothing here is specific to imagined environments: the same agent
-trains on any TensorDict of transitions with ``observation``, ``action`` and
-``("next", observation | <reward key> | done | terminated)``.
+1. optionally pre-fill the replay with given transitions (real transitions relabelled by the
+   utility) and run ``reactive_updates`` SAC updates on them;
+2. ``warmup_episodes`` episodes with uniformly random actions, collected without updates (the
+   collector's ``init_random_frames``);
+3. ``episodes`` episodes with the stochastic policy. ``update_schedule="episode"`` (the
+   authors' ``SAC.episode``): each episode runs with the policy frozen, then
+   ``updates_per_step × steps_per_episode`` SAC updates follow it; ``"step"``:
+   ``updates_per_step`` updates after every (batched) environment step.
 
-The reward it learns from is a key, so one agent class serves both jobs of the pipeline: an
-exploration policy on ``("next", "utility")`` and a task policy on ``("next", "reward")``
-(:meth:`SACAgent.set_reward_key`).
+:func:`make_sac_trainer` assembles the TorchRL trainer: a collector of one batched env step
+(``"step"``) or one whole episode of every actor (``"episode"``) per batch,
+:class:`~torchrl.trainers.SelectKeys` (only the entries SAC reads are stored, so large
+per-sample model predictions in the env's output do not fill memory), :class:`DropNonFinite`
+(imagined transitions with a NaN or an Inf never reach the replay, as the authors'
+``Replay.add``),
+:class:`~torchrl.trainers.ReplayBufferTrainer`, the agent's
+:class:`~torchrl_bmbrl.trainers.sac.SACOptimizationStepper` and a
+:class:`~torchrl.trainers.TargetNetUpdaterHook` after every update.
+:func:`train_policy_in_env` adds the reactive updates and an :class:`EpisodeStats` hook, runs
+it and returns the statistics.
 
 Example:
-    >>> import torch
-    >>> from torchrl.data import Bounded
-    >>> from torchrl_bmbrl.trainers.sac import SACConfig, make_sac
-    >>> spec = Bounded(-1.0, 1.0, shape=(6,))
-    >>> agent = make_sac(17, spec, config=SACConfig(hidden_sizes=(32, 32), batch_size=8))
-    >>> from tensordict import TensorDict
-    >>> batch = TensorDict({
-    ...     "observation": torch.randn(8, 17), "action": spec.rand((8,)),
-    ...     ("next", "observation"): torch.randn(8, 17), ("next", "reward"): torch.randn(8, 1),
-    ...     ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
-    ...     ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool)}, [8])
-    >>> sorted(agent.update(batch))
-    ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue', 'loss_value']
+    >>> from torchrl.envs import GymEnv
+    >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+    >>> env = GymEnv("Pendulum-v1")
+    >>> agent = make_sac(3, env.action_spec, config=SACConfig(hidden_sizes=(16,), batch_size=8))
+    >>> stats = train_policy_in_env(env, agent, episodes=1, steps_per_episode=5,
+    ...                             warmup_episodes=1)
+    >>> stats["updates"], stats["env_steps"]
+    (5, 10)
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
-import warnings
-from collections.abc import Sequence
+from typing import Callable
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
-from tensordict.utils import NestedKey, unravel_key, unravel_key_to_tuple
-from torch import nn
-from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
-from torchrl.envs import Transform
-from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import SACLoss, SoftUpdate
-from torchrl.trainers import OptimizationStepper
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
+from torchrl.trainers import OptimizationStepper, ReplayBufferTrainer, SelectKeys, TargetNetUpdaterHook, Trainer, TrainerHookBase
 
-from torchrl_bmbrl.models.precision import autocast, check_precision
-from torchrl_bmbrl.objectives.fused_sac import FusedSACv1Loss
-from torchrl_bmbrl.objectives.optim import make_adam
-
-__all__ = [
-    "ForeachSoftUpdate", "PenalizedSACLoss", "SACConfig", "SACAgent", "SACOptimizationStepper", "TanhRangeNormalParams",
-    "make_sac", "orthogonal_init_",
-]
+from torchrl_bmbrl.agents.sac import SACAgent
+from torchrl_bmbrl.collectors import ImaginedEpisodeCollector, episode_collector_unsupported
 
 logger = logging.getLogger(__name__)
-
-#: Weight initialisations of :class:`SACConfig` (``init``).
-INITS = ("orthogonal", "torchrl")
-#: Actor log-std mappings of :class:`SACConfig` (``log_std``).
-LOG_STD_MAPPINGS = ("tanh_range", "softplus")
-#: The authors' log-std range (MAX's SAC).
-LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
-
-#: Hidden activations of :class:`SACConfig` (``activation``).
-ACTIVATIONS = {
-    "relu": nn.ReLU,
-    "elu": nn.ELU,
-    "tanh": nn.Tanh,
-    "silu": nn.SiLU,
-    "leaky_relu": nn.LeakyReLU,
-}
-
-
-@dataclasses.dataclass
-class SACConfig:
-    """Hyperparameters of :func:`make_sac` (defaults: the authors' SAC).
-
-    Args:
-        hidden_sizes: widths of the hidden layers of the actor and of each Q network.
-        activation: ``"relu"``, ``"elu"``, ``"tanh"``, ``"silu"`` or ``"leaky_relu"``.
-        lr: Adam learning rate of the actor, the critics and (if tuned) the temperature.
-        alpha: entropy temperature α (its initial value when ``fixed_alpha=False``). The
-            authors use 0.02 for exploration and 0.4 for the task policies on HalfCheetah.
-        fixed_alpha: keep α constant (authors); False tunes it towards ``target_entropy``.
-        target_entropy: ``"auto"`` (−|A|) or a number; used only when α is tuned.
-        gamma: discount factor.
-        tau: target smoothing, ``θ' ← (1 − τ) θ' + τ θ`` after every update.
-        batch_size: transitions per update, sampled with replacement from the replay.
-        utd_ratio: SAC updates per environment step (the trainer's default).
-        replay_capacity: transitions the replay holds (the oldest are overwritten).
-        loss_function: critic regression loss, ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
-        version: ``1`` (default, the authors' code, a fork of MAX): the original SAC with a
-            state-value network ``V(s)`` and its Polyak target, the Q networks regressing on
-            ``r + γ V'(s')`` and ``V`` on ``min Q(s, π(s)) − α log π`` of the live Q networks
-            (TorchRL's ``SACLoss(value_network=..., delay_qvalue=False)``: no Q targets); ``2``:
-            TorchRL's twin-Q SAC with Q targets and no value network.
-        init: ``"orthogonal"`` (default, the authors'): orthogonal weights (gain 1) and zero
-            biases in every layer of actor, critics and value network; ``"torchrl"``: the
-            layers' default init (and TorchRL's resampling of the second Q network).
-        log_std: how the actor's second head becomes a log-std: ``"tanh_range"`` (default,
-            the authors') ``−20 + 11 (tanh(x) + 1)``, in ``[−20, 2]`` and −9 at ``x = 0``, so a
-            fresh policy is almost deterministic; ``"softplus"``: TorchRL's
-            ``NormalParamExtractor`` (a biased softplus scale, ≈ 1 at ``x = 0``).
-        grad_clip: clip every gradient of actor, critics and value network by value to
-            ``[−grad_clip, grad_clip]`` before the step (authors: 5); ``None`` disables.
-        action_penalty: ``c`` of the authors' actor regulariser
-            ``c · mean(tanh(μ)²) + c · mean(log σ²)`` (pre-squash mean ``μ``, log-std after its
-            squash) added to the actor loss (authors: 0.001); 0 disables.
-        fused: compute SAC v1's losses with
-            :class:`~torchrl_bmbrl.objectives.fused_sac.FusedSACv1Loss` (the same losses from
-            the same draws as the ``SACLoss``, in one pass over plain tensors: 2.3× faster at
-            2 × 64 / batch 256, 1.4× at 2 × 256 / 4096, ``benchmarks/sac_update.py``); ``False`` calls the
-            ``SACLoss`` itself. SAC v2 always calls the ``SACLoss``.
-        device: device of the networks and of the replay storage.
-        precision: ``"fp32"`` (default) or ``"bf16"``: the loss's forward pass (and so its
-            backward) runs under bfloat16 autocast; parameters, gradients and Adam's states
-            stay float32.
-
-    Raises:
-        ValueError: on an out-of-range value, naming the field.
-    """
-
-    hidden_sizes: Sequence[int] = (256, 256)
-    activation: str = "leaky_relu"
-    lr: float = 1e-3
-    alpha: float = 0.02
-    fixed_alpha: bool = True
-    target_entropy: str | float = "auto"
-    gamma: float = 0.99
-    tau: float = 0.005
-    batch_size: int = 4096
-    utd_ratio: int = 1
-    replay_capacity: int = 1_000_000
-    loss_function: str = "l2"
-    version: int = 1
-    init: str = "orthogonal"
-    log_std: str = "tanh_range"
-    grad_clip: float | None = 5.0
-    action_penalty: float = 0.001
-    fused: bool = True
-    device: str | torch.device = "cpu"
-    precision: str = "fp32"
-
-    def __post_init__(self):
-        check_precision(self.precision)
-        self.hidden_sizes = tuple(self.hidden_sizes)
-        checks = {
-            "hidden_sizes": (
-                all(isinstance(h, int) and h >= 1 for h in self.hidden_sizes),
-                "positive integers",
-            ),
-            "activation": (self.activation in ACTIVATIONS, f"one of {sorted(ACTIVATIONS)}"),
-            "lr": (self.lr > 0, "> 0"),
-            "alpha": (self.alpha > 0, "> 0"),
-            "target_entropy": (
-                self.target_entropy == "auto" or isinstance(self.target_entropy, (int, float)),
-                "'auto' or a number",
-            ),
-            "gamma": (0 <= self.gamma <= 1, "in [0, 1]"),
-            "tau": (0 < self.tau <= 1, "in (0, 1]"),
-            "batch_size": (isinstance(self.batch_size, int) and self.batch_size >= 1, ">= 1"),
-            "utd_ratio": (isinstance(self.utd_ratio, int) and self.utd_ratio >= 1, ">= 1"),
-            "replay_capacity": (
-                isinstance(self.replay_capacity, int) and self.replay_capacity >= 1,
-                ">= 1",
-            ),
-            "loss_function": (
-                self.loss_function in ("l2", "l1", "smooth_l1"),
-                "'l2', 'l1' or 'smooth_l1'",
-            ),
-            "version": (self.version in (1, 2), "1 or 2"),
-            "init": (self.init in INITS, f"one of {INITS}"),
-            "log_std": (self.log_std in LOG_STD_MAPPINGS, f"one of {LOG_STD_MAPPINGS}"),
-            "grad_clip": (self.grad_clip is None or self.grad_clip > 0, "> 0 or None"),
-            "action_penalty": (self.action_penalty >= 0, ">= 0"),
-            "fused": (isinstance(self.fused, bool), "a bool"),
-        }
-        for name, (ok, expected) in checks.items():
-            if not ok:
-                raise ValueError(
-                    f"SACConfig.{name}={getattr(self, name)!r}, expected {expected}."
-                )
-
-
-class _FixedExplorationPolicy(TensorDictModuleBase):
-    """Runs ``actor`` under a fixed exploration type, whatever the caller's context, after the
-    optional ``observation_transform`` (a TorchRL transform writing the actor's input)."""
-
-    def __init__(
-        self,
-        actor: TensorDictModuleBase,
-        exploration_type: ExplorationType,
-        observation_transform: Transform | None = None,
-    ):
-        super().__init__()
-        self.actor = actor
-        self.exploration_type = exploration_type
-        self.observation_transform = observation_transform
-        source = actor if observation_transform is None else observation_transform
-        self.in_keys = list(source.in_keys)
-        self.out_keys = list(actor.out_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self.observation_transform is not None:
-            tensordict = self.observation_transform(tensordict)
-        with set_exploration_type(self.exploration_type):
-            return self.actor(tensordict)
-
-
-class SACAgent:
-    """The pieces of one SAC learner, built by :func:`make_sac`.
-
-    Attributes:
-        config: the :class:`SACConfig` it was built with.
-        actor: ``ProbabilisticActor`` reading ``observation_key``, writing ``action`` (and
-            the ``loc``/``scale`` of its tanh-Gaussian).
-        qvalue: ``ValueOperator`` ``(observation, action) -> state_action_value``; the loss
-            holds two independent parameter sets of it.
-        loss: the TorchRL :class:`~torchrl.objectives.SACLoss`.
-        target_updater: :class:`ForeachSoftUpdate` on the targets (of V in v1, of Q in v2).
-        optimizer: one Adam over actor, critics, the value network (v1) and α (when tuned).
-        replay_buffer: ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` on
-            ``config.device``, sampling ``config.batch_size`` transitions.
-        observation_transform: a TorchRL transform that writes ``observation_key`` from what
-            an env emits (e.g. an ``ObservationNorm``), applied by :meth:`policy`; ``None``
-            when the actor reads the env's observation directly.
-        num_updates: number of gradient steps (:meth:`optimize`) so far.
-        update_time_s: their wall time, with the replay sampling of their batches when a
-            trainer of :mod:`~torchrl_bmbrl.trainers.policy` draws them (on CUDA, launch time:
-            kernels run asynchronously).
-    """
-
-    def __init__(
-        self,
-        *,
-        config: SACConfig,
-        actor: ProbabilisticActor,
-        qvalue: ValueOperator,
-        loss: SACLoss,
-        observation_key: NestedKey,
-        reward_key: NestedKey,
-        observation_transform: Transform | None = None,
-    ):
-        self.config = config
-        self.observation_transform = observation_transform
-        self.actor = actor
-        self.qvalue = qvalue
-        self.loss = loss
-        self.observation_key = observation_key
-        self.target_updater = ForeachSoftUpdate(loss, eps=1.0 - config.tau)
-        # What gradient clipping touches: every network, not the temperature (authors: clip 5).
-        self._clipped = [
-            p for params in (loss.actor_network_params, loss.qvalue_network_params, loss.value_network_params)
-            if params is not None for p in params.values(True, True)
-        ]
-        # One Adam for every network (and α when tuned): Adam is elementwise and all share one
-        # learning rate, so this is the per-network optimisers' arithmetic in one fused step.
-        self.optimizer = make_adam(self._clipped + ([] if config.fixed_alpha else [loss.log_alpha]), lr=config.lr)
-        self.replay_buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(config.replay_capacity, device=torch.device(config.device)),
-            batch_size=config.batch_size,
-        )
-        self.num_updates = 0
-        self.update_time_s = 0.0
-        self.set_reward_key(reward_key)
-        self.fused_loss = FusedSACv1Loss(loss) if config.fused and config.version == 1 else None
-
-    @property
-    def device(self) -> torch.device:
-        return torch.device(self.config.device)
-
-    @property
-    def reward_key(self) -> NestedKey:
-        """The key under ``"next"`` that the critic regresses on."""
-        return self.loss.tensor_keys.reward
-
-    def set_reward_key(self, reward_key: NestedKey) -> None:
-        """Trains on ``("next", reward_key)`` from now on (e.g. ``"utility"`` or ``"reward"``)."""
-        self.loss.set_keys(reward=reward_key)
-
-    @property
-    def transition_keys(self) -> list[NestedKey]:
-        """The entries an update reads; the trainer stores only these in the replay."""
-        observation_keys = list(self.actor.in_keys)
-        keys = [
-            *observation_keys,
-            self.loss.tensor_keys.action,
-            *(("next", key) for key in observation_keys),
-            ("next", self.reward_key),
-            ("next", self.loss.tensor_keys.done),
-            ("next", self.loss.tensor_keys.terminated),
-        ]
-        return [unravel_key(key) for key in keys]
-
-    def policy(self, deterministic: bool = False) -> TensorDictModuleBase:
-        """The actor as a policy module for ``env.rollout`` or a collector.
-
-        Args:
-            deterministic: act with the tanh of the Gaussian mean (``ExplorationType
-                .DETERMINISTIC``), as when the trained policy is deployed; otherwise sample.
-        """
-        kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        return _FixedExplorationPolicy(self.actor, kind, self.observation_transform)
-
-    def optimize(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step of actor, critics (and α when tuned), without the target update;
-        gradients clipped by value at ``config.grad_clip`` first.
-
-        Args:
-            batch: transitions with :attr:`transition_keys`, batch dims first.
-
-        Returns:
-            The detached scalar losses (``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
-            ``alpha``, ``entropy``), left on the device (no host synchronisation).
-        """
-        start = time.perf_counter()
-        batch = batch.to(self.device)
-        with autocast(self.config.precision, self.device):
-            losses = self._losses(batch)
-        # The three losses touch disjoint parameters (SACLoss detaches the critics inside the
-        # actor loss), so one backward pass serves them all.
-        total = losses["loss_actor"].float() + losses["loss_qvalue"].float()
-        if "loss_value" in losses.keys():
-            total = total + losses["loss_value"]
-        if not self.config.fixed_alpha:
-            total = total + losses["loss_alpha"]
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        if self.config.grad_clip is not None:
-            # clip_grad_value_ without its per-call grouping: one foreach clamp each way.
-            grads = [p.grad for p in self._clipped if p.grad is not None]
-            torch._foreach_clamp_min_(grads, -self.config.grad_clip)
-            torch._foreach_clamp_max_(grads, self.config.grad_clip)
-        self.optimizer.step()
-        self.num_updates += 1
-        self.update_time_s += time.perf_counter() - start
-        if self.fused_loss is not None:  # its losses are all scalars
-            return TensorDict({key: value.detach() for key, value in losses.items()}, [])
-        return losses.select(*(key for key, value in losses.items() if value.numel() == 1)).detach()
-
-    def _losses(self, batch: TensorDictBase) -> TensorDictBase | dict[str, torch.Tensor]:
-        if self.fused_loss is None:
-            return self.loss(batch)
-        keys = self.loss.tensor_keys
-        observation_key = self.actor.in_keys[0]
-        return self.fused_loss(
-            batch.get(observation_key),
-            batch.get(keys.action),
-            batch.get(("next", keys.reward)),
-            batch.get(("next", observation_key)),
-            batch.get(("next", keys.terminated)),
-        )
-
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """:meth:`optimize`, then a target update: one SAC update outside a trainer.
-
-        Returns:
-            ``{"loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"}`` as floats.
-        """
-        losses = self.optimize(batch)
-        self.target_updater.step()
-        # One device-to-host copy for all scalars (a sync per scalar adds up on CUDA).
-        values = torch.stack([value.reshape(()) for value in losses.values()]).tolist()
-        return dict(zip(losses.keys(), values))
-
-    @property
-    def stepper(self) -> "SACOptimizationStepper":
-        """This agent's update as a TorchRL optimisation stepper (for a ``Trainer``)."""
-        return SACOptimizationStepper(self)
-
-    def state_dict(self) -> dict:
-        """Networks, targets, α, optimiser states and the observation transform's statistics
-        (the replay is saved separately)."""
-        state = {
-            "loss": self.loss.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "num_updates": self.num_updates,
-        }
-        if self.observation_transform is not None:
-            state["observation_transform"] = self.observation_transform.state_dict()
-        return state
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restores what :meth:`state_dict` returned."""
-        self.loss.load_state_dict(state["loss"])
-        if self.observation_transform is not None:
-            self.observation_transform.load_state_dict(state["observation_transform"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.num_updates = state["num_updates"]
-
-
-class ForeachSoftUpdate(SoftUpdate):
-    """TorchRL's :class:`~torchrl.objectives.SoftUpdate` as one ``_foreach_lerp_`` over all
-    target tensors (its per-tensor loop costs more than the arithmetic at small sizes); the
-    same ``θ' ← θ' + (1 − eps)(θ − θ')``."""
-
-    def step(self) -> None:
-        if not self.initialized:
-            raise RuntimeError("ForeachSoftUpdate must be initialized (init_()) before step().")
-        if not hasattr(self, "_pairs"):
-            for name in self._target_names:
-                getattr(self.loss_module, name)
-            keys = [unravel_key_to_tuple(key) for key in self._sources.keys(True, True)]
-            self._pairs = (
-                [self._targets.get((f"target_{key[0]}", *key[1:])).data for key in keys],
-                [self._sources.get(key).data for key in keys],
-            )
-        torch._foreach_lerp_(*self._pairs, 1 - self.eps)
 
 
 class SACOptimizationStepper(OptimizationStepper):
     """A TorchRL optimisation stepper running :meth:`SACAgent.optimize`: one backward pass
-    and a step of the agent's optimiser (register a target-update hook beside it)."""
+    and a step of the agent's optimiser (register a target-update hook beside it).
+
+    Its state is the agent's (:meth:`SACAgent.state_dict`: networks, targets, α, the Adam
+    moments, the update count), so a trainer's checkpoint carries the optimiser state.
+    """
 
     def __init__(self, agent: SACAgent):
         self.agent = agent
@@ -429,230 +70,470 @@ class SACOptimizationStepper(OptimizationStepper):
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         return self.agent.optimize(sub_batch)
 
+    def state_dict(self) -> dict:
+        return self.agent.state_dict()
 
-def _unbatched_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:
-    if not isinstance(action_spec, Bounded):
-        raise ValueError(
-            f"make_sac: action_spec is a {type(action_spec).__name__}, expected a Bounded "
-            "(continuous, finite low/high) spec: SAC's tanh policy is scaled to the bounds."
-        )
-    low, high = action_spec.space.low, action_spec.space.high
-    dim = action_spec.shape[-1]
-    # A batched env's spec repeats the same bounds for every sub-env.
-    low, high = low.reshape(-1, dim), high.reshape(-1, dim)
-    if not ((low == low[0]).all() and (high == high[0]).all()):
-        raise ValueError("make_sac: action bounds differ across the batch dims of action_spec.")
-    low, high = low[0], high[0]
-    if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (high > low).all()):
-        raise ValueError(
-            f"make_sac: action bounds low={low.tolist()}, high={high.tolist()}, expected "
-            "finite values with high > low."
-        )
-    return low, high
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.agent.load_state_dict(state_dict)
+
+# Module logger; the ``logger`` argument of train_policy_in_env is a TorchRL metrics logger.
+_LOG = logging.getLogger(__name__)
+
+_LOGGED = ("loss_actor", "loss_qvalue", "loss_value", "loss_alpha", "alpha", "entropy")
+#: When the SAC updates run: after each frozen-policy episode (the authors') or each step.
+UPDATE_SCHEDULES = ("episode", "step")
+#: Which collector a trainer uses (see :func:`make_sac_trainer`).
+COLLECTORS = ("auto", "imagined", "torchrl")
 
 
-def make_sac(
-    observation_dim: int,
-    action_spec: TensorSpec,
-    *,
-    config: SACConfig | None = None,
-    observation_key: NestedKey = "observation",
-    action_key: NestedKey = "action",
-    reward_key: NestedKey = "reward",
-    observation_transform: Transform | None = None,
-) -> SACAgent:
-    """Builds a SAC learner for a flat observation and a bounded continuous action.
+class WarmupBoundaryTrainer(Trainer):
+    """TorchRL's :class:`~torchrl.trainers.Trainer` with the authors' warm-up boundary.
+
+    TorchRL starts optimising on the batch that completes ``init_random_frames``; the authors
+    update only after policy steps, so the last random batch is not followed by updates.
+    """
+
+    def optim_steps(self, batch, **kwargs) -> None:
+        if batch is not None and self.collected_frames <= self.collector.init_random_frames:
+            return
+        super().optim_steps(batch, **kwargs)
+
+
+class EpisodeStats(TrainerHookBase):
+    """Per-episode statistics of a :class:`WarmupBoundaryTrainer`: returns, mean losses, counts, times.
+
+    Each collected batch is one step of every actor (``batches_per_episode = steps_per_episode``)
+    or one whole episode of every actor, time as its last batch dim (``batches_per_episode=1``);
+    the first ``warmup_episodes`` episodes are random.
 
     Args:
-        observation_dim: size of the (last dim of the) observation.
-        action_spec: the env's action spec (batched or not); must be ``Bounded``.
-        config: hyperparameters; ``SACConfig()`` by default.
-        observation_key: entry the actor and critics read.
-        action_key: entry the actor writes.
-        reward_key: entry under ``"next"`` the critics learn from (changeable later with
-            :meth:`SACAgent.set_reward_key`).
-        observation_transform: a TorchRL transform that writes ``observation_key`` from an
-            env's output (e.g. ``ObservationNorm(..., out_keys=[observation_key])``); the
-            agent's :meth:`~SACAgent.policy` applies it before the actor.
-
-    Returns:
-        A :class:`SACAgent` on ``config.device``.
-
-    Raises:
-        ValueError: for a non-positive ``observation_dim`` or an unbounded action spec.
-
-    Example:
-        >>> from torchrl.data import Bounded
-        >>> agent = make_sac(3, Bounded(-2.0, 2.0, shape=(1,)),
-        ...                  config=SACConfig(hidden_sizes=(16,)), reward_key="utility")
-        >>> agent.reward_key
-        'utility'
-    """
-    config = SACConfig() if config is None else config
-    if not (isinstance(observation_dim, int) and observation_dim >= 1):
-        raise ValueError(f"make_sac: observation_dim={observation_dim!r}, expected an int >= 1.")
-    low, high = _unbatched_bounds(action_spec)
-    device = torch.device(config.device)
-    low, high = low.to(device), high.to(device)
-    action_dim = low.numel()
-    activation = ACTIVATIONS[config.activation]
-
-    actor_net = nn.Sequential(
-        MLP(
-            in_features=observation_dim,
-            out_features=2 * action_dim,
-            num_cells=list(config.hidden_sizes),
-            activation_class=activation,
-            device=device,
-        ),
-        TanhRangeNormalParams() if config.log_std == "tanh_range" else NormalParamExtractor(
-            scale_mapping="biased_softplus_1.0", scale_lb=1e-4
-        ),
-    )
-    unbatched_spec = Bounded(low, high, shape=(action_dim,), device=device, dtype=low.dtype)
-    actor = ProbabilisticActor(
-        TensorDictModule(actor_net, in_keys=[observation_key], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"],
-        out_keys=[action_key],
-        spec=unbatched_spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": low, "high": high},
-        return_log_prob=False,
-    )
-    qvalue = ValueOperator(
-        _QNetwork(observation_dim, action_dim, config, activation, device),
-        in_keys=[observation_key, action_key],
-    )
-    value = None
-    if config.version == 1:
-        value = ValueOperator(
-            MLP(in_features=observation_dim, out_features=1, num_cells=list(config.hidden_sizes),
-                activation_class=activation, device=device),
-            in_keys=[observation_key],
-        )
-    loss = PenalizedSACLoss(
-        actor,
-        qvalue,
-        value,
-        num_qvalue_nets=2,
-        loss_function=config.loss_function,
-        alpha_init=config.alpha,
-        fixed_alpha=config.fixed_alpha,
-        target_entropy=config.target_entropy,
-        action_spec=unbatched_spec,
-        # SAC v1 as the authors': the value target reads the live Q networks (they keep no Q
-        # targets; only the value network has a Polyak copy).
-        delay_qvalue=config.version == 2,
-        action_penalty=config.action_penalty,
-    )
-    if config.init == "orthogonal":
-        # After SACLoss: it resamples the second Q network's copy of the parameters.
-        for params in (loss.actor_network_params, loss.qvalue_network_params, loss.value_network_params):
-            if params is not None:
-                orthogonal_init_(params)
-        with warnings.catch_warnings():
-            # The agent's SoftUpdate comes after: TorchRL would warn that none is associated yet.
-            warnings.filterwarnings("ignore", message="No target network updater")
-            for name in ("actor", "qvalue", "value"):
-                target = getattr(loss, f"target_{name}_network_params", None)
-                if target is not None:
-                    target.update_(getattr(loss, f"{name}_network_params").detach())
-    loss.set_keys(action=action_key)
-    loss.make_value_estimator(gamma=config.gamma)
-    logger.debug(
-        "make_sac: obs %d, action %d, hidden %s, alpha %g (%s)",
-        observation_dim,
-        action_dim,
-        config.hidden_sizes,
-        config.alpha,
-        "fixed" if config.fixed_alpha else "tuned",
-    )
-    return SACAgent(
-        config=config,
-        actor=actor,
-        qvalue=qvalue,
-        loss=loss,
-        observation_key=observation_key,
-        reward_key=reward_key,
-        observation_transform=observation_transform,
-    )
-
-
-class _QNetwork(nn.Module):
-    """``Q(s, a)``: an MLP on the concatenated observation and action."""
-
-    def __init__(self, observation_dim, action_dim, config, activation, device):
-        super().__init__()
-        self.mlp = MLP(
-            in_features=observation_dim + action_dim,
-            out_features=1,
-            num_cells=list(config.hidden_sizes),
-            activation_class=activation,
-            device=device,
-        )
-
-    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.mlp(torch.cat([observation, action], dim=-1))
-
-
-class TanhRangeNormalParams(nn.Module):
-    """Splits the actor's output into ``(loc, scale)`` with the authors' log-std squash
-    ``log σ = min + ½ (max − min)(tanh(x) + 1)``, in ``[min, max]`` (MAX's SAC: −20, 2; −9 at
-    ``x = 0``).
-
-    Example:
-        >>> loc, scale = TanhRangeNormalParams()(torch.zeros(1, 4))
-        >>> scale.log()
-        tensor([[-9., -9.]])
-    """
-
-    def __init__(self, low: float = LOG_STD_MIN, high: float = LOG_STD_MAX):
-        super().__init__()
-        self.low, self.high = float(low), float(high)
-
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loc, raw = x.chunk(2, -1)
-        log_std = self.low + 0.5 * (self.high - self.low) * (torch.tanh(raw) + 1)
-        return loc, log_std.exp()
-
-
-class PenalizedSACLoss(SACLoss):
-    """TorchRL's :class:`~torchrl.objectives.SACLoss` with the authors' actor regulariser.
-
-    The actor loss gains ``c · mean(tanh(μ)²) + c · mean(log σ²)``, where ``μ`` and ``σ`` are
-    the tanh-Gaussian's pre-squash mean and std on the batch (MAX's SAC, ``c = 0.001``): it
-    keeps the mean inside tanh's linear range and the log-std near 0 against the entropy
-    bonus. They are read from the ``loc`` / ``scale`` entries that the actor's
-    ``get_dist`` writes into the batch; ``action_penalty=0`` is TorchRL's loss.
+        batches_per_episode: batches per episode.
+        warmup_episodes: leading episodes of random actions.
+        reward_key: the entry under ``"next"`` whose sum is the episode return.
 
     Keyword Args:
-        action_penalty: ``c >= 0``.
-        **kwargs: those of :class:`~torchrl.objectives.SACLoss`.
+        logger: an optional TorchRL logger; per policy episode, ``"sac/episode_return"`` and
+            ``"sac/<loss>"`` are logged with the episode index as step.
     """
 
-    def __init__(self, *args, action_penalty: float = 0.0, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.action_penalty = float(action_penalty)
+    def __init__(self, batches_per_episode: int, warmup_episodes: int, reward_key: NestedKey, *, logger=None):
+        self.batches_per_episode = batches_per_episode
+        self.warmup_episodes = warmup_episodes
+        self.reward_key = ("next", *_as_tuple(reward_key))
+        self.logger = logger
+        self.stats: dict = {
+            "episode_returns": [],
+            "warmup_returns": [],
+            **{name: [] for name in _LOGGED},
+            "reactive_losses": {},
+            "updates": 0,
+            "env_steps": 0,
+            "dropped_nonfinite": 0,
+            "time_update_s": 0.0,
+        }
+        self._batches = 0
+        self._return = None
+        self._losses: list[TensorDictBase] = []
 
-    def actor_loss(self, tensordict: TensorDictBase):
-        loss, metadata = super().actor_loss(tensordict)
-        if self.action_penalty:
-            loc, scale = tensordict.get("loc"), tensordict.get("scale")
-            penalty = torch.tanh(loc).pow(2).mean() + scale.log().pow(2).mean()
-            loss = loss + self.action_penalty * penalty
-        return loss, metadata
+    def on_batch(self, batch: TensorDictBase) -> None:
+        """``pre_steps_log``: adds the batch's rewards to the running episode return."""
+        reward = batch.get(self.reward_key).reshape(*batch.shape, -1).sum(-1)
+        if self.batches_per_episode == 1:
+            reward = reward.sum(-1)  # a whole episode: time is the last batch dim
+        reward = reward.reshape(-1)
+        self._return = reward if self._return is None else self._return + reward
+        self.stats["env_steps"] += batch.numel()
+        self._batches += 1
+
+    def on_losses(self, optim_steps: int, average_losses: TensorDictBase | None) -> None:
+        """``post_optim_complete_log``: keeps the batch's mean losses for the episode's mean."""
+        if average_losses is not None:
+            self._losses.append(average_losses)
+
+    def on_step_end(self) -> None:
+        """``post_steps``: closes the episode after its last batch."""
+        if self._batches % self.batches_per_episode:
+            return
+        episode = self._batches // self.batches_per_episode - 1
+        mean_return = self._return.float().mean().item()
+        self._return = None
+        if episode < self.warmup_episodes:
+            self.stats["warmup_returns"].append(mean_return)
+            _LOG.debug("episode %d (warm-up): return %.4g", episode, mean_return)
+            return
+        self.stats["episode_returns"].append(mean_return)
+        means = mean_losses(self._losses)
+        self._losses = []
+        for name in _LOGGED:
+            self.stats[name].append(means.get(name, float("nan")))
+        if self.logger is not None:
+            index = episode - self.warmup_episodes
+            self.logger.log_scalar("sac/episode_return", mean_return, step=index)
+            for name, value in means.items():
+                self.logger.log_scalar(f"sac/{name}", value, step=index)
+        _LOG.debug("episode %d (policy): return %.4g", episode, mean_return)
+
+    def register(self, trainer: Trainer, name: str = "episode_stats") -> None:
+        trainer.register_op("pre_steps_log", self.on_batch)
+        trainer.register_op("post_optim_complete_log", self.on_losses)
+        trainer.register_op("post_steps", self.on_step_end)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict:
+        return {"stats": self.stats, "batches": self._batches}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.stats, self._batches = state_dict["stats"], state_dict["batches"]
 
 
-@torch.no_grad()
-def orthogonal_init_(params: TensorDictBase) -> None:
-    """Orthogonal weights (gain 1) and zero biases, in place, for every linear layer in
-    ``params`` (a loss's functional parameters; a leading dim of stacked copies, as the twin
-    Q networks', gets an independent draw per copy)."""
-    for key, value in params.items(True, True):
-        name = key[-1] if isinstance(key, tuple) else key
-        if name == "bias":
-            value.zero_()
-        elif name == "weight":
-            flat = value.data.reshape(-1, *value.shape[-2:])
-            for matrix in flat:
-                nn.init.orthogonal_(matrix)
+class DropNonFinite(TrainerHookBase):
+    """``batch_process``: extends the replay with the batch's transitions, dropping (and
+    counting) those that hold a NaN or an Inf, as the authors' ``Replay.add`` does.
+
+    A model driven far from its data can predict non-finite states; one of them in the replay
+    would turn every later update's loss into NaN. The batch the trainer's later hooks see is
+    left as collected (statistics still count every transition the env produced).
+
+    Args:
+        extend: ``extend(transitions)``, e.g. a :class:`~torchrl.trainers.ReplayBufferTrainer`'s.
+        stats: a dict whose ``"dropped_nonfinite"`` entry counts the dropped transitions.
+    """
+
+    def __init__(self, extend: Callable, stats: dict):
+        self.extend, self.stats = extend, stats
+
+    def __call__(self, batch: TensorDictBase) -> None:
+        flat = batch.reshape(-1)
+        finite = torch.ones(flat.shape, dtype=torch.bool, device=flat.device)
+        for value in flat.values(True, True):
+            if value.is_floating_point():
+                finite &= torch.isfinite(value).reshape(flat.shape[0], -1).all(-1)
+        dropped = int((~finite).sum())  # one host sync per batch (an episode, or a step)
+        if dropped:
+            self.stats["dropped_nonfinite"] = self.stats.get("dropped_nonfinite", 0) + dropped
+            flat = flat[finite]
+        if flat.numel():
+            self.extend(flat)
+
+    def register(self, trainer: Trainer, name: str = "drop_nonfinite") -> None:
+        trainer.register_op("batch_process", self)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict:
+        return {"dropped_nonfinite": self.stats.get("dropped_nonfinite", 0)}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.stats["dropped_nonfinite"] = state_dict["dropped_nonfinite"]
+
+
+def make_sac_trainer(
+    env: EnvBase,
+    agent: SACAgent,
+    *,
+    total_steps: int,
+    random_steps: int = 0,
+    updates_per_step: int = 1,
+    reward_key: NestedKey = "reward",
+    steps_per_episode: int | None = None,
+    update_schedule: str = "episode",
+    stats: dict | None = None,
+    progress: bool = False,
+    collector: str = "auto",
+) -> WarmupBoundaryTrainer:
+    """A TorchRL trainer for SAC on ``("next", reward_key)`` of a (batched) env.
+
+    ``update_schedule="step"``: every collected batch is one step of the env's ``B`` actors,
+    stored in the agent's replay (only
+    :attr:`~torchrl_bmbrl.agents.sac.SACAgent.transition_keys`, finite ones) and followed by
+    ``updates_per_step`` updates. ``"episode"`` (the authors'): every batch is a whole episode
+    of ``steps_per_episode`` steps of the ``B`` actors, collected with the policy frozen, then
+    ``updates_per_step × steps_per_episode`` updates. No updates follow the first
+    ``random_steps`` steps, which take uniformly random actions.
+
+    Args:
+        env: a TorchRL env with the agent's observation (or what the agent's observation
+            transform reads), a bounded action and ``("next", reward_key)``. It may live on
+            another device than the agent (a real env on CPU, the agent on CUDA).
+        agent: the :class:`~torchrl_bmbrl.agents.sac.SACAgent`; its replay is extended.
+        total_steps: env steps (batches) to collect.
+        random_steps: leading steps with random actions and no updates.
+        updates_per_step: SAC updates per step.
+        reward_key: the entry under ``"next"`` the critic regresses on.
+        steps_per_episode: episodes are truncated after this many steps by a
+            :class:`~torchrl.envs.StepCounter` that the collector adds; ``None`` (or an env
+            with its own step counter) keeps the env's episodes. Required by ``"episode"``.
+        update_schedule: ``"episode"`` or ``"step"`` (see above).
+        stats: a dict in which :class:`DropNonFinite` counts ``"dropped_nonfinite"``.
+        progress: TorchRL's progress bar.
+        collector: ``"imagined"``: an
+            :class:`~torchrl_bmbrl.collectors.ImaginedEpisodeCollector` (the ``"episode"``
+            schedule on an imagined env of
+            :func:`~torchrl_bmbrl.configs.factories.make_imagined_env`: the same batches
+            without TorchRL's per-step machinery); ``"torchrl"``: TorchRL's
+            :class:`~torchrl.collectors.Collector`; ``"auto"`` (default): the first where it
+            applies.
+
+    Returns:
+        A :class:`WarmupBoundaryTrainer` with its replay, optimisation and target-update hooks registered;
+        register more (e.g. :class:`EpisodeStats`) before ``train()``.
+    """
+    if update_schedule not in UPDATE_SCHEDULES:
+        raise ValueError(f"make_sac_trainer: update_schedule={update_schedule!r}, expected one of {UPDATE_SCHEDULES}.")
+    if update_schedule == "episode" and steps_per_episode is None:
+        raise ValueError("make_sac_trainer: update_schedule='episode' needs steps_per_episode (the batch is an episode).")
+    if collector not in COLLECTORS:
+        raise ValueError(f"make_sac_trainer: collector={collector!r}, expected one of {COLLECTORS}.")
+    why_not = "the schedule is per step" if update_schedule != "episode" else episode_collector_unsupported(env, steps_per_episode)
+    if collector == "imagined" and why_not is not None:
+        raise ValueError(f"make_sac_trainer: collector='imagined', but {why_not}.")
+    agent.set_reward_key(reward_key)
+    actors = env.batch_size.numel()
+    steps_per_batch = steps_per_episode if update_schedule == "episode" else 1
+    has_step_counter = any("step_count" in _as_tuple(key) for key in env.output_spec.keys(True, True))
+    if collector != "torchrl" and why_not is None:
+        collector = ImaginedEpisodeCollector(
+            env, agent.policy(deterministic=False), total_frames=total_steps * actors,
+            init_random_frames=random_steps * actors, storing_device=agent.device,
+        )
+    else:
+        collector = Collector(
+            env,
+            agent.policy(deterministic=False),
+            frames_per_batch=actors * steps_per_batch,
+            total_frames=total_steps * actors,
+            init_random_frames=random_steps * actors,
+            max_frames_per_traj=0 if has_step_counter or steps_per_episode is None else steps_per_episode,
+            policy_device=agent.device,
+            env_device=env.device,
+            storing_device=agent.device,
+            track_traj_ids=False,
+            trust_policy=True,
+            # The actor is a feed-forward MLP: no recurrent-state transform to add to the env.
+            auto_register_policy_transforms=False,
+            # No policy call at construction: it would draw, and shift the run's random stream.
+            use_buffers=False,
+        )
+    trainer = WarmupBoundaryTrainer(
+        collector=collector,
+        total_frames=collector.total_frames,
+        frame_skip=1,
+        optim_steps_per_batch=updates_per_step * steps_per_batch,
+        loss_module=agent.loss,
+        optimization_stepper=SACOptimizationStepper(agent),
+        progress_bar=progress,
+        auto_log_optim_steps=False,
+    )
+    SelectKeys(agent.transition_keys).register(trainer)
+    replay = ReplayBufferTrainer(agent.replay_buffer, flatten_tensordicts=True, device=agent.device)
+    # Its extend (of the finite transitions) and sample only: the replay has no priorities.
+    DropNonFinite(replay.extend, {} if stats is None else stats).register(trainer)
+    trainer.register_op("process_optim_batch", timed_sample(agent, replay.sample))
+    trainer.register_module("replay_buffer", replay)
+    # After every update, as SACAgent.update does (TorchRL's own registration is per batch).
+    trainer.register_op("post_optim", TargetNetUpdaterHook(agent.target_updater))
+    return trainer
+
+
+def train_policy_in_env(
+    env: EnvBase | None,
+    agent: SACAgent,
+    *,
+    episodes: int,
+    steps_per_episode: int,
+    warmup_episodes: int = 3,
+    updates_per_step: int = 1,
+    update_schedule: str = "episode",
+    reward_key: NestedKey = "reward",
+    prefill: TensorDictBase | None = None,
+    reactive_updates: int = 0,
+    reset_replay: bool = False,
+    progress: bool = False,
+    logger=None,
+    collector: str = "auto",
+) -> dict:
+    """Trains ``agent`` with SAC on ``("next", reward_key)`` of a (batched) TorchRL env.
+
+    Args:
+        env: any TorchRL env with a flat observation (``agent.observation_key``), a bounded
+            action and ``("next", reward_key)`` in its specs; batch dims are flattened into the
+            replay. It must live on the agent's device. Not stepped (nor checked) when
+            ``warmup_episodes + episodes == 0`` (reactive-only training).
+        agent: a :class:`~torchrl_bmbrl.agents.sac.SACAgent`; its replay buffer keeps
+            whatever it held before (build a fresh agent for a fresh start).
+        episodes: policy episodes.
+        steps_per_episode: env steps per episode (imagination horizon).
+        warmup_episodes: episodes of uniform random actions before the first policy episode.
+        updates_per_step: SAC updates per env step.
+        update_schedule: ``"episode"`` (default, the authors'): each policy episode runs with
+            the policy frozen and ``updates_per_step × steps_per_episode`` updates follow it;
+            ``"step"``: ``updates_per_step`` updates after every env step.
+        reward_key: the entry under ``"next"`` to learn from (``"reward"``, ``"utility"``...).
+        prefill: transitions added to the replay first (must hold ``agent.transition_keys``
+            for this ``reward_key``), e.g. real transitions relabelled by a utility.
+        reactive_updates: SAC updates on the replay right after ``prefill`` (authors: 100).
+        reset_replay: empty the replay after the reactive updates, so that only the env's
+            transitions train the policy from then on (the authors' exploration agent).
+        progress: show TorchRL's trainer progress bar.
+        logger: an optional TorchRL logger (``log_scalar(name, value, step)``); per-episode
+            means are logged under ``"sac/<name>"`` with the episode index as step.
+        collector: which collector runs the episodes, as in :func:`make_sac_trainer`.
+
+    Returns:
+        A dict with ``episode_returns`` (per policy episode: the batch mean of the summed
+        rewards), ``warmup_returns``, per-episode means of ``loss_actor``, ``loss_qvalue``,
+        ``loss_alpha``, ``alpha``, ``entropy`` (lists), ``reactive_losses`` (the means over the
+        reactive updates, or ``{}``), ``updates``, ``env_steps`` (transitions the env
+        produced), ``dropped_nonfinite`` (those of them with a NaN or Inf, never stored),
+        ``replay_size``, and wall times ``time_update_s`` (the SAC updates: drawing
+        their batches and the gradient steps), ``time_env_s`` (the trainer's loop without its
+        updates: collection, storage, hooks) and ``time_s`` (all of it, with the trainer's
+        construction; on CUDA, asynchronous kernels make the split approximate).
+
+    Raises:
+        ValueError: for a bad count, a ``reward_key`` the env does not declare, an env on
+            another device than the agent, or a ``prefill`` lacking required entries; all
+            before the first step.
+    """
+    _check_counts(
+        episodes=episodes,
+        steps_per_episode=steps_per_episode,
+        warmup_episodes=warmup_episodes,
+        updates_per_step=updates_per_step,
+        reactive_updates=reactive_updates,
+    )
+    if update_schedule not in UPDATE_SCHEDULES:
+        raise ValueError(f"train_policy_in_env: update_schedule={update_schedule!r}, expected one of {UPDATE_SCHEDULES}.")
+    if reactive_updates > 0 and (prefill is None or prefill.numel() == 0) and not len(
+        agent.replay_buffer
+    ):
+        raise ValueError(
+            f"train_policy_in_env: reactive_updates={reactive_updates} with no prefill and an "
+            "empty replay: there is nothing to update on."
+        )
+    collect = warmup_episodes + episodes > 0
+    if collect:
+        # Reactive-only training (no episodes) never steps the env: its specs don't matter.
+        _check_env(env, agent, reward_key)
+    agent.set_reward_key(reward_key)
+    keys = agent.transition_keys
+    if prefill is not None:
+        missing = [key for key in keys if key not in prefill.keys(True, True)]
+        if missing:
+            raise ValueError(
+                f"train_policy_in_env: prefill lacks {missing}; SAC on reward_key="
+                f"{reward_key!r} needs {keys}."
+            )
+    replay = agent.replay_buffer
+    start = time.perf_counter()
+    updates_before, update_time_before = agent.num_updates, agent.update_time_s
+    reactive_losses: dict[str, float] = {}
+    if prefill is not None and prefill.numel() > 0:
+        replay.extend(prefill.select(*keys).reshape(-1))
+    if reactive_updates:
+        # Optimisation steps with no collection: the same gradient step and target update.
+        losses = []
+        for _ in range(reactive_updates):
+            losses.append(agent.optimize(timed_sample(agent, replay.sample)(None)))
+            agent.target_updater.step()
+        reactive_losses = mean_losses(losses)
+        _LOG.info("%d reactive updates on a replay of %d transitions: %s",
+                  reactive_updates, len(replay), reactive_losses)
+    if reset_replay:
+        replay.empty()
+    if collect:
+        episode_stats = EpisodeStats(
+            1 if update_schedule == "episode" else steps_per_episode, warmup_episodes, reward_key, logger=logger
+        )
+        trainer = make_sac_trainer(
+            env, agent, total_steps=(warmup_episodes + episodes) * steps_per_episode,
+            random_steps=warmup_episodes * steps_per_episode, updates_per_step=updates_per_step,
+            reward_key=reward_key, steps_per_episode=steps_per_episode, update_schedule=update_schedule,
+            stats=episode_stats.stats, progress=progress, collector=collector,
+        )
+        episode_stats.register(trainer)
+        train_start, updates_time = time.perf_counter(), agent.update_time_s
+        trainer.train()
+        # The imagination loop: collection, storage and hooks, without the updates inside it.
+        time_env = time.perf_counter() - train_start - (agent.update_time_s - updates_time)
+        stats = episode_stats.stats
+    else:
+        stats = EpisodeStats(steps_per_episode, warmup_episodes, reward_key).stats
+    if stats["dropped_nonfinite"]:
+        _LOG.warning(
+            "SAC on %r: dropped %d of %d env transitions holding a NaN or an Inf (never trained on).",
+            reward_key, stats["dropped_nonfinite"], stats["env_steps"],
+        )
+    stats["reactive_losses"] = reactive_losses
+    stats["updates"] = agent.num_updates - updates_before
+    stats["time_update_s"] = agent.update_time_s - update_time_before
+    stats["replay_size"] = len(replay)
+    stats["time_s"] = time.perf_counter() - start
+    stats["time_env_s"] = time_env if collect else 0.0
+    _LOG.info(
+        "SAC on %r: %d episodes, %d env transitions, %d updates in %.1f s (updates %.1f s); last return %s",
+        reward_key, episodes, stats["env_steps"], stats["updates"], stats["time_s"], stats["time_update_s"],
+        f"{stats['episode_returns'][-1]:.4g}" if stats["episode_returns"] else "n/a",
+    )
+    return stats
+
+
+def timed_sample(agent: SACAgent, sample):
+    """``sample(batch)``, its wall time added to ``agent.update_time_s``: an update's cost is
+    drawing its batch and its gradient step."""
+
+    def timed(batch):
+        start = time.perf_counter()
+        out = sample(batch)
+        agent.update_time_s += time.perf_counter() - start
+        return out
+
+    return timed
+
+
+def mean_losses(losses: list) -> dict[str, float]:
+    """The mean of each scalar entry over a list of loss TensorDicts (one host copy)."""
+    if not losses:
+        return {}
+    names = [name for name, value in losses[0].items() if value.numel() == 1]
+    table = torch.stack([torch.stack([td.get(name).reshape(()).float() for name in names]) for td in losses])
+    return dict(zip(names, table.mean(0).tolist()))
+
+
+def _as_tuple(key: NestedKey) -> tuple:
+    key = unravel_key(key)
+    return key if isinstance(key, tuple) else (key,)
+
+
+def _check_counts(**counts: int) -> None:
+    minimum = {"steps_per_episode": 1, "updates_per_step": 1}
+    for name, value in counts.items():
+        low = minimum.get(name, 0)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+            raise ValueError(f"train_policy_in_env: {name}={value!r}, expected an int >= {low}.")
+
+
+def _same_device(a: torch.device, b: torch.device) -> bool:
+    # "cuda" and "cuda:0" name the same device when the current device is 0.
+    return a.type == b.type and (a.index is None or b.index is None or a.index == b.index)
+
+
+def _check_env(env: EnvBase, agent: SACAgent, reward_key: NestedKey) -> None:
+    if env.device is not None and not _same_device(torch.device(env.device), agent.device):
+        raise ValueError(
+            f"train_policy_in_env: env is on {env.device} but the agent on {agent.device}; "
+            "build both on the same device."
+        )
+    declared = set(env.full_reward_spec.keys(True, True)) | set(
+        env.full_observation_spec.keys(True, True)
+    )
+    if unravel_key(reward_key) not in declared:
+        raise ValueError(
+            f"train_policy_in_env: reward_key={reward_key!r} is not in the env's reward or "
+            f"observation specs; declared entries: {sorted(map(str, declared))}."
+        )
+    observation_key = unravel_key(agent.observation_key)
+    if observation_key not in env.full_observation_spec.keys(True, True):
+        raise ValueError(
+            f"train_policy_in_env: the agent reads {agent.observation_key!r}, which the env "
+            "does not declare in its observation spec."
+        )

@@ -19,7 +19,7 @@ Example:
     ...     {("prediction", "delta_loc"): torch.tensor([[[1.0, 0.0], [3.0, 0.0]]])},
     ...     batch_size=[1],
     ... )
-    >>> make_utility("disagreement")(td)["utility"]
+    >>> make_utility("disagreement", squash=False)(td)["utility"]  # the raw utility
     tensor([[0.5000]])
 """
 
@@ -66,9 +66,10 @@ class UtilityModule(TensorDictModuleBase):
 
     Keyword Args:
         out_key: where to write the utility (default ``"utility"``).
-        squash: if True, write ``squash_scale · sigmoid(u / squash_temperature)`` instead of
-            ``u`` (the authors' bounded reward for SAC; see
-            :func:`~torchrl_bmbrl.utilities.functional.squash`). Default False.
+        squash: write ``squash_scale · sigmoid(u / squash_temperature)`` instead of ``u``
+            (default True: the authors' bounded reward for SAC, as every recipe runs it; see
+            :func:`~torchrl_bmbrl.utilities.functional.squash`); False writes the raw ``u``
+            (:meth:`compute`).
         squash_scale: the squash's upper bound (default 3.5).
         squash_temperature: the squash's input scale (default 100).
     """
@@ -78,7 +79,7 @@ class UtilityModule(TensorDictModuleBase):
         in_keys: Sequence[NestedKey],
         *,
         out_key: NestedKey = UTILITY_KEY,
-        squash: bool = False,
+        squash: bool = True,
         squash_scale: float = 3.5,
         squash_temperature: float = 100.0,
     ) -> None:
@@ -186,7 +187,7 @@ class GaussianEntropy(UtilityModule):
         >>> from tensordict import TensorDict
         >>> cov = torch.eye(2).expand(3, 2, 2)
         >>> td = TensorDict({("prediction", "delta_epistemic_cov"): cov}, batch_size=[3])
-        >>> mod = GaussianEntropy(source="covariance", form="logdet", jitter=0.0)
+        >>> mod = GaussianEntropy(source="covariance", form="logdet", jitter=0.0, squash=False)
         >>> mod(td)["utility"].squeeze(-1)
         tensor([0., 0., 0.])
     """

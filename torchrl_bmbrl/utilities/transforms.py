@@ -46,7 +46,7 @@ class UtilityReward(Transform):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_bmbrl.utilities import UtilityReward, make_utility
-        >>> t = UtilityReward(make_utility("disagreement"), out_key=("next", "reward"))
+        >>> t = UtilityReward(make_utility("disagreement", squash=False), out_key=("next", "reward"))
         >>> batch = TensorDict({("prediction", "delta_loc"): torch.tensor([[[1.0], [3.0]]])},
         ...                    batch_size=[1])
         >>> t(batch)["next", "reward"]

@@ -19,8 +19,6 @@ from torchrl_bmbrl.models.base import (
     FitPlan,
     check_hidden_sizes,
     check_num_samples,
-    gaussian_nll,
-    gaussian_nll_terms,
 )
 from torchrl_bmbrl.models.laplace.curvature import (
     NOISES,
@@ -40,11 +38,11 @@ from torchrl_bmbrl.models.laplace.hyperparameters import (
 from torchrl_bmbrl.models.laplace.jacobian import subnet_jacobian_t
 from torchrl_bmbrl.models.laplace.predictive import (
     PREDICTIVES,
-    linearized_moments,
-    linearized_samples,
     PosteriorDrawPool,
     covariance_factor,
     dense_forward,
+    linearized_moments,
+    linearized_samples,
     mc_forward,
     posterior_offsets,
 )
@@ -61,43 +59,9 @@ from torchrl_bmbrl.models.laplace.selection import (
 
 logger = logging.getLogger(__name__)
 
-#: Training objectives of the MAP network, see :meth:`SubnetLaplace._objective_loss`.
+#: Training objectives of the MAP network (see :class:`~torchrl_bmbrl.objectives.WorldModelLoss`).
 OBJECTIVES = ("nll", "map")
 _POSTERIOR_BUFFERS = ("subnet_index", "posterior_mean", "posterior_scale_tril")
-
-
-def map_objective(
-    mean: torch.Tensor,
-    logvar: torch.Tensor,
-    target: torch.Tensor,
-    *,
-    sq_norm: torch.Tensor,
-    num_parameters: int,
-    prior_precision: float,
-) -> torch.Tensor:
-    """The authors' LapMCRenyi minibatch loss (their ``DynamicsModel.loss`` with a prior):
-    ``Σ_batch Σ_d ((μ − t)²/σ² + log σ²) − Σ_θ log N(θ; 0, 1/λ)``.
-
-    The prior's negative log density is ``λ/2 · ‖θ‖² + P/2 · log(2π/λ)`` over the ``P``
-    parameters, added whole to every minibatch (not a ``B/n`` share of it).
-
-    Args:
-        mean, logvar: the network's outputs on the minibatch.
-        target: the normalised targets.
-
-    Keyword Args:
-        sq_norm: ``‖θ‖²`` over the parameters under the prior.
-        num_parameters: ``P``, how many parameters ``sq_norm`` sums over.
-        prior_precision: ``λ``.
-
-    Example:
-        >>> z = torch.zeros(2, 1)
-        >>> map_objective(z, z, z, sq_norm=torch.tensor(0.0), num_parameters=1, prior_precision=2 * math.pi)
-        tensor(0.)
-    """
-    nll = gaussian_nll_terms(mean, logvar, target).sum()
-    prior = 0.5 * prior_precision * sq_norm + 0.5 * num_parameters * math.log(2 * math.pi / prior_precision)
-    return nll + prior
 
 
 class SubnetLaplace(BayesianWorldModel):
@@ -160,7 +124,7 @@ class SubnetLaplace(BayesianWorldModel):
     predictive can be switched on a fitted model (``model.predictive = "linearized"``).
 
     Objective: ``"nll"`` (default) trains the MAP network with the mean Gaussian NLL of every
-    model; ``"map"`` with the authors' LapMCRenyi loss (:func:`map_objective`), the summed NLL
+    model; ``"map"`` with the authors' LapMCRenyi loss (:func:`~torchrl_bmbrl.objectives.world_model.map_objective`), the summed NLL
     of the minibatch plus the whole Gaussian prior over every parameter at the carried prior
     precision (:attr:`hyperparameters`).
     Both are :class:`~torchrl_bmbrl.objectives.WorldModelLoss` objectives, which :meth:`fit`
@@ -370,8 +334,8 @@ class SubnetLaplace(BayesianWorldModel):
     def posterior_fitted(self) -> bool:
         return self.subnet_index.numel() > 0
 
-    def reset_parameters(self) -> None:
-        self.net.reset_parameters()
+    def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:
+        self.net.reset_parameters(generator=generator)
         self._forget_posterior()
 
     def _forget_posterior(self) -> None:
@@ -452,19 +416,14 @@ class SubnetLaplace(BayesianWorldModel):
             return self.prior_precision
         return self.hyperparameters[0]
 
-    def _map_loss(self, x, t):
-        return gaussian_nll(*self.net(x), t)
+    def training_output(self, x):
+        return self.net(x)
 
-    def _objective_loss(self, x, t, *, objective):
-        """``"nll"`` as every model, or ``"map"``: :func:`map_objective` at :attr:`current_prior_precision`."""
-        if objective != "map":
-            return super()._objective_loss(x, t, objective=objective)
-        mean, logvar = self.net(x)
+    def prior_terms(self) -> tuple[torch.Tensor, int, float]:
+        """``(‖θ‖², P, λ)`` of the ``"map"`` objective's Gaussian prior: every network parameter
+        at :attr:`current_prior_precision` (see :func:`~torchrl_bmbrl.objectives.world_model.map_objective`)."""
         params = list(self.net.parameters())
-        return map_objective(
-            mean, logvar, t, sq_norm=sum(p.pow(2).sum() for p in params),
-            num_parameters=sum(p.numel() for p in params), prior_precision=self.current_prior_precision,
-        )
+        return sum(p.pow(2).sum() for p in params), sum(p.numel() for p in params), self.current_prior_precision
 
     # --- fitting -----------------------------------------------------------------------
     def _before_fit(self, x, t, *, generator) -> FitPlan:
@@ -495,7 +454,7 @@ class SubnetLaplace(BayesianWorldModel):
         Raises:
             ValueError: on bad data (see :meth:`fit`).
         """
-        x, t = self._normalized_batch(*self._training_tensors(data))
+        x, t = self.normalized_batch(*self.training_tensors(data))
         generator = torch.Generator()
         generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
         split = None
@@ -603,7 +562,7 @@ class SubnetLaplace(BayesianWorldModel):
 
     def _posterior_offsets(self, num_samples: int) -> torch.Tensor:
         """``θ_sub^(n) − θ_current`` for ``n`` fresh posterior samples, ``[S, n]`` in the model dtype."""
-        return posterior_offsets(self._covariance_factor(), self._mean_offset(), num_samples)
+        return posterior_offsets(self._covariance_factor(), self._mean_offset(), num_samples, generator=self.sample_generator)
 
     def _state_key(self) -> tuple:
         """Changes whenever the posterior or the network does (a refit, a loaded state)."""

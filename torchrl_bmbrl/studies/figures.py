@@ -5,8 +5,8 @@ from __future__ import annotations
 import pathlib
 from collections import defaultdict
 
-from torchrl_bmbrl.trainers.results import read_rows
-from torchrl_bmbrl.trainers.run_files import replace_atomically
+from torchrl_bmbrl.storage.results import read_rows
+from torchrl_bmbrl.storage.run_files import replace_atomically
 
 
 def collect_rows(paths: list[str | pathlib.Path]) -> list[dict]:
@@ -61,7 +61,7 @@ def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
             for x, (method, by_step) in enumerate(task_curves.items()):
                 (step, values), = by_step.items()
                 spread = "seeds" if len(seeds[(task, method)]) > 1 else "episodes"
-                bar = ax.bar(x, np.mean(values), yerr=np.std(values), capsize=4, alpha=0.7,
+                ax.bar(x, np.mean(values), yerr=np.std(values), capsize=4, alpha=0.7,
                              label=f"{method} (± std over {spread})")
                 ax.plot([x] * len(values), values, "o", color="k", ms=3)
             ax.set_xticks(range(len(task_curves)), list(task_curves))
@@ -102,7 +102,7 @@ def format_coverage(configs) -> str:
     import torch
 
     from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
-    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+    from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
     data = {}
     for cfg in configs:
@@ -139,7 +139,7 @@ def plot_coverage(configs, out: str | pathlib.Path) -> pathlib.Path | None:
     import numpy as np
 
     from torchrl_bmbrl.metrics.coverage import get_probe, wrap_angle
-    from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
+    from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
     runs = []
     for cfg in configs:

@@ -21,7 +21,7 @@ import pathlib
 
 import torch
 
-from torchrl_bmbrl.trainers.run_files import append_text, write_csv
+from torchrl_bmbrl.storage.run_files import append_text, write_csv
 
 __all__ = [
     "CSV_FIELDS", "HYPERPARAMETERS_CSV", "append_rows", "carried_hyperparameters", "format_table", "read_rows",

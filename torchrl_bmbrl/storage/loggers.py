@@ -7,7 +7,7 @@ import pathlib
 
 from tqdm.auto import tqdm
 
-from torchrl_bmbrl.trainers.run_files import writing
+from torchrl_bmbrl.storage.run_files import writing
 
 logger = logging.getLogger(__name__)
 
@@ -40,7 +40,7 @@ def make_logger(cfg, run_dir: pathlib.Path, experiment: str):
 
 class ReportingLogger:
     """A TorchRL logger whose failed writes (a full disk) are a
-    :class:`~torchrl_bmbrl.trainers.run_files.RunWriteError` naming the file."""
+    :class:`~torchrl_bmbrl.storage.run_files.RunWriteError` naming the file."""
 
     def __init__(self, inner, folder: pathlib.Path, *, csv: bool):
         self.inner, self.folder, self.csv = inner, folder, csv

@@ -1,9 +1,9 @@
 """The real transitions of a run as TorchRL replay buffers: build, snapshot, load, slice.
 
 A run dir holds its real transitions twice: the durable append-only log
-(:class:`~torchrl_bmbrl.trainers.transition_log.TransitionLog`, ``transitions.bin``), written
+(:class:`~torchrl_bmbrl.storage.transition_log.TransitionLog`, ``transitions.bin``), written
 before every next step, and a replay-buffer snapshot (``buffer/``, in TorchRL's ``dumps``
-layout, :mod:`~torchrl_bmbrl.trainers.snapshot`) saved every ``save_every`` steps.
+layout, :mod:`~torchrl_bmbrl.storage.snapshot`) saved every ``save_every`` steps.
 :func:`load_buffer` reads either, without unpickling anything.
 
 Example:
@@ -23,9 +23,9 @@ import shutil
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from torchrl_bmbrl.trainers.run_files import writing
-from torchrl_bmbrl.trainers.snapshot import read_snapshot, write_snapshot
-from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
+from torchrl_bmbrl.storage.run_files import writing
+from torchrl_bmbrl.storage.snapshot import read_snapshot, write_snapshot
+from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
 
 __all__ = ["TRANSITION_KEYS", "load_buffer", "new_buffer", "save_buffer", "transitions"]
 
@@ -53,7 +53,7 @@ def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> Tensor
         path: a run dir (its durable ``transitions.bin`` log is read), a folder holding a
             transition log, or a buffer snapshot (:func:`save_buffer`'s, or TorchRL's
             ``ReplayBuffer.dumps`` of a tensor storage), read as data only
-            (:func:`~torchrl_bmbrl.trainers.snapshot.read_snapshot`).
+            (:func:`~torchrl_bmbrl.storage.snapshot.read_snapshot`).
         capacity: the buffer's capacity (default: the number of transitions).
 
     Raises:
@@ -78,7 +78,7 @@ def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> Tensor
 
 def save_buffer(buffer: TensorDictReplayBuffer, path: pathlib.Path) -> None:
     """Snapshots the transitions of ``buffer`` to the folder ``path`` (TorchRL's ``dumps`` layout,
-    :func:`~torchrl_bmbrl.trainers.snapshot.write_snapshot`); the previous snapshot survives a
+    :func:`~torchrl_bmbrl.storage.snapshot.write_snapshot`); the previous snapshot survives a
     failed save.
 
     Raises:

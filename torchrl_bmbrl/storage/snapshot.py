@@ -80,7 +80,7 @@ def write_snapshot(data: TensorDictBase, path: str | pathlib.Path) -> None:
     """Writes the transitions ``data`` (a TensorDict ``[n]``) as a snapshot in the new folder ``path``.
 
     Plain ``write`` calls only (no memory map), so a full disk raises ``OSError`` here; the caller
-    writes to a temporary folder and renames it (:func:`~torchrl_bmbrl.trainers.buffers.save_buffer`).
+    writes to a temporary folder and renames it (:func:`~torchrl_bmbrl.storage.buffers.save_buffer`).
 
     Raises:
         FileExistsError: if ``path`` exists.

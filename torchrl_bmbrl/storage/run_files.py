@@ -6,7 +6,7 @@ A resume reads what a run wrote (the transition log, ``checkpoint.pt``, ``config
 
 - whole files go to a temporary name beside them and are renamed over the old one
   (:func:`write_text`, :func:`write_csv`, :func:`save_tensors`; the snapshot folder of
-  :func:`~torchrl_bmbrl.trainers.buffers.save_buffer` likewise), so a failed write leaves the
+  :func:`~torchrl_bmbrl.storage.buffers.save_buffer` likewise), so a failed write leaves the
   previous version and removes its partial copy;
 - appended files (``evaluation.csv``, ``sweep_attempts.jsonl``, and the transition log itself) are
   cut back to their size before the append when it fails (:func:`append_text`).
@@ -58,12 +58,12 @@ class RunWriteError(OSError):
     def __init__(self, path: str | pathlib.Path, cause: BaseException):
         self.path = pathlib.Path(path)
         self.cause = cause
-        log_dir = _log_dir_of(self.path)
-        self.logged = _logged(log_dir) if log_dir is not None else None
+        log_dir, self.logged = _find_log(self.path) if _find_log is not None else (None, None)
         if isinstance(cause, OSError) and cause.errno is not None:
             reason = os.strerror(cause.errno)
         else:
-            reason = f"{type(cause).__name__}: {(str(cause).strip().splitlines() or [''])[0]}: how torch.save reports a failed write, e.g. a full disk"
+            first = (str(cause).strip().splitlines() or [""])[0]
+            reason = f"{type(cause).__name__}: {first}: how torch.save reports a failed write, e.g. a full disk"
         if log_dir is None:
             safe = "No transition log is at risk"
         elif self.logged is None:
@@ -91,23 +91,16 @@ def _restore_write_error(path: str, message: str, code: int, logged: int | None)
     return err
 
 
-def _log_dir_of(path: pathlib.Path) -> pathlib.Path | None:
-    """The run dir of ``path``: its nearest ancestor (up to the snapshot's nested folders) with a log."""
-    from torchrl_bmbrl.trainers.transition_log import HEADER
-
-    for folder in [path.parent, *path.parent.parents][:5]:
-        if (folder / HEADER).exists():
-            return folder
-    return None
+#: ``find(path) -> (log_dir, count)``: the run dir of ``path`` holding a transition log and how
+#: many transitions it holds (``(None, None)``: no log). The log's module builds on this one, so
+#: it registers the lookup (:func:`register_log_lookup`) instead of being imported here.
+_find_log: Callable[[pathlib.Path], tuple] | None = None
 
 
-def _logged(log_dir: pathlib.Path) -> int | None:
-    from torchrl_bmbrl.trainers.transition_log import TransitionLog
-
-    try:
-        return len(TransitionLog.open(log_dir, repair=False))
-    except Exception:  # the count is for the message: never mask the write error
-        return None
+def register_log_lookup(find: Callable[[pathlib.Path], tuple]) -> None:
+    """Sets how a :class:`RunWriteError` finds the run's log, to say how much of the run is safe."""
+    global _find_log
+    _find_log = find
 
 
 def _is_write_failure(err: BaseException) -> bool:

@@ -5,20 +5,23 @@ from __future__ import annotations
 import logging
 import pathlib
 import time
+import zlib
 
 import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 
+from torchrl_bmbrl.configs.factories import make_model
+from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import Task, get_task
-from torchrl_bmbrl.trainers.builders import fit_model, make_model, plan_in_model, task_relabel
-from torchrl_bmbrl.trainers.config import RunConfig
-from torchrl_bmbrl.trainers.buffers import load_buffer, transitions
-from torchrl_bmbrl.trainers.logging import make_logger, progress_bar
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.trainers.results import append_rows, carried_hyperparameters, read_rows, write_summary
-from torchrl_bmbrl.trainers.run_files import save_tensors
+from torchrl_bmbrl.pipelines.planning import fit_model, plan_in_model, task_relabel
+from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
+from torchrl_bmbrl.storage.buffers import load_buffer, transitions
+from torchrl_bmbrl.storage.loggers import make_logger, progress_bar
+from torchrl_bmbrl.storage.results import append_rows, carried_hyperparameters, read_rows, write_summary
+from torchrl_bmbrl.storage.run_files import save_tensors
 
 logger = logging.getLogger(__name__)
 
@@ -48,7 +51,7 @@ def evaluation_model_config(cfg: RunConfig):
     """The evaluation model's config: the method's own model or the ensemble, with
     ``evaluation.epochs`` and ``evaluation.train_noise`` (none by default: the authors train
     their evaluation models without it; see
-    :class:`~torchrl_bmbrl.trainers.config.EvaluationConfig`)."""
+    :class:`~torchrl_bmbrl.configs.schema.EvaluationConfig`)."""
     ev = cfg.evaluation
     own = ev.model == "method" and cfg.exploration.mode in ("active", "reactive")
     return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble, {"epochs": ev.epochs, "train_noise": ev.train_noise})
@@ -61,8 +64,9 @@ class EvaluationTrainer:
     real transitions (``evaluation.model="method"``: the exploration's own model class, the
     authors' code; an ensemble for a method without a model; ``"ensemble"``: the
     ``evaluation.ensemble`` for every method), with ``evaluation.epochs``. Then per task and
-    for each of ``evaluation.episodes`` real episodes (the authors' schedule): reset the real env; train a **fresh** SAC task agent whose replay is pre-filled with
-    the real transitions rewarded by the task, ``reactive_updates`` SAC updates on them, the
+    for each of ``evaluation.episodes`` real episodes (the authors' schedule): reset the real env
+    (each episode's seeded from ``(seed, step, task, episode)``); train a **fresh** SAC task agent
+    whose replay is pre-filled with the real transitions rewarded by the task, ``reactive_updates`` SAC updates on them, the
     replay kept, then imagined episodes from the episode's reset state (reward
     ``task.reward(s, a, s')``); run its deterministic policy for that real episode. The fitted
     evaluation model is saved to ``<run_dir>/evaluation_model_<step>.pt``. Rows ``step, method, task,
@@ -70,7 +74,7 @@ class EvaluationTrainer:
     combinations already there are skipped, so an interrupted evaluation resumes.
 
     Args:
-        cfg: a validated :class:`~torchrl_bmbrl.trainers.config.RunConfig`.
+        cfg: a validated :class:`~torchrl_bmbrl.configs.schema.RunConfig`.
 
     Keyword Args:
         run_dir: overrides ``cfg.run_dir``; it must hold the ``buffer`` of an exploration.
@@ -99,10 +103,10 @@ class EvaluationTrainer:
                 raise ValueError(f"evaluation.steps has {step}, but {buffer_path} holds only {len(buffer)} transitions.")
             data = transitions(buffer, step)
             obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
-            torch.manual_seed(cfg.seed * 7919 + step)
             start = time.perf_counter()
             model_cfg = evaluation_model_config(cfg)
-            model = make_model(model_cfg, obs_dim, act_dim, device=self.device)
+            init = stream_generator(cfg.seed, "model_init", step=step, device=self.device)
+            model = make_model(model_cfg, obs_dim, act_dim, device=self.device, generator=init)
             carried = carried_hyperparameters(self.run_dir, step) if isinstance(model, SubnetLaplace) else None
             if carried is not None:
                 # The authors' evaluation model starts from the exploration's carried λ and σ.
@@ -112,26 +116,32 @@ class EvaluationTrainer:
             save_tensors({"step": step, "model": model.state_dict()}, self.run_dir / f"evaluation_model_{step}.pt")
             logger.info("step %d: evaluation model (%s) fitted in %.1f s", step, model_cfg.kind, time.perf_counter() - start)
             for task in self.tasks:
-                env = make_env(
-                    task.env_id, seed=cfg.seed * 100_003 + step, observation_noise_std=ev.observation_noise,
-                    max_episode_steps=task.episode_length, **task.env_kwargs,
-                )
                 prefill = task_relabel(data, task.reward, device=self.device)
                 for episode in range(ev.episodes):
-                    # Reset every episode (also the skipped ones) so each episode's start state
-                    # does not depend on which rows an interrupted evaluation already wrote.
-                    reset = env.reset()
                     if (step, task.name, episode) not in todo:
                         continue
-                    if ev.policy.start_states == "current":
-                        start_states = reset["observation"].reshape(1, -1)
-                    else:
-                        start_states = data["observation"]
-                    agent, stats = plan_in_model(
-                        model, start_states, env.action_spec, ev.policy, reward_fn=task.reward, prefill=prefill,
-                        device=self.device, seed=cfg.seed + step + episode, progress=False,
+                    # Each episode its own real env (its reset, its observation noise) and its own
+                    # random stream, from (seed, step, task, episode): a resumed evaluation redoes an
+                    # episode exactly, whatever it skipped.
+                    index = zlib.crc32(f"{task.name}/{episode}".encode())
+                    env = make_env(
+                        task.env_id, seed=stream_seed(cfg.seed, "evaluation_env", step, index),
+                        observation_noise_std=ev.observation_noise, max_episode_steps=task.episode_length, **task.env_kwargs,
                     )
-                    score = run_real_episode(env, agent.policy(deterministic=True), task, device=self.device, tensordict=reset)
+                    try:
+                        reset = env.reset()
+                        with drawing_from(stream_generator(cfg.seed, "evaluation", step=step, index=index, device=self.device)):
+                            if ev.policy.start_states == "current":
+                                start_states = reset["observation"].reshape(1, -1)
+                            else:
+                                start_states = data["observation"]
+                            agent, stats = plan_in_model(
+                                model, start_states, env.action_spec, ev.policy, reward_fn=task.reward, prefill=prefill,
+                                device=self.device, seed=cfg.seed + step + episode, progress=False,
+                            )
+                            score = run_real_episode(env, agent.policy(deterministic=True), task, device=self.device, tensordict=reset)
+                    finally:
+                        env.close()
                     row = {"step": step, "method": cfg.method, "task": task.name, "episode": episode, "return": score}
                     append_rows(self.csv_path, [row])
                     metrics.log_scalar(f"evaluate/{task.name}", score, step)

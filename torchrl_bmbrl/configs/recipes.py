@@ -2,7 +2,7 @@
 
 The dataclasses below are the typed schema of a run; the ones that describe an object carry a
 ``_target_`` (as TorchRL's ``torchrl/trainers/algorithms/configs``) and are built with
-:func:`hydra.utils.instantiate` (see :func:`~torchrl_bmbrl.trainers.builders.make_model`). They
+:func:`hydra.utils.instantiate` (see :func:`~torchrl_bmbrl.configs.factories.make_model`). They
 are registered in Hydra's :class:`~hydra.core.config_store.ConfigStore`: ``run_config`` (the
 schema), the groups ``model/`` (``ensemble``, ``dropout``, ``laplace``) and ``utility/``
 (``entropy``, ``jrd``, ``disagreement``, ``prediction_error``). The YAML groups ``method/``,
@@ -16,7 +16,7 @@ environment is built.
 Example:
     >>> cfg = load_config("quickstart", ["exploration.steps=1200", "env=panda"])
     >>> cfg.exploration.steps, cfg.env, cfg.exploration.model._target_
-    (1200, 'torchrl_bmbrl/PandaTabletop-v0', 'torchrl_bmbrl.trainers.builders.laplace_model')
+    (1200, 'torchrl_bmbrl/PandaTabletop-v0', 'torchrl_bmbrl.configs.factories.laplace_model')
 """
 
 from __future__ import annotations
@@ -25,12 +25,25 @@ import dataclasses
 import functools
 import importlib.resources
 import pathlib
-from typing import Any, Dict, List, Optional
 
-from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from torchrl_bmbrl.configs.schema import (
+    EVALUATION_MODELS,
+    MODEL_CONFIGS,
+    MODEL_KINDS,
+    MODES,
+    OBJECTIVES,
+    SCORES,
+    START_STATES,
+    UTILITY_CONFIGS,
+    AnyModelConfig,
+    ModelConfig,
+    RunConfig,
+    TrainingNoise,
+    UtilityConfig,
+)
 from torchrl_bmbrl.models.precision import PRECISIONS
 
 #: The package the recipe YAMLs and scripts are installed as (the checkout's ``recipes/``).
@@ -38,246 +51,9 @@ RECIPES_PACKAGE = "torchrl_bmbrl.recipes"
 #: Groups an override selects (``env=panda``, ``scale=cpu``) rather than sets.
 SELECTED_GROUPS = ("env", "scale")
 
-MODES = ("active", "reactive", "random", "model_free")
-START_STATES = ("current", "buffer")
-EVALUATION_MODELS = ("method", "ensemble")
-SCORES = ("mean", "sum_of_best")
-OBJECTIVES = ("nll", "map")
-_BUILDERS = "torchrl_bmbrl.trainers.builders"
-
-
-@dataclasses.dataclass
-class TrainingNoise:
-    """Gaussian noise added to each training minibatch, in normalised units (authors' Panda: 0.002)."""
-
-    state: float = 0.0
-    action: float = 0.0
-    target: float = 0.0
-
-
-@dataclasses.dataclass
-class ModelConfig:
-    """World model: which kind, its size, and how it is fitted (see :mod:`torchrl_bmbrl.models`).
-
-    ``kind`` names the ``model/`` group option; ``_target_`` is that option's factory and follows
-    ``kind`` (:func:`bind_targets`), so ``exploration.model.kind=dropout`` switches both. One
-    schema holds every kind's fields, so a size preset (``scale=cpu``) fits every method.
-
-    Example:
-        >>> from hydra.utils import instantiate
-        >>> model = instantiate(MODEL_CONFIGS["ensemble"], observation_dim=3, action_dim=2)
-        >>> type(model).__name__, model.num_samples
-        ('DeepEnsemble', 32)
-    """
-
-    _target_: str = f"{_BUILDERS}.laplace_model"
-    kind: str = "laplace"
-    num_samples: int = 32
-    hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [512, 512, 512, 512])
-    activation: str = "silu"
-    # "authors": zero biases, Xavier-uniform (SiLU) or Kaiming-normal hidden layers, Xavier-normal
-    # heads (their models.py); "torch": nn.Linear's default.
-    init: str = "authors"
-    dropout: float = 0.25
-    # 1-based hidden layer the dropout follows; null: the third (the authors' 0-based index 2
-    # of four layers), or the last of fewer.
-    dropout_after: Optional[int] = None
-    subnet_size: int = 1000
-    subnet_selection: str = "magnitude"
-    prior_precision: str = "marglik"  # "marglik", "validation" or a number
-    noise_multiplier: float = 1.0  # the authors' Laplace recipes widen the posterior with 5.0
-    # Where every marginal-likelihood fit starts (authors: log λ = log σ = 1, i.e. e and e), and
-    # whether a refit starts from the values the previous one found instead.
-    marglik_prior_init: float = 2.718281828459045
-    marglik_noise_init: float = 2.718281828459045
-    marglik_carry_over: bool = False
-    # The Laplace model's carried (λ, σ) before its first fit (authors: prior 5, noise 1). After
-    # each fit they become the fitted λ and noise_multiplier · σ, and feed the MAP prior, the
-    # variance head's log σ² offset, the next refit and the evaluation model.
-    prior_precision_init: float = 5.0
-    noise_std_init: float = 1.0
-    carry_hyperparameters: bool = True
-    variance_offset: bool = True
-    # "nll": mean Gaussian NLL; "map" (Laplace only): summed NLL + Gaussian prior at the current
-    # prior precision, the authors' LapMCRenyi objective.
-    objective: str = "nll"
-    predictive: str = "mc"
-    epochs: int = 50
-    batch_size: int = 256
-    lr: float = 1e-3
-    weight_decay: float = 0.0
-    reinitialize: bool = True
-    train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
-
-
-@dataclasses.dataclass
-class UtilityConfig:
-    """Exploration utility (see :mod:`torchrl_bmbrl.utilities`), built for a model with
-    ``instantiate(cfg, model=model)``.
-
-    ``name`` names the ``utility/`` group option; ``_target_`` is its factory and follows
-    ``name`` (:func:`bind_targets`).
-    """
-
-    _target_: str = f"{_BUILDERS}.entropy_utility"
-    name: str = "entropy"
-    squash: bool = True
-    # The squash u -> squash_scale · sigmoid(u / squash_temperature) (authors: 3.5, 100).
-    squash_scale: float = 3.5
-    squash_temperature: float = 100.0
-    covariance: str = "diagonal"
-    decay: Optional[float] = None
-    # prediction_error only: "state" is the authors' PERX error (next state normalised with the
-    # state std); "delta" normalises the state change as the models' targets are.
-    error_space: str = "state"
-
-
-@dataclasses.dataclass
-class SACSettings:
-    """SAC hyper-parameters (see :class:`torchrl_bmbrl.trainers.sac.SACConfig`); the defaults
-    are the authors' SAC (MAX's ``sac.py``). TorchRL's SAC v2 as it comes: ``version=2
-    activation=relu init=torchrl log_std=softplus grad_clip=null action_penalty=0``."""
-
-    hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [256, 256])
-    activation: str = "leaky_relu"
-    lr: float = 1e-3
-    alpha: float = 0.02
-    fixed_alpha: bool = True
-    gamma: float = 0.99
-    tau: float = 0.005
-    batch_size: int = 4096
-    # The authors' 1e7 never overwrites; the storage is sized to what a re-plan adds.
-    replay_capacity: int = 10_000_000
-    # 1: with a state-value network, as the authors' code; 2: TorchRL's twin-Q SAC.
-    version: int = 1
-    # "orthogonal": orthogonal weights, zero biases (authors); "torchrl": the layers' defaults.
-    init: str = "orthogonal"
-    # "tanh_range": log-std squashed into [-20, 2], -9 at a zero input (authors); "softplus": TorchRL's.
-    log_std: str = "tanh_range"
-    grad_clip: Optional[float] = 5.0  # by value, every network (authors); null disables
-    action_penalty: float = 0.001  # c · (mean tanh(μ)² + mean log σ²) on the actor loss (authors)
-    # v1's losses through FusedSACv1Loss (SACLoss's math on plain tensors, 2.3x faster at 2x64); false: SACLoss itself.
-    fused: bool = True
-
-
-@dataclasses.dataclass
-class PolicyConfig:
-    """Training a policy inside the model (imagined env + SAC)."""
-
-    episodes: int = 47  # + 3 random warm-up episodes: the authors' 50, the first 3 random
-    horizon: int = 50
-    num_actors: int = 128
-    warmup_episodes: int = 3
-    updates_per_step: int = 1
-    reactive_updates: int = 100
-    # "episode": each imagined episode runs with the policy frozen, then updates_per_step x horizon
-    # updates (the authors' SAC.episode); "step": updates_per_step updates after every step.
-    update_schedule: str = "episode"
-    # "current": every imagined actor starts from the real state the policy is about to act
-    # in (exploration) or the real episode's reset state (evaluation), as the authors do;
-    # "buffer": from states drawn from the real buffer.
-    start_states: str = "current"
-    # Empty the replay after the reactive updates, so only imagined data trains the policy
-    # (the authors' exploration); evaluation keeps the real transitions.
-    reset_replay: bool = True
-    # SAC reads states standardised with the world model's input normaliser.
-    normalize_observations: bool = True
-    sampling: str = "ts1"
-    # sampling="moments": the authors' diagonal predictive, or "full" epistemic covariance.
-    moments_covariance: str = "diagonal"
-    # "bf16": the imagined model's forward and SAC's forward/backward under bfloat16 autocast
-    # (a win where the hardware has bf16 matmuls: AMX CPUs, recent GPUs); the model fit stays fp32.
-    precision: str = "fp32"
-    # torch.compile the imagined model's forward (compiled on a re-plan's first step).
-    compile: bool = False
-    # device=cuda only: replay the imagined model's forward as a CUDA graph.
-    cudagraphs: bool = False
-    sac: SACSettings = dataclasses.field(default_factory=SACSettings)
-
-
-@dataclasses.dataclass
-class ExplorationConfig:
-    """The exploration pipeline: warm-up, then refit / re-plan / act every ``replan_every`` steps."""
-
-    mode: str = "active"
-    steps: int = 20_000
-    warmup_steps: int = 256
-    replan_every: int = 25
-    save_every: int = 1000
-    episode_length: int = 100
-    observation_noise: float = 0.02
-    fsync: bool = False  # also survive a power cut (each real step waits for the disk)
-    # The real env's actions: the policy's deterministic mean (the authors') or samples of it.
-    deploy: str = "deterministic"
-    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
-    utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
-    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
-
-
-@dataclasses.dataclass
-class EvaluationConfig:
-    """Offline evaluation of saved buffers: evaluation model, task policies, real episodes."""
-
-    steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
-    tasks: List[str] = dataclasses.field(default_factory=lambda: ["halfcheetah-running", "halfcheetah-flipping"])
-    episodes: int = 3
-    # "method": the exploration's own model class (the authors' code; a method without a model,
-    # e.g. Random, uses ``ensemble``); "ensemble": ``ensemble`` for every method (the paper's text).
-    model: str = "method"
-    ensemble: ModelConfig = dataclasses.field(default_factory=lambda: ModelConfig(kind="ensemble"))
-    epochs: int = 200  # the evaluation model's epochs, whichever model it is
-    # The evaluation model's training noise: none in the authors' code (their Panda's 0.002 is
-    # exploration's only).
-    train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
-    # The headline score per (task, step): "mean" over episodes, or the authors' Panda score
-    # "sum_of_best" (each episode's score summed over the episodes); summary.csv holds both.
-    score: str = "mean"
-    # The authors keep HalfCheetah's exploration noise while evaluating; the Panda uses none.
-    observation_noise: float = 0.02
-    policy: PolicyConfig = dataclasses.field(
-        # 3 random + 247 policy episodes: the authors' 250 in all.
-        default_factory=lambda: PolicyConfig(episodes=247, horizon=100, reset_replay=False, sac=SACSettings(alpha=0.4))
-    )
-
-
-@dataclasses.dataclass
-class RunConfig:
-    """One run: a method preset on an environment, exploration then evaluation."""
-
-    method: str = MISSING
-    # The size preset composed over the recipe (``recipes/scale/<name>.yaml``): "paper" (the
-    # recipe's own sizes) or "cpu" (the CPU study's); selected with the ``scale=cpu`` override.
-    scale: str = "paper"
-    # The env id (``env=panda`` selects ``recipes/env/panda.yaml``, which sets it with the
-    # Panda settings; ``env=<id>`` of a registered env sets only the id).
-    env: str = "HalfCheetah-v5"
-    seed: int = 0
-    device: str = "cpu"
-    threads: Optional[int] = None  # torch CPU threads (None: torch's default)
-    run_dir: str = "runs/${method}/seed${seed}"
-    logger: str = "csv"
-    progress: bool = True
-    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
-    evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
-    # Methods `bmbrl run` runs beside this one at the same sizes: name -> the settings that
-    # differ (e.g. ``{Random: {exploration: {mode: random}}}``), each in a sibling run dir.
-    compare: Dict[str, Any] = dataclasses.field(default_factory=dict)
-    extra: Any = None  # free-form notes carried into the saved config
-
 
 class ConfigError(ValueError):
     """A recipe or override that does not fit the schema; the message names the key."""
-
-
-#: ``model/`` group: kind -> its node (the factory ``_target_`` builds, and the defaults).
-MODEL_CONFIGS: Dict[str, ModelConfig] = {
-    kind: ModelConfig(_target_=f"{_BUILDERS}.{kind}_model", kind=kind) for kind in ("ensemble", "dropout", "laplace")
-}
-#: ``utility/`` group: name -> its node.
-UTILITY_CONFIGS: Dict[str, UtilityConfig] = {
-    name: UtilityConfig(_target_=f"{_BUILDERS}.{name}_utility", name=name)
-    for name in ("entropy", "jrd", "disagreement", "prediction_error")
-}
 
 
 def recipes_dir() -> pathlib.Path:
@@ -306,17 +82,6 @@ def list_recipes(kind: str = "run") -> list[str]:
 def list_scales() -> list[str]:
     """Names of the size presets accepted by the ``scale=`` override (``recipes/scale/``)."""
     return list_options("scale")
-
-
-def register_configs() -> None:
-    """Stores the schema and the ``model/`` and ``utility/`` nodes in Hydra's ConfigStore
-    (idempotent; done on import)."""
-    cs = ConfigStore.instance()
-    cs.store(name="run_config", node=RunConfig)
-    for kind, node in MODEL_CONFIGS.items():
-        cs.store(group="model", name=kind, node=node)
-    for name, node in UTILITY_CONFIGS.items():
-        cs.store(group="utility", name=name, node=node)
 
 
 def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, schema, *, kind: str = "run") -> DictConfig:
@@ -402,12 +167,45 @@ def typed_config(composed: DictConfig, overrides: list[str], schema, *, name: st
                 OmegaConf.update(cfg, key, OmegaConf.from_dotlist([f"value={value}"])["value"], merge=True)
             else:
                 cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
+        narrow_models(cfg)
         bind_targets(cfg)
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
         raise ConfigError(f"Recipe {name!r}, key {key!r}: {str(err).splitlines()[0]}") from None
     return cfg
+
+
+def narrow_models(cfg: DictConfig | ListConfig) -> None:
+    """Gives every run model section of ``cfg`` its kind's config type (:data:`MODEL_KINDS`),
+    keeping the values of that kind's fields: a composed :class:`AnyModelConfig` (every kind's
+    fields) or a section whose ``kind`` changed. An unknown kind is left for :func:`validate`.
+    Calibration models (subclasses of :class:`AnyModelConfig` with their own fields) keep theirs.
+
+    Example:
+        >>> cfg = OmegaConf.structured(RunConfig(method="M"))
+        >>> cfg.exploration.model.kind = "ensemble"
+        >>> narrow_models(cfg)
+        >>> "subnet_size" in cfg.exploration.model, cfg.exploration.model.num_samples
+        (False, 32)
+    """
+    if isinstance(cfg, ListConfig):
+        for item in cfg:
+            if isinstance(item, (DictConfig, ListConfig)):
+                narrow_models(item)
+        return
+    for key in list(cfg):
+        node = cfg._get_node(key)
+        if not isinstance(node, (DictConfig, ListConfig)) or node._is_none() or node._is_missing():
+            continue
+        node_type = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
+        target = MODEL_KINDS.get(node.kind) if node_type in (AnyModelConfig, *MODEL_KINDS.values()) else None
+        if target is not None and node_type is not target:
+            fields = {f.name for f in dataclasses.fields(target)}
+            values = {k: v for k, v in OmegaConf.to_container(node).items() if k in fields}
+            cfg[key] = OmegaConf.merge(OmegaConf.structured(target), values)
+        else:
+            narrow_models(node)
 
 
 def bind_targets(cfg: DictConfig | ListConfig) -> None:
@@ -478,6 +276,7 @@ def comparison_configs(cfg: DictConfig) -> list[DictConfig]:
             sibling = run_dir.with_name(f"{run_dir.name}_{name}")
         try:
             other = OmegaConf.merge(cfg, settings or {}, {"method": name, "run_dir": str(sibling), "compare": {}})
+            narrow_models(other)
             bind_targets(other)
             validate(other)
         except (OmegaConfBaseException, ConfigError) as err:
@@ -492,8 +291,8 @@ def validate(cfg: DictConfig | RunConfig) -> None:
     Raises:
         ConfigError: naming the first offending key.
     """
-    from torchrl_bmbrl.trainers.policy import UPDATE_SCHEDULES
-    from torchrl_bmbrl.trainers.sac import ACTIVATIONS, INITS, LOG_STD_MAPPINGS
+    from torchrl_bmbrl.agents.sac import ACTIVATIONS, INITS, LOG_STD_MAPPINGS, SACConfig
+    from torchrl_bmbrl.trainers.sac import UPDATE_SCHEDULES
     from torchrl_bmbrl.utilities import utility_names
 
     if OmegaConf.is_missing(cfg, "method") if isinstance(cfg, DictConfig) else cfg.method is MISSING:
@@ -550,6 +349,10 @@ def validate(cfg: DictConfig | RunConfig) -> None:
             fail(f"{prefix}.policy.sac.grad_clip", policy.sac.grad_clip, "a positive clip value or null")
         if policy.sac.action_penalty < 0:
             fail(f"{prefix}.policy.sac.action_penalty", policy.sac.action_penalty, "a non-negative coefficient")
+        try:  # the rest of the section, as make_sac will read it
+            SACConfig(**(OmegaConf.to_container(policy.sac) if isinstance(policy.sac, DictConfig) else dataclasses.asdict(policy.sac)))
+        except ValueError as err:
+            raise ConfigError(str(err).replace("SACConfig.", f"{prefix}.policy.sac.")) from None
         if policy.moments_covariance not in ("diagonal", "full"):
             fail(f"{prefix}.policy.moments_covariance", policy.moments_covariance, "'diagonal' or 'full'")
         if policy.cudagraphs and not str(cfg.device).startswith("cuda"):
@@ -597,9 +400,9 @@ def validate_model(model: ModelConfig, prefix: str) -> None:
         fail(f"{prefix}.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
     if model.init not in ("authors", "torch"):
         fail(f"{prefix}.init", model.init, "'authors' or 'torch'")
-    if model.predictive not in ("mc", "linearized"):
+    if model.kind == "laplace" and model.predictive not in ("mc", "linearized"):
         fail(f"{prefix}.predictive", model.predictive, "'mc' or 'linearized'")
-    if model.prior_precision not in ("marglik", "validation"):
+    if model.kind == "laplace" and model.prior_precision not in ("marglik", "validation"):
         try:
             float(model.prior_precision)
         except ValueError:
@@ -633,6 +436,3 @@ def validate_train_noise(noise: TrainingNoise, prefix: str) -> None:
 def to_yaml(cfg) -> str:
     """``cfg`` as YAML (what ``bmbrl config`` prints and runs save as ``config.yaml``)."""
     return OmegaConf.to_yaml(cfg)
-
-
-register_configs()

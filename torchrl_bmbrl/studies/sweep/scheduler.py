@@ -12,7 +12,7 @@ sweep dir as they read a study.
   step (:func:`cell_done`); done cells are skipped, so rerunning a sweep completes only what is
   missing.
 - **Resumable.** A task whose worker dies (SIGKILL, a lost node) or whose environment fails
-  (:class:`~torchrl_bmbrl.trainers.exploration.EnvironmentStepError`) is retried up to
+  (:class:`~torchrl_bmbrl.pipelines.exploration.EnvironmentStepError`) is retried up to
   ``max_retries`` times; the retry reruns the same run dir, which resumes from its transition
   log and skips the evaluation rows already written.
 - **State.** ``<sweep_dir>/sweep.csv`` has one row per cell (see :data:`STATE_FIELDS`),
@@ -20,14 +20,16 @@ sweep dir as they read a study.
   ``<run_dir>/sweep_attempts.jsonl``, which is how the driver sees that a task started, on any
   node, provided the run dirs are on storage every node and the driver share.
 - **Results.** ``<sweep_dir>/summary.csv`` (per recipe, task and step: mean ± std over seeds of
-  each seed's mean return; the rows of other sweeps into the same dir are kept), ``<sweep_dir>/returns.png`` (:func:`~torchrl_bmbrl.trainers.plotting.plot_returns`,
+  each seed's mean return; the rows of other sweeps into the same dir are kept), ``<sweep_dir>/returns.png``
+  (:func:`~torchrl_bmbrl.studies.figures.plot_returns`,
   the figure of ``bmbrl plot <sweep_dir>``) and :func:`format_sweep_table`.
 
 Ray is imported only here, lazily: install it with ``pip install -e .[ray]``.
 
 Example::
 
-    from torchrl_bmbrl.trainers.sweep import format_sweep_table, run_sweep
+    from torchrl_bmbrl.studies.sweep.report import format_sweep_table
+    from torchrl_bmbrl.studies.sweep.scheduler import run_sweep
 
     result = run_sweep(["LapMCEnt", "Random"], seeds=[0, 1, 2], overrides=["scale=cpu"],
                        sweep_dir="runs/sweep", num_cpus=1, jobs=2)
@@ -36,189 +38,33 @@ Example::
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import os
 import pathlib
 import socket
-import statistics
 import time
 import uuid
-from collections import defaultdict
 
-from torchrl_bmbrl.trainers.config import ConfigError, load_config
-from torchrl_bmbrl.trainers.results import read_rows
-from torchrl_bmbrl.trainers.run_files import append_text, write_csv
+from torchrl_bmbrl.configs.recipes import load_config
+from torchrl_bmbrl.storage.results import read_rows
+from torchrl_bmbrl.storage.run_files import append_text, write_csv
+from torchrl_bmbrl.studies.sweep.report import cell_done, summarize_sweep
+from torchrl_bmbrl.studies.sweep.schema import (
+    ATTEMPTS,
+    INSTALL_HINT,
+    STATE_FIELDS,
+    SUMMARY_FIELDS,
+    Cell,
+    RayMissingError,
+    SweepResult,
+    make_cells,
+    parse_seeds,
+)
 
 logger = logging.getLogger(__name__)
-
-__all__ = [
-    "STATE_FIELDS", "SUMMARY_FIELDS", "Cell", "RayMissingError", "SweepResult", "cell_done", "cell_name", "format_sweep_table",
-    "make_cells", "missing_rows", "parse_seeds", "read_state", "run_sweep", "summarize_sweep",
-]
-
-#: Columns of ``sweep.csv``: ``status`` is ``queued``, ``running``, ``done`` (completed by this
-#: invocation), ``skipped`` (already complete when it started), ``failed`` or ``cancelled``
-#: (the driver was interrupted); ``attempts`` counts the
-#: task's starts in the invocation that ran it (2 after one retry); ``wall_s`` is the time from
-#: its first start to its end.
-STATE_FIELDS = ("cell", "recipe", "seed", "run_dir", "status", "attempts", "wall_s", "host", "started", "finished", "error")
-#: Columns of ``summary.csv``: ``mean``/``std`` over seeds of each seed's mean episode return.
-SUMMARY_FIELDS = ("cell", "method", "env", "task", "step", "mean", "std", "seeds")
-ATTEMPTS = "sweep_attempts.jsonl"
 #: How long a cell's task waits for its run dir's lock before failing (see :func:`run_cell`).
 LOCK_WAIT_S = 10.0
-INSTALL_HINT = "bmbrl sweep needs Ray: pip install -e .[ray]  (or: pip install 'ray>=2.9,<3')"
-
-
-class RayMissingError(ImportError):
-    """Ray is not installed; the message says how to install it."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Cell:
-    """One (recipe, seed) of a sweep: its run dir and the overrides that make its config."""
-
-    recipe: str
-    seed: int
-    name: str
-    run_dir: pathlib.Path
-    overrides: tuple[str, ...]
-
-    @property
-    def key(self) -> str:
-        return f"{self.name}/seed{self.seed}"
-
-
-@dataclasses.dataclass
-class SweepResult:
-    """What :func:`run_sweep` did: the state row of every cell, the summary, the figure."""
-
-    sweep_dir: pathlib.Path
-    cells: list[dict]
-    summary: list[dict]
-    figure: pathlib.Path | None
-    wall_s: float
-
-    @property
-    def failed(self) -> list[dict]:
-        return [c for c in self.cells if c["status"] == "failed"]
-
-
-def parse_seeds(spec: str | int | list[int]) -> list[int]:
-    """Seeds from ``"0-4"``, ``"0,2,5"``, ``"0-2,7"`` or ``3``, in order, without repeats.
-
-    Raises:
-        ValueError: naming a malformed part.
-
-    Example:
-        >>> parse_seeds("0-2,7")
-        [0, 1, 2, 7]
-    """
-    if isinstance(spec, int):
-        return [spec]
-    if isinstance(spec, (list, tuple)):
-        return list(dict.fromkeys(int(s) for s in spec))
-    seeds = []
-    for part in str(spec).split(","):
-        lo, _, hi = part.strip().partition("-")
-        try:
-            first, last = int(lo), int(hi or lo)
-        except ValueError:
-            raise ValueError(f"--seeds {spec!r}: {part.strip()!r} is not a seed >= 0 or a range like 0-4.") from None
-        if first < 0 or last < first:
-            raise ValueError(f"--seeds {spec!r}: {part.strip()!r} is an empty range.")
-        seeds.extend(range(first, last + 1))
-    return list(dict.fromkeys(seeds))
-
-
-def cell_name(recipe: str, overrides: list[str] | tuple[str, ...] = ()) -> str:
-    """The run-dir name of a recipe's cells: the recipe, ``Panda_<recipe>`` with ``env=panda``
-    (``studies/cpu_study.sh``'s names), ``<env>_<recipe>`` with another ``env=`` value.
-
-    Example:
-        >>> cell_name("MAX", ["env=panda", "scale=cpu"])
-        'Panda_MAX'
-    """
-    name = pathlib.Path(recipe).stem if str(recipe).endswith((".yaml", ".yml")) else str(recipe)
-    env = next((o.split("=", 1)[1] for o in reversed(overrides) if o.startswith("env=")), "halfcheetah")
-    if env == "halfcheetah":
-        return name
-    label = env.capitalize() if env == "panda" else env.replace("/", "_")
-    return f"{label}_{name}"
-
-
-def make_cells(recipes, seeds, overrides=(), *, sweep_dir, num_cpus: float = 1, num_gpus: float = 0) -> list[tuple[Cell, object]]:
-    """Every (recipe, seed) cell with its validated config, seed by seed (every recipe at the
-    first seed first, so a partial sweep has a full first column).
-
-    ``progress=false``, ``threads=<num_cpus>`` and, with GPUs, ``device=cuda`` come before
-    ``overrides`` (which win); ``seed`` and ``run_dir`` are the sweep's.
-
-    Raises:
-        ConfigError: a bad recipe or override, naming the recipe of the cell.
-        ValueError: ``seed=`` or ``run_dir=`` among the overrides, or no recipe / no seed.
-    """
-    if not recipes:
-        raise ValueError("bmbrl sweep: give at least one recipe (bmbrl recipes lists them).")
-    if not seeds:
-        raise ValueError("bmbrl sweep: --seeds selects no seed.")
-    for item in overrides:
-        key = item.split("=", 1)[0]
-        if key in ("seed", "run_dir"):
-            raise ValueError(f"Override {item!r}: a sweep sets {key} itself (--seeds, --sweep-dir).")
-    sweep_dir = pathlib.Path(sweep_dir).resolve()
-    # Ray hands a task its GPUs through CUDA_VISIBLE_DEVICES, so "cuda" is the task's own GPU.
-    base = ["progress=false", f"threads={max(1, int(num_cpus))}", *(["device=cuda"] if num_gpus > 0 else [])]
-    names: dict[str, str] = {}
-    cells = []
-    for seed in seeds:
-        for recipe in recipes:
-            name = cell_name(recipe, overrides)
-            if names.setdefault(name, str(recipe)) != str(recipe):
-                raise ValueError(f"Recipes {names[name]!r} and {recipe!r} would share the run dirs {sweep_dir / name}.")
-            run_dir = sweep_dir / name / f"seed{seed}"
-            cell_overrides = (*base, *overrides, f"seed={seed}", f"run_dir={run_dir}")
-            try:
-                cfg = load_config(recipe, list(cell_overrides))
-            except ConfigError as err:
-                raise ConfigError(f"Recipe {str(recipe)!r} (seed {seed}): {err}") from None
-            cells.append((Cell(str(recipe), seed, name, run_dir, cell_overrides), cfg))
-    return cells
-
-
-def missing_rows(cfg) -> int:
-    """How many (step, task, episode) evaluation rows of ``cfg`` its run dir's
-    ``evaluation.csv`` lacks (0: the run holds its final results, as ``studies/report.py``
-    counts a run complete)."""
-    ev = cfg.evaluation
-    written = {(int(r["step"]), r["task"], int(r["episode"]))
-               for r in read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv") if r["method"] == cfg.method}
-    expected = {(s, t, k) for s in ev.steps for t in ev.tasks for k in range(ev.episodes)}
-    return len(expected - written)
-
-
-def cell_done(cfg) -> bool:
-    """Whether ``cfg``'s run dir holds its final results: every evaluation row
-    (:func:`missing_rows` is 0), from the same run (the saved ``config.yaml`` has the env,
-    method, seed and exploration settings of ``cfg``) and a transition log of at least
-    ``exploration.steps`` steps. A run dir of another run is not done: running it fails with the
-    explorer's message naming the difference, rather than skipping stale results silently.
-    """
-    from omegaconf import OmegaConf
-
-    from torchrl_bmbrl.trainers.exploration import _resumable_part
-    from torchrl_bmbrl.trainers.transition_log import HEADER, TransitionLog
-
-    run_dir = pathlib.Path(cfg.run_dir)
-    if missing_rows(cfg) or not (run_dir / "config.yaml").exists():
-        return False
-    if _resumable_part(OmegaConf.load(run_dir / "config.yaml")) != _resumable_part(cfg):
-        return False
-    if (run_dir / HEADER).exists() and len(TransitionLog.open(run_dir, repair=False)) < cfg.exploration.steps:
-        return False
-    return True
 
 
 def _attempts(run_dir: pathlib.Path, sweep_id: str) -> list[dict]:
@@ -258,10 +104,8 @@ def run_cell(recipe: str, overrides: tuple[str, ...], *, sweep_id: str, num_cpus
     package_logger.addHandler(handler)
     package_logger.setLevel(logging.INFO)
     try:
-        from torchrl_bmbrl.recipes import start
-        from torchrl_bmbrl.recipes.evaluate import evaluate
-        from torchrl_bmbrl.recipes.explore import explore
-        from torchrl_bmbrl.trainers.run_lock import locked_run_dir
+        from torchrl_bmbrl.pipelines.commands import evaluate, explore, start
+        from torchrl_bmbrl.storage.run_lock import locked_run_dir
 
         # One writer per run dir: a retry whose killed attempt is still exiting waits a moment;
         # a stale worker still running (a partitioned node) makes the cell fail, naming it.
@@ -295,43 +139,6 @@ def _import_ray():
     except ImportError:
         raise RayMissingError(INSTALL_HINT) from None
     return ray
-
-
-def summarize_sweep(cells: list[Cell], configs: list) -> list[dict]:
-    """Per (cell name, task, step): mean and std over seeds of each seed's mean episode return.
-
-    Only complete runs count, so a summary never mixes a finished seed with a partial one.
-    """
-    per_seed: dict[tuple, list[float]] = defaultdict(list)
-    for cell, cfg in zip(cells, configs):
-        if not cell_done(cfg):
-            continue
-        for r in read_rows(cell.run_dir / "evaluation.csv"):
-            # Rows of the config's own steps and tasks (an earlier, longer evaluation may have left more).
-            if r["method"] == cfg.method and int(r["step"]) in cfg.evaluation.steps and r["task"] in cfg.evaluation.tasks:
-                per_seed[(cell.name, cfg.method, cfg.env, r["task"], int(r["step"]), cell.seed)].append(float(r["return"]))
-    groups: dict[tuple, list[float]] = defaultdict(list)
-    for (name, method, env, task, step, _), values in per_seed.items():
-        groups[(name, method, env, task, step)].append(statistics.fmean(values))
-    return [
-        {"cell": name, "method": method, "env": env, "task": task, "step": step, "mean": statistics.fmean(v),
-         "std": statistics.pstdev(v) if len(v) > 1 else 0.0, "seeds": len(v)}
-        for (name, method, env, task, step), v in sorted(groups.items())
-    ]
-
-
-def format_sweep_table(summary: list[dict]) -> str:
-    """A plain-text table of :func:`summarize_sweep`, one line per (recipe, task, step).
-
-    Example:
-        >>> table = format_sweep_table([{"cell": "MAX", "task": "t", "step": 10, "mean": 1.0, "std": 0.5, "seeds": 3}])
-        >>> table.splitlines()[1].split()
-        ['MAX', 't', '10', '1.00', '0.50', '3']
-    """
-    lines = [f"{'recipe':<16}{'task':<24}{'step':>7}{'return':>12}{'± std':>10}{'seeds':>7}"]
-    for s in summary:
-        lines.append(f"{s['cell']:<16}{s['task']:<24}{s['step']:>7}{s['mean']:>12.2f}{s['std']:>10.2f}{s['seeds']:>7}")
-    return "\n".join(lines)
 
 
 class _Display:
@@ -449,7 +256,7 @@ def run_sweep(
     complete += [pathlib.Path(r["run_dir"]) for k, r in state.items() if k not in keys and r["status"] in ("done", "skipped")]
     figure = None
     if complete:
-        from torchrl_bmbrl.trainers.plotting import collect_rows, plot_returns
+        from torchrl_bmbrl.studies.figures import collect_rows, plot_returns
 
         rows = collect_rows([d for d in complete if d.exists()])
         figure = plot_returns(rows, sweep_dir / "returns.png") if rows else None
@@ -457,7 +264,7 @@ def run_sweep(
 
 
 def _run_tasks(ray, todo, keys, state, state_path, *, num_cpus, num_gpus, jobs, max_retries, progress, poll_s, sweep_dir):
-    from torchrl_bmbrl.trainers.exploration import EnvironmentStepError
+    from torchrl_bmbrl.pipelines.exploration import EnvironmentStepError
 
     sweep_id = uuid.uuid4().hex
     # Ray retries a dead worker (SIGKILL, OOM killer, lost node) by itself; of the exceptions,

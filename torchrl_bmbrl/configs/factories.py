@@ -8,18 +8,18 @@ import logging
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
-from tensordict import TensorDict, TensorDictBase
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
 from torchrl.data import TensorSpec
 from torchrl.envs import Compose, ObservationNorm, StepCounter, TransformedEnv
 
+from torchrl_bmbrl.agents.sac import SACAgent, SACConfig, make_sac
+from torchrl_bmbrl.configs.recipes import bind_targets
+from torchrl_bmbrl.configs.schema import ModelConfig, PolicyConfig, UtilityConfig
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.trainers.sac import SACAgent, SACConfig, make_sac
-from torchrl_bmbrl.trainers.config import ModelConfig, PolicyConfig, UtilityConfig, bind_targets
-from torchrl_bmbrl.trainers.policy import train_policy_in_env
 from torchrl_bmbrl.utilities import (
     Disagreement,
     GaussianEntropy,
@@ -35,18 +35,22 @@ logger = logging.getLogger(__name__)
 NORMALIZED_OBSERVATION_KEY = "observation_norm"
 
 
-def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, device="cpu") -> BayesianWorldModel:
+def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, device="cpu",
+               generator: torch.Generator | None = None) -> BayesianWorldModel:
     """Builds the world model described by ``cfg`` (unfitted) with ``hydra.utils.instantiate``.
 
+    ``generator`` draws its initial weights (``None``: torch's global generator).
+
     Example:
-        >>> from torchrl_bmbrl.trainers.config import MODEL_CONFIGS
+        >>> from torchrl_bmbrl.configs.recipes import MODEL_CONFIGS
         >>> make_model(MODEL_CONFIGS["dropout"], 3, 2).num_samples
         32
     """
     node = OmegaConf.structured(cfg)
     bind_targets(node)  # a dataclass built in code carries its default `_target_`, not its kind's
     # Not recursive: a calibration model's section holds its utilities' nodes, built later.
-    return _instantiate(node, observation_dim=observation_dim, action_dim=action_dim, device=device, _recursive_=False)
+    return _instantiate(node, observation_dim=observation_dim, action_dim=action_dim, device=device, generator=generator,
+                        _recursive_=False)
 
 
 def _instantiate(node, **kwargs):
@@ -62,17 +66,17 @@ def _instantiate(node, **kwargs):
 # settings (epochs, lr, ...) are fit_model's and the other kinds' fields are not this kind's,
 # so both pass through ``unused``.
 def ensemble_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
-                   init: str = "authors", device="cpu", **unused) -> DeepEnsemble:
+                   init: str = "authors", device="cpu", generator=None, **unused) -> DeepEnsemble:
     """A :class:`~torchrl_bmbrl.models.DeepEnsemble` of ``num_samples`` members (``model=ensemble``)."""
     return DeepEnsemble(observation_dim, action_dim, num_members=num_samples, hidden_sizes=tuple(hidden_sizes),
-                        activation=activation, init=init, device=device)
+                        activation=activation, init=init, device=device, generator=generator)
 
 
 def dropout_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
-                  dropout: float, dropout_after: int | None, init: str = "authors", device="cpu", **unused) -> MCDropout:
+                  dropout: float, dropout_after: int | None, init: str = "authors", device="cpu", generator=None, **unused) -> MCDropout:
     """An :class:`~torchrl_bmbrl.models.MCDropout` network (``model=dropout``)."""
     return MCDropout(observation_dim, action_dim, num_samples=num_samples, dropout=dropout, dropout_after=dropout_after,
-                     hidden_sizes=tuple(hidden_sizes), activation=activation, init=init, device=device)
+                     hidden_sizes=tuple(hidden_sizes), activation=activation, init=init, device=device, generator=generator)
 
 
 def laplace_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
@@ -80,7 +84,7 @@ def laplace_model(observation_dim: int, action_dim: int, *, num_samples: int, hi
                   noise_multiplier: float, marglik_prior_init: float, marglik_noise_init: float,
                   marglik_carry_over: bool, objective: str, prior_precision_init: float = 5.0,
                   noise_std_init: float = 1.0, carry_hyperparameters: bool = True, variance_offset: bool = True,
-                  init: str = "authors", device="cpu", **unused) -> SubnetLaplace:
+                  init: str = "authors", device="cpu", generator=None, **unused) -> SubnetLaplace:
     """A :class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` (``model=laplace``); a numeric
     ``prior_precision`` string is a fixed precision."""
     prior = prior_precision if prior_precision in ("marglik", "validation") else float(prior_precision)
@@ -91,16 +95,7 @@ def laplace_model(observation_dim: int, action_dim: int, *, num_samples: int, hi
         marglik_carry_over=marglik_carry_over, hyperparameters_init=(prior_precision_init, noise_std_init),
         carry_hyperparameters=carry_hyperparameters, variance_offset=variance_offset,
         objective=objective, hidden_sizes=tuple(hidden_sizes),
-        activation=activation, init=init, device=device,
-    )
-
-
-def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, reinitialize: bool | None = None) -> list[float]:
-    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start, unless overridden)."""
-    return model.fit(
-        data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
-        reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,
-        train_noise=(cfg.train_noise.state, cfg.train_noise.action, cfg.train_noise.target),
+        activation=activation, init=init, device=device, generator=generator,
     )
 
 
@@ -108,7 +103,7 @@ def make_utility_module(cfg: UtilityConfig, model: BayesianWorldModel) -> Utilit
     """The utility module of ``cfg`` for ``model``, built with ``hydra.utils.instantiate``.
 
     Example:
-        >>> from torchrl_bmbrl.trainers.config import MODEL_CONFIGS, UTILITY_CONFIGS
+        >>> from torchrl_bmbrl.configs.recipes import MODEL_CONFIGS, UTILITY_CONFIGS
         >>> type(make_utility_module(UTILITY_CONFIGS["jrd"], make_model(MODEL_CONFIGS["ensemble"], 3, 2))).__name__
         'JensenRenyiDivergence'
     """
@@ -151,65 +146,6 @@ def prediction_error_utility(model: BayesianWorldModel, *, squash: bool, error_s
     return PredictionError(**_squash(squash, squash_scale, squash_temperature), **keys)
 
 
-def sac_config(cfg: PolicyConfig, *, device) -> SACConfig:
-    s = cfg.sac
-    return SACConfig(
-        hidden_sizes=tuple(s.hidden_sizes), activation=s.activation, lr=s.lr, alpha=s.alpha,
-        fixed_alpha=s.fixed_alpha, gamma=s.gamma, tau=s.tau, batch_size=s.batch_size,
-        replay_capacity=s.replay_capacity, version=s.version, init=s.init, log_std=s.log_std,
-        grad_clip=s.grad_clip, action_penalty=s.action_penalty, fused=s.fused, device=str(device),
-        precision=cfg.precision,
-    )
-
-
-def rewarded_transitions(transitions: TensorDictBase, reward: torch.Tensor) -> TensorDictBase:
-    """Real transitions with ``reward`` as ``("next", "reward")``, in the keys SAC reads
-    (observation, action, next observation, reward, done, terminated), on ``reward``'s device."""
-    device = reward.device
-    td = transitions.to(device)
-    n = td.shape[0]
-    # Real episodes are truncated, never terminated: bootstrapping stays on.
-    not_done = torch.zeros(n, 1, dtype=torch.bool, device=device)
-    return TensorDict(
-        {
-            "observation": td["observation"],
-            "action": td["action"],
-            ("next", "observation"): td["next", "observation"],
-            ("next", "reward"): reward.reshape(n, 1).to(td["observation"].dtype),
-            ("next", "done"): not_done,
-            ("next", "terminated"): not_done.clone(),
-        },
-        [n],
-        device=device,
-    )
-
-
-@torch.no_grad()
-def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, chunk: int = 2048) -> TensorDictBase:
-    """Real transitions rewarded by the model's utility (see :func:`rewarded_transitions`),
-    on the model's device."""
-    out = []
-    for start in range(0, transitions.shape[0], chunk):
-        td = transitions[start : start + chunk].to(model.device)
-        pred = model(td.select(model.observation_key, model.action_key, model.next_observation_key))
-        reward = utility(pred).get(utility.out_keys[0])
-        bad = ~torch.isfinite(reward)
-        if bad.any():
-            logger.warning("relabel: %d non-finite utility values replaced by 0.", int(bad.sum()))
-            reward = torch.where(bad, torch.zeros_like(reward), reward)
-        out.append(rewarded_transitions(td, reward))
-    return torch.cat(out)
-
-
-def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> TensorDictBase:
-    """Real transitions rewarded by a task's ``reward_fn(s, a, s')`` (see
-    :func:`rewarded_transitions`): the evaluation's task agent starts from these, as the
-    exploration agent starts from :func:`relabel`'s."""
-    td = transitions.to(device)
-    reward = torch.as_tensor(reward_fn(td["observation"], td["action"], td["next", "observation"]), device=device)
-    return rewarded_transitions(td, reward)
-
-
 def observation_norm(model: BayesianWorldModel) -> ObservationNorm:
     """The policy-input transform: states standardised with the model's input normaliser.
 
@@ -234,6 +170,12 @@ def normalize_transitions(transitions: TensorDictBase, transform: ObservationNor
     return out
 
 
+def sac_config(cfg: PolicyConfig) -> SACConfig:
+    """The :class:`~torchrl_bmbrl.agents.sac.SACConfig` of a policy section (a config node or the dataclass)."""
+    sac = cfg.sac
+    return OmegaConf.to_object(sac) if isinstance(sac, DictConfig) else sac
+
+
 def make_agent(
     model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, *, device="cpu", capacity: int | None = None
 ) -> SACAgent:
@@ -247,14 +189,15 @@ def make_agent(
         capacity: transitions the replay must hold without overwriting (default: the
             configured ``replay_capacity``); the storage is sized to ``min`` of both.
     """
-    sac = sac_config(cfg, device=device)
+    sac = sac_config(cfg)
     if capacity is not None:
         sac = dataclasses.replace(sac, replay_capacity=max(1, min(sac.replay_capacity, capacity)))
+    where = {"device": device, "precision": cfg.precision}
     if not cfg.normalize_observations:
-        return make_sac(model.observation_dim, action_spec, config=sac)
+        return make_sac(model.observation_dim, action_spec, config=sac, **where)
     return make_sac(
         model.observation_dim, action_spec, config=sac, observation_key=NORMALIZED_OBSERVATION_KEY,
-        observation_transform=observation_norm(model).to(device),
+        observation_transform=observation_norm(model).to(device), **where,
     )
 
 
@@ -284,76 +227,3 @@ def make_imagined_env(
     if observation_transform is not None:
         transforms.append(observation_transform.clone())
     return TransformedEnv(env, Compose(*transforms))
-
-
-def plan_in_model(
-    model: BayesianWorldModel,
-    start_states: torch.Tensor,
-    action_spec: TensorSpec,
-    cfg: PolicyConfig,
-    *,
-    utility=None,
-    reward_fn=None,
-    prefill: TensorDictBase | None = None,
-    device="cpu",
-    seed: int | None = None,
-    progress: bool = False,
-) -> tuple[SACAgent, dict]:
-    """Trains a fresh SAC policy inside the model on a utility (exploration) or a task reward.
-
-    The authors' schedule: the replay is pre-filled with ``prefill`` (real
-    transitions rewarded by the utility or the task), ``cfg.reactive_updates`` SAC updates run
-    on it, the replay is emptied if ``cfg.reset_replay`` (exploration), then
-    ``cfg.warmup_episodes`` random and ``cfg.episodes`` policy episodes of ``cfg.horizon``
-    imagined steps run from ``start_states`` (the current real state, or a pool of states),
-    the updates following each frozen-policy episode (``cfg.update_schedule="episode"``) or
-    each step (``"step"``).
-
-    Args:
-        start_states: ``[M, obs_dim]`` states the imagined actors start from.
-
-    Returns:
-        The trained agent and the statistics of :func:`train_policy_in_env`.
-    """
-    # The replay never holds more than this run adds, so it never overwrites: allocate only that.
-    needed = (cfg.warmup_episodes + cfg.episodes) * cfg.horizon * cfg.num_actors
-    if not cfg.reset_replay:
-        needed += len(prefill) if prefill is not None else 0
-    agent = make_agent(model, action_spec, cfg, device=device, capacity=max(needed, len(prefill) if prefill is not None else 0))
-    env = make_imagined_env(
-        model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn,
-        observation_transform=agent.observation_transform, device=device, seed=seed,
-    )
-    if prefill is not None and agent.observation_transform is not None:
-        prefill = normalize_transitions(prefill.to(device), agent.observation_transform)
-    stats = train_policy_in_env(
-        env, agent, episodes=cfg.episodes, steps_per_episode=cfg.horizon, warmup_episodes=cfg.warmup_episodes,
-        updates_per_step=cfg.updates_per_step, update_schedule=cfg.update_schedule, prefill=prefill,
-        reactive_updates=cfg.reactive_updates if prefill is not None else 0, reset_replay=cfg.reset_replay,
-        progress=progress,
-    )
-    check_finite_agent(agent)
-    return agent, stats
-
-
-def train_reactive(
-    model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, relabelled: TensorDictBase, *, device="cpu"
-) -> tuple[SACAgent, dict]:
-    """A fresh agent trained only by ``cfg.reactive_updates`` SAC updates on relabelled real
-    transitions: the reactive mode (PERX), whose utility needs the true next state."""
-    agent = make_agent(model, action_spec, cfg, device=device, capacity=len(relabelled))
-    if agent.observation_transform is not None:
-        relabelled = normalize_transitions(relabelled.to(device), agent.observation_transform)
-    stats = train_policy_in_env(
-        None, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
-        reactive_updates=max(cfg.reactive_updates, 1),
-    )
-    check_finite_agent(agent)
-    return agent, stats
-
-
-def check_finite_agent(agent: SACAgent) -> None:
-    """Raises FloatingPointError if SAC training left a non-finite parameter."""
-    for name, value in agent.loss.named_parameters():
-        if not torch.isfinite(value).all():
-            raise FloatingPointError(f"SAC training produced non-finite values in {name!r}.")

@@ -5,7 +5,7 @@ Real-robot steps are the most expensive thing a run has. Every transition is app
 handed to the kernel before the next real step, so killing the process at any moment loses
 at most the step in flight; ``fsync=True`` also survives a power cut, at ~1 ms a step.
 A torn last record (a kill mid-write) is dropped on opening; an append that fails (a full disk)
-is cut back off before the error (:class:`~torchrl_bmbrl.trainers.run_files.RunWriteError`), so
+is cut back off before the error (:class:`~torchrl_bmbrl.storage.run_files.RunWriteError`), so
 the log always ends on a whole record. A corrupt record elsewhere, a missing header or a log of
 another shape raises an error naming the file.
 
@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from torchrl_bmbrl.trainers.run_files import write_all, write_text, writing
+from torchrl_bmbrl.storage.run_files import register_log_lookup, write_all, write_text, writing
 
 logger = logging.getLogger(__name__)
 
@@ -201,3 +201,18 @@ class TransitionLog:
 
 def _numpy_dtype(dtype: torch.dtype):
     return torch.empty((), dtype=dtype).numpy().dtype
+
+
+def _find_log(path: pathlib.Path) -> tuple[pathlib.Path | None, int | None]:
+    """The run dir of ``path`` (its nearest ancestor, up to a snapshot's nested folders, with a
+    log) and the log's length (``None`` if unreadable)."""
+    for folder in [path.parent, *path.parent.parents][:5]:
+        if (folder / HEADER).exists():
+            try:
+                return folder, len(TransitionLog.open(folder, repair=False))
+            except Exception:  # the count is for the message: never mask the write error
+                return folder, None
+    return None, None
+
+
+register_log_lookup(_find_log)

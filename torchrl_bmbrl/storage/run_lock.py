@@ -45,7 +45,7 @@ import threading
 import time
 from typing import Iterator
 
-from torchrl_bmbrl.trainers.run_files import write_all, writing
+from torchrl_bmbrl.storage.run_files import write_all, writing
 
 logger = logging.getLogger(__name__)
 

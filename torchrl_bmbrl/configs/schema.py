@@ -1,0 +1,288 @@
+"""The typed schema of a run: one structured config per configurable object.
+
+The dataclasses that describe an object carry a ``_target_`` (as TorchRL's
+``torchrl/trainers/algorithms/configs``) and are built with :func:`hydra.utils.instantiate`
+(see :mod:`torchrl_bmbrl.configs.factories`). They are registered in Hydra's
+:class:`~hydra.core.config_store.ConfigStore` on import: ``run_config`` (the schema), the groups
+``model/`` (``ensemble``, ``dropout``, ``laplace``) and ``utility/`` (``entropy``, ``jrd``,
+``disagreement``, ``prediction_error``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Dict, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from torchrl_bmbrl.agents.sac import SACConfig
+
+MODES = ("active", "reactive", "random", "model_free")
+START_STATES = ("current", "buffer")
+EVALUATION_MODELS = ("method", "ensemble")
+SCORES = ("mean", "sum_of_best")
+OBJECTIVES = ("nll", "map")
+_BUILDERS = "torchrl_bmbrl.configs.factories"
+
+
+@dataclasses.dataclass
+class TrainingNoise:
+    """Gaussian noise added to each training minibatch, in normalised units (authors' Panda: 0.002)."""
+
+    state: float = 0.0
+    action: float = 0.0
+    target: float = 0.0
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    """World model: which kind, its size, and how it is fitted (see :mod:`torchrl_bmbrl.models`).
+
+    The fields every kind shares; :class:`EnsembleConfig`, :class:`DropoutConfig` and
+    :class:`LaplaceConfig` add their own. ``kind`` names the ``model/`` group option;
+    ``_target_`` is that option's factory and follows ``kind`` (:func:`~torchrl_bmbrl.configs.recipes.bind_targets`).
+
+    A recipe composes into :class:`AnyModelConfig` (every kind's fields, so one size preset such
+    as ``scale=cpu`` fits every method), and the composed section is then narrowed to its kind's
+    config (:func:`~torchrl_bmbrl.configs.recipes.narrow_models`): an ensemble's resolved config
+    lists only ensemble fields, and ``exploration.model.kind=dropout`` switches the fields too.
+
+    Example:
+        >>> from hydra.utils import instantiate
+        >>> model = instantiate(MODEL_CONFIGS["ensemble"], observation_dim=3, action_dim=2)
+        >>> type(model).__name__, model.num_samples
+        ('DeepEnsemble', 32)
+    """
+
+    _target_: str = f"{_BUILDERS}.laplace_model"
+    kind: str = "laplace"
+    num_samples: int = 32
+    hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [512, 512, 512, 512])
+    activation: str = "silu"
+    # "authors": zero biases, Xavier-uniform (SiLU) or Kaiming-normal hidden layers, Xavier-normal
+    # heads (their models.py); "torch": nn.Linear's default.
+    init: str = "authors"
+    # "nll": mean Gaussian NLL; "map" (Laplace only): summed NLL + Gaussian prior at the current
+    # prior precision, the authors' LapMCRenyi objective.
+    objective: str = "nll"
+    epochs: int = 50
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    reinitialize: bool = True
+    train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
+
+
+@dataclasses.dataclass
+class EnsembleConfig(ModelConfig):
+    """A :class:`~torchrl_bmbrl.models.DeepEnsemble` of ``num_samples`` members (``model=ensemble``)."""
+
+    _target_: str = f"{_BUILDERS}.ensemble_model"
+    kind: str = "ensemble"
+
+
+@dataclasses.dataclass
+class DropoutConfig(ModelConfig):
+    """An :class:`~torchrl_bmbrl.models.MCDropout` network (``model=dropout``)."""
+
+    _target_: str = f"{_BUILDERS}.dropout_model"
+    kind: str = "dropout"
+    dropout: float = 0.25
+    # 1-based hidden layer the dropout follows; null: the third (the authors' 0-based index 2
+    # of four layers), or the last of fewer.
+    dropout_after: Optional[int] = None
+
+
+@dataclasses.dataclass
+class LaplaceConfig(ModelConfig):
+    """A :class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` (``model=laplace``)."""
+
+    _target_: str = f"{_BUILDERS}.laplace_model"
+    kind: str = "laplace"
+    subnet_size: int = 1000
+    subnet_selection: str = "magnitude"
+    prior_precision: str = "marglik"  # "marglik", "validation" or a number
+    noise_multiplier: float = 1.0  # the authors' Laplace recipes widen the posterior with 5.0
+    # Where every marginal-likelihood fit starts (authors: log λ = log σ = 1, i.e. e and e), and
+    # whether a refit starts from the values the previous one found instead.
+    marglik_prior_init: float = 2.718281828459045
+    marglik_noise_init: float = 2.718281828459045
+    marglik_carry_over: bool = False
+    # The Laplace model's carried (λ, σ) before its first fit (authors: prior 5, noise 1). After
+    # each fit they become the fitted λ and noise_multiplier · σ, and feed the MAP prior, the
+    # variance head's log σ² offset, the next refit and the evaluation model.
+    prior_precision_init: float = 5.0
+    noise_std_init: float = 1.0
+    carry_hyperparameters: bool = True
+    variance_offset: bool = True
+    predictive: str = "mc"
+
+
+@dataclasses.dataclass
+class AnyModelConfig(LaplaceConfig, DropoutConfig):
+    """Every kind's fields: what a recipe's model section composes into, before it is narrowed
+    to its kind's config (and what a calibration model holds)."""
+
+
+#: kind -> its config class.
+MODEL_KINDS: Dict[str, type] = {"ensemble": EnsembleConfig, "dropout": DropoutConfig, "laplace": LaplaceConfig}
+
+
+def kind_fields(kind: str) -> set[str]:
+    """The fields of a ``kind`` model section (every kind's for an unknown kind)."""
+    return {f.name for f in dataclasses.fields(MODEL_KINDS.get(kind, AnyModelConfig))}
+
+
+@dataclasses.dataclass
+class UtilityConfig:
+    """Exploration utility (see :mod:`torchrl_bmbrl.utilities`), built for a model with
+    ``instantiate(cfg, model=model)``.
+
+    ``name`` names the ``utility/`` group option; ``_target_`` is its factory and follows
+    ``name`` (:func:`bind_targets`).
+    """
+
+    _target_: str = f"{_BUILDERS}.entropy_utility"
+    name: str = "entropy"
+    squash: bool = True
+    # The squash u -> squash_scale · sigmoid(u / squash_temperature) (authors: 3.5, 100).
+    squash_scale: float = 3.5
+    squash_temperature: float = 100.0
+    covariance: str = "diagonal"
+    decay: Optional[float] = None
+    # prediction_error only: "state" is the authors' PERX error (next state normalised with the
+    # state std); "delta" normalises the state change as the models' targets are.
+    error_space: str = "state"
+
+
+@dataclasses.dataclass
+class PolicyConfig:
+    """Training a policy inside the model (imagined env + SAC)."""
+
+    episodes: int = 47  # + 3 random warm-up episodes: the authors' 50, the first 3 random
+    horizon: int = 50
+    num_actors: int = 128
+    warmup_episodes: int = 3
+    updates_per_step: int = 1
+    reactive_updates: int = 100
+    # "episode": each imagined episode runs with the policy frozen, then updates_per_step x horizon
+    # updates (the authors' SAC.episode); "step": updates_per_step updates after every step.
+    update_schedule: str = "episode"
+    # "current": every imagined actor starts from the real state the policy is about to act
+    # in (exploration) or the real episode's reset state (evaluation), as the authors do;
+    # "buffer": from states drawn from the real buffer.
+    start_states: str = "current"
+    # Empty the replay after the reactive updates, so only imagined data trains the policy
+    # (the authors' exploration); evaluation keeps the real transitions.
+    reset_replay: bool = True
+    # SAC reads states standardised with the world model's input normaliser.
+    normalize_observations: bool = True
+    sampling: str = "ts1"
+    # sampling="moments": the authors' diagonal predictive, or "full" epistemic covariance.
+    moments_covariance: str = "diagonal"
+    # "bf16": the imagined model's forward and SAC's forward/backward under bfloat16 autocast
+    # (a win where the hardware has bf16 matmuls: AMX CPUs, recent GPUs); the model fit stays fp32.
+    precision: str = "fp32"
+    # torch.compile the imagined model's forward (compiled on a re-plan's first step).
+    compile: bool = False
+    # device=cuda only: replay the imagined model's forward as a CUDA graph.
+    cudagraphs: bool = False
+    # The authors' SAC (MAX's sac.py); TorchRL's SAC v2 as it comes: ``version=2 activation=relu
+    # init=torchrl log_std=softplus grad_clip=null action_penalty=0``.
+    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+
+
+@dataclasses.dataclass
+class ExplorationConfig:
+    """The exploration pipeline: warm-up, then refit / re-plan / act every ``replan_every`` steps."""
+
+    mode: str = "active"
+    steps: int = 20_000
+    warmup_steps: int = 256
+    replan_every: int = 25
+    save_every: int = 1000
+    episode_length: int = 100
+    observation_noise: float = 0.02
+    fsync: bool = False  # also survive a power cut (each real step waits for the disk)
+    # The real env's actions: the policy's deterministic mean (the authors') or samples of it.
+    deploy: str = "deterministic"
+    model: ModelConfig = dataclasses.field(default_factory=AnyModelConfig)
+    utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
+    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
+
+
+@dataclasses.dataclass
+class EvaluationConfig:
+    """Offline evaluation of saved buffers: evaluation model, task policies, real episodes."""
+
+    steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
+    tasks: List[str] = dataclasses.field(default_factory=lambda: ["halfcheetah-running", "halfcheetah-flipping"])
+    episodes: int = 3
+    # "method": the exploration's own model class (the authors' code; a method without a model,
+    # e.g. Random, uses ``ensemble``); "ensemble": ``ensemble`` for every method (the paper's text).
+    model: str = "method"
+    ensemble: ModelConfig = dataclasses.field(default_factory=lambda: AnyModelConfig(kind="ensemble"))
+    epochs: int = 200  # the evaluation model's epochs, whichever model it is
+    # The evaluation model's training noise: none in the authors' code (their Panda's 0.002 is
+    # exploration's only).
+    train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
+    # The headline score per (task, step): "mean" over episodes, or the authors' Panda score
+    # "sum_of_best" (each episode's score summed over the episodes); summary.csv holds both.
+    score: str = "mean"
+    # The authors keep HalfCheetah's exploration noise while evaluating; the Panda uses none.
+    observation_noise: float = 0.02
+    policy: PolicyConfig = dataclasses.field(
+        # 3 random + 247 policy episodes: the authors' 250 in all.
+        default_factory=lambda: PolicyConfig(episodes=247, horizon=100, reset_replay=False, sac=SACConfig(alpha=0.4))
+    )
+
+
+@dataclasses.dataclass
+class RunConfig:
+    """One run: a method preset on an environment, exploration then evaluation."""
+
+    method: str = MISSING
+    # The size preset composed over the recipe (``recipes/scale/<name>.yaml``): "paper" (the
+    # recipe's own sizes) or "cpu" (the CPU study's); selected with the ``scale=cpu`` override.
+    scale: str = "paper"
+    # The env id (``env=panda`` selects ``recipes/env/panda.yaml``, which sets it with the
+    # Panda settings; ``env=<id>`` of a registered env sets only the id).
+    env: str = "HalfCheetah-v5"
+    seed: int = 0
+    device: str = "cpu"
+    threads: Optional[int] = None  # torch CPU threads (None: torch's default)
+    run_dir: str = "runs/${method}/seed${seed}"
+    logger: str = "csv"
+    progress: bool = True
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
+    # Methods `bmbrl run` runs beside this one at the same sizes: name -> the settings that
+    # differ (e.g. ``{Random: {exploration: {mode: random}}}``), each in a sibling run dir.
+    compare: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    extra: Any = None  # free-form notes carried into the saved config
+
+
+#: ``model/`` group: kind -> its node (the factory ``_target_`` builds, and the defaults).
+MODEL_CONFIGS: Dict[str, ModelConfig] = {kind: cls() for kind, cls in MODEL_KINDS.items()}
+#: ``utility/`` group: name -> its node.
+UTILITY_CONFIGS: Dict[str, UtilityConfig] = {
+    name: UtilityConfig(_target_=f"{_BUILDERS}.{name}_utility", name=name)
+    for name in ("entropy", "jrd", "disagreement", "prediction_error")
+}
+
+
+def register_configs() -> None:
+    """Stores the schema and the ``model/`` and ``utility/`` nodes in Hydra's ConfigStore
+    (idempotent; done on import)."""
+    cs = ConfigStore.instance()
+    cs.store(name="run_config", node=RunConfig)
+    for kind, node in MODEL_CONFIGS.items():
+        # Composed into an AnyModelConfig section (a size preset may set any kind's fields),
+        # then narrowed to the kind's config.
+        cs.store(group="model", name=kind, node=AnyModelConfig(_target_=node._target_, kind=kind))
+    for name, node in UTILITY_CONFIGS.items():
+        cs.store(group="utility", name=name, node=node)
+
+
+register_configs()

@@ -1,0 +1,118 @@
+"""The commands a run is made of: ``explore``, ``evaluate``, ``report`` and ``run``.
+
+``bmbrl explore|evaluate|run`` and the recipe scripts (``recipes/explore.py`` ...) call these;
+each holds its run dirs' locks (:func:`~torchrl_bmbrl.storage.run_lock.locked_run_dir`) while
+it works, so a second command on the same run dir stops before any work.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import pathlib
+import sys
+import time
+
+from omegaconf import DictConfig
+
+from torchrl_bmbrl.configs.recipes import checked, comparison_configs, typed_config
+from torchrl_bmbrl.configs.schema import RunConfig
+from torchrl_bmbrl.storage.results import format_table, read_rows, summarize
+from torchrl_bmbrl.storage.run_files import RunWriteError
+from torchrl_bmbrl.storage.run_lock import RunDirLockedError, locked_run_dir
+
+logger = logging.getLogger("torchrl_bmbrl")
+
+
+def start(cfg) -> None:
+    """Process-wide settings of a run: torch's CPU threads, and a quiet TorchRL logger."""
+    import torch
+    import torchrl  # noqa: F401  (it sets its logger's level on import)
+
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    # TorchRL announces every storage it allocates; keep the report readable.
+    if not logging.getLogger("torchrl_bmbrl").isEnabledFor(logging.DEBUG):
+        logging.getLogger("torchrl").setLevel(logging.WARNING)
+
+
+def hydra_run_config(composed: DictConfig) -> DictConfig:
+    """What ``@hydra.main`` composed, typed, bound and validated as ``bmbrl`` does (see
+    :func:`~torchrl_bmbrl.configs.recipes.load_config`), with the run's torch threads set.
+
+    Raises:
+        ConfigError: naming the offending key.
+    """
+    cfg = checked(typed_config(composed, [], RunConfig))
+    start(cfg)
+    return cfg
+
+
+@contextlib.contextmanager
+def exit_status():
+    """Ends a recipe script as ``bmbrl`` ends: a run dir in use by another command exits with
+    status 2, a run file that could not be written (a full disk) with status 1, each with its
+    message and no traceback."""
+    try:
+        yield
+    except RunDirLockedError as err:
+        logger.error("%s", err)
+        sys.exit(2)
+    except RunWriteError as err:
+        logger.error("%s", err)
+        sys.exit(1)
+
+
+def explore(cfg):
+    """Runs the exploration of ``cfg`` (the model-free baseline trains and evaluates here);
+    returns its buffer (model-free: its evaluation rows)."""
+    with locked_run_dir(cfg.run_dir, command="explore"):
+        if cfg.exploration.mode == "model_free":
+            from torchrl_bmbrl.pipelines.model_free import ModelFreeTrainer
+
+            return ModelFreeTrainer(cfg).run()
+        from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+
+        return ExplorationRun(cfg).run()
+
+
+def evaluate(cfg) -> list[dict]:
+    """The evaluation rows of ``cfg``'s run dir, computing the missing ones."""
+    with locked_run_dir(cfg.run_dir, command="evaluate"):
+        if cfg.exploration.mode == "model_free":
+            logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
+            return read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv")
+        from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+
+        return EvaluationTrainer(cfg).run()
+
+
+def report(cfg) -> str:
+    """Evaluates ``cfg`` and returns the table of its returns."""
+    return format_table(summarize(evaluate(cfg)), score=cfg.evaluation.score)
+
+
+def run(cfg) -> str:
+    """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside), holding the lock
+    of every run dir throughout; returns the printed report."""
+    from torchrl_bmbrl.studies.figures import collect_rows, format_coverage, plot_coverage, plot_returns
+
+    begin = time.perf_counter()
+    configs = [cfg, *comparison_configs(cfg)]
+    run_dirs = [pathlib.Path(c.run_dir) for c in configs]
+    with contextlib.ExitStack() as locks:
+        # Every run dir first, so a second `bmbrl run` stops before any work.
+        for run_dir in run_dirs:
+            locks.enter_context(locked_run_dir(run_dir, command="run"))
+        rows = []
+        for c in configs:
+            explore(c)
+            rows += evaluate(c)
+        figure = plot_returns(collect_rows(run_dirs), run_dirs[0] / "returns.png")
+        states = plot_coverage(configs, run_dirs[0] / "coverage.png")
+    dirs = "\n".join(f"run dir: {d}  (evaluation.csv, summary.csv, exploration_metrics.csv, logs/)" for d in run_dirs)
+    return (
+        f"{format_table(summarize(rows), score=cfg.evaluation.score)}\n\n"
+        f"{format_coverage(configs)}\n\n"
+        f"{dirs}\nfigures: {figure}" + (f", {states}" if states else "") + f"\nwall time: {time.perf_counter() - begin:.0f} s"
+    )

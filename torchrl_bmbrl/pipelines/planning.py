@@ -1,0 +1,152 @@
+"""Training fresh policies inside a fitted world model, and rewarding real transitions for them.
+
+:func:`plan_in_model` is the authors' re-plan (reactive updates on relabelled real data, then
+imagined episodes); :func:`train_reactive` is PERX's reactive-only agent; :func:`relabel` and
+:func:`task_relabel` reward real transitions with a utility or a task.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import TensorSpec
+
+from torchrl_bmbrl.agents.sac import SACAgent
+from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env, normalize_transitions
+from torchrl_bmbrl.configs.schema import ModelConfig, PolicyConfig
+from torchrl_bmbrl.models.base import BayesianWorldModel
+from torchrl_bmbrl.trainers.sac import train_policy_in_env
+
+logger = logging.getLogger(__name__)
+
+
+def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, reinitialize: bool | None = None) -> list[float]:
+    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start, unless overridden)."""
+    return model.fit(
+        data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
+        reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,
+        train_noise=(cfg.train_noise.state, cfg.train_noise.action, cfg.train_noise.target),
+    )
+
+
+def rewarded_transitions(transitions: TensorDictBase, reward: torch.Tensor) -> TensorDictBase:
+    """Real transitions with ``reward`` as ``("next", "reward")``, in the keys SAC reads
+    (observation, action, next observation, reward, done, terminated), on ``reward``'s device."""
+    device = reward.device
+    td = transitions.to(device)
+    n = td.shape[0]
+    # Real episodes are truncated, never terminated: bootstrapping stays on.
+    not_done = torch.zeros(n, 1, dtype=torch.bool, device=device)
+    return TensorDict(
+        {
+            "observation": td["observation"],
+            "action": td["action"],
+            ("next", "observation"): td["next", "observation"],
+            ("next", "reward"): reward.reshape(n, 1).to(td["observation"].dtype),
+            ("next", "done"): not_done,
+            ("next", "terminated"): not_done.clone(),
+        },
+        [n],
+        device=device,
+    )
+
+
+@torch.no_grad()
+def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, chunk: int = 2048) -> TensorDictBase:
+    """Real transitions rewarded by the model's utility (see :func:`rewarded_transitions`),
+    on the model's device."""
+    out = []
+    for start in range(0, transitions.shape[0], chunk):
+        td = transitions[start : start + chunk].to(model.device)
+        pred = model(td.select(model.observation_key, model.action_key, model.next_observation_key))
+        reward = utility(pred).get(utility.out_keys[0])
+        bad = ~torch.isfinite(reward)
+        if bad.any():
+            logger.warning("relabel: %d non-finite utility values replaced by 0.", int(bad.sum()))
+            reward = torch.where(bad, torch.zeros_like(reward), reward)
+        out.append(rewarded_transitions(td, reward))
+    return torch.cat(out)
+
+
+def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> TensorDictBase:
+    """Real transitions rewarded by a task's ``reward_fn(s, a, s')`` (see
+    :func:`rewarded_transitions`): the evaluation's task agent starts from these, as the
+    exploration agent starts from :func:`relabel`'s."""
+    td = transitions.to(device)
+    reward = torch.as_tensor(reward_fn(td["observation"], td["action"], td["next", "observation"]), device=device)
+    return rewarded_transitions(td, reward)
+
+
+def plan_in_model(
+    model: BayesianWorldModel,
+    start_states: torch.Tensor,
+    action_spec: TensorSpec,
+    cfg: PolicyConfig,
+    *,
+    utility=None,
+    reward_fn=None,
+    prefill: TensorDictBase | None = None,
+    device="cpu",
+    seed: int | None = None,
+    progress: bool = False,
+) -> tuple[SACAgent, dict]:
+    """Trains a fresh SAC policy inside the model on a utility (exploration) or a task reward.
+
+    The authors' schedule: the replay is pre-filled with ``prefill`` (real
+    transitions rewarded by the utility or the task), ``cfg.reactive_updates`` SAC updates run
+    on it, the replay is emptied if ``cfg.reset_replay`` (exploration), then
+    ``cfg.warmup_episodes`` random and ``cfg.episodes`` policy episodes of ``cfg.horizon``
+    imagined steps run from ``start_states`` (the current real state, or a pool of states),
+    the updates following each frozen-policy episode (``cfg.update_schedule="episode"``) or
+    each step (``"step"``).
+
+    Args:
+        start_states: ``[M, obs_dim]`` states the imagined actors start from.
+
+    Returns:
+        The trained agent and the statistics of :func:`train_policy_in_env`.
+    """
+    # The replay never holds more than this run adds, so it never overwrites: allocate only that.
+    needed = (cfg.warmup_episodes + cfg.episodes) * cfg.horizon * cfg.num_actors
+    if not cfg.reset_replay:
+        needed += len(prefill) if prefill is not None else 0
+    agent = make_agent(model, action_spec, cfg, device=device, capacity=max(needed, len(prefill) if prefill is not None else 0))
+    env = make_imagined_env(
+        model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn,
+        observation_transform=agent.observation_transform, device=device, seed=seed,
+    )
+    if prefill is not None and agent.observation_transform is not None:
+        prefill = normalize_transitions(prefill.to(device), agent.observation_transform)
+    stats = train_policy_in_env(
+        env, agent, episodes=cfg.episodes, steps_per_episode=cfg.horizon, warmup_episodes=cfg.warmup_episodes,
+        updates_per_step=cfg.updates_per_step, update_schedule=cfg.update_schedule, prefill=prefill,
+        reactive_updates=cfg.reactive_updates if prefill is not None else 0, reset_replay=cfg.reset_replay,
+        progress=progress,
+    )
+    check_finite_agent(agent)
+    return agent, stats
+
+
+def train_reactive(
+    model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, relabelled: TensorDictBase, *, device="cpu"
+) -> tuple[SACAgent, dict]:
+    """A fresh agent trained only by ``cfg.reactive_updates`` SAC updates on relabelled real
+    transitions: the reactive mode (PERX), whose utility needs the true next state."""
+    agent = make_agent(model, action_spec, cfg, device=device, capacity=len(relabelled))
+    if agent.observation_transform is not None:
+        relabelled = normalize_transitions(relabelled.to(device), agent.observation_transform)
+    stats = train_policy_in_env(
+        None, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
+        reactive_updates=max(cfg.reactive_updates, 1),
+    )
+    check_finite_agent(agent)
+    return agent, stats
+
+
+def check_finite_agent(agent: SACAgent) -> None:
+    """Raises FloatingPointError if SAC training left a non-finite parameter."""
+    for name, value in agent.loss.named_parameters():
+        if not torch.isfinite(value).all():
+            raise FloatingPointError(f"SAC training produced non-finite values in {name!r}.")

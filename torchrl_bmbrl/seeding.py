@@ -1,0 +1,87 @@
+"""Explicit random streams: one :class:`torch.Generator` per purpose, made from the run's seed.
+
+A run draws from named streams (:data:`STREAMS`): the real env's warm-up actions, the world
+model's initial weights, its fits (minibatch order, training noise, re-initialisation), its
+posterior and dropout samples, the imagined env, and SAC's own draws. Each stream at a real
+step is its own generator, derived from ``(seed, stream, step)`` alone
+(:func:`stream_generator`), so nothing one method draws (a model's initial weights) shifts what
+another draws (the random warm-up actions), and a run resumed at step ``k`` draws what the
+uninterrupted run drew from step ``k``.
+
+TorchRL's distributions and samplers (a ``TanhNormal``'s ``rsample``, an env's
+``rand_action``) take no generator: they draw from torch's default generator.
+:func:`drawing_from` lends that generator a stream's state for a block and gives the caller's
+state back after it, so those draws come from the explicit stream too and the caller's global
+stream is left as it was.
+
+Example:
+    >>> a, b = stream_generator(0, "warmup", step=3), stream_generator(0, "warmup", step=3)
+    >>> bool(torch.equal(torch.rand(4, generator=a), torch.rand(4, generator=b)))
+    True
+    >>> before = torch.random.get_rng_state()
+    >>> with drawing_from(stream_generator(0, "sac")):
+    ...     inside = torch.rand(3)
+    >>> bool(torch.equal(torch.random.get_rng_state(), before))
+    True
+    >>> with drawing_from(stream_generator(0, "sac")):
+    ...     bool(torch.equal(torch.rand(3), inside))
+    True
+"""
+
+from __future__ import annotations
+
+import contextlib
+import zlib
+from typing import Iterator
+
+import numpy as np
+import torch
+
+#: The named streams of a run.
+STREAMS = ("warmup", "model_init", "model_fit", "posterior", "imagination", "sac", "act", "evaluation", "evaluation_env")
+
+
+def stream_seed(seed: int, stream: str, step: int = 0, index: int = 0) -> int:
+    """A 63-bit seed for ``stream`` at ``step`` of the run seeded ``seed`` (``index``: which of
+    several draws of that step, e.g. an evaluation episode).
+
+    Raises:
+        ValueError: for a stream name not in :data:`STREAMS`, or a negative seed or step.
+    """
+    if stream not in STREAMS:
+        raise ValueError(f"stream={stream!r}: expected one of {STREAMS}.")
+    if min(int(seed), int(step), int(index)) < 0:
+        raise ValueError(f"seed={seed!r}, step={step!r}, index={index!r}: expected non-negative integers.")
+    words = [int(seed), zlib.crc32(stream.encode()), int(step), int(index)]
+    return int(np.random.SeedSequence(words).generate_state(1, np.uint64)[0] >> 1)
+
+
+def stream_generator(
+    seed: int, stream: str, *, step: int = 0, index: int = 0, device: str | torch.device = "cpu"
+) -> torch.Generator:
+    """A fresh generator on ``device`` for ``stream`` at ``step`` (see :func:`stream_seed`)."""
+    generator = torch.Generator(device=torch.device(device))
+    generator.manual_seed(stream_seed(seed, stream, step, index))
+    return generator
+
+
+@contextlib.contextmanager
+def drawing_from(generator: torch.Generator) -> Iterator[torch.Generator]:
+    """Torch's default generator of ``generator``'s device draws from ``generator`` in the block.
+
+    On exit the stream's advanced state is written back to ``generator`` and the default
+    generator gets the caller's state back.
+    """
+    device = generator.device
+    if device.type == "cuda":
+        index = device.index if device.index is not None else torch.cuda.current_device()
+        default = torch.cuda.default_generators[index]
+        devices = [index]
+    else:
+        default, devices = torch.default_generator, []
+    with torch.random.fork_rng(devices=devices):
+        default.set_state(generator.get_state())
+        try:
+            yield generator
+        finally:
+            generator.set_state(default.get_state())

@@ -109,6 +109,24 @@ def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_
     assert (tmp_path / "evaluation.csv").read_text().splitlines() == lines
 
 
+def test_a_run_dir_saved_by_an_older_schema_resumes(tmp_path):
+    # A config.yaml written before the model sections were narrowed (every kind's fields) and
+    # before SACConfig's target_entropy / loss_function were recipe keys still resumes; a run that
+    # differs in a setting still does not.
+    from omegaconf import OmegaConf
+
+    ExplorationRun(tiny(tmp_path, steps=25)).run()
+    old = OmegaConf.to_container(OmegaConf.load(tmp_path / "config.yaml"))
+    old["exploration"]["model"].update(subnet_size=20, dropout=0.25, predictive="mc")
+    for section in ("exploration", "evaluation"):
+        for key in ("target_entropy", "loss_function"):
+            old[section]["policy"]["sac"].pop(key)
+    (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(old)))
+    assert len(ExplorationRun(tiny(tmp_path, steps=30)).run()) == 30
+    with pytest.raises(ValueError, match="different run"):
+        ExplorationRun(tiny(tmp_path, "exploration.policy.sac.loss_function=l1", steps=35)).run()
+
+
 @pytest.mark.parametrize("kind", ["laplace", "dropout"])
 def test_exploration_runs_with_each_model(tmp_path, kind):
     ExplorationRun(tiny(tmp_path, kind=kind, steps=30)).run()

@@ -20,6 +20,7 @@ from tensordict import TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_bmbrl.configs.factories import make_model, make_utility_module
+from torchrl_bmbrl.configs.recipes import ConfigError, typed_config
 from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
@@ -42,7 +43,16 @@ class EnvironmentStepError(RuntimeError):
 
 
 def _resumable_part(cfg) -> dict:
-    """The settings a resumed run must share with the original (it may run longer)."""
+    """The settings a resumed run must share with the original (it may run longer).
+
+    A run dir's saved config is read through today's schema first, so keys added since it was
+    written take their defaults (the behaviour it ran with) and its model section lists its own
+    kind's fields only.
+    """
+    try:
+        cfg = typed_config(cfg, [], RunConfig)
+    except ConfigError:  # a config from another version of the schema: compared as it is
+        pass
     part = {"env": cfg.env, "method": cfg.method, "seed": cfg.seed, **_without_targets(OmegaConf.to_container(cfg.exploration))}
     # Runs saved before the model sections were narrowed to their kind list every kind's fields.
     part["model"] = {k: v for k, v in part["model"].items() if k in kind_fields(part["model"]["kind"])}

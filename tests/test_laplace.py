@@ -565,3 +565,28 @@ def test_a_draw_pool_gives_each_forward_fresh_posterior_samples(monkeypatch, pat
     torch.testing.assert_close(mean, reference, rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="size=0"):
         model.draw_pool(0)
+
+
+def test_posterior_caches_follow_the_tensor_objects_not_their_addresses():
+    # The posterior's caches (covariance factor, mean offset, subnet layout, the draw pool's
+    # state) were keyed by data_ptr() and version: a new posterior allocated where the freed one
+    # lived, at the same version, read as unchanged, and which runs hit that depended on the
+    # allocator's history (the quickstart diverged from run to run with progress bars on). A
+    # stamp holds the tensors and compares them by identity.
+    from torchrl_bmbrl.models.laplace.model import TensorStamp
+
+    a = torch.randn(4, 4)
+    same_address = a.view(4, 4)  # another tensor at a's address and version
+    assert (a.data_ptr(), a._version) == (same_address.data_ptr(), same_address._version)
+    assert TensorStamp([a]) == TensorStamp([a]) and TensorStamp([a]) != TensorStamp([same_address])
+    stamp = TensorStamp([a], "fp32")
+    a.add_(1.0)  # an in-place change bumps the version
+    assert stamp != TensorStamp([a], "fp32") and TensorStamp([a], "fp32") != TensorStamp([a], "bf16")
+
+    model = SubnetLaplace(2, 1, hidden_sizes=(6,), subnet_size=10, prior_precision=1.0, dtype=F64)
+    model.fit(_data(40, dtype=F64), epochs=2, batch_size=8, seed=0)
+    factor = model._covariance_factor()
+    # The same values at the same address in a new tensor object: the cache is rebuilt from it.
+    model.posterior_scale_tril = model.posterior_scale_tril.view(model.posterior_scale_tril.shape)
+    assert model._covariance_factor() is not factor
+    torch.testing.assert_close(model._covariance_factor(), factor)

@@ -59,6 +59,31 @@ from torchrl_bmbrl.models.laplace.selection import (
 
 logger = logging.getLogger(__name__)
 
+
+class TensorStamp:
+    """Identifies the state of some tensors: the same tensor objects at the same versions.
+
+    A cache keyed by ``data_ptr()`` can be fooled: a new posterior allocated where the freed
+    previous one lived, at the same version, reads as unchanged, and the stale value would be
+    used (which then depends on the allocator's history). A stamp holds the tensors themselves,
+    so their memory cannot be reused while it lives, and compares them by identity.
+    """
+
+    __slots__ = ("tensors", "versions", "extra")
+
+    def __init__(self, tensors, *extra):
+        self.tensors = tuple(tensors)
+        self.versions = tuple(x._version for x in self.tensors)
+        self.extra = extra
+
+    def __eq__(self, other) -> bool:
+        return (
+            isinstance(other, TensorStamp) and self.extra == other.extra and len(self.tensors) == len(other.tensors)
+            and all(a is b for a, b in zip(self.tensors, other.tensors)) and self.versions == other.versions
+        )
+
+    __hash__ = None
+
 #: Training objectives of the MAP network (see :class:`~torchrl_bmbrl.objectives.WorldModelLoss`).
 OBJECTIVES = ("nll", "map")
 _POSTERIOR_BUFFERS = ("subnet_index", "posterior_mean", "posterior_scale_tril")
@@ -367,7 +392,7 @@ class SubnetLaplace(BayesianWorldModel):
 
     def _layout(self) -> Layout:
         index = self.subnet_index
-        key = (index.data_ptr(), index._version, index.device, index.numel())
+        key = TensorStamp([index])
         if self._layout_cache is not None and self._layout_cache[0] == key:
             return self._layout_cache[1]
         layout = subnet_layout(self._blocks(), index, len(self.net.layers))
@@ -569,13 +594,13 @@ class SubnetLaplace(BayesianWorldModel):
         if self._parameter_list is None or self._parameter_list[0] is not self.net:
             self._parameter_list = (self.net, *self.net.parameters())
         tensors = (self.posterior_mean, self.posterior_scale_tril, self.subnet_index, *self._parameter_list[1:])
-        return (self.num_samples, self.dtype, *((t.data_ptr(), t._version) for t in tensors))
+        return TensorStamp(tensors, self.num_samples, self.dtype)
 
     def _covariance_factor(self) -> torch.Tensor:
         """:func:`~torchrl_bmbrl.models.laplace.predictive.covariance_factor` of the posterior,
         recomputed only after the posterior changed."""
         tril = self.posterior_scale_tril
-        key = (tril.data_ptr(), tril._version, tril.shape, self.dtype)
+        key = TensorStamp([tril], self.dtype)
         if self._cov_factor_cache is None or self._cov_factor_cache[0] != key:
             self._cov_factor_cache = (key, covariance_factor(tril, dtype=self.dtype))
         return self._cov_factor_cache[1]

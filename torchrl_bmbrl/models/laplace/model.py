@@ -137,7 +137,7 @@ class SubnetLaplace(BayesianWorldModel):
     and the NLL would always prefer the strongest prior.
 
     Predictive: ``"mc"`` (default) draws ``num_samples`` subnet samples
-    ``θ_sub = θ_MAP + L⁻ᵀ ε`` (fresh ``ε`` from the global RNG at every call) and evaluates them
+    ``θ_sub = θ_MAP + L⁻ᵀ ε`` (fresh ``ε`` at every call, from :attr:`sample_generator` or the global RNG) and evaluates them
     all in one vectorised pass, each layer adding a sparse correction for the sampled weights
     to the shared MAP matmul. The variance head is evaluated on the MAP trunk, so every sample
     carries the MAP variance: the posterior is over the mean function only, as in the GGN and

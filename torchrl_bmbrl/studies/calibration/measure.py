@@ -77,7 +77,7 @@ def collect_random_transitions(
         num_steps: number of transitions.
 
     Keyword Args:
-        seed: seeds the env and the actions (the global RNG is left as it was).
+        seed: seeds the env; the actions are the seed's warm-up stream (:class:`~torchrl_bmbrl.trainers.hooks.RandomActions`).
         episode_length: steps per episode.
         device: device of the returned TensorDict.
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from torchrl_bmbrl.configs.recipes import ConfigError, load_config
+from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
@@ -194,6 +195,16 @@ def test_model_free_sac_baseline_writes_the_evaluation_csv(tmp_path):
     assert [(int(r["step"]), r["task"], r["method"]) for r in rows] == [(30, "halfcheetah-running", "SAC"), (60, "halfcheetah-running", "SAC")]
     assert len(ModelFreeTrainer(cfg).run()) == 2  # done steps are not trained again
     assert load_config(tmp_path / "config.yaml").method == "SAC"  # its settings beside its results
+    # The real transitions it learned from, in order: each step starts where the last ended
+    # (within an episode), rewarded by the task.
+    data = transitions(load_buffer(tmp_path / "buffer_halfcheetah-running"))
+    assert data.shape == (60,)
+    task = get_task("halfcheetah-running")
+    within = ~data["next", "done"][:-1].squeeze(-1)
+    assert within.sum() >= 50
+    torch.testing.assert_close(data["next", "observation"][:-1][within], data["observation"][1:][within])
+    torch.testing.assert_close(data["next", "reward"].squeeze(-1),
+                               task.reward(data["observation"], data["action"], data["next", "observation"]).reshape(-1))
 
 
 def test_every_method_of_a_seed_explores_from_the_same_warm_up(tmp_path):

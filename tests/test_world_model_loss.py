@@ -172,6 +172,37 @@ def test_fit_is_a_loop_around_the_loss_module():
         assert torch.equal(a, b), name
 
 
+@pytest.mark.parametrize(
+    "n, max_updates, epochs_run",
+    # 40 rows in minibatches of 16: 2 updates per epoch (the partial batch is dropped).
+    [(40, None, 5), (40, 9, 4), (40, 10, 5), (40, 3, 1), (40, 1, 1), (40, 100, 5), (160, 20, 2)],
+)
+def test_max_updates_caps_a_fit_at_whole_epochs(n, max_updates, epochs_run, monkeypatch):
+    """The cap runs the whole epochs that fit in ``max_updates`` updates (at least one), and a
+    capped fit is the uncapped fit of that many epochs, step for step."""
+    data = transitions(n=n)
+    torch.manual_seed(0)
+    capped = DeepEnsemble(3, 2, num_members=2, **SMALL)
+    reference = DeepEnsemble(3, 2, num_members=2, **SMALL)
+    reference.load_state_dict(capped.state_dict())
+    steps = []
+    original = torch.optim.Adam.step
+    monkeypatch.setattr(torch.optim.Adam, "step", lambda self, *a, **k: (steps.append(1), original(self, *a, **k))[1])
+    losses = capped.fit(data, epochs=5, batch_size=16, seed=3, max_updates=max_updates)
+    assert len(losses) == epochs_run
+    assert len(steps) == epochs_run * (n // 16)
+    assert max_updates is None or len(steps) <= max(max_updates, n // 16)
+    assert reference.fit(data, epochs=epochs_run, batch_size=16, seed=3) == losses
+    for (name, a), b in zip(capped.state_dict().items(), reference.state_dict().values()):
+        assert torch.equal(a, b), name
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5])
+def test_max_updates_must_be_positive(bad):
+    with pytest.raises(ValueError, match=rf"max_updates={bad!r}: expected a positive integer"):
+        DeepEnsemble(3, 2, num_members=2, **SMALL).fit(transitions(n=8), epochs=1, max_updates=bad)
+
+
 def test_keys_follow_the_model_and_set_keys():
     data = transitions(n=8)
     model = MCDropout(3, 2, num_samples=4, observation_key="s", action_key="a", next_observation_key="s2", **SMALL)

@@ -409,6 +409,8 @@ def validate_model(model: ModelConfig, prefix: str) -> None:
             fail(f"{prefix}.prior_precision", model.prior_precision, "'marglik', 'validation' or a number")
     if model.epochs < 0:
         fail(f"{prefix}.epochs", model.epochs, "a non-negative integer")
+    if model.get("max_updates") is not None and model.max_updates < 1:
+        fail(f"{prefix}.max_updates", model.max_updates, "a positive integer or null")
     if model.batch_size < 1:
         fail(f"{prefix}.batch_size", model.batch_size, "a positive integer")
     if not model.lr > 0:

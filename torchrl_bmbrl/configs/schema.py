@@ -67,6 +67,10 @@ class ModelConfig:
     # prior precision, the authors' LapMCRenyi objective.
     objective: str = "nll"
     epochs: int = 50
+    # Caps a fit at the whole epochs that fit in this many minibatch updates (at least one
+    # epoch); null: no cap. A size, not a schedule: it keeps a refit's cost flat as the buffer
+    # grows (scale=20k: 20 epochs up to ~5k transitions, 5 at 20k).
+    max_updates: Optional[int] = None
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 0.0

@@ -51,10 +51,13 @@ def evaluation_model_config(cfg: RunConfig):
     """The evaluation model's config: the method's own model or the ensemble, with
     ``evaluation.epochs`` and ``evaluation.train_noise`` (none by default: the authors train
     their evaluation models without it; see
-    :class:`~torchrl_bmbrl.configs.schema.EvaluationConfig`)."""
+    :class:`~torchrl_bmbrl.configs.schema.EvaluationConfig`). The exploration's
+    ``max_updates`` cap does not carry over: the evaluation model is fitted a few times per run,
+    for its full ``evaluation.epochs``."""
     ev = cfg.evaluation
     own = ev.model == "method" and cfg.exploration.mode in ("active", "reactive")
-    return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble, {"epochs": ev.epochs, "train_noise": ev.train_noise})
+    return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble,
+                           {"epochs": ev.epochs, "train_noise": ev.train_noise, "max_updates": None})
 
 
 class EvaluationTrainer:

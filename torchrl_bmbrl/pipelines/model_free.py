@@ -17,6 +17,7 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
 from torchrl_bmbrl.seeding import drawing_from, stream_generator
+from torchrl_bmbrl.storage.buffers import save_buffer
 from torchrl_bmbrl.storage.loggers import make_logger
 from torchrl_bmbrl.storage.results import append_rows, read_rows, write_summary
 from torchrl_bmbrl.storage.run_files import write_text
@@ -32,7 +33,11 @@ class ModelFreeTrainer:
     This is the paper's model-free reference: it spends ``n_tasks × steps`` real steps where
     the model-based pipeline spends ``steps`` once. At each of ``evaluation.steps`` the
     deterministic policy runs ``evaluation.episodes`` real episodes on a separate env; rows
-    go to ``<run_dir>/evaluation.csv`` in the evaluation pipeline's format. SAC settings are
+    go to ``<run_dir>/evaluation.csv`` in the evaluation pipeline's format. The real
+    transitions a task's SAC collected (rewarded by that task) are snapshotted to
+    ``<run_dir>/buffer_<task>/`` when its training ends (read them with
+    :func:`~torchrl_bmbrl.storage.buffers.load_buffer`), e.g. to fit a model on data no
+    explorer chose. SAC settings are
     ``evaluation.policy.sac``; the first ``exploration.warmup_steps`` actions are random, and
     each later real step is followed by ``evaluation.policy.updates_per_step`` updates.
 
@@ -92,6 +97,7 @@ class ModelFreeTrainer:
 
                 EvaluateTasks(evaluate, steps=ev.steps).register(trainer)
                 trainer.train()
+                save_buffer(agent.replay_buffer, self.run_dir / f"buffer_{task.name}")
         rows = read_rows(self.csv_path)
         write_summary(rows, self.run_dir / "summary.csv")
         return rows

@@ -74,7 +74,8 @@ class WorldModelTrainer:
         self.optimizer.step()
         return loss.item()
 
-    def fit(self, data, *, epochs: int, batch_size: int = 256, reinitialize: bool = False, seed: int | None = None) -> list[float]:
+    def fit(self, data, *, epochs: int, batch_size: int = 256, reinitialize: bool = False, seed: int | None = None,
+            max_updates: int | None = None) -> list[float]:
         """Fits the model's normaliser, then the model, on ``data``.
 
         Args:
@@ -84,6 +85,9 @@ class WorldModelTrainer:
         Keyword Args:
             epochs: passes over the data.
             batch_size: minibatch size.
+            max_updates: caps the passes at the whole epochs that fit in this many minibatch
+                updates, at least one (``None``: ``epochs`` passes); the epochs run are
+                ``len(returned losses)``.
             reinitialize: start from fresh weights (the authors' choice at every refit)
                 instead of warm-starting from the current ones.
             seed: seeds every draw of the fit: the minibatch order, the re-initialisation,
@@ -101,6 +105,8 @@ class WorldModelTrainer:
             raise ValueError(f"epochs={epochs!r}: expected a non-negative integer.")
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
+        if max_updates is not None and (not isinstance(max_updates, int) or max_updates < 1):
+            raise ValueError(f"max_updates={max_updates!r}: expected a positive integer or None.")
         model = self.model
         obs, act, next_obs = model.training_tensors(data)
         generator = torch.Generator()
@@ -116,6 +122,9 @@ class WorldModelTrainer:
         model.train()
         plan = model._before_fit(x, t, generator=generator)
         x_train, t_train = (x, t) if plan.train_index is None else (x[plan.train_index], t[plan.train_index])
+        if max_updates is not None:
+            # An epoch's updates as models.base.minibatches counts them (full batches, at least one).
+            epochs = min(epochs, max(1, max_updates // max(len(x_train) // batch_size, 1)))
         self.loss_module = WorldModelLoss(model, train_noise=self.train_noise, generator=generator)
         # The fit's forward draws (dropout masks) come from the fit's stream too.
         previous, model.sample_generator = model.sample_generator, torch.Generator(device=model.device)

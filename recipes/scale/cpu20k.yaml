@@ -1,0 +1,39 @@
+# @package _global_
+# scale=cpu20k: 20k real steps on a 2-core CPU, the size of the 20k study (docs/results.md,
+# "20k real steps"). The same for every method over each method's own recipe, as scale=cpu.
+# The trade, measured on this CPU at 20k transitions (one thread; docs/results.md has the table):
+# the authors' refit every 25 steps means ~790 re-plans per run, 5-12 s each at these sizes,
+# ~17 core-hours for the study's 9 active runs, more than 8 hours on 2 cores. Sizes were shrunk
+# first: scale=cpu's models and explorer SAC, and each refit capped at 400 minibatch updates
+# (max_updates: 20 epochs up to ~5k transitions, 5 at 20k; the authors train 50 epochs at every
+# size). What was still missing came from the schedule: a refit every 50 steps (the authors' 25),
+# with a fresh exploration agent at every refit and every real episode end (100 steps) as theirs.
+# Evaluation at 2k, 10k and 20k with the task-policy budget that the learnability check
+# (studies/learnability.py) showed can learn the tasks.
+scale: cpu20k
+threads: 1
+exploration:
+  steps: 20000
+  warmup_steps: 256
+  replan_every: 50
+  save_every: 1000
+  model: {num_samples: 8, hidden_sizes: [128, 128], dropout_after: 2, subnet_size: 200, epochs: 20, max_updates: 400}
+  # scale=cpu's explorer: 30 reactive + 6 policy episodes x 40 steps from 32 actors per fresh agent.
+  policy:
+    episodes: 6
+    warmup_episodes: 1
+    horizon: 40
+    num_actors: 32
+    reactive_updates: 30
+    sac: {hidden_sizes: [64, 64], batch_size: 256}
+evaluation:
+  steps: [2000, 10000, 20000]
+  episodes: 1
+  epochs: 60
+  ensemble: {num_samples: 8, hidden_sizes: [128, 128]}
+  policy:
+    episodes: 15
+    warmup_episodes: 1
+    horizon: 40
+    num_actors: 32
+    sac: {hidden_sizes: [64, 64], batch_size: 256}

@@ -14,11 +14,20 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
   Panda's contact-force spikes), mean ± std over the model's seeds (a model fitted on a wider buffer should predict others' better);
 - ``coverage.png`` and ``returns.png``: the same as figures;
 - ``configs/<recipe>.yaml``: the resolved config of each recipe's runs (the seed-0 one);
-- ``tables.md``: the tables at the last step, in Markdown.
+- ``returns_per_seed.csv`` and ``paired.csv``: each seed's task score, and each method's
+  per-seed difference to Random and to LapMCEnt (every method of a seed explores from the same
+  warm-up, so the seeds pair) and to model-free SAC at equal real steps per task;
+- ``tables.md``: the tables at the last step, in Markdown, with the learnability check
+  (``learnability.csv`` in ``--out``, written by ``studies/learnability.py``) when present.
+
+``returns.png`` draws each seed as a thin line under the mean ± std, and the authors' published
+LapMCEnt scores (one run at the paper's sizes, ``AUTHORS``) as stars at their steps.
 
 Usage::
 
     python studies/report.py runs/study_cpu --out docs/results
+    python studies/report.py runs/study_20k --out docs/results/20k
+    python studies/report.py runs/study_20k --out docs/results/20k --partial   # a study still running
 """
 
 from __future__ import annotations
@@ -35,11 +44,16 @@ from omegaconf import OmegaConf
 from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.results import read_rows
-from torchrl_bmbrl.studies.figures import collect_rows, plot_returns
+
+# The authors' one published HalfCheetah run of LapMCEnt at the paper's sizes (../shared/reference.md
+# section 5): (task, real steps) -> score, the same measure as here (the sum of a 100-step episode's rewards).
+AUTHORS = {("halfcheetah-running", 2000): -68.0, ("halfcheetah-running", 20000): 357.0,
+           ("halfcheetah-flipping", 2000): 29.0, ("halfcheetah-flipping", 20000): 594.0}
 
 
-def runs(study: pathlib.Path) -> list[dict]:
-    """The study's complete runs: every evaluation row written (runs still going are left out)."""
+def runs(study: pathlib.Path, *, partial: bool = False) -> list[dict]:
+    """The study's complete runs: every evaluation row written (runs still going are left out,
+    unless ``partial``: then every run dir, with what it has written so far)."""
     out = []
     for config in sorted(study.glob("*/seed*/config.yaml")):
         cfg = OmegaConf.load(config)
@@ -47,8 +61,10 @@ def runs(study: pathlib.Path) -> list[dict]:
         written = {(int(r["step"]), r["task"], int(r["episode"])) for r in read_rows(config.parent / "evaluation.csv")}
         expected = {(s, t, k) for s in ev.steps for t in ev.tasks for k in range(ev.episodes)}
         if not expected <= written:
-            print(f"incomplete, left out: {config.parent} ({len(expected - written)} evaluation rows missing)")
-            continue
+            print(f"incomplete, {'kept as it stands' if partial else 'left out'}: {config.parent} "
+                  f"({len(expected - written)} evaluation rows missing)")
+            if not partial:
+                continue
         out.append({"dir": config.parent, "method": cfg.method, "env": cfg.env, "seed": int(cfg.seed),
                     "mode": cfg.exploration.mode, "save_every": int(cfg.exploration.save_every)})
     return out
@@ -89,16 +105,49 @@ def coverage_rows(all_runs: list[dict]) -> list[dict]:
     return out
 
 
-def return_rows(all_runs: list[dict]) -> list[dict]:
+def seed_scores(all_runs: list[dict]) -> dict[tuple, float]:
+    """(method, task, step, seed) -> that seed's score: the mean over its real episodes.
+    Cells run at seeds outside the study's (``--extra-seeds``) are left to :func:`extra_rows`."""
     per_seed = defaultdict(list)
     for run in all_runs:
         for r in read_rows(run["dir"] / "evaluation.csv"):
             per_seed[r["method"], r["task"], int(r["step"]), run["seed"]].append(float(r["return"]))
+    return {key: statistics.fmean(values) for key, values in sorted(per_seed.items())}
+
+
+def return_rows(scores: dict[tuple, float]) -> list[dict]:
     grouped = defaultdict(list)
-    for (method, task, step, _), values in per_seed.items():
-        grouped[method, task, step].append(statistics.fmean(values))
+    for (method, task, step, _), value in scores.items():
+        grouped[method, task, step].append(value)
     return [{"method": m, "task": t, "step": s, "seeds": len(v), "mean": mean_std(v)[0], "std": mean_std(v)[1]}
             for (m, t, s), v in sorted(grouped.items())]
+
+
+def per_seed_rows(scores: dict[tuple, float]) -> list[dict]:
+    return [{"method": m, "task": t, "step": s, "seed": k, "score": v} for (m, t, s, k), v in scores.items()]
+
+
+#: The paper's claims as (method, versus) pairs: active > Random, LapMCEnt >= MAX, model-based > model-free SAC.
+COMPARISONS = [(m, "Random") for m in ("LapMCEnt", "MAX", "LapLinEnt")] + [("LapMCEnt", "MAX")] + [
+    (m, "SAC") for m in ("LapMCEnt", "MAX", "LapLinEnt", "Random")]
+
+
+def paired_rows(scores: dict[tuple, float]) -> list[dict]:
+    """Per task and step, ``method − versus`` seed by seed (the same warm-up for every method of a
+    seed; SAC's step is its real steps on that task): mean ± std of the differences, the seeds where
+    ``method`` is ahead, and each seed's difference."""
+    out = []
+    keys = sorted({(t, s) for _, t, s, _ in scores})
+    for task, step in keys:
+        for method, versus in COMPARISONS:
+            seeds = sorted(k for m, t, s, k in scores if (m, t, s) == (method, task, step) and (versus, task, step, k) in scores)
+            if not seeds:
+                continue
+            diffs = [scores[method, task, step, k] - scores[versus, task, step, k] for k in seeds]
+            out.append({"task": task, "step": step, "method": method, "versus": versus, "seeds": len(seeds),
+                        "diff_mean": mean_std(diffs)[0], "diff_std": mean_std(diffs)[1], "ahead": sum(d > 0 for d in diffs),
+                        "per_seed": " ".join(f"{k}:{d:+.1f}" for k, d in zip(seeds, diffs))})
+    return out
 
 
 def evaluation_model(run: dict, step: int, data):
@@ -159,6 +208,34 @@ def heldout_error_rows(all_runs: list[dict]) -> list[dict]:
     return out
 
 
+def extra_rows(extra: dict[tuple, float], scores: dict[tuple, float]) -> list[dict]:
+    """Each outside-seed cell's score against the study's seeds of the same cell: inside their
+    range or not, and how many of the study's standard deviations from their mean."""
+    out = []
+    for (method, task, step, seed), value in extra.items():
+        study = [v for (m, t, s, _), v in scores.items() if (m, t, s) == (method, task, step)]
+        if not study:
+            continue
+        mean, sd = mean_std(study)
+        out.append({"method": method, "task": task, "step": step, "seed": seed, "score": value,
+                    "study_mean": mean, "study_std": sd, "study_min": min(study), "study_max": max(study),
+                    "within_range": min(study) <= value <= max(study), "z": (value - mean) / sd if sd > 0 else float("nan")})
+    return out
+
+
+def outside_seed_table(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    lines = ["**Outside-seed re-run** (the cell at a seed the study did not use, against the study's seeds)", "",
+             "| method | task | step | seed | score | study mean ± std | study range | within range | z |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['method']} | {r['task']} | {r['step']} | {r['seed']} | {r['score']:.1f} | "
+                     f"{r['study_mean']:.1f} ± {r['study_std']:.1f} | [{r['study_min']:.1f}, {r['study_max']:.1f}] | "
+                     f"{'yes' if r['within_range'] else 'no'} | {r['z']:+.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_csv(rows: list[dict], path: pathlib.Path) -> None:
     fields = list(dict.fromkeys(k for r in rows for k in r))
     with path.open("w", newline="") as f:
@@ -195,9 +272,71 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict]) -> str:
-    """The last step of each table as Markdown, for docs/results.md."""
-    lines = []
+def plot_seed_returns(scores: dict[tuple, float], path: pathlib.Path) -> None:
+    """Task score vs real steps, one panel per task: each method's mean ± std over seeds, each
+    seed a thin line, and the authors' published LapMCEnt points (stars) where they exist."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({t for _, t, _, _ in scores})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4.2), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        methods = sorted({m for m, t, _, _ in scores if t == task})
+        for method in methods:
+            cells = {(s, k): v for (m, t, s, k), v in scores.items() if (m, t) == (method, task)}
+            steps = sorted({s for s, _ in cells})
+            stats = [mean_std([v for (s2, _), v in cells.items() if s2 == s]) for s in steps]
+            y, sd = [a for a, _ in stats], [b for _, b in stats]
+            (line,) = ax.plot(steps, y, marker="o", markersize=3, lw=1.8, label=method)
+            ax.fill_between(steps, [a - b for a, b in zip(y, sd)], [a + b for a, b in zip(y, sd)], color=line.get_color(), alpha=0.12)
+            for seed in sorted({k for _, k in cells}):
+                points = sorted((s, v) for (s, k), v in cells.items() if k == seed)
+                ax.plot(*zip(*points), color=line.get_color(), lw=0.7, alpha=0.45)
+        authors = sorted((s, v) for (t, s), v in AUTHORS.items() if t == task)
+        if authors:
+            ax.plot(*zip(*authors), linestyle="none", marker="*", markersize=11, color="black",
+                    label="authors' LapMCEnt (one run, paper sizes)")
+        ax.axhline(0.0, color="grey", lw=0.6)
+        ax.set_title(f"{task}: task score vs real steps", fontsize=9)
+        ax.set_xlabel("real steps (SAC: on this task)")
+        ax.set_ylabel("sum of the 100-step episode's rewards")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def learnability_table(path: pathlib.Path) -> list[str]:
+    """The learnability check (studies/learnability.py's CSV) as Markdown lines."""
+    if not path.exists():
+        return []
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    lines = ["**Learnability of the evaluation budget**: task policies trained in an ensemble fitted on 20k varied "
+             "transitions (10k Random + the last 5k of model-free SAC on each task), 3 real episodes per budget "
+             "and task (a fresh agent each); `sac_real_env` is model-free SAC after 20k real steps on the task", "",
+             "| budget | SAC updates per agent | SAC hidden | running | flipping | s per agent |", "|---|---|---|---|---|---|"]
+    for budget in dict.fromkeys(r["budget"] for r in rows):
+        cells = [r for r in rows if r["budget"] == budget]
+        score = {}
+        for task in ("halfcheetah-running", "halfcheetah-flipping"):
+            values = [float(r["return"]) for r in cells if r["task"] == task]
+            score[task] = (f"{mean_std(values)[0]:.1f} ± {mean_std(values)[1]:.1f} [" + ", ".join(f"{v:.0f}" for v in values) + "]"
+                           if values else "–")
+        first = cells[0]
+        lines.append(f"| {budget} | {first['updates'] or '–'} | {first['sac_hidden']} | {score['halfcheetah-running']} | "
+                     f"{score['halfcheetah-flipping']} | {first['seconds_per_agent'] or '–'} |")
+    return lines + [""]
+
+
+def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict], *, scores: dict | None = None,
+                    paired: list[dict] | None = None, learnability: list[str] = ()) -> str:
+    """The last step of each table as Markdown, for docs/results.md (with each seed's score and
+    the paired differences when ``scores`` and ``paired`` are given)."""
+    lines = list(learnability)
     for env in sorted({r["env"] for r in cov}):
         rows = [r for r in cov if r["env"] == env]
         last = max(r["step"] for r in rows)
@@ -219,8 +358,22 @@ def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict]) -> st
             by_method[r["method"]][r["step"]] = r
         for method, by_step in sorted(by_method.items(), key=lambda kv: -kv[1][max(kv[1])]["mean"]):
             seeds = max(r["seeds"] for r in by_step.values())
+
+            def each(step, method=method):
+                if scores is None:
+                    return ""
+                values = [v for (m, t, s, _), v in scores.items() if (m, t, s) == (method, task, step)]
+                return " [" + ", ".join(f"{v:.1f}" for v in values) + "]"
+
             lines.append(f"| {method} | {seeds} | " + " | ".join(
-                f"{by_step[s]['mean']:.2f} ± {by_step[s]['std']:.2f}" if s in by_step else "–" for s in steps) + " |")
+                f"{by_step[s]['mean']:.2f} ± {by_step[s]['std']:.2f}{each(s)}" if s in by_step else "–" for s in steps) + " |")
+        lines.append("")
+    if paired:
+        lines += ["**Paired differences** (`method − versus`, seed by seed; `ahead`: seeds where `method` scores higher)", "",
+                  "| task | step | method − versus | seeds | mean ± std | ahead | per seed |", "|---|---|---|---|---|---|---|"]
+        for r in paired:
+            lines.append(f"| {r['task']} | {r['step']} | {r['method']} − {r['versus']} | {r['seeds']} | "
+                         f"{r['diff_mean']:+.1f} ± {r['diff_std']:.1f} | {r['ahead']}/{r['seeds']} | {r['per_seed']} |")
         lines.append("")
     for env in sorted({r["env"] for r in heldout}):
         rows = [r for r in heldout if r["env"] == env]
@@ -248,23 +401,35 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("study", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/results"))
+    parser.add_argument("--partial", action="store_true", help="report a running study: every run dir as it stands")
+    parser.add_argument("--extra-seeds", type=int, nargs="*", default=[3],
+                        help="seeds of the outside-seed re-runs: tabled against the study's spread, not pooled with it")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    all_runs = runs(args.study)
-    cov, ret = coverage_rows(all_runs), return_rows(all_runs)
+    every_run = runs(args.study, partial=args.partial)
+    all_runs = [r for r in every_run if r["seed"] not in args.extra_seeds]
+    cov, scores = coverage_rows(all_runs), seed_scores(all_runs)
+    ret, paired = return_rows(scores), paired_rows(scores)
+    extra = extra_rows(seed_scores([r for r in every_run if r["seed"] in args.extra_seeds]), scores)
     write_csv(cov, args.out / "coverage.csv")
     write_csv(ret, args.out / "returns.csv")
+    write_csv(per_seed_rows(scores), args.out / "returns_per_seed.csv")
+    if paired:
+        write_csv(paired, args.out / "paired.csv")
+    if extra:
+        write_csv(extra, args.out / "outside_seed.csv")
     heldout = heldout_error_rows(all_runs)
     write_csv(heldout, args.out / "heldout_error.csv")
-    (args.out / "tables.md").write_text(markdown_tables(cov, ret, heldout))
+    tables = markdown_tables(cov, ret, heldout, scores=scores, paired=paired, learnability=learnability_table(args.out / "learnability.csv"))
+    (args.out / "tables.md").write_text(tables + outside_seed_table(extra))
     # The resolved config of each method's runs (the seeds differ only in `seed` and `run_dir`).
     (args.out / "configs").mkdir(exist_ok=True)
     for run in sorted(all_runs, key=lambda r: -r["seed"]):
         (args.out / "configs" / f"{run['dir'].parent.name}.yaml").write_text((run["dir"] / "config.yaml").read_text())
     if cov:
         plot_coverage(cov, args.out / "coverage.png")
-    if ret:
-        plot_returns(collect_rows([run["dir"] for run in all_runs]), args.out / "returns.png")
+    if scores:
+        plot_seed_returns(scores, args.out / "returns.png")
     print(f"{len(all_runs)} runs: {args.out / 'coverage.csv'}, {args.out / 'returns.csv'}, figures in {args.out}")
 
 

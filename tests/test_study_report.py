@@ -1,0 +1,86 @@
+"""studies/report.py on a hand-made study: the paired differences, the outside-seed check and the tables."""
+
+import csv
+import importlib.util
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TASKS = ("halfcheetah-running", "halfcheetah-flipping")
+
+
+@pytest.fixture(scope="module")
+def report():
+    spec = importlib.util.spec_from_file_location("study_report", ROOT / "studies" / "report.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def score(method, task, step, seed, episode):
+    # Distinct, easy to check by hand: LapMCEnt is Random + 10 + seed, MAX is Random + 1 - seed.
+    base = {"Random": 0.0, "LapMCEnt": 10.0 + seed, "MAX": 1.0 - seed, "SAC": -5.0}[method]
+    return base + step / 1000 + (0.5 if task == TASKS[1] else 0.0) + episode
+
+
+def make_run(study, method, seed, *, steps=(2000, 20000), episodes=2, missing=0):
+    run = study / method / f"seed{seed}"
+    run.mkdir(parents=True)
+    mode = "model_free" if method == "SAC" else "active"
+    (run / "config.yaml").write_text(
+        f"method: {method}\nenv: HalfCheetah-v5\nseed: {seed}\nexploration: {{mode: {mode}, save_every: 1000}}\n"
+        f"evaluation: {{steps: {list(steps)}, tasks: {list(TASKS)}, episodes: {episodes}}}\n")
+    rows = [(s, t, k) for s in steps for t in TASKS for k in range(episodes)]
+    with open(run / "evaluation.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["step", "method", "task", "episode", "return"])
+        for s, t, k in rows[: len(rows) - missing]:
+            writer.writerow([s, method, t, k, score(method, t, s, seed, k)])
+
+
+def read(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_paired_differences_outside_seed_and_tables(report, tmp_path):
+    study = tmp_path / "study"
+    for seed in (0, 1, 2):
+        for method in ("Random", "LapMCEnt", "MAX", "SAC"):
+            make_run(study, method, seed)
+    make_run(study, "LapMCEnt", 3)  # the outside seed: 13 + step/1000 (+0.5 flipping, + episode mean 0.5)
+    make_run(study, "MAX", 4, missing=1)  # still running: left out unless --partial
+    out = tmp_path / "out"
+    report.main([str(study), "--out", str(out), "--extra-seeds", "3"])
+
+    paired = {(r["task"], int(r["step"]), r["method"], r["versus"]): r for r in read(out / "paired.csv")}
+    lap = paired["halfcheetah-running", 20000, "LapMCEnt", "Random"]
+    # Seeds 0, 1, 2: LapMCEnt - Random = 10, 11, 12 (episodes cancel out in the pairing).
+    assert lap["per_seed"] == "0:+10.0 1:+11.0 2:+12.0"
+    assert float(lap["diff_mean"]) == pytest.approx(11.0) and lap["ahead"] == "3"
+    vs_max = paired["halfcheetah-flipping", 2000, "LapMCEnt", "MAX"]
+    assert vs_max["per_seed"] == "0:+9.0 1:+11.0 2:+13.0"
+    assert float(vs_max["diff_std"]) == pytest.approx((8 / 3) ** 0.5, rel=1e-3)
+    max_vs_random = paired["halfcheetah-running", 2000, "MAX", "Random"]
+    assert max_vs_random["per_seed"] == "0:+1.0 1:+0.0 2:-1.0" and max_vs_random["ahead"] == "1"
+    assert paired["halfcheetah-running", 2000, "Random", "SAC"]["per_seed"] == "0:+5.0 1:+5.0 2:+5.0"
+    assert not any(k[2] == "LapLinEnt" for k in paired)  # no runs, no rows
+
+    # The outside seed is tabled against the study's seeds, not pooled with them.
+    per_seed = read(out / "returns_per_seed.csv")
+    assert {r["seed"] for r in per_seed} == {"0", "1", "2"}
+    extra = {(r["task"], int(r["step"])): r for r in read(out / "outside_seed.csv")}
+    row = extra["halfcheetah-running", 20000]
+    assert float(row["score"]) == pytest.approx(33.5) and row["within_range"] == "False"
+    assert float(row["study_mean"]) == pytest.approx(31.5) and float(row["z"]) == pytest.approx(2 / (2 / 3) ** 0.5, rel=1e-3)
+
+    tables = (out / "tables.md").read_text()
+    assert "| LapMCEnt − Random |" in tables and "Outside-seed re-run" in tables
+    assert (out / "returns.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    returns = {(r["method"], r["task"], int(r["step"])): r for r in read(out / "returns.csv")}
+    assert returns["MAX", "halfcheetah-running", 20000]["seeds"] == "3"  # the incomplete seed 4 left out
+
+    report.main([str(study), "--out", str(tmp_path / "partial"), "--partial", "--extra-seeds", "3"])
+    returns = {(r["method"], r["task"], int(r["step"])): r for r in read(tmp_path / "partial" / "returns.csv")}
+    assert returns["MAX", "halfcheetah-running", 2000]["seeds"] == "4"

@@ -32,6 +32,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_bmbrl.configs.recipes import load_config
+from torchrl_bmbrl.pipelines.commands import start as start_run
 from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.pipelines.model_free import ModelFreeTrainer
@@ -47,7 +48,11 @@ BUDGETS = {
     "cpu20k": [],
     "episodes50": ["evaluation.policy.episodes=50"],
     "episodes50_sac256": ["evaluation.policy.episodes=50", "evaluation.policy.sac.hidden_sizes=[256,256]"],
-    "episodes150_sac256": ["evaluation.policy.episodes=150", "evaluation.policy.sac.hidden_sizes=[256,256]"],
+    "episodes150": ["evaluation.policy.episodes=150"],
+    # The real episode is 100 steps: imagined episodes of 40 from its reset state never show the
+    # policy its last 60 steps' states (the authors imagine 100).
+    "horizon100_episodes60": ["evaluation.policy.episodes=60", "evaluation.policy.horizon=100"],
+    "horizon100_episodes120": ["evaluation.policy.episodes=120", "evaluation.policy.horizon=100"],
 }
 # The model-free reference (and data source) uses the common SAC width of HalfCheetah baselines.
 SAC_OVERRIDES = ["evaluation.policy.sac.hidden_sizes=[256,256]", "evaluation.steps=[2000,10000,20000]", "evaluation.episodes=3"]
@@ -90,7 +95,9 @@ def main() -> None:
     common = [f"scale={SCALE}", f"seed={args.seed}", "progress=false", "logger=csv"]
 
     random_dir, sac_dir = args.out / f"Random_seed{args.seed}", args.out / f"SAC_seed{args.seed}"
-    ExplorationRun(load_config("Random", [*common, f"run_dir={random_dir}"])).run()
+    random_cfg = load_config("Random", [*common, f"run_dir={random_dir}"])
+    start_run(random_cfg)  # one torch thread, as the study's runs
+    ExplorationRun(random_cfg).run()
     ModelFreeTrainer(load_config("SAC", [*common, *SAC_OVERRIDES, f"run_dir={sac_dir}"])).run()
     varied = args.out / "varied"
     n = mixed_buffer(random_dir, sac_dir, varied)

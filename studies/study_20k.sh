@@ -26,8 +26,11 @@ mkdir -p "$OUT/logs"
   for cell in $EXTRA; do echo "${cell%%:*} ${cell##*:}"; done
 } | xargs -P "$JOBS" -L 1 bash -c '
   method=$0; seed=$1; dir='"$OUT"'/$method/seed$seed
+  # Model-free SAC gets the usual HalfCheetah width (the task agents train 2 x 64 in the model),
+  # and 3 real episodes per evaluation: they cost one policy, not three.
+  extra=(); [ "$method" = SAC ] && extra=("evaluation.policy.sac.hidden_sizes=[256,256]" "evaluation.episodes=3")
   start=$(date +%s)
-  if bmbrl run "$method" scale=cpu20k seed="$seed" progress=false run_dir="$dir" >> '"$OUT"'/logs/${method}_seed$seed.log 2>&1; then
+  if bmbrl run "$method" scale=cpu20k seed="$seed" progress=false run_dir="$dir" "${extra[@]}" >> '"$OUT"'/logs/${method}_seed$seed.log 2>&1; then
     echo "$(date +%H:%M:%S) done   $method seed $seed in $(( $(date +%s) - start )) s"
   else
     echo "$(date +%H:%M:%S) FAILED $method seed $seed (see '"$OUT"'/logs/${method}_seed$seed.log)"

@@ -8,8 +8,13 @@
 # (max_updates: 20 epochs up to ~5k transitions, 5 at 20k; the authors train 50 epochs at every
 # size). What was still missing came from the schedule: a refit every 50 steps (the authors' 25),
 # with a fresh exploration agent at every refit and every real episode end (100 steps) as theirs.
-# Evaluation at 2k, 10k and 20k with the task-policy budget that the learnability check
-# (studies/learnability.py) showed can learn the tasks.
+# Evaluation at 2k, 10k and 20k, one real episode per task and seed, with the task-policy budget
+# the learnability check (studies/learnability.py, docs/results.md) chose: in an ensemble fitted
+# on 20k varied transitions, scale=cpu's 700 SAC updates per task agent stay negative on both
+# tasks (running -3.1, flipping -10.0 over 3 episodes); 50 imagined episodes (2100 updates, ~18 s
+# per agent here) are positive in every episode (running 7.7, flipping 47.4). More updates
+# (6100, 12100; horizon 100) did not raise running (12.8, -0.8, -12.1): the policy exploits the
+# model. Model-free SAC reaches running 203, flipping 100 after 20k real steps per task.
 scale: cpu20k
 threads: 1
 exploration:
@@ -32,7 +37,7 @@ evaluation:
   epochs: 60
   ensemble: {num_samples: 8, hidden_sizes: [128, 128]}
   policy:
-    episodes: 15
+    episodes: 50
     warmup_episodes: 1
     horizon: 40
     num_actors: 32

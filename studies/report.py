@@ -17,6 +17,8 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
 - ``returns_per_seed.csv`` and ``paired.csv``: each seed's task score, and each method's
   per-seed difference to Random and to LapMCEnt (every method of a seed explores from the same
   warm-up, so the seeds pair) and to model-free SAC at equal real steps per task;
+- ``cost.csv``: each run's exploration seconds (fit, re-plan, real steps) and the wall seconds
+  of its cell in the study script's log;
 - ``tables.md``: the tables at the last step, in Markdown, with the learnability check
   (``learnability.csv`` in ``--out``, written by ``studies/learnability.py``) when present.
 
@@ -205,6 +207,32 @@ def heldout_error_rows(all_runs: list[dict]) -> list[dict]:
         out.append({"env": env, "model_of": method, "buffer_of": method_b, "seeds": len(values),
                     "mae_mean": mean_std(raw)[0], "mae_std": mean_std(raw)[1],
                     "median_std_mae_mean": mean_std(standardised)[0], "median_std_mae_std": mean_std(standardised)[1]})
+    return out
+
+
+def cost_rows(study: pathlib.Path, all_runs: list[dict]) -> list[dict]:
+    """Compute per run: the exploration's fit, re-plan and real-step seconds (``exploration.json``,
+    summed over resumes) and the wall seconds of the study script's last complete ``bmbrl run`` of
+    the cell (``<study>/study.log``: exploration and evaluation; empty for a cell resumed after a
+    kill, whose earlier processes wrote no line)."""
+    import json
+    import re
+
+    walls = {}
+    log = study / "study.log"
+    if log.exists():
+        for line in log.read_text().splitlines():
+            match = re.search(r"done\s+(\S+) seed (\d+) in (\d+) s", line)
+            if match:
+                walls[match[1], int(match[2])] = int(match[3])
+    out = []
+    for run in sorted(all_runs, key=lambda r: (r["method"], r["seed"])):
+        timings = {}
+        if (run["dir"] / "exploration.json").exists():
+            timings = json.loads((run["dir"] / "exploration.json").read_text()).get("timings", {})
+        out.append({"method": run["method"], "seed": run["seed"], "fit_s": timings.get("fit_s", ""),
+                    "plan_s": timings.get("plan_s", ""), "act_s": timings.get("act_s", ""),
+                    "run_wall_s": walls.get((run["dir"].parent.name, run["seed"]), "")})
     return out
 
 
@@ -418,6 +446,7 @@ def main(argv=None) -> None:
         write_csv(paired, args.out / "paired.csv")
     if extra:
         write_csv(extra, args.out / "outside_seed.csv")
+    write_csv(cost_rows(args.study, every_run), args.out / "cost.csv")
     heldout = heldout_error_rows(all_runs)
     write_csv(heldout, args.out / "heldout_error.csv")
     tables = markdown_tables(cov, ret, heldout, scores=scores, paired=paired, learnability=learnability_table(args.out / "learnability.csv"))

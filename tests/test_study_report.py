@@ -51,8 +51,13 @@ def test_paired_differences_outside_seed_and_tables(report, tmp_path):
             make_run(study, method, seed)
     make_run(study, "LapMCEnt", 3)  # the outside seed: 13 + step/1000 (+0.5 flipping, + episode mean 0.5)
     make_run(study, "MAX", 4, missing=1)  # still running: left out unless --partial
+    (study / "LapMCEnt" / "seed1" / "exploration.json").write_text('{"step": 20000, "timings": {"fit_s": 12.5, "plan_s": 40.0, "act_s": 2.0}}')
+    (study / "study.log").write_text("22:00:00 done   LapMCEnt seed 1 in 60 s\n22:01:00 FAILED MAX seed 0 (see x)\n")
     out = tmp_path / "out"
     report.main([str(study), "--out", str(out), "--extra-seeds", "3"])
+    cost = {(r["method"], r["seed"]): r for r in read(out / "cost.csv")}
+    assert (cost["LapMCEnt", "1"]["fit_s"], cost["LapMCEnt", "1"]["plan_s"], cost["LapMCEnt", "1"]["run_wall_s"]) == ("12.5", "40", "60")
+    assert cost["MAX", "0"]["run_wall_s"] == "" and cost["MAX", "0"]["fit_s"] == ""
 
     paired = {(r["task"], int(r["step"]), r["method"], r["versus"]): r for r in read(out / "paired.csv")}
     lap = paired["halfcheetah-running", 20000, "LapMCEnt", "Random"]

@@ -45,6 +45,8 @@ exclude_patterns = [
     "_build",
     "results/configs",
     "results/tables.md",
+    "results/20k/configs",
+    "results/20k/tables.md",
     "auto_examples/*.ipynb",
     "auto_examples/*.py",
     "auto_examples/*.zip",

@@ -171,17 +171,20 @@ def evaluation_model(run: dict, step: int, data):
     return model
 
 
-def heldout_error_rows(all_runs: list[dict]) -> list[dict]:
+def heldout_error_rows(all_runs: list[dict], *, fit_missing: bool = True) -> list[dict]:
     """Per env: each method's evaluation model (at its last evaluation step, per seed) scored on
     every method's buffers: the per-transition MAE of the mean next state in raw units, averaged
-    over the buffer's transitions, then mean ± std over the model's seeds."""
+    over the buffer's transitions, then mean ± std over the model's seeds. A run without a saved
+    evaluation model is fitted again, or left out when not ``fit_missing`` (a study still running)."""
     buffers, models = {}, {}
     for run in all_runs:
         if run["mode"] == "model_free" or not (run["dir"] / "transitions.bin").exists():
             continue
+        steps = sorted(int(p.stem.rsplit("_", 1)[1]) for p in run["dir"].glob("evaluation_model_*.pt"))
+        if not steps and not fit_missing:
+            continue
         data = transitions(load_buffer(run["dir"]))
         buffers[run["env"], run["method"], run["seed"]] = data
-        steps = sorted(int(p.stem.rsplit("_", 1)[1]) for p in run["dir"].glob("evaluation_model_*.pt"))
         step = steps[-1] if steps else len(data)
         models[run["env"], run["method"], run["seed"]] = evaluation_model(run, step, data)
     out = []
@@ -447,7 +450,7 @@ def main(argv=None) -> None:
     if extra:
         write_csv(extra, args.out / "outside_seed.csv")
     write_csv(cost_rows(args.study, every_run), args.out / "cost.csv")
-    heldout = heldout_error_rows(all_runs)
+    heldout = heldout_error_rows(all_runs, fit_missing=not args.partial)
     write_csv(heldout, args.out / "heldout_error.csv")
     tables = markdown_tables(cov, ret, heldout, scores=scores, paired=paired, learnability=learnability_table(args.out / "learnability.csv"))
     (args.out / "tables.md").write_text(tables + outside_seed_table(extra))

@@ -293,11 +293,22 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
             x, y, s = zip(*sorted(points))
             (line,) = ax.plot(x, y, marker="o", markersize=3, label=method)
             ax.fill_between(x, [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)], color=line.get_color(), alpha=0.15)
-        ax.set_title(f"{env}: {'occupied cells' if field == 'cells' else 'cells no Random run reached'}", fontsize=9)
-        ax.set_xlabel("real steps")
-        ax.set_ylabel("cells (mean ± std over seeds)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        label_axes(ax, f"{env}: {'occupied cells' if field == 'cells' else 'cells no Random run reached'}",
+                   "real steps", "cells (mean ± std over seeds)")
+    save_figure(fig, path)
+
+
+def label_axes(ax, title: str, xlabel: str, ylabel: str) -> None:
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def save_figure(fig, path: pathlib.Path) -> None:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -330,14 +341,8 @@ def plot_seed_returns(scores: dict[tuple, float], path: pathlib.Path) -> None:
             ax.plot(*zip(*authors), linestyle="none", marker="*", markersize=11, color="black",
                     label="authors' LapMCEnt (one run, paper sizes)")
         ax.axhline(0.0, color="grey", lw=0.6)
-        ax.set_title(f"{task}: task score vs real steps", fontsize=9)
-        ax.set_xlabel("real steps (SAC: on this task)")
-        ax.set_ylabel("sum of the 100-step episode's rewards")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        label_axes(ax, f"{task}: task score vs real steps", "real steps (SAC: on this task)", "sum of the 100-step episode's rewards")
+    save_figure(fig, path)
 
 
 def learnability_table(path: pathlib.Path) -> list[str]:

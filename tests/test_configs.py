@@ -46,6 +46,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
         ("LapMCEnt", ["scale=cpu", "threads=two"], "threads"),
         ("LapMCEnt", ["scale=cpu", "threads=0"], "threads"),
         ("LapMCEnt", ["scale=gpu"], "scale"),
+        ("MAX", ["scale=cpu20k", "exploration.model.max_updates=0"], "exploration.model.max_updates"),
+        ("MAX", ["scale=cpu20k", "exploration.model.max_updates=some"], "exploration.model.max_updates"),
     ],
 )
 def test_each_group_rejects_unknown_keys_wrong_types_and_bad_values_naming_the_key(recipe, overrides, key):

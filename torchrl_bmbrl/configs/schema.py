@@ -69,7 +69,7 @@ class ModelConfig:
     epochs: int = 50
     # Caps a fit at the whole epochs that fit in this many minibatch updates (at least one
     # epoch); null: no cap. A size, not a schedule: it keeps a refit's cost flat as the buffer
-    # grows (scale=20k: 20 epochs up to ~5k transitions, 5 at 20k).
+    # grows (scale=cpu20k: 20 epochs up to ~5k transitions, 5 at 20k).
     max_updates: Optional[int] = None
     batch_size: int = 256
     lr: float = 1e-3

@@ -17,8 +17,8 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
 - ``returns_per_seed.csv`` and ``paired.csv``: each seed's task score, and each method's
   per-seed difference to Random and to LapMCEnt (every method of a seed explores from the same
   warm-up, so the seeds pair) and to model-free SAC at equal real steps per task;
-- ``cost.csv``: each run's exploration seconds (fit, re-plan, real steps) and the wall seconds
-  of its cell in the study script's log;
+- ``cost.csv``: each run's exploration seconds (fit, re-plan, real steps), its evaluation
+  seconds, the wall seconds of its cell in the study script's log and its total compute;
 - ``tables.md``: the tables at the last step, in Markdown, with the learnability check
   (``learnability.csv`` in ``--out``, written by ``studies/learnability.py``) when present.
 
@@ -213,29 +213,65 @@ def heldout_error_rows(all_runs: list[dict], *, fit_missing: bool = True) -> lis
     return out
 
 
+def evaluation_seconds(log: pathlib.Path) -> float:
+    """Seconds a cell's log shows its evaluation spending: each evaluation model's fit and each
+    task agent's SAC training (the SAC line right before an evaluation episode's; the explorer's
+    agents log the same line with no episode after it). Work repeated after a kill counts: it was
+    spent."""
+    import re
+
+    total, last_sac = 0.0, None
+    for line in log.read_text().splitlines() if log.exists() else ():
+        if match := re.search(r"pipelines\.evaluation: step \d+: evaluation model .* fitted in ([\d.]+) s", line):
+            total += float(match[1])
+        elif match := re.search(r"SAC on '[^']*': .* in ([\d.]+) s \(updates", line):
+            last_sac = float(match[1])
+        elif re.search(r"pipelines\.evaluation: step \d+, .*, episode \d+: return", line):
+            total += last_sac or 0.0
+            last_sac = None
+        elif re.match(r"\d{4}-\d\d-\d\d ", line):
+            last_sac = None
+    return total
+
+
 def cost_rows(study: pathlib.Path, all_runs: list[dict]) -> list[dict]:
-    """Compute per run: the exploration's fit, re-plan and real-step seconds (``exploration.json``,
-    summed over resumes) and the wall seconds of the study script's last complete ``bmbrl run`` of
-    the cell (``<study>/study.log``: exploration and evaluation; empty for a cell resumed after a
-    kill, whose earlier processes wrote no line)."""
+    """Compute per run, in one-thread seconds:
+
+    - ``fit_s``, ``plan_s``, ``act_s``: the exploration's refits, re-plans and real steps
+      (``exploration.json``, summed over resumes);
+    - ``eval_s``: the evaluation's model fits and task agents, from the cell's log
+      (``<study>/logs/<method>_seed<k>.log``, see :func:`evaluation_seconds`);
+    - ``run_wall_s``: the longest complete ``bmbrl run`` of the cell in ``<study>/study.log``
+      (a resumed cell's earlier, killed processes wrote no line; a finished cell run again
+      writes a few seconds);
+    - ``core_s``: the cell's compute, ``fit_s + plan_s + act_s + eval_s``; for model-free SAC,
+      whose training is its evaluation, ``run_wall_s``.
+    """
     import json
     import re
 
-    walls = {}
+    walls = defaultdict(int)
     log = study / "study.log"
     if log.exists():
         for line in log.read_text().splitlines():
             match = re.search(r"done\s+(\S+) seed (\d+) in (\d+) s", line)
             if match:
-                walls[match[1], int(match[2])] = int(match[3])
+                walls[match[1], int(match[2])] = max(walls[match[1], int(match[2])], int(match[3]))
     out = []
     for run in sorted(all_runs, key=lambda r: (r["method"], r["seed"])):
         timings = {}
         if (run["dir"] / "exploration.json").exists():
             timings = json.loads((run["dir"] / "exploration.json").read_text()).get("timings", {})
+        cell = run["dir"].parent.name, run["seed"]
+        eval_s = round(evaluation_seconds(study / "logs" / f"{cell[0]}_seed{cell[1]}.log"), 1)
+        wall = walls.get(cell, "")
+        if run["mode"] == "model_free":
+            core = wall
+        else:
+            core = round(sum(timings.get(k, 0.0) for k in ("fit_s", "plan_s", "act_s")) + eval_s, 1) if timings else ""
         out.append({"method": run["method"], "seed": run["seed"], "fit_s": timings.get("fit_s", ""),
                     "plan_s": timings.get("plan_s", ""), "act_s": timings.get("act_s", ""),
-                    "run_wall_s": walls.get((run["dir"].parent.name, run["seed"]), "")})
+                    "eval_s": eval_s, "run_wall_s": wall, "core_s": core})
     return out
 
 

@@ -52,12 +52,30 @@ def test_paired_differences_outside_seed_and_tables(report, tmp_path):
     make_run(study, "LapMCEnt", 3)  # the outside seed: 13 + step/1000 (+0.5 flipping, + episode mean 0.5)
     make_run(study, "MAX", 4, missing=1)  # still running: left out unless --partial
     (study / "LapMCEnt" / "seed1" / "exploration.json").write_text('{"step": 20000, "timings": {"fit_s": 12.5, "plan_s": 40.0, "act_s": 2.0}}')
-    (study / "study.log").write_text("22:00:00 done   LapMCEnt seed 1 in 60 s\n22:01:00 FAILED MAX seed 0 (see x)\n")
+    # A finished cell run again writes a short line: the longest complete run is the cell's.
+    (study / "study.log").write_text("22:00:00 done   LapMCEnt seed 1 in 60 s\n22:01:00 FAILED MAX seed 0 (see x)\n"
+                                     "23:00:00 done   LapMCEnt seed 1 in 3 s\n23:10:00 done   SAC seed 2 in 90 s\n")
+    # The evaluation's seconds: its model fits and the SAC line before each evaluation episode;
+    # the explorer's SAC line (no episode after it) is not the evaluation's.
+    stamp = "2026-12-18 00:00:00,000 torchrl_bmbrl"
+    (study / "logs").mkdir()
+    (study / "logs" / "LapMCEnt_seed1.log").write_text("\n".join([
+        f"{stamp}.trainers.sac: SAC on 'reward': 6 episodes, 99 env transitions, 180 updates in 4.0 s (updates 1.0 s); last return 1",
+        f"{stamp}.pipelines.exploration: Saved a snapshot",
+        f"{stamp}.pipelines.evaluation: step 2000: evaluation model (laplace) fitted in 2.5 s",
+        f"{stamp}.trainers.sac: 100 reactive updates on a replay of 2000 transitions: {{}}",
+        f"{stamp}.trainers.sac: SAC on 'reward': 50 episodes, 99 env transitions, 2100 updates in 30.0 s (updates 9.0 s); last return 5",
+        f"{stamp}.pipelines.evaluation: step 2000, halfcheetah-running, episode 0: return -1.44",
+        f"{stamp}.pipelines.evaluation: step 2000, halfcheetah-running, episode 1: return -1.40",
+    ]) + "\n")
     out = tmp_path / "out"
     report.main([str(study), "--out", str(out), "--extra-seeds", "3"])
     cost = {(r["method"], r["seed"]): r for r in read(out / "cost.csv")}
-    assert (cost["LapMCEnt", "1"]["fit_s"], cost["LapMCEnt", "1"]["plan_s"], cost["LapMCEnt", "1"]["run_wall_s"]) == ("12.5", "40", "60")
-    assert cost["MAX", "0"]["run_wall_s"] == "" and cost["MAX", "0"]["fit_s"] == ""
+    lap = cost["LapMCEnt", "1"]
+    assert (lap["fit_s"], lap["plan_s"], lap["eval_s"], lap["run_wall_s"]) == ("12.5", "40", "32.5", "60")
+    assert float(lap["core_s"]) == pytest.approx(12.5 + 40 + 2 + 32.5)
+    assert cost["MAX", "0"]["run_wall_s"] == "" and cost["MAX", "0"]["fit_s"] == "" and cost["MAX", "0"]["core_s"] == ""
+    assert cost["SAC", "2"]["core_s"] == "90"  # model-free: its training is its evaluation
 
     paired = {(r["task"], int(r["step"]), r["method"], r["versus"]): r for r in read(out / "paired.csv")}
     lap = paired["halfcheetah-running", 20000, "LapMCEnt", "Random"]

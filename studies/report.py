@@ -19,6 +19,8 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
   warm-up, so the seeds pair) and to model-free SAC at equal real steps per task;
 - ``cost.csv``: each run's exploration seconds (fit, re-plan, real steps), its evaluation
   seconds, the wall seconds of its cell in the study script's log and its total compute;
+- ``outside_seed.csv``: each cell re-run at a seed outside the study (``--extra-seeds``): its
+  task scores and coverage cells against the study's seeds of that cell (range, z);
 - ``tables.md``: the tables at the last step, in Markdown, with the learnability check
   (``learnability.csv`` in ``--out``, written by ``studies/learnability.py``) when present.
 
@@ -104,6 +106,19 @@ def coverage_rows(all_runs: list[dict]) -> list[dict]:
                     if key != "transitions":
                         row[f"{key}_mean"], row[f"{key}_std"] = mean_std([m[key] for m in metrics])
                 out.append(row)
+    return out
+
+
+def seed_cells(all_runs: list[dict]) -> dict[tuple, float]:
+    """(method, "cells", step, seed) -> the coverage cells of that seed's run at its last step, keyed
+    like :func:`seed_scores` so that an outside seed's coverage goes through :func:`extra_rows` too."""
+    out = {}
+    for run in all_runs:
+        if run["mode"] == "model_free" or not (run["dir"] / "transitions.bin").exists():
+            continue
+        data = transitions(load_buffer(run["dir"]))
+        if get_probe(run["env"]) is not None:
+            out[run["method"], "cells", len(data), run["seed"]] = float(exploration_metrics(run["env"], data)["cells"])
     return out
 
 
@@ -293,7 +308,8 @@ def extra_rows(extra: dict[tuple, float], scores: dict[tuple, float]) -> list[di
 def outside_seed_table(rows: list[dict]) -> str:
     if not rows:
         return ""
-    lines = ["**Outside-seed re-run** (the cell at a seed the study did not use, against the study's seeds)", "",
+    lines = ["**Outside-seed re-run** (the cell at a seed the study did not use, against the study's seeds; "
+             "task `cells`: its coverage at its last step)", "",
              "| method | task | step | seed | score | study mean ± std | study range | within range | z |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -482,7 +498,8 @@ def main(argv=None) -> None:
     all_runs = [r for r in every_run if r["seed"] not in args.extra_seeds]
     cov, scores = coverage_rows(all_runs), seed_scores(all_runs)
     ret, paired = return_rows(scores), paired_rows(scores)
-    extra = extra_rows(seed_scores([r for r in every_run if r["seed"] in args.extra_seeds]), scores)
+    outside = [r for r in every_run if r["seed"] in args.extra_seeds]
+    extra = extra_rows(seed_scores(outside), scores) + extra_rows(seed_cells(outside), seed_cells(all_runs))
     write_csv(cov, args.out / "coverage.csv")
     write_csv(ret, args.out / "returns.csv")
     write_csv(per_seed_rows(scores), args.out / "returns_per_seed.csv")

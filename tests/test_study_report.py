@@ -5,6 +5,7 @@ import importlib.util
 import pathlib
 
 import pytest
+import torch
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TASKS = ("halfcheetah-running", "halfcheetah-flipping")
@@ -107,3 +108,35 @@ def test_paired_differences_outside_seed_and_tables(report, tmp_path):
     report.main([str(study), "--out", str(tmp_path / "partial"), "--partial", "--extra-seeds", "3"])
     returns = {(r["method"], r["task"], int(r["step"])): r for r in read(tmp_path / "partial" / "returns.csv")}
     assert returns["MAX", "halfcheetah-running", 2000]["seeds"] == "4"
+
+
+def test_an_outside_seed_coverage_is_tabled_against_the_study_seeds(report, tmp_path):
+    from tensordict import TensorDict
+
+    from torchrl_bmbrl.storage.transition_log import TransitionLog
+
+    def cheetah_run(seed, x_velocities):
+        # Every state is zero but its x velocity (HalfCheetah-v5's index 8); -100 and 100 fall in
+        # the grid's edge bins and 0 in a middle one, so k distinct velocities occupy k cells.
+        log = None
+        for v in x_velocities:
+            nxt = torch.zeros(17)
+            nxt[8] = v
+            step = TensorDict({"observation": torch.zeros(17), "action": torch.zeros(6),
+                               "next": {"observation": nxt, "reward": torch.zeros(1)}}, [])
+            if log is None:
+                log = TransitionLog.create(tmp_path / f"seed{seed}", step, meta={"env": "HalfCheetah-v5"})
+            log.append(step)
+        log.close()
+        return {"dir": tmp_path / f"seed{seed}", "method": "LapMCEnt", "env": "HalfCheetah-v5", "seed": seed,
+                "mode": "active", "save_every": 2}
+
+    study = [cheetah_run(0, [0.0, 0.0, 0.0, 0.0]), cheetah_run(1, [0.0, 100.0, 0.0, 100.0]),
+             cheetah_run(2, [-100.0, 0.0, 100.0, 0.0])]
+    outside = [cheetah_run(3, [100.0, -100.0, 100.0, 0.0])]
+    cells = report.seed_cells(study)
+    assert cells == {("LapMCEnt", "cells", 4, 0): 1.0, ("LapMCEnt", "cells", 4, 1): 2.0, ("LapMCEnt", "cells", 4, 2): 3.0}
+    (row,) = report.extra_rows(report.seed_cells(outside), cells)
+    assert (row["task"], row["step"], row["seed"], row["score"]) == ("cells", 4, 3, 3.0)
+    assert row["within_range"] and row["z"] == pytest.approx(1 / (2 / 3) ** 0.5)
+    assert "| LapMCEnt | cells | 4 | 3 | 3.0 |" in report.outside_seed_table([row])

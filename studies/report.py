@@ -191,6 +191,8 @@ def heldout_error_rows(all_runs: list[dict], *, fit_missing: bool = True) -> lis
     every method's buffers: the per-transition MAE of the mean next state in raw units, averaged
     over the buffer's transitions, then mean ± std over the model's seeds. A run without a saved
     evaluation model is fitted again, or left out when not ``fit_missing`` (a study still running)."""
+    # MC-predictive models (LapMCEnt's) sample their posterior: a fixed seed keeps the table the same on a re-run.
+    torch.manual_seed(0)
     buffers, models = {}, {}
     for run in all_runs:
         if run["mode"] == "model_free" or not (run["dir"] / "transitions.bin").exists():
@@ -421,9 +423,9 @@ def learnability_table(path: pathlib.Path) -> list[str]:
 
 
 def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict], *, scores: dict | None = None,
-                    paired: list[dict] | None = None, learnability: list[str] = ()) -> str:
-    """The last step of each table as Markdown, for docs/results.md (with each seed's score and
-    the paired differences when ``scores`` and ``paired`` are given)."""
+                    paired: list[dict] | None = None, cells: dict | None = None, learnability: list[str] = ()) -> str:
+    """The last step of each table as Markdown, for docs/results.md (with each seed's score, the
+    paired differences and each seed's cells when ``scores``, ``paired`` and ``cells`` are given)."""
     lines = list(learnability)
     for env in sorted({r["env"] for r in cov}):
         rows = [r for r in cov if r["env"] == env]
@@ -433,8 +435,12 @@ def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict], *, sc
         lines += [f"**{env}, coverage after {last} real steps** (mean ± std over seeds)", "",
                   "| method | seeds | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
         for r in sorted(rows, key=lambda r: -r["cells_mean"]):
+            per_seed = [v for (m, _, step, _), v in sorted((cells or {}).items(), key=lambda kv: kv[0][3])
+                        if m == r["method"] and step == last]
+            each = " [" + ", ".join(f"{v:.0f}" for v in per_seed) + "]" if per_seed else ""
             lines.append(f"| {r['method']} | {r['seeds']} | " + " | ".join(
-                f"{r[k + '_mean']:.1f} ± {r[k + '_std']:.1f}" if k + "_mean" in r else "–" for k in keys) + " |")
+                f"{r[k + '_mean']:.1f} ± {r[k + '_std']:.1f}" + (each if k == "cells" else "") if k + "_mean" in r else "–"
+                for k in keys) + " |")
         lines.append("")
     for task in sorted({r["task"] for r in ret}):
         rows = [r for r in ret if r["task"] == task]
@@ -498,8 +504,8 @@ def main(argv=None) -> None:
     all_runs = [r for r in every_run if r["seed"] not in args.extra_seeds]
     cov, scores = coverage_rows(all_runs), seed_scores(all_runs)
     ret, paired = return_rows(scores), paired_rows(scores)
-    outside = [r for r in every_run if r["seed"] in args.extra_seeds]
-    extra = extra_rows(seed_scores(outside), scores) + extra_rows(seed_cells(outside), seed_cells(all_runs))
+    outside, cells = [r for r in every_run if r["seed"] in args.extra_seeds], seed_cells(all_runs)
+    extra = extra_rows(seed_scores(outside), scores) + extra_rows(seed_cells(outside), cells)
     write_csv(cov, args.out / "coverage.csv")
     write_csv(ret, args.out / "returns.csv")
     write_csv(per_seed_rows(scores), args.out / "returns_per_seed.csv")
@@ -510,7 +516,8 @@ def main(argv=None) -> None:
     write_csv(cost_rows(args.study, every_run), args.out / "cost.csv")
     heldout = heldout_error_rows(all_runs, fit_missing=not args.partial)
     write_csv(heldout, args.out / "heldout_error.csv")
-    tables = markdown_tables(cov, ret, heldout, scores=scores, paired=paired, learnability=learnability_table(args.out / "learnability.csv"))
+    tables = markdown_tables(cov, ret, heldout, scores=scores, paired=paired, cells=cells,
+                             learnability=learnability_table(args.out / "learnability.csv"))
     (args.out / "tables.md").write_text(tables + outside_seed_table(extra))
     # The resolved config of each method's runs (the seeds differ only in `seed` and `run_dir`).
     (args.out / "configs").mkdir(exist_ok=True)

@@ -140,3 +140,6 @@ def test_an_outside_seed_coverage_is_tabled_against_the_study_seeds(report, tmp_
     assert (row["task"], row["step"], row["seed"], row["score"]) == ("cells", 4, 3, 3.0)
     assert row["within_range"] and row["z"] == pytest.approx(1 / (2 / 3) ** 0.5)
     assert "| LapMCEnt | cells | 4 | 3 | 3.0 |" in report.outside_seed_table([row])
+    # The coverage table gives each seed's cells beside the mean ± std.
+    tables = report.markdown_tables(report.coverage_rows(study), [], [], cells=cells)
+    assert "| LapMCEnt | 3 | 2.0 ± 0.8 [1, 2, 3] |" in tables

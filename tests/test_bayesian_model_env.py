@@ -185,3 +185,15 @@ def test_laplace_steps_draw_their_posterior_samples_from_the_env_generator():
     assert not torch.equal(rs[:, 1], rs[:, 2])
     with pytest.raises(ValueError, match="draw_pool_size=0"):
         BayesianModelEnv(model, obs, draw_pool_size=0)
+
+
+def test_task_reward_transform_on_the_imagined_env_equals_reward_fn():
+    from torchrl_bmbrl.envs import TaskReward, Task
+
+    task = Task("toy-imagined", env_id="Pendulum-v1", reward_fn=lambda s, a, s2: (s2 - s).sum(-1) - a.square().sum(-1))
+    model, obs = fitted("ensemble")
+    env = TransformedEnv(BayesianModelEnv(model, obs, batch_size=4, seed=0), TaskReward(task))
+    check_env_specs(env)
+    rollout = env.rollout(3)
+    expected = task.reward(rollout["observation"], rollout["action"], rollout["next", "observation"])
+    torch.testing.assert_close(rollout["next", "reward"].squeeze(-1), expected)

@@ -284,3 +284,18 @@ def test_mujoco_warnings_go_to_logging_not_the_console(capfd, caplog):
     assert any("settotalmass" in m and level == logging.DEBUG for m, level in levels.items())
     route_mujoco_warnings()  # a handler is installed already: left alone
     assert mujoco.get_mju_user_warning() is handler
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_a_non_finite_action_never_reaches_the_simulator(bad):
+    env = make_env("HalfCheetah-v5", seed=0, max_episode_steps=10)
+    td = env.reset()
+    for _ in range(3):
+        td = env.rand_step(td)
+        td = td["next"].clone()
+    qpos = env.base_env._env.unwrapped.data.qpos.copy()
+    action = torch.zeros(6)
+    action[2] = bad
+    with pytest.raises(ValueError, match=r"HalfCheetah-v5: non-finite action at step 3: \[0.0, 0.0, (nan|inf), 0.0"):
+        env.step(td.set("action", action))
+    assert (env.base_env._env.unwrapped.data.qpos == qpos).all()  # the simulator never stepped

@@ -38,7 +38,8 @@ import numpy as np
 import torch
 
 #: The named streams of a run.
-STREAMS = ("warmup", "model_init", "model_fit", "posterior", "imagination", "sac", "act", "evaluation", "evaluation_env")
+STREAMS = ("warmup", "model_init", "model_fit", "posterior", "imagination", "sac", "act", "evaluation", "evaluation_env",
+           "evaluation_fit")
 
 
 def stream_seed(seed: int, stream: str, step: int = 0, index: int = 0) -> int:
@@ -85,3 +86,22 @@ def drawing_from(generator: torch.Generator) -> Iterator[torch.Generator]:
             yield generator
         finally:
             generator.set_state(default.get_state())
+
+
+def episode_index(task: str, episode: int) -> int:
+    """The ``index`` of an evaluation episode's streams: one integer per ``(task, episode)``."""
+    return zlib.crc32(f"{task}/{int(episode)}".encode())
+
+
+def evaluation_seeds(seed: int, step: int, task: str, episode: int) -> dict[str, int]:
+    """The seeds of one evaluation episode, keyed by ``(seed, step, task, episode)``:
+    ``"env"`` (the real env's reset and observation noise) and ``"solver"`` (every draw of the
+    task solver: SAC's, the imagined env's, the planner's).
+
+    Example:
+        >>> a, b = evaluation_seeds(0, 1000, "halfcheetah-running", 1), evaluation_seeds(1, 1000, "halfcheetah-running", 0)
+        >>> a["solver"] != b["solver"] and a["env"] != b["env"]
+        True
+    """
+    index = episode_index(task, episode)
+    return {"env": stream_seed(seed, "evaluation_env", step, index), "solver": stream_seed(seed, "evaluation", step, index)}

@@ -25,6 +25,7 @@ from torchrl_bmbrl.utilities import (
     GaussianEntropy,
     JensenRenyiDivergence,
     PredictionError,
+    UncertaintyPenalty,
     UtilityModule,
     UtilityReward,
 )
@@ -212,9 +213,10 @@ def make_imagined_env(
     observation_transform: ObservationNorm | None = None,
     device="cpu",
     seed: int | None = None,
+    penalty: float = 0.0,
 ) -> TransformedEnv:
-    """The imagined MDP of ``cfg``: the model, a horizon, a utility or task reward, and the
-    policy's observation transform."""
+    """The imagined MDP of ``cfg``: the model, a horizon, a utility or task reward (minus
+    ``penalty ×`` the epistemic std), and the policy's observation transform."""
     low, high = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0], action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
     env = BayesianModelEnv(
         model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
@@ -224,6 +226,8 @@ def make_imagined_env(
     transforms = [StepCounter(cfg.horizon)]
     if utility is not None:
         transforms.append(UtilityReward(utility))
+    if penalty:
+        transforms.append(UncertaintyPenalty(penalty))
     if observation_transform is not None:
         transforms.append(observation_transform.clone())
     return TransformedEnv(env, Compose(*transforms))

@@ -40,6 +40,8 @@ from torchrl_bmbrl.configs.schema import (
     UTILITY_CONFIGS,
     AnyModelConfig,
     ModelConfig,
+    SOLVER_KINDS,
+    AnySolverConfig,
     RunConfig,
     TrainingNoise,
     UtilityConfig,
@@ -177,7 +179,8 @@ def typed_config(composed: DictConfig, overrides: list[str], schema, *, name: st
 
 
 def narrow_models(cfg: DictConfig | ListConfig) -> None:
-    """Gives every run model section of ``cfg`` its kind's config type (:data:`MODEL_KINDS`),
+    """Gives every run model section of ``cfg`` its kind's config type (:data:`MODEL_KINDS`;
+    and every solver section, :data:`~torchrl_bmbrl.configs.schema.SOLVER_KINDS`),
     keeping the values of that kind's fields: a composed :class:`AnyModelConfig` (every kind's
     fields) or a section whose ``kind`` changed. An unknown kind is left for :func:`validate`.
     Calibration models (subclasses of :class:`AnyModelConfig` with their own fields) keep theirs.
@@ -199,7 +202,10 @@ def narrow_models(cfg: DictConfig | ListConfig) -> None:
         if not isinstance(node, (DictConfig, ListConfig)) or node._is_none() or node._is_missing():
             continue
         node_type = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
-        target = MODEL_KINDS.get(node.kind) if node_type in (AnyModelConfig, *MODEL_KINDS.values()) else None
+        target = None
+        for composed, kinds in ((AnyModelConfig, MODEL_KINDS), (AnySolverConfig, SOLVER_KINDS)):
+            if node_type in (composed, *kinds.values()):
+                target = kinds.get(node.kind)
         if target is not None and node_type is not target:
             fields = {f.name for f in dataclasses.fields(target)}
             values = {k: v for k, v in OmegaConf.to_container(node).items() if k in fields}
@@ -292,6 +298,7 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         ConfigError: naming the first offending key.
     """
     from torchrl_bmbrl.agents.sac import ACTIVATIONS, INITS, LOG_STD_MAPPINGS, SACConfig
+    from torchrl_bmbrl.envs.bayesian_model_env import SAMPLINGS
     from torchrl_bmbrl.trainers.sac import UPDATE_SCHEDULES
     from torchrl_bmbrl.utilities import utility_names
 
@@ -331,13 +338,17 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("evaluation.score", ev.score, f"one of {SCORES}")
     if ev.epochs < 0:
         fail("evaluation.epochs", ev.epochs, "a non-negative integer")
+    try:  # the solver section checks itself as it is built
+        OmegaConf.to_object(ev.solver) if isinstance(ev.solver, DictConfig) else ev.solver.__post_init__()
+    except ValueError as err:
+        raise ConfigError(f"evaluation.solver.{err}") from None
     validate_model(ex.model, "exploration.model")
     validate_model(ev.ensemble, "evaluation.ensemble")
     validate_train_noise(ev.train_noise, "evaluation.train_noise")
     for prefix, section in (("exploration", ex), ("evaluation", ev)):
         policy = section.policy
-        if policy.sampling not in ("ts1", "moments", "mean"):
-            fail(f"{prefix}.policy.sampling", policy.sampling, "'ts1', 'moments' or 'mean'")
+        if policy.sampling not in SAMPLINGS:
+            fail(f"{prefix}.policy.sampling", policy.sampling, f"one of {SAMPLINGS}")
         if policy.sac.version not in (1, 2):
             fail(f"{prefix}.policy.sac.version", policy.sac.version, "1 (with a value network, the authors') or 2")
         if policy.update_schedule not in UPDATE_SCHEDULES:

@@ -217,6 +217,85 @@ class ExplorationConfig:
 
 
 @dataclasses.dataclass
+class SolverConfig:
+    """How a task is solved from the fitted evaluation model (``evaluation.solver``).
+
+    ``kind`` picks the solver and its fields, as a model section's ``kind`` does:
+    :class:`SACSolverConfig` (``sac``, the authors') or :class:`MPCSolverConfig` (``mpc``). A
+    recipe composes into :class:`AnySolverConfig` (every kind's fields), which is then narrowed
+    to the kind's config. Each config checks its own values when it is built.
+    """
+
+    kind: str = "sac"
+
+    def __post_init__(self):
+        if self.kind not in SOLVER_KINDS:
+            raise ValueError(f"kind={self.kind!r}: expected one of {tuple(SOLVER_KINDS)}.")
+
+
+@dataclasses.dataclass
+class SACSolverConfig(SolverConfig):
+    """``kind: sac``: a fresh SAC task agent per real episode trained in the model, as
+    ``evaluation.policy`` says (:class:`~torchrl_bmbrl.solvers.SACSolver`)."""
+
+    kind: str = "sac"
+    # The imagined reward minus penalty x the model's epistemic std (MOPO); 0: the authors'.
+    penalty: float = 0.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.penalty >= 0:
+            raise ValueError(f"penalty={self.penalty!r}: expected a non-negative coefficient.")
+
+
+@dataclasses.dataclass
+class MPCSolverConfig(SolverConfig):
+    """``kind: mpc``: model-predictive control in the fitted model, re-planning at every real
+    step (:class:`~torchrl_bmbrl.solvers.MPCPolicy`; its docstring says what each field does)."""
+
+    kind: str = "mpc"
+    # "fast": the library's tensor loop; "torchrl": TorchRL's CEMPlanner / MPPIPlanner over the
+    # batch-free imagined env (no warm start, no std floor).
+    backend: str = "fast"
+    planner: str = "cem"  # "cem" or "mppi"
+    horizon: int = 20
+    candidates: int = 300
+    iterations: int = 5
+    elites: int = 30
+    init_std: float = 0.5  # in half action ranges
+    min_std: float = 0.05
+    momentum: float = 0.0  # iCEM: 0.1
+    noise_beta: float = 0.0  # iCEM's coloured noise: 2-2.5
+    keep_elites: float = 0.0  # iCEM: 0.3
+    temperature: float = 1.0  # MPPI
+    propagation: str = "ts_inf"  # "ts1", "ts_inf", "mean" or "moments"
+    particles: int = 1
+    penalty: float = 0.0  # reward - penalty x epistemic std
+    warm_start: bool = True
+
+    def __post_init__(self):
+        super().__post_init__()
+        from torchrl_bmbrl.solvers.mpc import check_mpc_options
+
+        if self.backend not in ("fast", "torchrl"):
+            raise ValueError(f"backend={self.backend!r}: expected 'fast' or 'torchrl'.")
+        options = {f.name: getattr(self, f.name) for f in dataclasses.fields(MPCSolverConfig)}
+        check_mpc_options(**{k: v for k, v in options.items() if k not in ("kind", "backend", "warm_start")})
+
+
+@dataclasses.dataclass
+class AnySolverConfig(MPCSolverConfig, SACSolverConfig):
+    """Every solver kind's fields: what a recipe's solver section composes into, before it is
+    narrowed to its kind's config."""
+
+    kind: str = "sac"
+
+
+#: kind -> its solver config class.
+SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig}
+
+
+@dataclasses.dataclass
 class EvaluationConfig:
     """Offline evaluation of saved buffers: evaluation model, task policies, real episodes."""
 
@@ -236,6 +315,9 @@ class EvaluationConfig:
     score: str = "mean"
     # The authors keep HalfCheetah's exploration noise while evaluating; the Panda uses none.
     observation_noise: float = 0.02
+    # How each task is solved from the fitted model: "sac" (the agent of `policy` below, the
+    # authors') or "mpc" (planning at every real step; `policy` is then unused).
+    solver: SolverConfig = dataclasses.field(default_factory=AnySolverConfig)
     policy: PolicyConfig = dataclasses.field(
         # 3 random + 247 policy episodes: the authors' 250 in all.
         default_factory=lambda: PolicyConfig(episodes=247, horizon=100, reset_replay=False, sac=SACConfig(alpha=0.4))

@@ -18,11 +18,14 @@ RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 #: How an imagined step draws the next state (see :class:`BayesianModelEnv`).
-SAMPLINGS = ("ts1", "moments", "mean")
+SAMPLINGS = ("ts1", "ts_inf", "moments", "mean")
+
+#: Where ``sampling="ts_inf"`` keeps each actor's member / posterior sample between steps.
+MEMBER_KEY = "member"
 
 
 class BayesianModelEnv(ModelBasedEnvBase):
-    """``batch_size`` parallel actors whose transitions are sampled from a Bayesian world model.
+    """Parallel actors whose transitions are sampled from a Bayesian world model.
 
     A :class:`~torchrl.envs.model_based.ModelBasedEnvBase` like TorchRL's own
     ``WorldModelEnv`` and ``ImaginedEnv``; it differs in what a step samples: the next state
@@ -35,6 +38,11 @@ class BayesianModelEnv(ModelBasedEnvBase):
 
     - ``sampling="ts1"``: each actor picks one member/sample at random and draws from its
       Gaussian (trajectory sampling, TS1);
+    - ``sampling="ts_inf"``: each actor picks its member/sample once, at reset (or at its
+      first step when a rollout starts without a reset, as a planner's does), keeps it in
+      ``"member"`` and draws from that member's Gaussian for the whole rollout (PETS's TS∞).
+      A Laplace MC model holds one set of ``N`` posterior samples per rollout; models whose
+      samples cannot persist between forwards (MC dropout, linearised Laplace) are refused;
     - ``sampling="moments"``: draws from the moment-matched (or, for linearised Laplace,
       closed-form) predictive ``N(loc, diag(epistemic_var + aleatoric_var))``, diagonal as in
       the authors' code; ``moments_covariance="full"`` keeps the epistemic correlations,
@@ -46,9 +54,17 @@ class BayesianModelEnv(ModelBasedEnvBase):
 
     The per-sample predictions the model writes (``("prediction", "delta_loc")``, ...) are
     part of the observation spec, so utility transforms such as
-    :class:`~torchrl_bmbrl.utilities.UtilityReward` can read them from the step's output.
-    The reward is ``reward_fn(s, a, s')`` (a task reward) or zero; episodes never end by
-    themselves, add a :class:`~torchrl.envs.StepCounter` for a horizon.
+    :class:`~torchrl_bmbrl.utilities.UtilityReward` can read them from the step's output
+    (``keep_predictions=False`` leaves them out, for a task reward that never reads them).
+    The reward is ``reward_fn(s, a, s')`` (a task reward, e.g. a
+    :class:`~torchrl_bmbrl.envs.tasks.Task`'s ``reward``; or append a
+    :class:`~torchrl_bmbrl.envs.tasks.TaskReward`) or zero; episodes never end by themselves,
+    add a :class:`~torchrl.envs.StepCounter` for a horizon.
+
+    ``batch_size=None`` makes the env batch-free: its specs are unbatched and every reset or
+    step takes its batch from the incoming tensordict, so TorchRL's planners
+    (:class:`~torchrl.modules.CEMPlanner`, :class:`~torchrl.modules.MPPIPlanner`), which expand
+    the real state over their candidates, run on it unchanged.
 
     Args:
         world_model: a fitted :class:`~torchrl_bmbrl.models.BayesianWorldModel`.
@@ -56,8 +72,8 @@ class BayesianModelEnv(ModelBasedEnvBase):
 
     Keyword Args:
         action_low, action_high: action bounds, tensors or floats broadcast to ``action_dim``.
-        batch_size: number of parallel actors (default 128).
-        sampling: ``"ts1"``, ``"moments"`` or ``"mean"``.
+        batch_size: number of parallel actors (default 128); ``None``: batch-free (see above).
+        sampling: ``"ts1"``, ``"ts_inf"``, ``"moments"`` or ``"mean"``.
         moments_covariance: ``"diagonal"`` (default) or ``"full"``, for ``sampling="moments"``.
         reward_fn: ``reward_fn(observation, action, next_observation) -> [batch]``.
         device: where the actors live (the model is moved there).
@@ -76,6 +92,8 @@ class BayesianModelEnv(ModelBasedEnvBase):
             generator (:meth:`~torchrl_bmbrl.models.BayesianWorldModel.draw_pool`); every step
             still gets its own fresh samples. ``1`` draws at each step. Not used with
             ``compile`` or ``cudagraphs``, whose forwards draw inside the compiled graph.
+        keep_predictions: write the model's per-sample predictions into each step's output
+            (default); ``False`` leaves them out of the specs and the output.
 
     Example:
         >>> from torchrl.envs.utils import check_env_specs
@@ -85,6 +103,9 @@ class BayesianModelEnv(ModelBasedEnvBase):
         >>> check_env_specs(env)
         >>> env.rollout(5)["next", "prediction", "delta_loc"].shape
         torch.Size([8, 5, 4, 3])
+        >>> free = BayesianModelEnv(model, torch.randn(20, 3), batch_size=None, sampling="ts_inf", keep_predictions=False)
+        >>> free.rollout(5, tensordict=free.reset(TensorDict(batch_size=[7])))["next", "observation"].shape
+        torch.Size([7, 5, 3])
     """
 
     def __init__(
@@ -94,8 +115,8 @@ class BayesianModelEnv(ModelBasedEnvBase):
         *,
         action_low: torch.Tensor | float = -1.0,
         action_high: torch.Tensor | float = 1.0,
-        batch_size: int = 128,
-        sampling: Literal["ts1", "moments", "mean"] = "ts1",
+        batch_size: int | None = 128,
+        sampling: Literal["ts1", "ts_inf", "moments", "mean"] = "ts1",
         moments_covariance: Literal["diagonal", "full"] = "diagonal",
         reward_fn: RewardFn | None = None,
         device: torch.device | str = "cpu",
@@ -104,15 +125,19 @@ class BayesianModelEnv(ModelBasedEnvBase):
         compile: bool = False,
         cudagraphs: bool = False,
         draw_pool_size: int = 16,
+        keep_predictions: bool = True,
     ):
         if sampling not in SAMPLINGS:
             raise ValueError(f"sampling={sampling!r}: expected one of {SAMPLINGS}.")
         if moments_covariance not in ("diagonal", "full"):
             raise ValueError(f"moments_covariance={moments_covariance!r}: expected 'diagonal' or 'full'.")
-        if not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
+        if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
+            raise ValueError(f"batch_size={batch_size!r}: expected a positive integer, or None for a batch-free env.")
         self.precision = check_precision(precision)
-        super().__init__(world_model, device=device, batch_size=torch.Size([batch_size]))
+        super().__init__(world_model, device=device, batch_size=torch.Size([] if batch_size is None else [batch_size]))
+        # Batch-free: specs without a batch dim, each call's batch from its tensordict.
+        self._batch_locked = batch_size is not None
+        self.keep_predictions = keep_predictions
         self._predict = torch.compile(self._predict_eager, dynamic=False) if compile else self._predict_eager
         if cudagraphs:
             if self.device.type != "cuda":
@@ -125,6 +150,12 @@ class BayesianModelEnv(ModelBasedEnvBase):
             raise ValueError(f"draw_pool_size={draw_pool_size!r}: expected a positive integer.")
         self._generator = torch.Generator(device=self.device)
         self._draw_pool = None if compile or cudagraphs else world_model.draw_pool(draw_pool_size, generator=self._generator)
+        self._held_draw = None
+        if sampling == "ts_inf" and (compile or cudagraphs) and world_model.independent_members < world_model.num_samples:
+            raise ValueError(f"sampling='ts_inf' with compile/cudagraphs: {type(world_model).__name__} draws its samples "
+                             "inside the compiled forward, where they cannot be held for a rollout.")
+        if sampling == "ts_inf" and not world_model.can_hold_draws():
+            world_model.held_draw()  # raises, naming the model
         self._set_seed(seed)
         obs_dim, act_dim = world_model.observation_dim, world_model.action_dim
         self.set_start_states(start_states)
@@ -136,18 +167,16 @@ class BayesianModelEnv(ModelBasedEnvBase):
             raise ValueError(f"action bounds low={low.tolist()} high={high.tolist()}: expected low < high.")
         b, n = self.batch_size, world_model.num_samples
         self.action_spec = Bounded(low.expand(*b, act_dim), high.expand(*b, act_dim), shape=(*b, act_dim), dtype=dtype, device=self.device)
-        prediction = {
-            key[-1]: Unbounded((*b, obs_dim, obs_dim) if key[-1] == "delta_epistemic_cov" else (*b, n, obs_dim), dtype=dtype, device=self.device)
-            for key in world_model.out_keys
-        }
-        self.observation_spec = Composite(
-            {
-                "observation": Unbounded((*b, obs_dim), dtype=dtype, device=self.device),
-                world_model.out_keys[0][:-1]: Composite(prediction, shape=b, device=self.device),
-            },
-            shape=b,
-            device=self.device,
-        )
+        observation = {"observation": Unbounded((*b, obs_dim), dtype=dtype, device=self.device)}
+        if keep_predictions:
+            prediction = {
+                key[-1]: Unbounded((*b, obs_dim, obs_dim) if key[-1] == "delta_epistemic_cov" else (*b, n, obs_dim), dtype=dtype, device=self.device)
+                for key in world_model.out_keys
+            }
+            observation[world_model.out_keys[0][:-1]] = Composite(prediction, shape=b, device=self.device)
+        if sampling == "ts_inf":
+            observation[MEMBER_KEY] = Categorical(n, b, dtype=torch.int64, device=self.device)
+        self.observation_spec = Composite(observation, shape=b, device=self.device)
         self.reward_spec = Unbounded((*b, 1), dtype=dtype, device=self.device)
         self.done_spec = Composite(
             {k: Categorical(2, (*b, 1), dtype=torch.bool, device=self.device) for k in ("done", "terminated")},
@@ -172,22 +201,43 @@ class BayesianModelEnv(ModelBasedEnvBase):
             # Derived, so that seeding the env and torch with one integer gives independent streams.
             self._generator.manual_seed(int(np.random.SeedSequence([seed, 0x1A61]).generate_state(1, np.uint64)[0] >> 1))
 
-    def _empty_predictions(self) -> TensorDictBase:
-        return self.observation_spec[self.world_model.out_keys[0][:-1]].zero()
+    def _empty_predictions(self, batch: torch.Size) -> TensorDictBase:
+        spec = self.observation_spec[self.world_model.out_keys[0][:-1]]
+        return spec.zero() if self.batch_locked else spec.zero(batch)
+
+    def _batch(self, tensordict: TensorDictBase | None) -> torch.Size:
+        if self.batch_locked or tensordict is None:
+            return self.batch_size
+        return tensordict.batch_size
+
+    def _draw_members(self, batch: torch.Size) -> torch.Tensor:
+        """New TS∞ members for ``batch`` actors (and, for Laplace MC, a new held posterior draw)."""
+        self._held_draw = self.world_model.held_draw(generator=self._generator)
+        return torch.randint(self.world_model.num_samples, batch, generator=self._generator, device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        idx = torch.randint(len(self.start_states), self.batch_size, generator=self._generator, device=self.device)
+        batch = self._batch(tensordict)
+        idx = torch.randint(len(self.start_states), batch, generator=self._generator, device=self.device)
         observation = self.start_states[idx]
+        mask = None
         if tensordict is not None and "_reset" in tensordict.keys() and "observation" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(*self.batch_size, 1)
+            mask = tensordict.get("_reset").reshape(*batch, 1)
             observation = torch.where(mask, observation, tensordict.get("observation"))
         out = TensorDict(
-            {"observation": observation, "done": torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)},
-            self.batch_size,
+            {"observation": observation, "done": torch.zeros(*batch, 1, dtype=torch.bool, device=self.device)},
+            batch,
             device=self.device,
         )
         out["terminated"] = out["done"].clone()
-        out[self.world_model.out_keys[0][:-1]] = self._empty_predictions()
+        if self.keep_predictions:
+            out[self.world_model.out_keys[0][:-1]] = self._empty_predictions(batch)
+        if self.sampling == "ts_inf":
+            if mask is not None and MEMBER_KEY in tensordict.keys():
+                # A partial reset: only the reset actors draw a member; the held draw stays.
+                fresh = torch.randint(self.world_model.num_samples, batch, generator=self._generator, device=self.device)
+                out[MEMBER_KEY] = torch.where(mask.squeeze(-1), fresh, tensordict.get(MEMBER_KEY))
+            else:
+                out[MEMBER_KEY] = self._draw_members(batch)
         return out
 
     def _moments(self, pred: TensorDictBase, observation: torch.Tensor, action: torch.Tensor) -> PredictiveMoments:
@@ -201,7 +251,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
     def _predict_eager(self, observation: torch.Tensor, action: torch.Tensor) -> TensorDictBase:
         model = self.world_model
         with autocast(self.precision, self.device):
-            pred = model(TensorDict({model.observation_key: observation, model.action_key: action}, self.batch_size))
+            pred = model(TensorDict({model.observation_key: observation, model.action_key: action}, observation.shape[:-1]))
         if self.precision == "fp32":
             return pred
         return pred.apply(lambda value: value.to(model.dtype) if value.is_floating_point() else value)
@@ -209,13 +259,25 @@ class BayesianModelEnv(ModelBasedEnvBase):
     @torch.no_grad()
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         model = self.world_model
+        batch = self._batch(tensordict)
         observation, action = tensordict.get("observation"), tensordict.get("action")
-        with model.drawing_from(self._draw_pool):
+        if observation.shape[:-1] != action.shape[:-1]:
+            raise ValueError(
+                f"observation batch shape {tuple(observation.shape[:-1])} differs from action batch shape "
+                f"{tuple(action.shape[:-1])}: a batch-free env takes one action per observation."
+            )
+        member = None
+        if self.sampling == "ts_inf":
+            member = tensordict.get(MEMBER_KEY, None)
+            if member is None:  # a rollout that starts without a reset (a planner's)
+                member = self._draw_members(batch)
+        with model.drawing_from(self._held_draw if self.sampling == "ts_inf" else self._draw_pool):
             pred = self._predict(observation, action)
-        if self.sampling == "ts1":
+        if self.sampling in ("ts1", "ts_inf"):
             loc, var = pred.get(model.prediction_keys["loc"]), pred.get(model.prediction_keys["var"])
-            member = torch.randint(loc.shape[-2], self.batch_size, generator=self._generator, device=self.device)
-            pick = member.view(*self.batch_size, 1, 1).expand(*self.batch_size, 1, loc.shape[-1])
+            if member is None:
+                member = torch.randint(loc.shape[-2], batch, generator=self._generator, device=self.device)
+            pick = member.view(*batch, 1, 1).expand(*batch, 1, loc.shape[-1])
             loc, std = loc.gather(-2, pick).squeeze(-2), var.gather(-2, pick).squeeze(-2).sqrt()
             noise = torch.randn(loc.shape, generator=self._generator, device=self.device, dtype=loc.dtype)
             next_observation = loc + std * noise
@@ -237,15 +299,18 @@ class BayesianModelEnv(ModelBasedEnvBase):
             noise = torch.randn(moments.loc.shape, generator=self._generator, device=self.device, dtype=cov.dtype)
             next_observation = moments.loc + (chol @ noise.unsqueeze(-1)).squeeze(-1)
         if self.reward_fn is None:
-            reward = torch.zeros(*self.batch_size, 1, device=self.device, dtype=next_observation.dtype)
+            reward = torch.zeros(*batch, 1, device=self.device, dtype=next_observation.dtype)
         else:
-            reward = torch.as_tensor(self.reward_fn(observation, action, next_observation)).reshape(*self.batch_size, 1)
-        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
+            reward = torch.as_tensor(self.reward_fn(observation, action, next_observation)).reshape(*batch, 1)
+        done = torch.zeros(*batch, 1, dtype=torch.bool, device=self.device)
         out = TensorDict(
             {"observation": next_observation, "reward": reward.to(next_observation.dtype), "done": done, "terminated": done.clone()},
-            self.batch_size,
+            batch,
             device=self.device,
         )
-        prefix = model.out_keys[0][:-1]
-        out[prefix] = pred.get(prefix).select(*(k[-1] for k in model.out_keys))
+        if self.keep_predictions:
+            prefix = model.out_keys[0][:-1]
+            out[prefix] = pred.get(prefix).select(*(k[-1] for k in model.out_keys))
+        if self.sampling == "ts_inf":
+            out[MEMBER_KEY] = member
         return out

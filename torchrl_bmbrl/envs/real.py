@@ -22,11 +22,12 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
-from torchrl.envs import DoubleToFloat, EnvBase, GymEnv, GymWrapper, StepCounter, TransformedEnv
+from tensordict import TensorDictBase
+from torchrl.envs import DoubleToFloat, EnvBase, GymEnv, GymWrapper, StepCounter, Transform, TransformedEnv
 
 from torchrl_bmbrl.envs.noise import ObservationNoise
 
-__all__ = ["make_env", "register_env", "list_envs"]
+__all__ = ["make_env", "register_env", "list_envs", "FiniteActionGuard"]
 
 logger = logging.getLogger(__name__)
 
@@ -100,8 +101,9 @@ def make_env(
         **kwargs: passed to the registered factory or to ``gymnasium.make``.
 
     Returns:
-        A :class:`~torchrl.envs.TransformedEnv` with float32 observations and a
-        ``step_count`` entry.
+        A :class:`~torchrl.envs.TransformedEnv` with float32 observations, a ``step_count``
+        entry and a :class:`FiniteActionGuard` (a NaN or infinite action raises before it
+        reaches the simulator or robot).
 
     Raises:
         ValueError: for an unknown ``env_id`` (the message lists the known ones), a negative
@@ -148,10 +150,42 @@ def make_env(
             )
         )
     env.append_transform(StepCounter(max_steps=max_episode_steps))
+    # Last, so that its inverse sees the action first, before any other transform or the env.
+    env.append_transform(FiniteActionGuard(env_id))
     if seed is not None:
         env.set_seed(seed)
     logger.debug("make_env(%r): %s", env_id, env.transform)
     return env
+
+
+class FiniteActionGuard(Transform):
+    """Refuses a non-finite action before the env steps: the step raises ``ValueError`` naming
+    the step and the action. MuJoCo accepts a NaN command with only a warning, and one robot
+    step with a NaN command is one too many.
+
+    Args:
+        name: what the message calls the env.
+
+    Example:
+        >>> env = make_env("Pendulum-v1", seed=0)
+        >>> td = env.reset().set("action", torch.tensor([float("nan")]))
+        >>> env.step(td)
+        Traceback (most recent call last):
+        ...
+        ValueError: Pendulum-v1: non-finite action at step 0: [nan]; the env was not stepped.
+    """
+
+    def __init__(self, name: str = "env", *, action_key="action"):
+        super().__init__(in_keys=[], out_keys=[], in_keys_inv=[action_key])
+        self.name, self.action_key = name, action_key
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key, None)
+        if action is not None and not torch.isfinite(action).all():
+            step = tensordict.get("step_count", None)
+            where = "" if step is None else f" at step {step.reshape(-1).tolist()[0] if step.numel() == 1 else step.reshape(-1).tolist()}"
+            raise ValueError(f"{self.name}: non-finite action{where}: {action.tolist()}; the env was not stepped.")
+        return tensordict
 
 
 #: MuJoCo warnings about the env's own model file, not ours to fix: logged at debug level.

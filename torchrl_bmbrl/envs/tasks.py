@@ -113,8 +113,11 @@ def _load_builtin_tasks() -> None:
 class TaskReward(Transform):
     """Writes a task's reward of each step, ``task.reward(s, a, s')``, as ``("next", "reward")``.
 
-    The real env then trains a policy on the task (the model-free baseline) with whatever
-    reward the env itself returned replaced. The reward spec keeps its shape and dtype.
+    On a real env, a policy then trains on the task (the model-free baseline) with whatever
+    reward the env itself returned replaced. On an imagined env
+    (:class:`~torchrl_bmbrl.envs.BayesianModelEnv`) it gives the reward that the env's
+    ``reward_fn=task.reward`` would, of the sampled transition, so a model env built without a
+    reward can be pointed at any task. The reward spec keeps its shape and dtype.
 
     Args:
         task: the :class:`Task` (its ``reward_fn`` must accept batched torch tensors).

@@ -76,6 +76,17 @@ class PredictiveMoments:
         return cls(loc=mean, epistemic_cov=cov, aleatoric_var=var.mean(-2), batch_size=loc.shape[:-2])
 
 
+class HeldDraw:
+    """A draw pool (see :meth:`BayesianWorldModel.draw_pool`) that hands every forward the same
+    draw: one set of posterior samples held for a rollout (:meth:`BayesianWorldModel.held_draw`)."""
+
+    def __init__(self, draw):
+        self.draw = draw
+
+    def take(self):
+        return self.draw
+
+
 def minibatches(n: int, batch_size: int) -> int:
     """Minibatches of an epoch over ``n`` rows: full ones only, the last partial one dropped
     unless it is the only one.
@@ -451,6 +462,28 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             generator: the draws' source (``None``: the global RNG).
         """
         return None
+
+    def can_hold_draws(self) -> bool:
+        """Whether :meth:`held_draw` can hold this model's samples for a rollout."""
+        return self.independent_members == self.num_samples or self.draw_pool(1) is not None
+
+    def held_draw(self, *, generator: torch.Generator | None = None) -> HeldDraw | None:
+        """One draw of the model's ``N`` samples, to be held for a whole rollout (PETS's TS∞):
+        pass it to :meth:`drawing_from` and every forward inside reuses it. ``None`` where the
+        ``N`` samples already persist between forwards (ensemble members).
+
+        Raises:
+            ValueError: for a model whose samples are drawn anew inside every forward and
+                cannot be held (MC dropout's masks, linearised Laplace).
+        """
+        if not self.can_hold_draws():
+            raise ValueError(
+                f"{type(self).__name__} draws its {self.num_samples} samples anew inside every forward: they cannot be "
+                "held for a rollout (TS∞); expected a DeepEnsemble or a Laplace MC model."
+            )
+        if self.independent_members == self.num_samples:
+            return None
+        return HeldDraw(self.draw_pool(1, generator=generator).take())
 
     @contextlib.contextmanager
     def drawing_from(self, pool: Any | None):

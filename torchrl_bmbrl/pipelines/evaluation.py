@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import pathlib
 import time
-import zlib
 
 import torch
 from omegaconf import OmegaConf
@@ -15,15 +14,18 @@ from torchrl_bmbrl.configs.factories import make_model
 from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import Task, get_task
+from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.pipelines.planning import fit_model, plan_in_model, task_relabel
-from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
+from torchrl_bmbrl.pipelines.planning import fit_model
+from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, stream_generator, stream_seed
+from torchrl_bmbrl.solvers import make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.loggers import make_logger, progress_bar
 from torchrl_bmbrl.storage.results import append_rows, carried_hyperparameters, read_rows, write_summary
 from torchrl_bmbrl.storage.run_files import save_tensors
 
 logger = logging.getLogger(__name__)
+
 
 @torch.no_grad()
 def run_real_episode(env, policy, task: Task, *, device, tensordict=None) -> float:
@@ -33,6 +35,8 @@ def run_real_episode(env, policy, task: Task, *, device, tensordict=None) -> flo
     best value (``score="max"``, the Panda tasks).
 
     Args:
+        env: the real env (a :func:`~torchrl_bmbrl.envs.make_env` env refuses non-finite actions).
+        policy: a TorchRL policy reading ``observation`` and writing ``action`` (a solver's).
         tensordict: the output of ``env.reset()`` the episode starts from (default: a new reset).
     """
     td = env.reset() if tensordict is None else tensordict
@@ -60,21 +64,43 @@ def evaluation_model_config(cfg: RunConfig):
                            {"epochs": ev.epochs, "train_noise": ev.train_noise, "max_updates": None})
 
 
-class EvaluationTrainer:
-    """Scores the exploration buffer of a run at chosen steps on each task.
+def fit_evaluation_model(cfg: RunConfig, data, *, step: int, run_dir: pathlib.Path, device) -> BayesianWorldModel:
+    """Fits the evaluation model of ``step`` on ``data`` (:func:`evaluation_model_config`) and
+    saves it to ``<run_dir>/evaluation_model_<step>.pt`` (tensors only: load with ``weights_only``).
 
-    For every ``step`` in ``evaluation.steps``: fit the evaluation model on the first ``step``
-    real transitions (``evaluation.model="method"``: the exploration's own model class, the
-    authors' code; an ensemble for a method without a model; ``"ensemble"``: the
-    ``evaluation.ensemble`` for every method), with ``evaluation.epochs``. Then per task and
-    for each of ``evaluation.episodes`` real episodes (the authors' schedule): reset the real env
-    (each episode's seeded from ``(seed, step, task, episode)``); train a **fresh** SAC task agent
-    whose replay is pre-filled with the real transitions rewarded by the task, ``reactive_updates`` SAC updates on them, the
-    replay kept, then imagined episodes from the episode's reset state (reward
-    ``task.reward(s, a, s')``); run its deterministic policy for that real episode. The fitted
-    evaluation model is saved to ``<run_dir>/evaluation_model_<step>.pt``. Rows ``step, method, task,
-    episode, return`` are appended to ``<run_dir>/evaluation.csv`` as they come, and
-    combinations already there are skipped, so an interrupted evaluation resumes.
+    Its initial weights come from the ``model_init`` stream at ``step``, its fit from the
+    ``evaluation_fit`` stream at ``step``; a Laplace model starts from the exploration's carried
+    λ and σ at that step, as the authors' does.
+    """
+    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
+    start = time.perf_counter()
+    model_cfg = evaluation_model_config(cfg)
+    init = stream_generator(cfg.seed, "model_init", step=step, device=device)
+    model = make_model(model_cfg, obs_dim, act_dim, device=device, generator=init)
+    carried = carried_hyperparameters(run_dir, step) if isinstance(model, SubnetLaplace) else None
+    if carried is not None:
+        model.set_hyperparameters(**carried)
+    fit_model(model, data, model_cfg, seed=stream_seed(cfg.seed, "evaluation_fit", step))
+    save_tensors({"step": step, "model": model.state_dict()}, run_dir / f"evaluation_model_{step}.pt")
+    logger.info("step %d: evaluation model (%s) fitted in %.1f s", step, model_cfg.kind, time.perf_counter() - start)
+    return model
+
+
+class EvaluationTrainer:
+    """Scores the exploration buffer of a run at chosen steps on each task: fit, solve, run.
+
+    For every ``step`` in ``evaluation.steps``, **fit** the evaluation model on the first
+    ``step`` real transitions (:func:`fit_evaluation_model`: ``evaluation.model="method"``, the
+    exploration's own model class, the authors' code, an ensemble for a method without a
+    model; ``"ensemble"``: the ``evaluation.ensemble`` for every method). Then per task and for
+    each of ``evaluation.episodes`` real episodes: reset the real env, **solve** the task in the
+    model from that reset state (``evaluation.solver``, :func:`~torchrl_bmbrl.solvers.make_solver`:
+    ``sac`` trains a fresh SAC task agent, the authors' protocol; ``mpc`` plans at every real
+    step), and **run** the solver's policy for that real episode (:func:`run_real_episode`).
+    Every draw of an episode comes from its streams (:func:`~torchrl_bmbrl.seeding.evaluation_seeds`,
+    keyed by seed, step, task and episode). Rows ``step, method, task, episode, return`` are
+    appended to ``<run_dir>/evaluation.csv`` as they come, and combinations already there are
+    skipped, so an interrupted evaluation resumes and redoes an episode exactly.
 
     Args:
         cfg: a validated :class:`~torchrl_bmbrl.configs.schema.RunConfig`.
@@ -89,6 +115,7 @@ class EvaluationTrainer:
         self.device = torch.device(cfg.device)
         self.csv_path = self.run_dir / "evaluation.csv"
         self.tasks = [get_task(name) for name in cfg.evaluation.tasks]
+        self.solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
 
     def run(self) -> list[dict]:
         """Evaluates every (step, task, episode) not yet in the CSV; returns all rows."""
@@ -98,59 +125,39 @@ class EvaluationTrainer:
             raise FileNotFoundError(f"{buffer_path} does not exist: run the exploration first (bmbrl explore ...).")
         buffer = load_buffer(self.run_dir)
         done = {(int(r["step"]), r["task"], int(r["episode"])) for r in read_rows(self.csv_path) if r["method"] == cfg.method}
+        todo = [(s, t, k) for s in ev.steps for t in self.tasks for k in range(ev.episodes) if (s, t.name, k) not in done]
+        too_long = [s for s, _, _ in todo if s > len(buffer)]
+        if too_long:
+            raise ValueError(f"evaluation.steps has {too_long[0]}, but {buffer_path} holds only {len(buffer)} transitions.")
         metrics = make_logger(cfg, self.run_dir, "evaluate")
-        todo = [(s, t.name, k) for s in ev.steps for t in self.tasks for k in range(ev.episodes) if (s, t.name, k) not in done]
         bar = progress_bar(total=len(todo), desc=f"evaluate {cfg.method}", enabled=cfg.progress)
-        for step in sorted(set(s for s, _, _ in todo)):
-            if len(buffer) < step:
-                raise ValueError(f"evaluation.steps has {step}, but {buffer_path} holds only {len(buffer)} transitions.")
+        for step in sorted({s for s, _, _ in todo}):
             data = transitions(buffer, step)
-            obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
-            start = time.perf_counter()
-            model_cfg = evaluation_model_config(cfg)
-            init = stream_generator(cfg.seed, "model_init", step=step, device=self.device)
-            model = make_model(model_cfg, obs_dim, act_dim, device=self.device, generator=init)
-            carried = carried_hyperparameters(self.run_dir, step) if isinstance(model, SubnetLaplace) else None
-            if carried is not None:
-                # The authors' evaluation model starts from the exploration's carried λ and σ.
-                model.set_hyperparameters(**carried)
-            fit_model(model, data, model_cfg, seed=cfg.seed + step)
-            # Kept for held-out checks on other runs' buffers (tensors only: load with weights_only).
-            save_tensors({"step": step, "model": model.state_dict()}, self.run_dir / f"evaluation_model_{step}.pt")
-            logger.info("step %d: evaluation model (%s) fitted in %.1f s", step, model_cfg.kind, time.perf_counter() - start)
-            for task in self.tasks:
-                prefill = task_relabel(data, task.reward, device=self.device)
-                for episode in range(ev.episodes):
-                    if (step, task.name, episode) not in todo:
-                        continue
-                    # Each episode its own real env (its reset, its observation noise) and its own
-                    # random stream, from (seed, step, task, episode): a resumed evaluation redoes an
-                    # episode exactly, whatever it skipped.
-                    index = zlib.crc32(f"{task.name}/{episode}".encode())
-                    env = make_env(
-                        task.env_id, seed=stream_seed(cfg.seed, "evaluation_env", step, index),
-                        observation_noise_std=ev.observation_noise, max_episode_steps=task.episode_length, **task.env_kwargs,
-                    )
-                    try:
-                        reset = env.reset()
-                        with drawing_from(stream_generator(cfg.seed, "evaluation", step=step, index=index, device=self.device)):
-                            if ev.policy.start_states == "current":
-                                start_states = reset["observation"].reshape(1, -1)
-                            else:
-                                start_states = data["observation"]
-                            agent, stats = plan_in_model(
-                                model, start_states, env.action_spec, ev.policy, reward_fn=task.reward, prefill=prefill,
-                                device=self.device, seed=cfg.seed + step + episode, progress=False,
-                            )
-                            score = run_real_episode(env, agent.policy(deterministic=True), task, device=self.device, tensordict=reset)
-                    finally:
-                        env.close()
-                    row = {"step": step, "method": cfg.method, "task": task.name, "episode": episode, "return": score}
-                    append_rows(self.csv_path, [row])
-                    metrics.log_scalar(f"evaluate/{task.name}", score, step)
-                    logger.info("step %d, %s, episode %d: return %.2f", step, task.name, episode, score)
-                    bar.update(1)
+            model = fit_evaluation_model(cfg, data, step=step, run_dir=self.run_dir, device=self.device)
+            for _, task, episode in [item for item in todo if item[0] == step]:
+                score = self.score_episode(model, data, step=step, task=task, episode=episode)
+                append_rows(self.csv_path, [{"step": step, "method": cfg.method, "task": task.name, "episode": episode, "return": score}])
+                metrics.log_scalar(f"evaluate/{task.name}", score, step)
+                logger.info("step %d, %s, episode %d: return %.2f", step, task.name, episode, score)
+                bar.update(1)
         bar.close()
         rows = read_rows(self.csv_path)
         write_summary(rows, self.run_dir / "summary.csv")
         return rows
+
+    def score_episode(self, model: BayesianWorldModel, data, *, step: int, task: Task, episode: int) -> float:
+        """One real episode of ``task``: reset the real env, solve the task from its reset state,
+        run the solver's policy; returns the episode's score."""
+        ev = self.cfg.evaluation
+        seeds = evaluation_seeds(self.cfg.seed, step, task.name, episode)
+        env = make_env(task.env_id, seed=seeds["env"], observation_noise_std=ev.observation_noise,
+                       max_episode_steps=task.episode_length, **task.env_kwargs)
+        try:
+            reset = env.reset()
+            policy = self.solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec,
+                                       seed=seeds["solver"], device=self.device)
+            # A policy that draws from torch's default generator (TorchRL's planners) draws from this episode's stream.
+            with drawing_from(torch.Generator(device=self.device).manual_seed(seeds["solver"])):
+                return run_real_episode(env, policy, task, device=self.device, tensordict=reset)
+        finally:
+            env.close()

@@ -92,6 +92,7 @@ def plan_in_model(
     device="cpu",
     seed: int | None = None,
     progress: bool = False,
+    penalty: float = 0.0,
 ) -> tuple[SACAgent, dict]:
     """Trains a fresh SAC policy inside the model on a utility (exploration) or a task reward.
 
@@ -105,6 +106,9 @@ def plan_in_model(
 
     Args:
         start_states: ``[M, obs_dim]`` states the imagined actors start from.
+        penalty: the imagined reward minus ``penalty ×`` the model's epistemic std
+            (:class:`~torchrl_bmbrl.utilities.UncertaintyPenalty`, MOPO); the real prefill is
+            not penalised.
 
     Returns:
         The trained agent and the statistics of :func:`train_policy_in_env`.
@@ -116,7 +120,7 @@ def plan_in_model(
     agent = make_agent(model, action_spec, cfg, device=device, capacity=max(needed, len(prefill) if prefill is not None else 0))
     env = make_imagined_env(
         model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn,
-        observation_transform=agent.observation_transform, device=device, seed=seed,
+        observation_transform=agent.observation_transform, device=device, seed=seed, penalty=penalty,
     )
     if prefill is not None and agent.observation_transform is not None:
         prefill = normalize_transitions(prefill.to(device), agent.observation_transform)

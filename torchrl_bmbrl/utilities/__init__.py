@@ -27,7 +27,7 @@ from torchrl_bmbrl.utilities.modules import (
     make_utility,
     utility_names,
 )
-from torchrl_bmbrl.utilities.transforms import UtilityReward
+from torchrl_bmbrl.utilities.transforms import UncertaintyPenalty, UtilityReward
 
 __all__ = [
     "DELTA_EPISTEMIC_COV_KEY",
@@ -39,6 +39,7 @@ __all__ = [
     "GaussianEntropy",
     "JensenRenyiDivergence",
     "PredictionError",
+    "UncertaintyPenalty",
     "UtilityModule",
     "UtilityReward",
     "disagreement",

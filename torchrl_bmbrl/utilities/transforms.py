@@ -1,4 +1,5 @@
-"""A TorchRL transform that turns an exploration utility into the reward."""
+"""TorchRL transforms on the reward of an imagined env: an exploration utility as the reward,
+and a task reward penalised by the model's epistemic uncertainty."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_bmbrl.utilities import functional as F
+from torchrl_bmbrl.utilities.modules import DELTA_LOC_KEY
 
-__all__ = ["UtilityReward"]
+__all__ = ["UncertaintyPenalty", "UtilityReward"]
 
 
 class UtilityReward(Transform):
@@ -116,3 +118,47 @@ class UtilityReward(Transform):
         if existing is not None:
             return existing.dtype
         return torch.get_default_dtype()
+
+
+class UncertaintyPenalty(Transform):
+    """Subtracts ``penalty × u`` from each imagined step's reward, ``u`` the model's epistemic
+    std: the RMS over state dims of the std of the ``N`` predicted normalised state changes,
+    ``sqrt(disagreement(delta_loc))`` (:func:`~torchrl_bmbrl.utilities.disagreement`; the same
+    quantity as :func:`~torchrl_bmbrl.solvers.mpc.epistemic_std`).
+
+    The pessimism of MOPO (Yu et al. 2020): a policy trained on a task reward inside the model
+    is kept away from where the model does not know, the places the explorer seeks. Appended to
+    a :class:`~torchrl_bmbrl.envs.BayesianModelEnv` that keeps its predictions.
+
+    Args:
+        penalty: ``λ >= 0``.
+
+    Keyword Args:
+        loc_key: the member means of the normalised state change ``[*batch, N, D]``.
+        reward_key: the reward it lowers.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> t = UncertaintyPenalty(0.5)
+        >>> td = TensorDict({"reward": torch.ones(1, 1), ("prediction", "delta_loc"): torch.tensor([[[1.0], [3.0]]])}, [1])
+        >>> t._call(td)["reward"]  # 1 - 0.5 * sqrt(1)
+        tensor([[0.5000]])
+    """
+
+    def __init__(self, penalty: float, *, loc_key: NestedKey = DELTA_LOC_KEY, reward_key: NestedKey = "reward") -> None:
+        if not penalty >= 0:
+            raise ValueError(f"penalty={penalty!r}: expected a non-negative coefficient.")
+        super().__init__(in_keys=[loc_key, reward_key], out_keys=[reward_key])
+        self.penalty = float(penalty)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        loc_key, reward_key = self.in_keys
+        reward = next_tensordict.get(reward_key)
+        with F.without_finite_checks():
+            uncertainty = F.disagreement(next_tensordict.get(loc_key)).clamp_min(0).sqrt()
+        next_tensordict.set(reward_key, reward - self.penalty * uncertainty.reshape(reward.shape).to(reward.dtype))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset

@@ -635,10 +635,11 @@ class SubnetLaplace(BayesianWorldModel):
         self._require_posterior()
         layout = self._layout()
         chunks = self._chunks(x)
-        if self.predictive == "mc" and self._draw_pool is not None and len(chunks) == 1:
+        if self.predictive == "mc" and self._draw_pool is not None:
+            # One draw per forward, whatever the number of chunks (a planner's thousands of particles).
             draw = self._draw_pool.take()
-            mean, var = dense_forward(self.net, draw, x) if isinstance(draw, list) else mc_forward(self.net, layout, x, draw)
-            return mean, var, None
+            outs = [dense_forward(self.net, draw, xc) if isinstance(draw, list) else mc_forward(self.net, layout, xc, draw) for xc in chunks]
+            return _cat([o[0] for o in outs]), _cat([o[1] for o in outs]), None
         offsets = self._posterior_offsets(self.num_samples)
         if self.predictive == "mc":
             # A zero offset first: that column is the MAP network, whose variance every sample carries.

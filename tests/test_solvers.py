@@ -1,0 +1,235 @@
+"""Task solvers: planners on known optima, propagation against brute force, the uncertainty
+penalty by hand, the fast path against TorchRL's planner, and every solver beating random
+actions on a toy task."""
+
+import corridor  # noqa: F401  (registers "toy-corridor")
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+from torchrl.modules import CEMPlanner
+
+from torchrl_bmbrl.agents.sac import SACConfig
+from torchrl_bmbrl.configs.recipes import ConfigError, load_config
+from torchrl_bmbrl.configs.schema import PolicyConfig
+from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
+from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.envs.tasks import Task
+from torchrl_bmbrl.models import DeepEnsemble
+from torchrl_bmbrl.models.base import BayesianWorldModel
+from torchrl_bmbrl.pipelines.evaluation import run_real_episode
+from torchrl_bmbrl.seeding import evaluation_seeds
+from torchrl_bmbrl.solvers import MPCPolicy, MPCSolver, SACSolver, imagined_returns, make_solver, torchrl_planner
+from torchrl_bmbrl.utilities import UncertaintyPenalty
+
+
+class Clock(BayesianWorldModel):
+    """``s = [x, t]``, ``Δs = [0.1·a + offset_i, 1]`` for member ``i``: a time-stamped integrator
+    (the normaliser is the identity: never fitted)."""
+
+    def __init__(self, offsets=(0.0, 0.0)):
+        super().__init__(2, 1, num_samples=len(offsets))
+        self.register_buffer("offsets", torch.tensor(offsets))
+        self.dummy = torch.nn.Parameter(torch.zeros(()))
+
+    def reset_parameters(self):
+        pass
+
+    def _sample_normalized(self, x):
+        n = self.num_samples
+        dx = (0.1 * x[..., 2:3]).unsqueeze(-2) + self.offsets.view(n, 1)
+        mean = torch.cat([dx, torch.ones_like(dx)], -1)
+        return mean, torch.full_like(mean, 1e-8)
+
+    def training_output(self, x):
+        raise NotImplementedError("a fixed test double")
+
+
+def alternating(s, a, s2):
+    """Rewards pushing up at even steps and down at odd ones: the optimum is ``a_t = (−1)^t``."""
+    sign = torch.cos(torch.pi * torch.round(s[..., 1]))
+    return (s2[..., 0] - s[..., 0]) * sign
+
+
+@pytest.mark.parametrize("planner", ["cem", "mppi"])
+def test_planners_find_the_known_optimal_sequence(planner):
+    policy = MPCPolicy(Clock(), alternating, planner=planner, horizon=6, candidates=200, iterations=10, elites=20,
+                       temperature=300.0, propagation="mean", generator=torch.Generator().manual_seed(0))
+    plan = policy.plan(torch.zeros(1, 2))[0, :, 0]
+    optimum = torch.tensor([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+    assert torch.equal(plan.sign(), optimum)
+    assert (plan * optimum).min() > 0.5
+    # Random sequences average zero; the plan earns close to the optimal 0.6.
+    assert imagined_returns(Clock(), torch.zeros(1, 2), plan.view(1, 6, 1), alternating, propagation="mean") > 0.5
+
+
+def brute_force(model, observation, actions, members):
+    """Row by row, step by step: each row follows its member's mean."""
+    out = []
+    for r in range(observation.shape[0]):
+        s, total = observation[r : r + 1], 0.0
+        for t in range(actions.shape[1]):
+            a = actions[r : r + 1, t]
+            member = members[r] if members.ndim == 1 else members[t, r]
+            s2 = model.predict(s, a).loc[:, member]
+            total += float(alternating(s, a, s2))
+            s = s2
+        out.append(total)
+    return torch.tensor(out)
+
+
+@pytest.mark.parametrize("propagation", ["ts1", "ts_inf", "mean", "moments"])
+def test_propagation_modes_against_a_brute_force_rollout(propagation):
+    torch.manual_seed(0)
+    model = DeepEnsemble(2, 1, num_members=3, hidden_sizes=(8,))  # random members: they disagree
+    obs, actions = torch.randn(5, 2), torch.rand(5, 4, 1) * 2 - 1
+    got = imagined_returns(model, obs, actions, alternating, propagation=propagation, generator=torch.Generator().manual_seed(3))
+    g = torch.Generator().manual_seed(3)
+    if propagation == "ts_inf":
+        expected = brute_force(model, obs, actions, torch.randint(3, (5,), generator=g))
+    elif propagation == "ts1":
+        expected = brute_force(model, obs, actions, torch.stack([torch.randint(3, (5,), generator=g) for _ in range(4)]))
+    else:
+        s, expected = obs, torch.zeros(5)
+        for t in range(4):
+            pred = model.predict(s, actions[:, t])
+            s2 = pred.loc.mean(-2)
+            if propagation == "moments":
+                var = pred.loc.var(-2) + pred.var.mean(-2)
+                s2 = s2 + var.sqrt() * torch.randn(s2.shape, generator=g)
+            expected += alternating(s, actions[:, t], s2)
+            s = s2
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_uncertainty_penalty_against_a_hand_computation():
+    # Members' Δx differ by ±0.5 (std 0.5, Δt agrees): u = sqrt(mean_d var_d) = sqrt(0.25 / 2) per step.
+    model, obs, actions = Clock((0.5, -0.5)), torch.zeros(1, 2), torch.ones(1, 3, 1)
+    plain = imagined_returns(model, obs, actions, alternating, propagation="mean")
+    penalised = imagined_returns(model, obs, actions, alternating, propagation="mean", penalty=2.0)
+    torch.testing.assert_close(plain - penalised, torch.tensor([3 * 2.0 * (0.125**0.5)]))
+    # The transform on an imagined step: reward − λ·u from the predicted normalised changes.
+    td = TensorDict({"reward": torch.zeros(1, 1), ("prediction", "delta_loc"): torch.tensor([[[0.5, 1.0], [-0.5, 1.0]]])}, [1])
+    torch.testing.assert_close(UncertaintyPenalty(2.0)._call(td)["reward"], torch.tensor([[-2.0 * 0.125**0.5]]))
+
+
+def fitted_pendulum_model():
+    torch.manual_seed(0)
+    real = make_env("Pendulum-v1", seed=0, max_episode_steps=20)
+    data = real.rollout(200, break_when_any_done=False).reshape(-1)
+    model = DeepEnsemble(3, 1, num_members=4, hidden_sizes=(16,))
+    model.fit(data, epochs=2, seed=0)
+    return model, data
+
+
+def upright(s, a, s2):
+    return s2[..., 0]  # cos θ
+
+
+def test_fast_path_equals_torchrl_cem_planner():
+    model, data = fitted_pendulum_model()
+    obs = data["observation"][3]
+    env = BayesianModelEnv(model, data["observation"], action_low=-2.0, action_high=2.0, batch_size=None,
+                           sampling="mean", reward_fn=upright, keep_predictions=False)
+    torch.manual_seed(7)
+    theirs = CEMPlanner(env, 5, 3, 40, 6)(TensorDict({"observation": obs}))["action"]
+    torch.manual_seed(7)
+    ours = MPCPolicy(model, upright, action_low=-2.0, action_high=2.0, horizon=5, iterations=3, candidates=40, elites=6,
+                     init_std=0.5, min_std=0.0, propagation="mean", warm_start=False)
+    # TorchRL samples with unit std: 0.5 half-ranges of [-2, 2].
+    torch.testing.assert_close(ours(TensorDict({"observation": obs}))["action"], theirs, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("planner", ["cem", "mppi"])
+def test_torchrl_planners_drive_a_real_rollout_on_the_batch_free_env(planner):
+    model, data = fitted_pendulum_model()
+    env = BayesianModelEnv(model, data["observation"], action_low=-2.0, action_high=2.0, batch_size=None, sampling="ts_inf")
+    check_env_specs(env)
+    policy = torchrl_planner(model, upright, action_low=-2.0, action_high=2.0, planner=planner, horizon=4,
+                             candidates=16, iterations=2, elites=4, temperature=1.0, seed=0)
+    rollout = make_env("Pendulum-v1", seed=1, max_episode_steps=6).rollout(6, policy)
+    assert rollout["action"].shape == (6, 1) and torch.isfinite(rollout["action"]).all()
+    assert rollout["action"].abs().max() <= 2.0
+
+
+def test_ts_inf_holds_each_actors_member_for_the_rollout():
+    model, data = fitted_pendulum_model()
+    env = BayesianModelEnv(model, data["observation"], batch_size=None, sampling="ts_inf", seed=0, action_low=-2.0, action_high=2.0)
+    rollout = env.rollout(6, tensordict=env.reset(TensorDict(batch_size=[32])))
+    members = rollout["next", "member"]
+    assert members.shape == (32, 6) and (members == members[:, :1]).all() and members.unique().numel() > 1
+    # Each actor's state follows its member's mean plus that member's noise: replay it.
+    first = rollout[:, 0]
+    pred = model.predict(first["observation"], first["action"])
+    chosen = pred.loc[torch.arange(32), members[:, 0]]
+    std = pred.var[torch.arange(32), members[:, 0]].sqrt()
+    z = (first["next", "observation"] - chosen) / std
+    assert z.abs().max() < 6
+
+
+def test_evaluation_streams_never_collide():
+    seeds = [evaluation_seeds(seed, step, task, episode)
+             for seed in (0, 1, 2) for step in (1000, 2000) for task in ("halfcheetah-running", "halfcheetah-flipping")
+             for episode in (0, 1, 2)]
+    values = [s[k] for s in seeds for k in ("env", "solver")]
+    assert len(set(values)) == len(values)
+
+
+def corridor_task():
+    return Task("toy-corridor-right", env_id="toy-corridor", reward_fn=lambda s, a, s2: s2[..., 0], episode_length=15)
+
+
+def random_return(task, episodes=4):
+    scores = []
+    for k in range(episodes):
+        env = make_env("toy-corridor", seed=100 + k, max_episode_steps=task.episode_length)
+        scores.append(run_real_episode(env, lambda td: td.set("action", env.action_spec.rand()), task, device="cpu"))
+    return sum(scores) / len(scores)
+
+
+@pytest.mark.parametrize("kind", ["sac", "sac_pessimistic", "mpc", "mpc_torchrl"])
+def test_every_solver_beats_random_actions_on_a_toy_task(kind):
+    torch.manual_seed(0)
+    task = corridor_task()
+    real = make_env("toy-corridor", seed=0, max_episode_steps=40)
+    data = real.rollout(400, break_when_any_done=False).reshape(-1)
+    model = DeepEnsemble(1, 1, num_members=4, hidden_sizes=(32, 32))
+    model.fit(data, epochs=30, seed=0)
+    policy_cfg = PolicyConfig(episodes=6, horizon=15, num_actors=16, warmup_episodes=1, reactive_updates=20,
+                              sac=SACConfig(hidden_sizes=[32, 32], batch_size=256))
+    solver = {
+        "sac": lambda: SACSolver(policy_cfg),
+        "sac_pessimistic": lambda: SACSolver(policy_cfg, penalty=1.0),
+        "mpc": lambda: MPCSolver(horizon=8, candidates=64, iterations=3, elites=8),
+        "mpc_torchrl": lambda: MPCSolver(backend="torchrl", horizon=8, candidates=64, iterations=3, elites=8),
+    }[kind]()
+    env = make_env("toy-corridor", seed=7, max_episode_steps=task.episode_length)
+    reset = env.reset()
+    policy = solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec, seed=0)
+    score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
+    # Random actions stay near x = 5 (≈ 75 over 15 steps); pushing right all along earns ≈ 105.
+    assert score > random_return(task) + 10
+
+
+def test_bad_solver_settings_are_named_at_load():
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.elites=500: expected between 2 and candidates=300"):
+        load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.elites=500"])
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.propagation='ts2'"):
+        load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.propagation=ts2"])
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.kind='plan'"):
+        load_config("LapMCEnt", ["evaluation.solver.kind=plan"])
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.penalty=-1.0"):
+        load_config("LapMCEnt", ["evaluation.solver.penalty=-1"])
+    cfg = load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.horizon=12"])
+    assert "horizon" in cfg.evaluation.solver and make_solver(cfg.evaluation.solver, cfg.evaluation.policy).options["horizon"] == 12
+    assert "horizon" not in load_config("LapMCEnt").evaluation.solver  # narrowed to the sac fields
+
+
+def test_ts_inf_is_refused_for_models_that_cannot_hold_their_samples():
+    from torchrl_bmbrl.models import MCDropout
+
+    model = MCDropout(2, 1, num_samples=3, hidden_sizes=(8,))
+    with pytest.raises(ValueError, match="MCDropout draws its 3 samples anew"):
+        MPCPolicy(model, alternating, propagation="ts_inf")
+    with pytest.raises(ValueError, match="MCDropout draws its 3 samples anew"):
+        BayesianModelEnv(model, torch.zeros(4, 2), sampling="ts_inf")

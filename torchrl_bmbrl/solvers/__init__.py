@@ -1,0 +1,47 @@
+"""Task solvers: from a fitted world model to a TorchRL policy for one task.
+
+- :class:`TaskSolver` (``base.py``): the interface, ``solve(model, task, ...) -> policy``;
+- :class:`SACSolver` (``sac.py``): a SAC agent trained inside the model, the authors' protocol,
+  optionally pessimistic (MOPO's uncertainty penalty);
+- :class:`MPCSolver` and :class:`MPCPolicy` (``mpc.py``): model-predictive control, CEM or
+  MPPI over PETS propagation, re-planning at every real step;
+- :func:`make_solver`: the solver of an ``evaluation.solver`` config section.
+"""
+
+from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+from torchrl_bmbrl.solvers.mpc import MPCPolicy, MPCSolver, epistemic_std, imagined_returns, torchrl_planner
+from torchrl_bmbrl.solvers.sac import SACSolver
+
+__all__ = [
+    "MPCPolicy",
+    "MPCSolver",
+    "SACSolver",
+    "TaskSolver",
+    "action_bounds",
+    "epistemic_std",
+    "imagined_returns",
+    "make_solver",
+    "torchrl_planner",
+]
+
+
+def make_solver(solver, policy) -> TaskSolver:
+    """The solver of an ``evaluation.solver`` section (``kind: sac`` trains ``policy``, the
+    ``evaluation.policy`` section; ``kind: mpc`` plans).
+
+    Example:
+        >>> from torchrl_bmbrl.configs.recipes import load_config
+        >>> cfg = load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.horizon=30"])
+        >>> solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
+        >>> type(solver).__name__, solver.options["horizon"]
+        ('MPCSolver', 30)
+    """
+    from omegaconf import OmegaConf
+
+    fields = OmegaConf.to_container(solver) if OmegaConf.is_config(solver) else dict(vars(solver))
+    kind = fields.pop("kind")
+    if kind == "sac":
+        return SACSolver(policy, penalty=fields["penalty"])
+    if kind == "mpc":
+        return MPCSolver(**fields)
+    raise ValueError(f"solver kind={kind!r}: expected 'sac' or 'mpc'.")

@@ -1,0 +1,59 @@
+"""The task-solver interface: from a fitted world model to a policy for one task."""
+
+from __future__ import annotations
+
+import abc
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import TensorSpec
+
+from torchrl_bmbrl.envs.tasks import Task
+from torchrl_bmbrl.models.base import BayesianWorldModel
+
+
+class TaskSolver(abc.ABC):
+    """Turns a fitted world model into a policy for one task.
+
+    :meth:`solve` returns a TorchRL policy, a tensordict module that reads ``"observation"``
+    and writes ``"action"``, which a real rollout (``env.rollout(n, policy)``) or
+    :func:`~torchrl_bmbrl.pipelines.evaluation.run_real_episode` runs unchanged. The
+    solvers: :class:`~torchrl_bmbrl.solvers.SACSolver` (a SAC agent trained inside the model,
+    the authors' protocol) and :class:`~torchrl_bmbrl.solvers.MPCSolver` (model-predictive
+    control, planning at every real step).
+    """
+
+    @abc.abstractmethod
+    def solve(
+        self,
+        model: BayesianWorldModel,
+        task: Task,
+        *,
+        start_state: torch.Tensor,
+        data: TensorDictBase,
+        action_spec: TensorSpec,
+        seed: int,
+        device: torch.device | str = "cpu",
+    ) -> TensorDictModuleBase:
+        """A policy for ``task`` in ``model``.
+
+        Args:
+            model: the fitted world model.
+            task: its ``reward(s, a, s')`` is what the policy maximises.
+
+        Keyword Args:
+            start_state: ``[obs_dim]``, the real episode's reset state.
+            data: the real transitions the model was fitted on (``observation``, ``action``,
+                ``("next", "observation")``).
+            action_spec: the real env's action spec (bounds).
+            seed: the seed of every draw the solver makes (a named stream of
+                :mod:`torchrl_bmbrl.seeding`).
+            device: where the policy computes.
+        """
+
+
+def action_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(low, high)`` of one action, ``[A]`` each, from a (possibly batched) bounded spec."""
+    dim = action_spec.shape[-1]
+    return action_spec.space.low.reshape(-1, dim)[0], action_spec.space.high.reshape(-1, dim)[0]

@@ -1,0 +1,439 @@
+"""Model-predictive control in a Bayesian world model: plan a few steps ahead, act, re-plan.
+
+:class:`MPCPolicy` is a TorchRL policy (reads ``observation``, writes ``action``) that plans at
+every call. A planning call samples ``candidates`` action sequences of ``horizon`` steps, scores
+each by its imagined return in the model (:func:`imagined_returns`), and refits the sampling
+distribution ``iterations`` times: to the ``elites`` best (``planner="cem"``, the
+cross-entropy method) or to all candidates weighted by ``exp(temperature · return)``
+(``planner="mppi"``). The first action of the refitted mean is executed; the rest, shifted by
+one step, warm-starts the next call. iCEM's refinements (Pinneri et al. 2020) are options of
+``cem``: temporally correlated (coloured) noise, elites kept between iterations, a smoothed
+update.
+
+The imagined return follows PETS (Chua et al. 2018) in how a candidate's state is propagated:
+``"ts1"`` (a new member/posterior sample per step), ``"ts_inf"`` (one per particle for the
+whole horizon), ``"mean"`` (the predictive mean) or ``"moments"`` (a draw from the
+moment-matched Gaussian). The reward is the task's ``reward(s, a, s')`` minus
+``penalty × u(s, a)``, ``u`` the model's epistemic std (:func:`epistemic_std`).
+
+The planner here is a tensor loop over ``model.predict``; the same planners run through
+TorchRL's :class:`~torchrl.modules.CEMPlanner` / :class:`~torchrl.modules.MPPIPlanner` over a
+batch-free :class:`~torchrl_bmbrl.envs.BayesianModelEnv` (``torchrl_planner``), which
+``benchmarks/mpc.py`` times against this loop.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from torchrl_bmbrl.models.base import BayesianWorldModel, PredictiveMoments
+from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+
+RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+#: How a planner turns scored candidates into the next sampling distribution.
+PLANNERS = ("cem", "mppi")
+#: How a candidate's imagined state is propagated through the model (PETS).
+PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
+
+
+def epistemic_std(model: BayesianWorldModel, loc: torch.Tensor | None = None, *,
+                  moments: PredictiveMoments | None = None) -> torch.Tensor:
+    """The model's epistemic uncertainty of a step: the RMS over state dims of the std of the
+    ``N`` predicted means, in the normalised units of the model's targets, ``[*batch]``.
+
+    It is the square root of the ensemble disagreement
+    (:func:`~torchrl_bmbrl.utilities.disagreement`) of the normalised state change, so one
+    unit weighs every state dimension alike. From the ``N`` means ``loc [*batch, N, D]`` (raw
+    next states) or from closed-form ``moments`` (linearised Laplace).
+
+    Example:
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(2, 1, num_members=2, hidden_sizes=(4,))
+        >>> epistemic_std(model, torch.tensor([[[0.0, 0.0], [2.0, 2.0]]]))  # an unfitted normaliser: unit scale
+        tensor([1.])
+    """
+    scale = model.normalizer.target_scale
+    if moments is not None:
+        var = moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) / scale**2
+    else:
+        var = (loc / scale).var(-2, unbiased=False)
+    return var.mean(-1).clamp_min(0).sqrt()
+
+
+@torch.no_grad()
+def imagined_returns(
+    model: BayesianWorldModel,
+    observation: torch.Tensor,
+    actions: torch.Tensor,
+    reward_fn: RewardFn,
+    *,
+    propagation: str = "ts_inf",
+    penalty: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """The imagined return of each row's action sequence from its start state.
+
+    Args:
+        model: a fitted world model.
+        observation: start states ``[R, D]`` (one row per particle).
+        actions: ``[R, H, A]``.
+        reward_fn: ``reward_fn(s, a, s') -> [R]``.
+
+    Keyword Args:
+        propagation: ``"ts1"``, ``"ts_inf"``, ``"mean"`` or ``"moments"`` (module docstring).
+            The trajectory-sampling modes follow their member's mean: the reward is a function
+            of the state, and the aleatoric noise would only add variance to the ranking.
+        penalty: ``λ``: each step's reward is ``reward_fn(s, a, s') − λ·u(s, a)``
+            (:func:`epistemic_std`).
+        generator: the source of every draw (members, posterior samples, noise).
+
+    Returns:
+        ``[R]``: the sum over the horizon of the (penalised) rewards.
+    """
+    if propagation not in PROPAGATIONS:
+        raise ValueError(f"propagation={propagation!r}: expected one of {PROPAGATIONS}.")
+    rows, horizon = actions.shape[0], actions.shape[1]
+    device = model.device
+    state = observation.to(device, model.dtype)
+    actions = actions.to(device, model.dtype)
+    total = torch.zeros(rows, device=device, dtype=model.dtype)
+    index = torch.arange(rows, device=device)
+    member = None
+    if propagation == "ts_inf":
+        pool = model.held_draw(generator=generator)
+        member = torch.randint(model.num_samples, (rows,), generator=generator, device=device)
+    else:
+        pool = model.draw_pool(horizon, generator=generator)
+    closed_form = model.closed_form_moments and propagation in ("mean", "moments")
+    with model.drawing_from(pool):
+        for t in range(horizon):
+            action = actions[:, t]
+            if closed_form:
+                moments = model.predict_moments(state, action)
+            else:
+                prediction = model.predict(state, action)
+                loc, moments = prediction.loc, None  # [R, N, D]
+            if propagation in ("ts1", "ts_inf"):
+                if propagation == "ts1":
+                    member = torch.randint(loc.shape[-2], (rows,), generator=generator, device=device)
+                next_state = loc[index, member]
+            elif propagation == "mean":
+                next_state = moments.loc if closed_form else loc.mean(-2)
+            else:
+                if moments is None:
+                    moments = PredictiveMoments.from_samples(loc, prediction.var)
+                std = (moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) + moments.aleatoric_var).clamp_min(0).sqrt()
+                noise = torch.randn(std.shape, generator=generator, device=device, dtype=std.dtype)
+                next_state = moments.loc + std * noise
+            reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
+            if penalty:
+                uncertainty = epistemic_std(model, moments=moments) if closed_form else epistemic_std(model, loc)
+                reward = reward - penalty * uncertainty
+            total += reward
+            state = next_state
+    return total
+
+
+def colored_noise(shape: tuple[int, ...], beta: float, *, generator: torch.Generator | None = None,
+                  device=None, dtype=None) -> torch.Tensor:
+    """Standard-normal noise whose power spectrum along dim ``-2`` (time) falls as ``1/f^beta``
+    (iCEM): ``beta=0`` is white noise, ``beta=2`` a random walk's smoothness. Unit variance per
+    entry.
+
+    Example:
+        >>> x = colored_noise((4000, 16, 1), 2.0, generator=torch.Generator().manual_seed(0))
+        >>> round(float(x.std()), 1), bool((x[:, 1:] - x[:, :-1]).std() < 0.5)
+        (1.0, True)
+    """
+    if beta == 0:
+        return torch.randn(shape, generator=generator, device=device, dtype=dtype)
+    *lead, steps, dim = shape
+    freqs = torch.fft.rfftfreq(steps, device=device)
+    freqs[0] = freqs[1] if steps > 1 else 1.0
+    amplitude = freqs ** (-beta / 2)
+    spectrum_shape = (*lead, dim, freqs.shape[0])
+    real = torch.randn(spectrum_shape, generator=generator, device=device)
+    imag = torch.randn(spectrum_shape, generator=generator, device=device)
+    signal = torch.fft.irfft((real + 1j * imag) * amplitude, n=steps, dim=-1)
+    signal = signal / signal.std(-1, keepdim=True).clamp_min(1e-8)
+    return signal.transpose(-1, -2).to(dtype or torch.get_default_dtype())
+
+
+class MPCPolicy(TensorDictModuleBase):
+    """Model-predictive control in a Bayesian world model, as a TorchRL policy.
+
+    Every call plans from each observation of the batch and writes the first action of the
+    plan; the remaining plan, shifted by one step, warm-starts the next call. The warm start is
+    dropped (:meth:`reset`) when the batch shape changes or the input's ``step_count`` is 0
+    (a new real episode).
+
+    Args:
+        model: a fitted :class:`~torchrl_bmbrl.models.BayesianWorldModel`.
+        reward_fn: ``reward_fn(s, a, s') -> [batch]`` (a task's ``reward``).
+
+    Keyword Args:
+        action_low, action_high: the action bounds (floats or ``[A]`` tensors).
+        planner: ``"cem"`` or ``"mppi"``.
+        horizon: planned steps.
+        candidates: action sequences per iteration.
+        iterations: refits per planning call.
+        elites: the best candidates a refit uses (MPPI: those it weights).
+        init_std: the sampling std at the first iteration, in units of the half action range.
+        min_std: the floor of the refitted std, in the same units.
+        momentum: the weight of the previous mean and std in each refit (iCEM: 0.1).
+        noise_beta: the colour of the sampling noise along time (:func:`colored_noise`;
+            iCEM: 2-2.5; 0 is white).
+        keep_elites: the fraction of the elites carried into the next iteration's candidates
+            (iCEM: 0.3).
+        temperature: MPPI's inverse temperature on returns (weights ``softmax(T · R)``,
+            computed stably).
+        propagation: ``"ts1"``, ``"ts_inf"``, ``"mean"`` or ``"moments"``.
+        particles: rollouts per candidate (returns averaged), each its own member draw.
+        penalty: ``λ`` of the reward ``r − λ·u`` (:func:`imagined_returns`).
+        warm_start: shift the last plan into the next call (else every call starts from zero mean).
+        generator: the source of every draw (default: torch's global generator).
+        observation_key, action_key: where the policy reads and writes.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(2, 1, num_members=3, hidden_sizes=(8,))
+        >>> policy = MPCPolicy(model, lambda s, a, s2: -s2.square().sum(-1), horizon=4, candidates=16, elites=4)
+        >>> policy(TensorDict({"observation": torch.zeros(2)}))["action"].shape
+        torch.Size([1])
+    """
+
+    def __init__(
+        self,
+        model: BayesianWorldModel,
+        reward_fn: RewardFn,
+        *,
+        action_low: torch.Tensor | float = -1.0,
+        action_high: torch.Tensor | float = 1.0,
+        planner: str = "cem",
+        horizon: int = 20,
+        candidates: int = 300,
+        iterations: int = 5,
+        elites: int = 30,
+        init_std: float = 0.5,
+        min_std: float = 0.05,
+        momentum: float = 0.0,
+        noise_beta: float = 0.0,
+        keep_elites: float = 0.0,
+        temperature: float = 1.0,
+        propagation: str = "ts_inf",
+        particles: int = 1,
+        penalty: float = 0.0,
+        warm_start: bool = True,
+        generator: torch.Generator | None = None,
+        observation_key="observation",
+        action_key="action",
+    ):
+        super().__init__()
+        check_mpc_options(planner=planner, horizon=horizon, candidates=candidates, iterations=iterations, elites=elites,
+                          init_std=init_std, min_std=min_std, momentum=momentum, noise_beta=noise_beta,
+                          keep_elites=keep_elites, temperature=temperature, propagation=propagation,
+                          particles=particles, penalty=penalty)
+        if propagation == "ts_inf" and not model.can_hold_draws():
+            model.held_draw()  # raises, naming the model
+        self.model, self.reward_fn = model, reward_fn
+        act_dim = model.action_dim
+        self.low = torch.as_tensor(action_low, dtype=model.dtype, device=model.device).expand(act_dim).clone()
+        self.high = torch.as_tensor(action_high, dtype=model.dtype, device=model.device).expand(act_dim).clone()
+        if not (self.low < self.high).all():
+            raise ValueError(f"action bounds low={self.low.tolist()} high={self.high.tolist()}: expected low < high.")
+        self.planner, self.horizon, self.candidates, self.iterations, self.elites = planner, horizon, candidates, iterations, elites
+        self.init_std, self.min_std, self.momentum = init_std, min_std, momentum
+        self.noise_beta, self.keep_elites, self.temperature = noise_beta, keep_elites, temperature
+        self.propagation, self.particles, self.penalty = propagation, particles, penalty
+        self.warm_start, self.generator = warm_start, generator
+        self.in_keys, self.out_keys = [observation_key], [action_key]
+        self._mean: torch.Tensor | None = None
+        self.last_imagined_return: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """Forgets the warm start (the next call plans from a zero mean)."""
+        self._mean = None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        observation = tensordict.get(self.in_keys[0])
+        batch = observation.shape[:-1]
+        flat = observation.reshape(-1, observation.shape[-1])
+        step = tensordict.get("step_count", None)
+        if self._mean is None or self._mean.shape[0] != flat.shape[0] or (step is not None and bool((step == 0).all())):
+            self.reset()
+        mean = self.plan(flat, self._mean)
+        self._mean = shift(mean) if self.warm_start else None
+        tensordict.set(self.out_keys[0], mean[:, 0].reshape(*batch, -1).to(observation.device))
+        return tensordict
+
+    @torch.no_grad()
+    def plan(self, observation: torch.Tensor, mean: torch.Tensor | None = None) -> torch.Tensor:
+        """One planning call from ``observation [B, D]``; ``mean [B, H, A]`` is the warm start
+        (``None``: zeros, the middle of the action range). Returns the refitted mean ``[B, H, A]``.
+        """
+        model = self.model
+        b, h, a, c, p = observation.shape[0], self.horizon, model.action_dim, self.candidates, self.particles
+        centre, half = (self.high + self.low) / 2, (self.high - self.low) / 2
+        mean = centre.expand(b, h, a).clone() if mean is None else mean.to(model.device, model.dtype)
+        std = (self.init_std * half).expand(b, h, a).clone()
+        start = observation.to(model.device, model.dtype).repeat_interleave(c * p, 0)
+        kept = None
+        for _ in range(self.iterations):
+            noise = colored_noise((b, c, h, a), self.noise_beta, generator=self.generator, device=model.device, dtype=model.dtype)
+            actions = torch.maximum(torch.minimum(mean.unsqueeze(1) + std.unsqueeze(1) * noise, self.high), self.low)
+            if kept is not None:
+                actions[:, : kept.shape[1]] = kept
+            rows = actions.repeat_interleave(p, 1).reshape(b * c * p, h, a)
+            returns = imagined_returns(model, start, rows, self.reward_fn, propagation=self.propagation,
+                                       penalty=self.penalty, generator=self.generator).view(b, c, p).mean(-1)
+            top, index = returns.topk(self.elites, dim=1)
+            best = actions.gather(1, index[..., None, None].expand(b, self.elites, h, a))
+            if self.planner == "mppi":
+                weights = torch.softmax(self.temperature * top, dim=1)[..., None, None]
+                new_mean = (weights * best).sum(1)
+                new_std = (weights * (best - new_mean.unsqueeze(1)).square()).sum(1).sqrt()
+            else:
+                new_mean, new_std = best.mean(1), best.std(1)
+            mean = self.momentum * mean + (1 - self.momentum) * new_mean
+            std = torch.maximum(self.momentum * std + (1 - self.momentum) * new_std, self.min_std * half)
+            if self.keep_elites:
+                kept = best[:, : max(1, int(self.keep_elites * self.elites))]
+            self.last_imagined_return = top[:, 0]
+        return mean
+
+
+def shift(mean: torch.Tensor) -> torch.Tensor:
+    """The warm start of the next real step: drop the executed step, repeat the middle of the
+    range (zeros for symmetric bounds) at the end."""
+    return torch.cat([mean[:, 1:], torch.zeros_like(mean[:, :1])], 1)
+
+
+def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
+                      keep_elites, temperature, propagation, particles, penalty) -> None:
+    """Raises ``ValueError`` naming the first bad MPC option."""
+    def bad(name, value, expected):
+        raise ValueError(f"{name}={value!r}: expected {expected}.")
+
+    if planner not in PLANNERS:
+        bad("planner", planner, f"one of {PLANNERS}")
+    if propagation not in PROPAGATIONS:
+        bad("propagation", propagation, f"one of {PROPAGATIONS}")
+    for name, value in (("horizon", horizon), ("candidates", candidates), ("iterations", iterations),
+                        ("elites", elites), ("particles", particles)):
+        if not isinstance(value, int) or value < 1:
+            bad(name, value, "a positive integer")
+    if elites > candidates or (planner == "cem" and elites < 2):
+        bad("elites", elites, f"between 2 and candidates={candidates}")
+    if not init_std > 0:
+        bad("init_std", init_std, "a positive std (in half action ranges)")
+    if not min_std >= 0:
+        bad("min_std", min_std, "a non-negative std")
+    if not 0 <= momentum < 1:
+        bad("momentum", momentum, "a weight in [0, 1)")
+    if not noise_beta >= 0:
+        bad("noise_beta", noise_beta, "a non-negative spectral exponent")
+    if not 0 <= keep_elites <= 1:
+        bad("keep_elites", keep_elites, "a fraction in [0, 1]")
+    if not (temperature > 0 and math.isfinite(temperature)):
+        bad("temperature", temperature, "a positive finite inverse temperature")
+    if not penalty >= 0:
+        bad("penalty", penalty, "a non-negative coefficient")
+
+
+def torchrl_planner(
+    model: BayesianWorldModel,
+    reward_fn: RewardFn,
+    *,
+    action_low: torch.Tensor | float = -1.0,
+    action_high: torch.Tensor | float = 1.0,
+    planner: str = "cem",
+    horizon: int = 20,
+    candidates: int = 300,
+    iterations: int = 5,
+    elites: int = 30,
+    temperature: float = 1.0,
+    propagation: str = "ts_inf",
+    penalty: float = 0.0,
+    seed: int | None = None,
+):
+    """TorchRL's own planner (:class:`~torchrl.modules.CEMPlanner` or
+    :class:`~torchrl.modules.MPPIPlanner`) over a batch-free
+    :class:`~torchrl_bmbrl.envs.BayesianModelEnv` with the task's reward (and, with
+    ``penalty``, an :class:`~torchrl_bmbrl.utilities.UncertaintyPenalty`).
+
+    TorchRL's planners start every call from a zero mean and unit std, with no warm start or
+    std floor, and draw their candidates from torch's global generator; MPPI's advantage is
+    the undiscounted imagined return (a zero value function). Use it as any policy; the
+    imagined env's own draws are seeded by ``seed``.
+
+    Example:
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> from tensordict import TensorDict
+        >>> model = DeepEnsemble(2, 1, num_members=3, hidden_sizes=(8,))
+        >>> planner = torchrl_planner(model, lambda s, a, s2: -s2.square().sum(-1), horizon=3, candidates=8, elites=2)
+        >>> planner(TensorDict({"observation": torch.zeros(2)}))["action"].shape
+        torch.Size([1])
+    """
+    from tensordict.nn import TensorDictModule
+    from torchrl.envs import TransformedEnv
+    from torchrl.modules import CEMPlanner, MPPIPlanner
+    from torchrl.objectives.value import TDLambdaEstimator
+
+    from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
+    from torchrl_bmbrl.utilities.transforms import UncertaintyPenalty
+
+    if planner not in PLANNERS:
+        raise ValueError(f"planner={planner!r}: expected one of {PLANNERS}.")
+    start = torch.zeros(1, model.observation_dim)  # never used: a planner's rollouts start from its input
+    env = BayesianModelEnv(model, start, action_low=action_low, action_high=action_high, batch_size=None,
+                           sampling=propagation, reward_fn=reward_fn, device=model.device, seed=seed,
+                           keep_predictions=penalty > 0)
+    if penalty > 0:
+        env = TransformedEnv(env, UncertaintyPenalty(penalty))
+    if planner == "cem":
+        return CEMPlanner(env, horizon, iterations, candidates, elites)
+    zero_value = TensorDictModule(lambda obs: torch.zeros(*obs.shape[:-1], 1, dtype=obs.dtype, device=obs.device),
+                                  in_keys=["observation"], out_keys=["state_value"])
+    advantage = TDLambdaEstimator(gamma=1.0, lmbda=1.0, value_network=zero_value)
+    return MPPIPlanner(env, advantage, temperature, horizon, iterations, candidates, elites)
+
+
+class MPCSolver(TaskSolver):
+    """Solves a task by model-predictive control in the fitted model (:class:`MPCPolicy`, or
+    TorchRL's planner with ``backend="torchrl"``); nothing is trained.
+
+    Keyword Args:
+        backend: ``"fast"`` (:class:`MPCPolicy`) or ``"torchrl"`` (:func:`torchrl_planner`:
+            TorchRL's CEM/MPPI, no warm start, draws from torch's global generator).
+        **options: :class:`MPCPolicy`'s keyword options (``planner``, ``horizon``, ...).
+    """
+
+    def __init__(self, *, backend: str = "fast", **options):
+        if backend not in ("fast", "torchrl"):
+            raise ValueError(f"backend={backend!r}: expected 'fast' or 'torchrl'.")
+        defaults = {k: v.default for k, v in inspect.signature(MPCPolicy).parameters.items() if v.kind is v.KEYWORD_ONLY}
+        unknown = sorted(set(options) - set(defaults))
+        if unknown:
+            raise ValueError(f"MPCSolver: unknown options {unknown}; expected some of {sorted(defaults)}.")
+        self.backend, self.options = backend, {**defaults, **options}
+        check_mpc_options(**{k: self.options[k] for k in inspect.signature(check_mpc_options).parameters})
+
+    def solve(self, model, task, *, start_state, data, action_spec, seed: int, device="cpu"):
+        low, high = action_bounds(action_spec)
+        o = self.options
+        if self.backend == "torchrl":
+            return torchrl_planner(model, task.reward, action_low=low, action_high=high, planner=o["planner"],
+                                   horizon=o["horizon"], candidates=o["candidates"], iterations=o["iterations"],
+                                   elites=o["elites"], temperature=o["temperature"], propagation=o["propagation"],
+                                   penalty=o["penalty"], seed=seed)
+        generator = torch.Generator(device=model.device).manual_seed(seed)
+        options = {k: v for k, v in o.items() if k not in ("action_low", "action_high", "generator")}
+        return MPCPolicy(model, task.reward, action_low=low, action_high=high, generator=generator, **options)

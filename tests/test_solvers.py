@@ -19,6 +19,7 @@ from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
 from torchrl_bmbrl.seeding import evaluation_seeds
+from torchrl_bmbrl.solvers.mpc import assign_members
 from torchrl_bmbrl.solvers import MPCPolicy, MPCSolver, SACSolver, imagined_returns, make_solver, torchrl_planner
 from torchrl_bmbrl.utilities import UncertaintyPenalty
 
@@ -86,7 +87,7 @@ def test_propagation_modes_against_a_brute_force_rollout(propagation):
     got = imagined_returns(model, obs, actions, alternating, propagation=propagation, generator=torch.Generator().manual_seed(3))
     g = torch.Generator().manual_seed(3)
     if propagation == "ts_inf":
-        expected = brute_force(model, obs, actions, torch.randint(3, (5,), generator=g))
+        expected = brute_force(model, obs, actions, assign_members(5, 3, generator=g)[0])
     elif propagation == "ts1":
         expected = brute_force(model, obs, actions, torch.stack([torch.randint(3, (5,), generator=g) for _ in range(4)]))
     else:
@@ -233,3 +234,12 @@ def test_ts_inf_is_refused_for_models_that_cannot_hold_their_samples():
         MPCPolicy(model, alternating, propagation="ts_inf")
     with pytest.raises(ValueError, match="MCDropout draws its 3 samples anew"):
         BayesianModelEnv(model, torch.zeros(4, 2), sampling="ts_inf")
+
+
+def test_ensemble_members_on_their_own_inputs_equal_the_full_prediction():
+    torch.manual_seed(0)
+    model = DeepEnsemble(3, 2, num_members=4, hidden_sizes=(8,))
+    obs, act = torch.randn(4, 5, 3), torch.randn(4, 5, 2)
+    fast, full = model.predict_members(obs, act), BayesianWorldModel.predict_members(model, obs, act)
+    torch.testing.assert_close(fast.loc, full.loc)
+    torch.testing.assert_close(fast.var, full.var)

@@ -399,6 +399,27 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         shape = (*batch, mean.shape[-2], self.observation_dim)
         return GaussianPrediction(loc=mean.reshape(shape), var=var.reshape(shape), batch_size=batch)
 
+    def predict_members(self, observation: torch.Tensor, action: torch.Tensor) -> GaussianPrediction:
+        """Member ``i``'s Gaussian over the next state for its own inputs: a rollout in which
+        every particle keeps one member (TS∞) needs no other member's prediction.
+
+        Args:
+            observation: ``[N, B, obs_dim]``, row ``i`` for member/sample ``i``.
+            action: ``[N, B, action_dim]``.
+
+        Returns:
+            A :class:`GaussianPrediction` with ``loc``/``var`` of shape ``[N, B, obs_dim]``.
+            This base version predicts every member for every input and keeps the diagonal;
+            :class:`~torchrl_bmbrl.models.DeepEnsemble` runs each member on its inputs only.
+        """
+        n = self.num_samples
+        if observation.shape[0] != n or action.shape[0] != n:
+            raise ValueError(f"predict_members: leading dims {observation.shape[0]}, {action.shape[0]}; expected N={n}.")
+        pred = self.predict(observation, action)  # [N, B, N, D]
+        index = torch.arange(n, device=pred.loc.device)
+        loc, var = pred.loc[index, :, index], pred.var[index, :, index]
+        return GaussianPrediction(loc=loc, var=var, batch_size=loc.shape[:-1])
+
     def predict_moments(self, observation: torch.Tensor, action: torch.Tensor, *, normalized: bool = False) -> PredictiveMoments:
         """A single Gaussian summary of the predictive distribution.
 

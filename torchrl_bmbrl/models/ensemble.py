@@ -6,7 +6,7 @@ from typing import Sequence
 
 import torch
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, check_num_samples, minibatches
+from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, check_num_samples, minibatches
 
 
 class DeepEnsemble(BayesianWorldModel):
@@ -68,6 +68,21 @@ class DeepEnsemble(BayesianWorldModel):
 
     def training_output(self, x):
         return self.net(x)
+
+    def predict_members(self, observation: torch.Tensor, action: torch.Tensor) -> GaussianPrediction:
+        """Member ``i``'s Gaussian for its own inputs ``[N, B, ·]`` (one batched matmul per
+        layer, each member on its ``B`` rows: ``N`` times cheaper than :meth:`predict`)."""
+        n = self.num_members
+        if observation.shape[0] != n or action.shape[0] != n:
+            raise ValueError(f"predict_members: leading dims {observation.shape[0]}, {action.shape[0]}; expected N={n}.")
+        self._check_features(observation, self.observation_dim, "observation")
+        self._check_features(action, self.action_dim, "action")
+        obs = observation.to(self.device, self.dtype)
+        x = self.normalizer.normalize_input(torch.cat([obs, action.to(self.device, self.dtype)], -1))
+        mean, logvar = self.net(x)
+        loc = obs + self.normalizer.denormalize_target(mean)
+        var = logvar.exp() * self.normalizer.target_scale**2
+        return GaussianPrediction(loc=loc, var=var, batch_size=loc.shape[:-1])
 
     @property
     def independent_members(self) -> int:

@@ -108,21 +108,34 @@ def imagined_returns(
     member = None
     if propagation == "ts_inf":
         pool = model.held_draw(generator=generator)
-        member = torch.randint(model.num_samples, (rows,), generator=generator, device=device)
+        member, order = assign_members(rows, model.num_samples, generator=generator, device=device)
+        n, k = model.num_samples, -(-rows // model.num_samples)
+        groups = torch.cat([order, order[: k * n - rows]]).view(k, n).T  # [N, k]: member i's rows (padded)
     else:
         pool = model.draw_pool(horizon, generator=generator)
     closed_form = model.closed_form_moments and propagation in ("mean", "moments")
     with model.drawing_from(pool):
         for t in range(horizon):
             action = actions[:, t]
+            if propagation == "ts_inf":
+                # Each member predicts for its own particles only.
+                grouped = model.predict_members(state[groups], action[groups]).loc  # [N, k, D]
+                next_state = torch.empty_like(state)
+                next_state[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
+                reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
+                if penalty:
+                    # The penalty needs every member's prediction.
+                    reward = reward - penalty * epistemic_std(model, model.predict(state, action).loc)
+                total += reward
+                state = next_state
+                continue
             if closed_form:
                 moments = model.predict_moments(state, action)
             else:
                 prediction = model.predict(state, action)
                 loc, moments = prediction.loc, None  # [R, N, D]
-            if propagation in ("ts1", "ts_inf"):
-                if propagation == "ts1":
-                    member = torch.randint(loc.shape[-2], (rows,), generator=generator, device=device)
+            if propagation == "ts1":
+                member = torch.randint(loc.shape[-2], (rows,), generator=generator, device=device)
                 next_state = loc[index, member]
             elif propagation == "mean":
                 next_state = moments.loc if closed_form else loc.mean(-2)
@@ -139,6 +152,20 @@ def imagined_returns(
             total += reward
             state = next_state
     return total
+
+
+def assign_members(rows: int, n: int, *, generator: torch.Generator | None = None, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """TS∞'s member of each of ``rows`` particles: a random, balanced assignment (each member
+    gets ``rows / N`` particles, give or take one).
+
+    Returns:
+        ``(member [rows], order [rows])``: ``order[j]`` is the particle at position ``j`` of the
+        members' interleaved layout, whose member is ``j % N``.
+    """
+    order = torch.randperm(rows, generator=generator, device=device)
+    member = torch.empty(rows, dtype=torch.long, device=device)
+    member[order] = torch.arange(rows, device=device) % n
+    return member, order
 
 
 def colored_noise(shape: tuple[int, ...], beta: float, *, generator: torch.Generator | None = None,

@@ -188,7 +188,7 @@ def test_laplace_steps_draw_their_posterior_samples_from_the_env_generator():
 
 
 def test_task_reward_transform_on_the_imagined_env_equals_reward_fn():
-    from torchrl_bmbrl.envs import TaskReward, Task
+    from torchrl_bmbrl.envs import Task, TaskReward
 
     task = Task("toy-imagined", env_id="Pendulum-v1", reward_fn=lambda s, a, s2: (s2 - s).sum(-1) - a.square().sum(-1))
     model, obs = fitted("ensemble")

@@ -19,8 +19,8 @@ from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
 from torchrl_bmbrl.seeding import evaluation_seeds
-from torchrl_bmbrl.solvers.mpc import assign_members
 from torchrl_bmbrl.solvers import MPCPolicy, MPCSolver, SACSolver, imagined_returns, make_solver, torchrl_planner
+from torchrl_bmbrl.solvers.mpc import assign_members
 from torchrl_bmbrl.utilities import UncertaintyPenalty
 
 
@@ -243,3 +243,28 @@ def test_ensemble_members_on_their_own_inputs_equal_the_full_prediction():
     fast, full = model.predict_members(obs, act), BayesianWorldModel.predict_members(model, obs, act)
     torch.testing.assert_close(fast.loc, full.loc)
     torch.testing.assert_close(fast.var, full.var)
+
+
+def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
+    from PIL import Image
+
+    from torchrl_bmbrl.envs.tasks import get_task
+    from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+    from torchrl_bmbrl.storage.loggers import make_logger
+
+    cfg = load_config("quickstart", [f"run_dir={tmp_path}", "evaluation.video=true", "evaluation.solver.kind=mpc",
+                                     "evaluation.solver.candidates=8", "evaluation.solver.elites=2",
+                                     "evaluation.solver.iterations=1", "evaluation.solver.horizon=2"])
+    trainer = EvaluationTrainer(cfg)
+    trainer.metrics = make_logger(cfg, tmp_path, "evaluate")
+    task = get_task("halfcheetah-running")
+    data = make_env(task.env_id, seed=0).rollout(40, break_when_any_done=False).reshape(-1)
+    model = DeepEnsemble(17, 6, num_members=2, hidden_sizes=(8,))
+    model.fit(data, epochs=1, seed=0)
+    score = trainer.score_episode(model, data, step=40, task=task, episode=0)
+    clip = Image.open(tmp_path / "videos" / "halfcheetah-running_step40_episode0.gif")
+    # The reset and 100 real steps, every second frame.
+    assert clip.n_frames == 50 and clip.size == (200, 200)
+    assert isinstance(score, float)
+    with pytest.raises(ConfigError, match="evaluation.video=True: expected false with logger='none'"):
+        load_config("quickstart", ["evaluation.video=true", "logger=none"])

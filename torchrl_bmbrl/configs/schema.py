@@ -315,6 +315,9 @@ class EvaluationConfig:
     score: str = "mean"
     # The authors keep HalfCheetah's exploration noise while evaluating; the Panda uses none.
     observation_noise: float = 0.02
+    # Record every real evaluation episode as a clip (TorchRL's VideoRecorder, through the run's
+    # logger; with logger=csv, <run_dir>/videos/<task>_step<k>_episode<i>.gif).
+    video: bool = False
     # How each task is solved from the fitted model: "sac" (the agent of `policy` below, the
     # authors') or "mpc" (planning at every real step; `policy` is then unused).
     solver: SolverConfig = dataclasses.field(default_factory=AnySolverConfig)

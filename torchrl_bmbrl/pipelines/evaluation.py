@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import logging
+import os
 import pathlib
 import time
 
 import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
+from torchrl.record import VideoRecorder
 
 from torchrl_bmbrl.configs.factories import make_model
 from torchrl_bmbrl.configs.schema import RunConfig
@@ -129,7 +131,7 @@ class EvaluationTrainer:
         too_long = [s for s, _, _ in todo if s > len(buffer)]
         if too_long:
             raise ValueError(f"evaluation.steps has {too_long[0]}, but {buffer_path} holds only {len(buffer)} transitions.")
-        metrics = make_logger(cfg, self.run_dir, "evaluate")
+        metrics = self.metrics = make_logger(cfg, self.run_dir, "evaluate")
         bar = progress_bar(total=len(todo), desc=f"evaluate {cfg.method}", enabled=cfg.progress)
         for step in sorted({s for s, _, _ in todo}):
             data = transitions(buffer, step)
@@ -151,7 +153,13 @@ class EvaluationTrainer:
         ev = self.cfg.evaluation
         seeds = evaluation_seeds(self.cfg.seed, step, task.name, episode)
         env = make_env(task.env_id, seed=seeds["env"], observation_noise_std=ev.observation_noise,
-                       max_episode_steps=task.episode_length, **task.env_kwargs)
+                       max_episode_steps=task.episode_length, **task.env_kwargs, **(rendering(task.env_id) if ev.video else {}))
+        recorder = None
+        if ev.video and "pixels" in env.observation_spec.keys():
+            # Every second frame at half the control rate: the clip plays at the real speed.
+            recorder = VideoRecorder(getattr(self, "metrics", None), f"{task.name}_step{step}_episode{episode}",
+                                     in_keys=["pixels"], skip=2, fps=10)
+            env.append_transform(recorder)
         try:
             reset = env.reset()
             policy = self.solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec,
@@ -160,4 +168,19 @@ class EvaluationTrainer:
             with drawing_from(torch.Generator(device=self.device).manual_seed(seeds["solver"])):
                 return run_real_episode(env, policy, task, device=self.device, tensordict=reset)
         finally:
+            if recorder is not None:
+                recorder.dump()
             env.close()
+
+
+#: The side, in pixels, of evaluation clips (``evaluation.video``).
+VIDEO_SIZE = 200
+
+
+def rendering(env_id: str) -> dict:
+    """The :func:`~torchrl_bmbrl.envs.make_env` keywords that add ``"pixels"`` to a real env's
+    observations, for the clips of ``evaluation.video``: MuJoCo renders headless through EGL
+    (``MUJOCO_GL=egl`` unless set), the Panda scene with PyBullet's CPU renderer."""
+    size = {"render_size": (VIDEO_SIZE, VIDEO_SIZE)} if env_id.startswith("torchrl_bmbrl/Panda") else {"width": VIDEO_SIZE, "height": VIDEO_SIZE}
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    return {"from_pixels": True, "pixels_only": False, "render_mode": "rgb_array", **size}

@@ -76,6 +76,7 @@ def imagined_returns(
     *,
     propagation: str = "ts_inf",
     penalty: float = 0.0,
+    particles: int = 1,
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
     """The imagined return of each row's action sequence from its start state.
@@ -92,6 +93,8 @@ def imagined_returns(
             of the state, and the aleatoric noise would only add variance to the ranking.
         penalty: ``λ``: each step's reward is ``reward_fn(s, a, s') − λ·u(s, a)``
             (:func:`epistemic_std`).
+        particles: consecutive rows that are particles of one candidate (TS∞ covers the
+            members evenly among them, :func:`assign_members`).
         generator: the source of every draw (members, posterior samples, noise).
 
     Returns:
@@ -108,7 +111,7 @@ def imagined_returns(
     member = None
     if propagation == "ts_inf":
         pool = model.held_draw(generator=generator)
-        member, order = assign_members(rows, model.num_samples, generator=generator, device=device)
+        member, order = assign_members(rows, model.num_samples, particles=particles, generator=generator, device=device)
         n, k = model.num_samples, -(-rows // model.num_samples)
         groups = torch.cat([order, order[: k * n - rows]]).view(k, n).T  # [N, k]: member i's rows (padded)
     else:
@@ -117,16 +120,12 @@ def imagined_returns(
     with model.drawing_from(pool):
         for t in range(horizon):
             action = actions[:, t]
-            if propagation == "ts_inf":
-                # Each member predicts for its own particles only.
+            if propagation == "ts_inf" and not penalty:
+                # Each member predicts for its own particles only (the penalty needs them all).
                 grouped = model.predict_members(state[groups], action[groups]).loc  # [N, k, D]
                 next_state = torch.empty_like(state)
                 next_state[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
-                reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
-                if penalty:
-                    # The penalty needs every member's prediction.
-                    reward = reward - penalty * epistemic_std(model, model.predict(state, action).loc)
-                total += reward
+                total += torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
                 state = next_state
                 continue
             if closed_form:
@@ -134,8 +133,9 @@ def imagined_returns(
             else:
                 prediction = model.predict(state, action)
                 loc, moments = prediction.loc, None  # [R, N, D]
-            if propagation == "ts1":
-                member = torch.randint(loc.shape[-2], (rows,), generator=generator, device=device)
+            if propagation in ("ts1", "ts_inf"):
+                if propagation == "ts1":
+                    member = torch.randint(loc.shape[-2], (rows,), generator=generator, device=device)
                 next_state = loc[index, member]
             elif propagation == "mean":
                 next_state = moments.loc if closed_form else loc.mean(-2)
@@ -154,14 +154,23 @@ def imagined_returns(
     return total
 
 
-def assign_members(rows: int, n: int, *, generator: torch.Generator | None = None, device=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """TS∞'s member of each of ``rows`` particles: a random, balanced assignment (each member
-    gets ``rows / N`` particles, give or take one).
+def assign_members(rows: int, n: int, *, particles: int = 1, generator: torch.Generator | None = None,
+                   device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """TS∞'s member of each of ``rows`` particles, rows laid out as ``[..., particles]``.
+
+    With ``particles`` a multiple of ``N``, every candidate's particles cover every member
+    equally (stratified: its return is then the ensemble's average, not one member's, so the
+    planner cannot select candidates for the member that happens to favour them); otherwise a
+    random balanced assignment (each member gets ``rows / N`` particles, give or take one).
 
     Returns:
         ``(member [rows], order [rows])``: ``order[j]`` is the particle at position ``j`` of the
         members' interleaved layout, whose member is ``j % N``.
     """
+    if particles % n == 0 and rows % particles == 0:
+        member = torch.arange(rows, device=device) % n
+        order = torch.argsort(member, stable=True).view(n, -1).T.reshape(-1)
+        return member, order
     order = torch.randperm(rows, generator=generator, device=device)
     member = torch.empty(rows, dtype=torch.long, device=device)
     member[order] = torch.arange(rows, device=device) % n
@@ -222,7 +231,8 @@ class MPCPolicy(TensorDictModuleBase):
         temperature: MPPI's inverse temperature on returns (weights ``softmax(T · R)``,
             computed stably).
         propagation: ``"ts1"``, ``"ts_inf"``, ``"mean"`` or ``"moments"``.
-        particles: rollouts per candidate (returns averaged), each its own member draw.
+        particles: rollouts per candidate (returns averaged); with ``"ts_inf"`` and a multiple
+            of ``N``, they cover every member equally (:func:`assign_members`).
         penalty: ``λ`` of the reward ``r − λ·u`` (:func:`imagined_returns`).
         warm_start: shift the last plan into the next call (else every call starts from zero mean).
         generator: the source of every draw (default: torch's global generator).
@@ -319,8 +329,8 @@ class MPCPolicy(TensorDictModuleBase):
             if kept is not None:
                 actions[:, : kept.shape[1]] = kept
             rows = actions.repeat_interleave(p, 1).reshape(b * c * p, h, a)
-            returns = imagined_returns(model, start, rows, self.reward_fn, propagation=self.propagation,
-                                       penalty=self.penalty, generator=self.generator).view(b, c, p).mean(-1)
+            returns = imagined_returns(model, start, rows, self.reward_fn, propagation=self.propagation, penalty=self.penalty,
+                                       particles=p, generator=self.generator).view(b, c, p).mean(-1)
             top, index = returns.topk(self.elites, dim=1)
             best = actions.gather(1, index[..., None, None].expand(b, self.elites, h, a))
             if self.planner == "mppi":

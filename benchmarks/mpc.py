@@ -1,0 +1,92 @@
+"""Time per real step of the MPC solver against the plain-PyTorch CEM reference and TorchRL's planner.
+
+Run: ``python benchmarks/mpc.py [--transitions 2000] [--calls 3] [--candidates 300 --horizon 20
+--iterations 5 --elites 30] [--members 8 --hidden 128 128] [--device cpu]``
+
+On one HalfCheetah model (an ensemble fitted briefly on random transitions: the timing does not
+depend on its quality) and one real state, times a planning call (one real step) of
+
+- ``../shared/bench/cem_reference.py``'s ``plan`` (every member predicts every candidate, each
+  candidate follows one member's mean), the baseline;
+- :class:`~torchrl_bmbrl.solvers.MPCPolicy` at the same candidates, horizon, iterations and
+  elites with ``propagation="ts_inf"`` (each member predicts only its own particles) and with
+  ``"ts1"`` (every member predicts every candidate, as the reference);
+- TorchRL's :class:`~torchrl.modules.CEMPlanner` over the batch-free
+  :class:`~torchrl_bmbrl.envs.BayesianModelEnv` (``torchrl_planner``, ``ts_inf``);
+
+interleaved over ``--calls`` rounds, and prints each median and its ratio to the reference
+(issue 31's target for the MPC solver: 1.3 or less).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import runpy
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.envs.tasks import get_task
+from torchrl_bmbrl.models import DeepEnsemble
+from torchrl_bmbrl.solvers import MPCPolicy, torchrl_planner
+
+REFERENCE = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench" / "cem_reference.py"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--transitions", type=int, default=2000)
+    parser.add_argument("--calls", type=int, default=3)
+    parser.add_argument("--candidates", type=int, default=300)
+    parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--iterations", type=int, default=5)
+    parser.add_argument("--elites", type=int, default=30)
+    parser.add_argument("--members", type=int, default=8)
+    parser.add_argument("--hidden", type=int, nargs="+", default=[128, 128])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    reference = runpy.run_path(str(REFERENCE))
+    task = get_task("halfcheetah-running")
+    torch.manual_seed(0)
+    env = make_env(task.env_id, seed=0, max_episode_steps=task.episode_length)
+    data = env.rollout(args.transitions, break_when_any_done=False).reshape(-1)
+    model = DeepEnsemble(17, 6, num_members=args.members, hidden_sizes=tuple(args.hidden), device=args.device)
+    model.fit(data, epochs=2, seed=0)
+    state = data["observation"][:1].to(args.device)
+    sizes = dict(candidates=args.candidates, iterations=args.iterations, elites=args.elites)
+    warm = torch.zeros(args.horizon, 6, device=args.device)
+    fast = {p: MPCPolicy(model, task.reward, horizon=args.horizon, propagation=p, **sizes,
+                         generator=torch.Generator(device=args.device).manual_seed(0)) for p in ("ts_inf", "ts1")}
+    planner = torchrl_planner(model, task.reward, horizon=args.horizon, propagation="ts_inf", seed=0, **sizes)
+    calls = {
+        "cem_reference.plan": lambda: reference["plan"](model, state, task.reward, warm, **sizes),
+        "MPCPolicy ts_inf": lambda: fast["ts_inf"].plan(state),
+        "MPCPolicy ts1": lambda: fast["ts1"].plan(state),
+        "TorchRL CEMPlanner ts_inf": lambda: planner(TensorDict({"observation": state[0]}, device=args.device)),
+    }
+    times = {name: [] for name in calls}
+    for name, call in calls.items():
+        call()  # warm-up
+    for _ in range(args.calls):
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call()
+            if args.device.startswith("cuda"):
+                torch.cuda.synchronize()
+            times[name].append(time.perf_counter() - start)
+    base = statistics.median(times["cem_reference.plan"])
+    print(f"one planning call: {args.candidates} candidates x {args.horizon} steps x {args.iterations} iterations, "
+          f"{args.members} x {args.hidden} ensemble, {args.threads} thread(s), {args.device}")
+    for name, values in times.items():
+        median = statistics.median(values)
+        print(f"{name:28s} {median * 1e3:9.1f} ms   x{median / base:.2f} of the reference")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,187 @@
+"""Which task solver turns a learned model into task returns? (docs/solving.md, issue 31)
+
+Each solver of :data:`SOLVERS` (``evaluation.solver`` / ``evaluation.policy`` overrides over
+``scale=cpu20k``) is scored on fixed data: the evaluation model of ``scale=cpu20k`` (an
+8-member 2 x 128 ensemble, 60 epochs) is fitted on the data with each evaluation seed, and
+each task is scored on real episodes exactly as the evaluation pipeline scores them
+(:meth:`~torchrl_bmbrl.pipelines.evaluation.EvaluationTrainer.score_episode`'s streams: reset,
+solve, run). The data sets:
+
+- ``learnability``: the ~20k varied transitions of ``studies/learnability.py`` (seed 10; run
+  it first: ``python studies/learnability.py --budgets``, which makes only the data);
+- ``random5k``: a fresh Random exploration of 5000 steps at seed 77, used nowhere before.
+
+Rows (data, solver, seed, task, episode, return, imagined return per 100 steps, seconds) go
+to the CSV as they come; rows already there are skipped, so the study resumes.
+
+Usage::
+
+    python studies/solvers.py --data learnability --solvers mpc sac --seeds 10 11 12 --episodes 3
+    python studies/solvers.py --data random5k --solvers mpc --seeds 10 11 12 --episodes 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import pathlib
+import time
+
+import torch
+
+from torchrl_bmbrl.configs.factories import make_model
+from torchrl_bmbrl.configs.recipes import load_config
+from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.envs.tasks import get_task
+from torchrl_bmbrl.pipelines.commands import start as start_run
+from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config, fit_evaluation_model, run_real_episode
+from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds
+from torchrl_bmbrl.solvers import MPCPolicy, SACSolver, make_solver
+from torchrl_bmbrl.storage.buffers import load_buffer, transitions
+
+TASKS = ("halfcheetah-running", "halfcheetah-flipping")
+SCALE = "cpu20k"
+MPC = "evaluation.solver.kind=mpc"
+#: name -> overrides over scale=cpu20k (evaluation.solver.* and evaluation.policy.*).
+SOLVERS = {
+    # scale=cpu20k's in-model SAC before this issue (the learnability check's 50 episodes).
+    "sac": [],
+    "sac_pessimistic1": ["evaluation.solver.penalty=1.0"],
+    # ../shared/bench/cem_reference.py's planner: 300 x 20 x 5, 30 elites, TS∞ member means.
+    "mpc": [MPC],
+    "mpc_h30": [MPC, "evaluation.solver.horizon=30"],
+    "mpc_icem": [MPC, "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
+    "mpc_icem_c500": [MPC, "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3",
+                      "evaluation.solver.momentum=0.1", "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
+    "mpc_mean": [MPC, "evaluation.solver.propagation=mean"],
+    "mpc_p4": [MPC, "evaluation.solver.particles=4"],
+    # Every member once per candidate (its return: the ensemble's average), at the reference's cost per candidate.
+    "mpc_p8": [MPC, "evaluation.solver.particles=8"],
+    "mpc_p8_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
+    "mpc_p8_icem_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
+                         "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
+    "mpc_pen0.3": [MPC, "evaluation.solver.penalty=0.3"],
+    "mpc_pen1": [MPC, "evaluation.solver.penalty=1.0"],
+    "mpc_pen3": [MPC, "evaluation.solver.penalty=3.0"],
+    "mpc_pen10": [MPC, "evaluation.solver.penalty=10.0"],
+    "mpc_mppi": [MPC, "evaluation.solver.planner=mppi", "evaluation.solver.temperature=1.0"],
+    # A larger evaluation model with weight decay (PETS's HalfCheetah ensemble is 4 x 200 with decay).
+    "mpc_model3x200": [MPC, "evaluation.ensemble.hidden_sizes=[200,200,200]", "evaluation.ensemble.weight_decay=0.00005"],
+}
+#: Overrides that change the evaluation model (a solver with some fits its own).
+MODEL_KEYS = ("evaluation.ensemble", "evaluation.epochs", "evaluation.model")
+FIELDS = ["data", "solver", "seed", "task", "episode", "return", "imagined_per_100", "seconds"]
+
+logger = logging.getLogger("solvers")
+
+
+class Recorder(torch.nn.Module):
+    """Wraps an MPC policy and keeps the best imagined return of each planning call."""
+
+    def __init__(self, policy: MPCPolicy):
+        super().__init__()
+        self.policy, self.imagined = policy, []
+
+    def forward(self, tensordict):
+        out = self.policy(tensordict)
+        self.imagined.append(float(self.policy.last_imagined_return.mean()) / self.policy.horizon)
+        return out
+
+
+def data_dir(name: str, out: pathlib.Path) -> pathlib.Path:
+    """The run dir holding the transitions of data set ``name`` (made here for ``random5k``)."""
+    if name == "learnability":
+        path = out.parent / "learnability" / "varied"
+        if not (path / "transitions.bin").exists():
+            raise FileNotFoundError(f"{path}: run `python studies/learnability.py --budgets` first (it makes the data).")
+        return path
+    path = out / "random5k"
+    cfg = load_config("Random", [f"scale={SCALE}", "seed=77", "progress=false", "logger=none", f"run_dir={path}",
+                                 "exploration.steps=5000", "evaluation.steps=[5000]"])
+    ExplorationRun(cfg).run()  # resumes / skips when done
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/solvers"))
+    parser.add_argument("--csv", type=pathlib.Path, default=pathlib.Path("docs/results/solvers/solvers.csv"))
+    parser.add_argument("--data", default="learnability", choices=["learnability", "random5k"])
+    parser.add_argument("--solvers", nargs="+", default=["mpc"], choices=list(SOLVERS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[10, 11, 12])
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    source = data_dir(args.data, args.out)
+    data = transitions(load_buffer(source))
+    n = len(data)
+    done = set()
+    if args.csv.exists():
+        with open(args.csv) as f:
+            done = {(r["data"], r["solver"], int(r["seed"]), r["task"], int(r["episode"])) for r in csv.DictReader(f)}
+    args.csv.parent.mkdir(parents=True, exist_ok=True)
+    for seed in args.seeds:
+        models = {}
+        for name in args.solvers:
+            model_overrides = [o for o in SOLVERS[name] if o.startswith(MODEL_KEYS)]
+            model_dir = args.out / args.data / (f"model_seed{seed}" + (f"_{name}" if model_overrides else ""))
+            cfg = load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
+                                         f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}", *SOLVERS[name]])
+            start_run(cfg)  # one torch thread, as the study's runs
+            todo = [(t, k) for t in args.tasks for k in range(args.episodes) if (args.data, name, seed, t, k) not in done]
+            if not todo:
+                continue
+            if model_dir not in models:
+                models[model_dir] = load_or_fit(cfg, data, n)
+            model = models[model_dir]
+            solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
+            for task_name, episode in todo:
+                task = get_task(task_name)
+                seeds = evaluation_seeds(seed, n, task.name, episode)
+                env = make_env(task.env_id, seed=seeds["env"], observation_noise_std=cfg.evaluation.observation_noise,
+                               max_episode_steps=task.episode_length)
+                start = time.perf_counter()
+                reset = env.reset()
+                policy = solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec,
+                                      seed=seeds["solver"])
+                if isinstance(policy, MPCPolicy):
+                    policy = Recorder(policy)
+                with drawing_from(torch.Generator().manual_seed(seeds["solver"])):
+                    score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
+                seconds = time.perf_counter() - start
+                env.close()
+                if isinstance(policy, Recorder):
+                    imagined = 100 * sum(policy.imagined) / len(policy.imagined)
+                elif isinstance(solver, SACSolver):
+                    imagined = 100 * solver.last_stats["episode_returns"][-1] / cfg.evaluation.policy.horizon
+                else:
+                    imagined = float("nan")
+                row = {"data": args.data, "solver": name, "seed": seed, "task": task.name, "episode": episode,
+                       "return": round(score, 3), "imagined_per_100": round(imagined, 2), "seconds": round(seconds, 1)}
+                new = not args.csv.exists()
+                with open(args.csv, "a", newline="") as f:
+                    writer = csv.DictWriter(f, fieldnames=FIELDS)
+                    if new:
+                        writer.writeheader()
+                    writer.writerow(row)
+                logger.info("%s", row)
+
+
+def load_or_fit(cfg, data, n):
+    """The seed's evaluation model: fitted once per (data, seed) and kept in its run dir."""
+    run_dir = pathlib.Path(cfg.run_dir)
+    path = run_dir / f"evaluation_model_{n}.pt"
+    if path.exists():
+        model_cfg = evaluation_model_config(cfg)
+        model = make_model(model_cfg, data["observation"].shape[-1], data["action"].shape[-1])
+        model.load_state_dict(torch.load(path, weights_only=True)["model"])
+        return model
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return fit_evaluation_model(cfg, data, step=n, run_dir=run_dir, device="cpu")
+
+
+if __name__ == "__main__":
+    main()

@@ -147,7 +147,8 @@ def coverage(positions: torch.Tensor) -> float:
     return len(cells) / 20
 
 
-def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path):
+@pytest.mark.parametrize("planner", ["sac", "mpc"])
+def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path, planner):
     common = [
         "env=toy-corridor", "evaluation.tasks=[halfcheetah-running]", "exploration.steps=200",
         "exploration.warmup_steps=40", "exploration.replan_every=40", "exploration.episode_length=40",
@@ -159,7 +160,10 @@ def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path):
               "exploration.policy.warmup_episodes=1", "exploration.policy.reactive_updates=20",
               "exploration.policy.sac.hidden_sizes=[32,32]", "exploration.policy.sac.batch_size=128"]
     base = ["progress=false", "logger=none"]
-    active = load_config("quickstart", [*base, f"run_dir={tmp_path / 'active'}", *common, *model, *policy,
+    # The MPC explorer maximises the same utility over its horizon instead of training an agent.
+    mpc = ["exploration.planner=mpc", "exploration.mpc.horizon=10", "exploration.mpc.candidates=64",
+           "exploration.mpc.elites=8", "exploration.mpc.iterations=3"] if planner == "mpc" else []
+    active = load_config("quickstart", [*base, f"run_dir={tmp_path / 'active'}", *common, *model, *policy, *mpc,
                                         "exploration.utility.name=jrd", "exploration.utility.squash=false"])
     random = load_config("quickstart", [*base, f"run_dir={tmp_path / 'random'}", *common, "exploration.mode=random"])
     torch.manual_seed(0)

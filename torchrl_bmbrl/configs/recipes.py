@@ -338,10 +338,15 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("evaluation.score", ev.score, f"one of {SCORES}")
     if ev.epochs < 0:
         fail("evaluation.epochs", ev.epochs, "a non-negative integer")
-    try:  # the solver section checks itself as it is built
-        OmegaConf.to_object(ev.solver) if isinstance(ev.solver, DictConfig) else ev.solver.__post_init__()
-    except ValueError as err:
-        raise ConfigError(f"evaluation.solver.{err}") from None
+    for key, section in (("evaluation.solver", ev.solver), ("exploration.mpc", ex.mpc)):
+        try:  # a solver section checks itself as it is built
+            OmegaConf.to_object(section) if isinstance(section, DictConfig) else section.__post_init__()
+        except ValueError as err:
+            raise ConfigError(f"{key}.{err}") from None
+    if ex.planner not in ("sac", "mpc"):
+        fail("exploration.planner", ex.planner, "'sac' or 'mpc'")
+    if ex.planner == "mpc" and ex.mode == "reactive":
+        fail("exploration.planner", ex.planner, "'sac' with exploration.mode='reactive' (the planner imagines; a reactive utility needs the true next state)")
     validate_model(ex.model, "exploration.model")
     validate_model(ev.ensemble, "evaluation.ensemble")
     validate_train_noise(ev.train_noise, "evaluation.train_noise")

@@ -213,6 +213,11 @@ class ExplorationConfig:
     deploy: str = "deterministic"
     model: ModelConfig = dataclasses.field(default_factory=AnyModelConfig)
     utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
+    # How the explorer acts after the warm-up: "sac", a fresh SAC agent trained in the model on
+    # the utility (`policy`, the authors'); "mpc", model-predictive control that maximises the
+    # utility over the horizon from the current real state (`mpc`'s settings; no policy trains).
+    planner: str = "sac"
+    mpc: MPCSolverConfig = dataclasses.field(default_factory=lambda: MPCSolverConfig())
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
 
 

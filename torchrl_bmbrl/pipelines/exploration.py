@@ -27,6 +27,7 @@ from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.pipelines.planning import fit_model, plan_in_model, relabel, train_reactive
 from torchrl_bmbrl.seeding import drawing_from, stream_generator
+from torchrl_bmbrl.solvers import MPCPolicy, action_bounds
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.storage.loggers import make_logger
 from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, write_metrics_row
@@ -389,6 +390,15 @@ class ExplorationRun:
         self.timings["plan_s"] += time.perf_counter() - start
         return relabelled
 
+    def _mpc_policy(self, model, utility, step: int) -> MPCPolicy:
+        """``exploration.planner: mpc``: plans that maximise the utility, drawn from the run's
+        ``"act"`` stream at ``step``."""
+        options = OmegaConf.to_container(self.cfg.exploration.mpc) if OmegaConf.is_config(self.cfg.exploration.mpc) else vars(self.cfg.exploration.mpc)
+        options = {k: v for k, v in options.items() if k not in ("kind", "backend")}
+        low, high = action_bounds(self.env.action_spec)
+        return MPCPolicy(model, None, utility=utility, action_low=low, action_high=high,
+                         generator=stream_generator(self.cfg.seed, "act", step=step, device=self.device), **options)
+
     def _train_agent(self, model, utility, observation, step, metrics):
         cfg, ex = self.cfg, self.cfg.exploration
         data = transitions(self.buffer)
@@ -400,7 +410,9 @@ class ExplorationRun:
         start_states = observation.reshape(1, -1) if ex.policy.start_states == "current" else data["observation"]
         # TorchRL's SAC draws from torch's default generator: in a re-plan, from its own stream.
         with drawing_from(stream_generator(cfg.seed, "sac", step=step, device=self.device)):
-            if ex.mode == "active":
+            if ex.planner == "mpc":
+                agent, stats = PlannerAgent(self._mpc_policy(model, utility, step)), {}
+            elif ex.mode == "active":
                 agent, stats = plan_in_model(
                     model, start_states, self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
                     device=self.device, seed=cfg.seed + step,
@@ -414,3 +426,14 @@ class ExplorationRun:
             metrics.log_scalar("explore/imagined_return", stats["episode_returns"][-1], step)
         logger.info("step %d: fresh %s agent, mean utility of real data %.4f", step, ex.mode, utility_mean)
         return agent
+
+
+class PlannerAgent:
+    """An MPC planner where the exploration expects an agent: its ``policy`` is the planner
+    whatever ``deterministic`` says (a plan is its own exploration noise)."""
+
+    def __init__(self, planner: MPCPolicy):
+        self.planner = planner
+
+    def policy(self, deterministic: bool = True) -> MPCPolicy:
+        return self.planner

@@ -29,11 +29,12 @@ import math
 from typing import Callable
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, PredictiveMoments
+from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+from torchrl_bmbrl.utilities.functional import without_finite_checks
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -72,11 +73,12 @@ def imagined_returns(
     model: BayesianWorldModel,
     observation: torch.Tensor,
     actions: torch.Tensor,
-    reward_fn: RewardFn,
+    reward_fn: RewardFn | None,
     *,
     propagation: str = "ts_inf",
     penalty: float = 0.0,
     particles: int = 1,
+    utility: TensorDictModuleBase | None = None,
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
     """The imagined return of each row's action sequence from its start state.
@@ -95,6 +97,9 @@ def imagined_returns(
             (:func:`epistemic_std`).
         particles: consecutive rows that are particles of one candidate (TS∞ covers the
             members evenly among them, :func:`assign_members`).
+        utility: an exploration utility module (:mod:`torchrl_bmbrl.utilities`) whose value
+            of each step's predictions is the reward instead of ``reward_fn``'s: the planner
+            then explores.
         generator: the source of every draw (members, posterior samples, noise).
 
     Returns:
@@ -116,11 +121,11 @@ def imagined_returns(
         groups = torch.cat([order, order[: k * n - rows]]).view(k, n).T  # [N, k]: member i's rows (padded)
     else:
         pool = model.draw_pool(horizon, generator=generator)
-    closed_form = model.closed_form_moments and propagation in ("mean", "moments")
+    closed_form = model.closed_form_moments and propagation in ("mean", "moments") and utility is None
     with model.drawing_from(pool):
         for t in range(horizon):
             action = actions[:, t]
-            if propagation == "ts_inf" and not penalty:
+            if propagation == "ts_inf" and not penalty and utility is None:
                 # Each member predicts for its own particles only (the penalty needs them all).
                 grouped = model.predict_members(state[groups], action[groups]).loc  # [N, k, D]
                 next_state = torch.empty_like(state)
@@ -130,6 +135,13 @@ def imagined_returns(
                 continue
             if closed_form:
                 moments = model.predict_moments(state, action)
+            elif utility is not None:
+                prediction = model(TensorDict({model.observation_key: state, model.action_key: action}, [rows]))
+                with without_finite_checks():
+                    value = utility(prediction).get(utility.out_keys[0]).reshape(rows)
+                prediction = GaussianPrediction(loc=prediction.get(model.prediction_keys["loc"]),
+                                                var=prediction.get(model.prediction_keys["var"]), batch_size=[rows])
+                loc, moments = prediction.loc, None
             else:
                 prediction = model.predict(state, action)
                 loc, moments = prediction.loc, None  # [R, N, D]
@@ -145,7 +157,10 @@ def imagined_returns(
                 std = (moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) + moments.aleatoric_var).clamp_min(0).sqrt()
                 noise = torch.randn(std.shape, generator=generator, device=device, dtype=std.dtype)
                 next_state = moments.loc + std * noise
-            reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
+            if utility is not None:
+                reward = value
+            else:
+                reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
             if penalty:
                 uncertainty = epistemic_std(model, moments=moments) if closed_form else epistemic_std(model, loc)
                 reward = reward - penalty * uncertainty
@@ -212,9 +227,12 @@ class MPCPolicy(TensorDictModuleBase):
 
     Args:
         model: a fitted :class:`~torchrl_bmbrl.models.BayesianWorldModel`.
-        reward_fn: ``reward_fn(s, a, s') -> [batch]`` (a task's ``reward``).
+        reward_fn: ``reward_fn(s, a, s') -> [batch]`` (a task's ``reward``), or ``None`` with a
+            ``utility``.
 
     Keyword Args:
+        utility: an exploration utility module: the plan then maximises the utility of the
+            model's predictions over the horizon (``exploration.planner: mpc``).
         action_low, action_high: the action bounds (floats or ``[A]`` tensors).
         planner: ``"cem"`` or ``"mppi"``.
         horizon: planned steps.
@@ -250,8 +268,9 @@ class MPCPolicy(TensorDictModuleBase):
     def __init__(
         self,
         model: BayesianWorldModel,
-        reward_fn: RewardFn,
+        reward_fn: RewardFn | None,
         *,
+        utility: TensorDictModuleBase | None = None,
         action_low: torch.Tensor | float = -1.0,
         action_high: torch.Tensor | float = 1.0,
         planner: str = "cem",
@@ -280,7 +299,9 @@ class MPCPolicy(TensorDictModuleBase):
                           particles=particles, penalty=penalty)
         if propagation == "ts_inf" and not model.can_hold_draws():
             model.held_draw()  # raises, naming the model
-        self.model, self.reward_fn = model, reward_fn
+        if (reward_fn is None) == (utility is None):
+            raise ValueError("MPCPolicy: expected a reward_fn (a task) or a utility (exploration), exactly one.")
+        self.model, self.reward_fn, self.utility = model, reward_fn, utility
         act_dim = model.action_dim
         self.low = torch.as_tensor(action_low, dtype=model.dtype, device=model.device).expand(act_dim).clone()
         self.high = torch.as_tensor(action_high, dtype=model.dtype, device=model.device).expand(act_dim).clone()
@@ -330,7 +351,7 @@ class MPCPolicy(TensorDictModuleBase):
                 actions[:, : kept.shape[1]] = kept
             rows = actions.repeat_interleave(p, 1).reshape(b * c * p, h, a)
             returns = imagined_returns(model, start, rows, self.reward_fn, propagation=self.propagation, penalty=self.penalty,
-                                       particles=p, generator=self.generator).view(b, c, p).mean(-1)
+                                       particles=p, utility=self.utility, generator=self.generator).view(b, c, p).mean(-1)
             top, index = returns.topk(self.elites, dim=1)
             best = actions.gather(1, index[..., None, None].expand(b, self.elites, h, a))
             if self.planner == "mppi":
@@ -472,5 +493,5 @@ class MPCSolver(TaskSolver):
                                    elites=o["elites"], temperature=o["temperature"], propagation=o["propagation"],
                                    penalty=o["penalty"], seed=seed)
         generator = torch.Generator(device=model.device).manual_seed(seed)
-        options = {k: v for k, v in o.items() if k not in ("action_low", "action_high", "generator")}
+        options = {k: v for k, v in o.items() if k not in ("action_low", "action_high", "generator", "utility")}
         return MPCPolicy(model, task.reward, action_low=low, action_high=high, generator=generator, **options)

@@ -346,7 +346,8 @@ def validate(cfg: DictConfig | RunConfig) -> None:
     if ex.planner not in ("sac", "mpc"):
         fail("exploration.planner", ex.planner, "'sac' or 'mpc'")
     if ex.planner == "mpc" and ex.mode == "reactive":
-        fail("exploration.planner", ex.planner, "'sac' with exploration.mode='reactive' (the planner imagines; a reactive utility needs the true next state)")
+        fail("exploration.planner", ex.planner,
+             "'sac' with exploration.mode='reactive' (the planner imagines; a reactive utility needs the true next state)")
     validate_model(ex.model, "exploration.model")
     validate_model(ev.ensemble, "evaluation.ensemble")
     validate_train_noise(ev.train_noise, "evaluation.train_noise")

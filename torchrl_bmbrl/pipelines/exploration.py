@@ -393,7 +393,8 @@ class ExplorationRun:
     def _mpc_policy(self, model, utility, step: int) -> MPCPolicy:
         """``exploration.planner: mpc``: plans that maximise the utility, drawn from the run's
         ``"act"`` stream at ``step``."""
-        options = OmegaConf.to_container(self.cfg.exploration.mpc) if OmegaConf.is_config(self.cfg.exploration.mpc) else vars(self.cfg.exploration.mpc)
+        mpc = self.cfg.exploration.mpc
+        options = OmegaConf.to_container(mpc) if OmegaConf.is_config(mpc) else vars(mpc)
         options = {k: v for k, v in options.items() if k not in ("kind", "backend")}
         low, high = action_bounds(self.env.action_spec)
         return MPCPolicy(model, None, utility=utility, action_low=low, action_high=high,

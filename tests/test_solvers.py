@@ -249,7 +249,7 @@ def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     from PIL import Image
 
     from torchrl_bmbrl.envs.tasks import get_task
-    from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+    from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer, make_episode_env
     from torchrl_bmbrl.storage.loggers import make_logger
 
     cfg = load_config("quickstart", [f"run_dir={tmp_path}", "evaluation.video=true", "evaluation.solver.kind=mpc",
@@ -266,5 +266,6 @@ def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     # The reset and 100 real steps, every second frame.
     assert clip.n_frames == 50 and clip.size == (200, 200)
     assert isinstance(score, float)
-    with pytest.raises(ConfigError, match="evaluation.video=True: expected false with logger='none'"):
-        load_config("quickstart", ["evaluation.video=true", "logger=none"])
+    # An env that cannot render is evaluated without a clip.
+    toy = Task("toy-corridor-clip", env_id="toy-corridor", reward_fn=lambda s, a, s2: s2[..., 0], episode_length=5)
+    assert "pixels" not in make_episode_env(toy, seed=0, observation_noise=0.0, video=True).observation_spec.keys()

@@ -396,8 +396,6 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
     if cfg.logger not in ("csv", "tensorboard", "wandb", "none"):
         fail("logger", cfg.logger, "'csv', 'tensorboard', 'wandb' or 'none'")
-    if ev.video and cfg.logger == "none":
-        fail("evaluation.video", ev.video, "false with logger='none' (clips go through the run's logger)")
     if cfg.threads is not None and cfg.threads < 1:
         fail("threads", cfg.threads, "a positive number of CPU threads or null")
     if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):

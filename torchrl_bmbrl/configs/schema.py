@@ -11,6 +11,7 @@ The dataclasses that describe an object carry a ``_target_`` (as TorchRL's
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -221,6 +222,45 @@ class ExplorationConfig:
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
 
 
+#: How an MPC planner turns scored candidates into the next sampling distribution.
+PLANNERS = ("cem", "mppi")
+#: How an MPC candidate's imagined state is propagated through the model (PETS).
+PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
+
+
+def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
+                      keep_elites, temperature, propagation, particles, penalty) -> None:
+    """Raises ``ValueError`` naming the first bad MPC option."""
+    def bad(name, value, expected):
+        raise ValueError(f"{name}={value!r}: expected {expected}.")
+
+    if planner not in PLANNERS:
+        bad("planner", planner, f"one of {PLANNERS}")
+    if propagation not in PROPAGATIONS:
+        bad("propagation", propagation, f"one of {PROPAGATIONS}")
+    for name, value in (("horizon", horizon), ("candidates", candidates), ("iterations", iterations),
+                        ("elites", elites), ("particles", particles)):
+        if not isinstance(value, int) or value < 1:
+            bad(name, value, "a positive integer")
+    if elites > candidates or (planner == "cem" and elites < 2):
+        bad("elites", elites, f"between 2 and candidates={candidates}")
+    if not init_std > 0:
+        bad("init_std", init_std, "a positive std (in half action ranges)")
+    if not min_std >= 0:
+        bad("min_std", min_std, "a non-negative std")
+    if not 0 <= momentum < 1:
+        bad("momentum", momentum, "a weight in [0, 1)")
+    if not noise_beta >= 0:
+        bad("noise_beta", noise_beta, "a non-negative spectral exponent")
+    if not 0 <= keep_elites <= 1:
+        bad("keep_elites", keep_elites, "a fraction in [0, 1]")
+    if not (temperature > 0 and math.isfinite(temperature)):
+        bad("temperature", temperature, "a positive finite inverse temperature")
+    if not penalty >= 0:
+        bad("penalty", penalty, "a non-negative coefficient")
+
+
+
 @dataclasses.dataclass
 class SolverConfig:
     """How a task is solved from the fitted evaluation model (``evaluation.solver``).
@@ -280,8 +320,6 @@ class MPCSolverConfig(SolverConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        from torchrl_bmbrl.solvers.mpc import check_mpc_options
-
         if self.backend not in ("fast", "torchrl"):
             raise ValueError(f"backend={self.backend!r}: expected 'fast' or 'torchrl'.")
         options = {f.name: getattr(self, f.name) for f in dataclasses.fields(MPCSolverConfig)}
@@ -321,7 +359,7 @@ class EvaluationConfig:
     # The authors keep HalfCheetah's exploration noise while evaluating; the Panda uses none.
     observation_noise: float = 0.02
     # Record every real evaluation episode as a clip (TorchRL's VideoRecorder, through the run's
-    # logger; with logger=csv, <run_dir>/videos/<task>_step<k>_episode<i>.gif).
+    # logger; with logger=csv, <run_dir>/videos/<task>_step<k>_episode<i>.gif; logger=none: none).
     video: bool = False
     # How each task is solved from the fitted model: "sac" (the agent of `policy` below, the
     # authors') or "mpc" (planning at every real step; `policy` is then unused).

@@ -152,10 +152,10 @@ class EvaluationTrainer:
         run the solver's policy; returns the episode's score."""
         ev = self.cfg.evaluation
         seeds = evaluation_seeds(self.cfg.seed, step, task.name, episode)
-        env = make_env(task.env_id, seed=seeds["env"], observation_noise_std=ev.observation_noise,
-                       max_episode_steps=task.episode_length, **task.env_kwargs, **(rendering(task.env_id) if ev.video else {}))
+        env = make_episode_env(task, seed=seeds["env"], observation_noise=ev.observation_noise,
+                               video=ev.video and self.cfg.logger != "none")
         recorder = None
-        if ev.video and "pixels" in env.observation_spec.keys():
+        if "pixels" in env.observation_spec.keys():
             # Every second frame at half the control rate: the clip plays at the real speed.
             recorder = VideoRecorder(getattr(self, "metrics", None), f"{task.name}_step{step}_episode{episode}",
                                      in_keys=["pixels"], skip=2, fps=10)
@@ -175,6 +175,19 @@ class EvaluationTrainer:
 
 #: The side, in pixels, of evaluation clips (``evaluation.video``).
 VIDEO_SIZE = 200
+
+
+def make_episode_env(task: Task, *, seed: int, observation_noise: float, video: bool = False):
+    """The real env of one evaluation episode; with ``video``, its observations carry
+    ``"pixels"`` (:func:`rendering`). An env that cannot render (no EGL, no ``rgb_array``
+    mode) is made without them, with a warning: a clip is never worth an evaluation."""
+    kwargs = dict(seed=seed, observation_noise_std=observation_noise, max_episode_steps=task.episode_length, **task.env_kwargs)
+    if video:
+        try:
+            return make_env(task.env_id, **kwargs, **rendering(task.env_id))
+        except Exception as err:  # any renderer failure: evaluate without the clip
+            logger.warning("evaluation.video: %s cannot render (%s: %s); evaluating without a clip.", task.env_id, type(err).__name__, err)
+    return make_env(task.env_id, **kwargs)
 
 
 def rendering(env_id: str) -> dict:

@@ -25,23 +25,19 @@ batch-free :class:`~torchrl_bmbrl.envs.BayesianModelEnv` (``torchrl_planner``), 
 from __future__ import annotations
 
 import inspect
-import math
 from typing import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_bmbrl.configs.schema import PLANNERS, PROPAGATIONS, check_mpc_options
 from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 from torchrl_bmbrl.utilities.functional import without_finite_checks
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
-#: How a planner turns scored candidates into the next sampling distribution.
-PLANNERS = ("cem", "mppi")
-#: How a candidate's imagined state is propagated through the model (PETS).
-PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
 
 
 def epistemic_std(model: BayesianWorldModel, loc: torch.Tensor | None = None, *,
@@ -372,38 +368,6 @@ def shift(mean: torch.Tensor) -> torch.Tensor:
     """The warm start of the next real step: drop the executed step, repeat the middle of the
     range (zeros for symmetric bounds) at the end."""
     return torch.cat([mean[:, 1:], torch.zeros_like(mean[:, :1])], 1)
-
-
-def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
-                      keep_elites, temperature, propagation, particles, penalty) -> None:
-    """Raises ``ValueError`` naming the first bad MPC option."""
-    def bad(name, value, expected):
-        raise ValueError(f"{name}={value!r}: expected {expected}.")
-
-    if planner not in PLANNERS:
-        bad("planner", planner, f"one of {PLANNERS}")
-    if propagation not in PROPAGATIONS:
-        bad("propagation", propagation, f"one of {PROPAGATIONS}")
-    for name, value in (("horizon", horizon), ("candidates", candidates), ("iterations", iterations),
-                        ("elites", elites), ("particles", particles)):
-        if not isinstance(value, int) or value < 1:
-            bad(name, value, "a positive integer")
-    if elites > candidates or (planner == "cem" and elites < 2):
-        bad("elites", elites, f"between 2 and candidates={candidates}")
-    if not init_std > 0:
-        bad("init_std", init_std, "a positive std (in half action ranges)")
-    if not min_std >= 0:
-        bad("min_std", min_std, "a non-negative std")
-    if not 0 <= momentum < 1:
-        bad("momentum", momentum, "a weight in [0, 1)")
-    if not noise_beta >= 0:
-        bad("noise_beta", noise_beta, "a non-negative spectral exponent")
-    if not 0 <= keep_elites <= 1:
-        bad("keep_elites", keep_elites, "a fraction in [0, 1]")
-    if not (temperature > 0 and math.isfinite(temperature)):
-        bad("temperature", temperature, "a positive finite inverse temperature")
-    if not penalty >= 0:
-        bad("penalty", penalty, "a non-negative coefficient")
 
 
 def torchrl_planner(

@@ -32,8 +32,8 @@ run_dir: runs/quickstart/${method}/seed${seed}
 seed: 0
 device: cpu
 compare:
-  # Random's in-model SAC (evaluation.solver.kind=sac) imagines with TS1, as MAX's model does.
-  Random: {exploration: {mode: random}, evaluation: {policy: {sampling: ts1}}}
+  # Random is evaluated with MAX's model, as the authors do: an ensemble imagining with TS1.
+  Random: {exploration: {mode: random}, evaluation: {model: ensemble, policy: {sampling: ts1}}}
 exploration:
   mode: active
   steps: 1000
@@ -72,27 +72,18 @@ exploration:
       batch_size: 256
 evaluation:
   steps: [1000]
-  episodes: 1
+  episodes: 2
   epochs: 60
-  # Both methods' data scored by one model class, the paper's text (the authors' code uses each
-  # method's own): what differs between the rows is then the data alone.
-  model: ensemble
   ensemble:
     num_samples: 5
     hidden_sizes: [128, 128]
-  # Each task solved by planning in the model at every real step (docs/solving.md): CEM over
-  # TS-infinity particles, the reward minus the model's epistemic std (MOPO's pessimism: from
-  # 1000 transitions an unpenalised planner runs where the model is wrong). The in-model SAC
-  # of the authors scored negative on both tasks here (docs/getting-started.md, before).
-  solver:
-    kind: mpc
-    horizon: 15
-    candidates: 100
-    iterations: 3
-    elites: 10
-    penalty: 1.0
-  # One clip per method and task: <run_dir>/videos/*.gif.
+  # One clip per method, task and episode: <run_dir>/videos/*.gif (logger=none: none).
   video: true
+  # The tasks are solved by the authors' in-model SAC (evaluation.solver.kind: sac). At this
+  # size the MPC solver of docs/solving.md (pessimistic CEM, 100 x 15 x 3, penalty 1, one
+  # ensemble for both methods) scored -33 running and -11 flipping on LapMCEnt's 1000
+  # transitions (this SAC: -13 and -17), negative too, at about 150 s per episode on a busy
+  # 2-core machine (docs/results.md, "Task solving").
   policy:
     episodes: 12
     horizon: 40

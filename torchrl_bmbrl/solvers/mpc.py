@@ -324,7 +324,7 @@ class MPCPolicy(TensorDictModuleBase):
         if self._mean is None or self._mean.shape[0] != flat.shape[0] or (step is not None and bool((step == 0).all())):
             self.reset()
         mean = self.plan(flat, self._mean)
-        self._mean = shift(mean) if self.warm_start else None
+        self._mean = shift(mean, (self.high + self.low) / 2) if self.warm_start else None
         tensordict.set(self.out_keys[0], mean[:, 0].reshape(*batch, -1).to(observation.device))
         return tensordict
 
@@ -364,10 +364,10 @@ class MPCPolicy(TensorDictModuleBase):
         return mean
 
 
-def shift(mean: torch.Tensor) -> torch.Tensor:
-    """The warm start of the next real step: drop the executed step, repeat the middle of the
-    range (zeros for symmetric bounds) at the end."""
-    return torch.cat([mean[:, 1:], torch.zeros_like(mean[:, :1])], 1)
+def shift(mean: torch.Tensor, fill: torch.Tensor | float = 0.0) -> torch.Tensor:
+    """The warm start of the next real step: drop the executed step of ``mean [B, H, A]`` and
+    append ``fill`` (the middle of the action range)."""
+    return torch.cat([mean[:, 1:], torch.zeros_like(mean[:, :1]) + fill], 1)
 
 
 def torchrl_planner(

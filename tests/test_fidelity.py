@@ -19,6 +19,7 @@ from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.objectives import WorldModelLoss
 from torchrl_bmbrl.pipelines import evaluation as evaluation_module
+from torchrl_bmbrl.pipelines import planning as planning_module
 from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer, evaluation_model_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.pipelines.planning import relabel
@@ -202,14 +203,15 @@ def test_evaluation_agent_prefills_task_rewards_and_keeps_its_replay(tmp_path, u
     ExplorationRun(cfg).run()
     updates.clear()
     agents = []
-    original = evaluation_module.plan_in_model
+    # The evaluation's default solver (`sac`) trains each task agent with plan_in_model.
+    original = planning_module.plan_in_model
 
     def recording(*args, **kwargs):
         agent, stats = original(*args, **kwargs)
         agents.append(agent)
         return agent, stats
 
-    monkeypatch.setattr(evaluation_module, "plan_in_model", recording)
+    monkeypatch.setattr(planning_module, "plan_in_model", recording)
     EvaluationTrainer(cfg).run()
     real = transitions(load_buffer(tmp_path))[:30]
     task = get_task("halfcheetah-running")

@@ -196,8 +196,8 @@ def colored_noise(shape: tuple[int, ...], beta: float, *, generator: torch.Gener
 
     Example:
         >>> x = colored_noise((4000, 16, 1), 2.0, generator=torch.Generator().manual_seed(0))
-        >>> round(float(x.std()), 1), bool((x[:, 1:] - x[:, :-1]).std() < 0.5)
-        (1.0, True)
+        >>> round(float(x.std()), 1), round(float((x[:, 1:] - x[:, :-1]).std()), 1)  # white noise's steps: 1.4
+        (1.0, 0.7)
     """
     if beta == 0:
         return torch.randn(shape, generator=generator, device=device, dtype=dtype)
@@ -209,7 +209,12 @@ def colored_noise(shape: tuple[int, ...], beta: float, *, generator: torch.Gener
     real = torch.randn(spectrum_shape, generator=generator, device=device)
     imag = torch.randn(spectrum_shape, generator=generator, device=device)
     signal = torch.fft.irfft((real + 1j * imag) * amplitude, n=steps, dim=-1)
-    signal = signal / signal.std(-1, keepdim=True).clamp_min(1e-8)
+    # The exact std of an entry: irfft keeps the real part of the first (and, for an even
+    # length, the last) coefficient and twice each other one's.
+    power = amplitude**2
+    inner = power[1:-1] if steps % 2 == 0 else power[1:]
+    edge = power[0] + (power[-1] if steps % 2 == 0 and steps > 1 else 0.0)
+    signal = signal * steps / (edge + 4 * inner.sum()).sqrt()
     return signal.transpose(-1, -2).to(dtype or torch.get_default_dtype())
 
 

@@ -77,8 +77,10 @@ evaluation:
   ensemble:
     num_samples: 5
     hidden_sizes: [128, 128]
-  # One clip per method, task and episode: <run_dir>/videos/*.gif (logger=none: none).
+  # One clip per method and task, of its first episode: <run_dir>/videos/*.gif (logger=none:
+  # none). Rendering adds about 10 s per recorded episode here.
   video: true
+  video_episodes: 1
   # The tasks are solved by the authors' in-model SAC (evaluation.solver.kind: sac). At this
   # size the MPC solver of docs/solving.md (pessimistic CEM, 100 x 15 x 3, penalty 1, one
   # ensemble for both methods) scored -33 running and -11 flipping on LapMCEnt's 1000

@@ -394,6 +394,8 @@ def validate(cfg: DictConfig | RunConfig) -> None:
     bad = [s for s in ev.steps if not 0 < s <= ex.steps]
     if bad:
         fail("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
+    if ev.get("video_episodes") is not None and ev.video_episodes < 1:
+        fail("evaluation.video_episodes", ev.video_episodes, "a positive number of episodes, or null for every one")
     if cfg.logger not in ("csv", "tensorboard", "wandb", "none"):
         fail("logger", cfg.logger, "'csv', 'tensorboard', 'wandb' or 'none'")
     if cfg.threads is not None and cfg.threads < 1:

@@ -361,6 +361,9 @@ class EvaluationConfig:
     # Record every real evaluation episode as a clip (TorchRL's VideoRecorder, through the run's
     # logger; with logger=csv, <run_dir>/videos/<task>_step<k>_episode<i>.gif; logger=none: none).
     video: bool = False
+    # With video: record the first this many episodes of each (step, task); null: every one.
+    # Rendering costs about 0.1 s per real step on a CPU (EGL).
+    video_episodes: Optional[int] = None
     # How each task is solved from the fitted model: "sac" (the agent of `policy` below, the
     # authors') or "mpc" (planning at every real step; `policy` is then unused).
     solver: SolverConfig = dataclasses.field(default_factory=AnySolverConfig)

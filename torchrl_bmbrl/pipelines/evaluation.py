@@ -153,7 +153,7 @@ class EvaluationTrainer:
         ev = self.cfg.evaluation
         seeds = evaluation_seeds(self.cfg.seed, step, task.name, episode)
         env = make_episode_env(task, seed=seeds["env"], observation_noise=ev.observation_noise,
-                               video=ev.video and self.cfg.logger != "none")
+                               video=ev.video and self.cfg.logger != "none" and (ev.video_episodes is None or episode < ev.video_episodes))
         recorder = None
         if "pixels" in env.observation_spec.keys():
             # Every second frame at half the control rate: the clip plays at the real speed.

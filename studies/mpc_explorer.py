@@ -60,9 +60,12 @@ def main() -> None:
             cfg = load_config("quickstart", [f"seed={seed}", "progress=false", "logger=none", "threads=1",
                                              f"run_dir={args.out / variant / f'seed{seed}'}", *VARIANTS[variant]])
             start_run(cfg)
+            timing = pathlib.Path(cfg.run_dir) / "explore_seconds.txt"
             started = time.perf_counter()
             ExplorationRun(cfg).run()
-            seconds[variant, seed] = time.perf_counter() - started
+            if not timing.exists():  # timed only by the process that ran the whole exploration
+                timing.write_text(f"{time.perf_counter() - started:.1f}\n")
+            seconds[variant, seed] = float(timing.read_text())
     probe = get_probe("HalfCheetah-v5")
     randoms = [args.out / "random" / f"seed{s}" for s in args.seeds if (args.out / "random" / f"seed{s}" / "transitions.bin").exists()]
     occupied = [probe.grid.occupied(transitions(load_buffer(d))["next", "observation"]) for d in randoms]
@@ -75,7 +78,7 @@ def main() -> None:
             warmup = exploration_metrics("HalfCheetah-v5", data[:200])["cells"]
             rows.append({"variant": variant, "seed": seed, "cells": quality["cells"], "added_after_warmup": quality["cells"] - warmup,
                          "beyond_every_random": quality.get("beyond", ""), "upside_down_steps": quality.get("upside_down_steps", ""),
-                         "seconds": round(seconds.get((variant, seed), float("nan")), 1)})
+                         "seconds": seconds.get((variant, seed), "")})
             logger.info("%s", rows[-1])
     args.csv.parent.mkdir(parents=True, exist_ok=True)
     with open(args.csv, "w", newline="") as f:

@@ -194,6 +194,11 @@ def rendering(env_id: str) -> dict:
     """The :func:`~torchrl_bmbrl.envs.make_env` keywords that add ``"pixels"`` to a real env's
     observations, for the clips of ``evaluation.video``: MuJoCo renders headless through EGL
     (``MUJOCO_GL=egl`` unless set), the Panda scene with PyBullet's CPU renderer."""
-    size = {"render_size": (VIDEO_SIZE, VIDEO_SIZE)} if env_id.startswith("torchrl_bmbrl/Panda") else {"width": VIDEO_SIZE, "height": VIDEO_SIZE}
+    if env_id.startswith("torchrl_bmbrl/Panda"):
+        view = {"render_size": (VIDEO_SIZE, VIDEO_SIZE)}
+    else:
+        view = {"width": VIDEO_SIZE, "height": VIDEO_SIZE}
+        if env_id.startswith("HalfCheetah"):
+            view["camera_name"] = "track"  # the asset's camera that follows the torso; the default one stays put
     os.environ.setdefault("MUJOCO_GL", "egl")
-    return {"from_pixels": True, "pixels_only": False, "render_mode": "rgb_array", **size}
+    return {"from_pixels": True, "pixels_only": False, "render_mode": "rgb_array", **view}

@@ -66,6 +66,7 @@ SOLVERS = {
     "mpc_pen1": [MPC, "evaluation.solver.penalty=1.0"],
     "mpc_pen3": [MPC, "evaluation.solver.penalty=3.0"],
     "mpc_pen10": [MPC, "evaluation.solver.penalty=10.0"],
+    "mpc_pen1_h30": [MPC, "evaluation.solver.penalty=1.0", "evaluation.solver.horizon=30"],
     "mpc_mppi": [MPC, "evaluation.solver.planner=mppi", "evaluation.solver.temperature=1.0"],
     # A larger evaluation model with weight decay (PETS's HalfCheetah ensemble is 4 x 200 with decay).
     "mpc_model3x200": [MPC, "evaluation.ensemble.hidden_sizes=[200,200,200]", "evaluation.ensemble.weight_decay=0.00005"],

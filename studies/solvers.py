@@ -37,7 +37,7 @@ from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
 from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config, fit_evaluation_model, run_real_episode
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds
+from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import MPCPolicy, SACSolver, make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
@@ -150,7 +150,7 @@ def main() -> None:
                                       seed=seeds["solver"])
                 if isinstance(policy, MPCPolicy):
                     policy = Recorder(policy)
-                with drawing_from(torch.Generator().manual_seed(seeds["solver"])):
+                with drawing_from(generator_of(seeds["solver"])):
                     score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
                 seconds = time.perf_counter() - start
                 env.close()

@@ -61,8 +61,14 @@ def stream_generator(
     seed: int, stream: str, *, step: int = 0, index: int = 0, device: str | torch.device = "cpu"
 ) -> torch.Generator:
     """A fresh generator on ``device`` for ``stream`` at ``step`` (see :func:`stream_seed`)."""
+    return generator_of(stream_seed(seed, stream, step, index), device=device)
+
+
+def generator_of(stream_seed_value: int, *, device: str | torch.device = "cpu") -> torch.Generator:
+    """A fresh generator on ``device`` for a seed that :func:`stream_seed` (or
+    :func:`evaluation_seeds`) derived: how a component handed one such seed draws from it."""
     generator = torch.Generator(device=torch.device(device))
-    generator.manual_seed(stream_seed(seed, stream, step, index))
+    generator.manual_seed(int(stream_seed_value))
     return generator
 
 

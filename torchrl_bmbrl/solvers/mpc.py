@@ -33,6 +33,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_bmbrl.configs.schema import PLANNERS, PROPAGATIONS, check_mpc_options
 from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
+from torchrl_bmbrl.seeding import generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 from torchrl_bmbrl.utilities.functional import without_finite_checks
 
@@ -461,6 +462,6 @@ class MPCSolver(TaskSolver):
                                    horizon=o["horizon"], candidates=o["candidates"], iterations=o["iterations"],
                                    elites=o["elites"], temperature=o["temperature"], propagation=o["propagation"],
                                    penalty=o["penalty"], seed=seed)
-        generator = torch.Generator(device=model.device).manual_seed(seed)
+        generator = generator_of(seed, device=model.device)
         options = {k: v for k, v in o.items() if k not in ("action_low", "action_high", "generator", "utility")}
         return MPCPolicy(model, task.reward, action_low=low, action_high=high, generator=generator, **options)

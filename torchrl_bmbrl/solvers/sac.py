@@ -10,7 +10,7 @@ from torchrl.data import TensorSpec
 from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.envs.tasks import Task
 from torchrl_bmbrl.models.base import BayesianWorldModel
-from torchrl_bmbrl.seeding import drawing_from
+from torchrl_bmbrl.seeding import drawing_from, generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver
 
 
@@ -45,7 +45,7 @@ class SACSolver(TaskSolver):
         prefill = task_relabel(data, task.reward, device=device)
         start_states = start_state.reshape(1, -1) if self.policy.start_states == "current" else data["observation"]
         # TorchRL's SAC draws from torch's default generator: here, from this solve's stream.
-        with drawing_from(torch.Generator(device=device).manual_seed(seed)):
+        with drawing_from(generator_of(seed, device=device)):
             agent, self.last_stats = plan_in_model(
                 model, start_states, action_spec, self.policy, reward_fn=task.reward, prefill=prefill,
                 device=device, seed=seed, progress=False, penalty=self.penalty,

@@ -22,7 +22,7 @@ from torchrl_bmbrl.pipelines.planning import fit_model
 from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of, stream_generator, stream_seed
 from torchrl_bmbrl.solvers import make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
-from torchrl_bmbrl.storage.loggers import make_logger, progress_bar
+from torchrl_bmbrl.storage.loggers import NullLogger, make_logger, progress_bar
 from torchrl_bmbrl.storage.results import append_rows, carried_hyperparameters, read_rows, write_summary
 from torchrl_bmbrl.storage.run_files import save_tensors
 
@@ -118,6 +118,8 @@ class EvaluationTrainer:
         self.csv_path = self.run_dir / "evaluation.csv"
         self.tasks = [get_task(name) for name in cfg.evaluation.tasks]
         self.solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
+        # What scores and clips go through; run() opens the run's logger.
+        self.metrics = NullLogger()
 
     def run(self) -> list[dict]:
         """Evaluates every (step, task, episode) not yet in the CSV; returns all rows."""
@@ -157,7 +159,7 @@ class EvaluationTrainer:
         recorder = None
         if "pixels" in env.observation_spec.keys():
             # Every second frame at half the control rate: the clip plays at the real speed.
-            recorder = VideoRecorder(getattr(self, "metrics", None), f"{task.name}_step{step}_episode{episode}",
+            recorder = VideoRecorder(self.metrics, f"{task.name}_step{step}_episode{episode}",
                                      in_keys=["pixels"], skip=2, fps=10)
             env.append_transform(recorder)
         try:

@@ -56,7 +56,8 @@ def main() -> None:
     torch.manual_seed(0)
     env = make_env(task.env_id, seed=0, max_episode_steps=task.episode_length)
     data = env.rollout(args.transitions, break_when_any_done=False).reshape(-1)
-    model = DeepEnsemble(17, 6, num_members=args.members, hidden_sizes=tuple(args.hidden), device=args.device)
+    model = DeepEnsemble(env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], num_members=args.members,
+                         hidden_sizes=tuple(args.hidden), device=args.device)
     model.fit(data, epochs=2, seed=0)
     state = data["observation"][:1].to(args.device)
     sizes = dict(candidates=args.candidates, iterations=args.iterations, elites=args.elites)

@@ -14,6 +14,9 @@ per task are in the same CSV (``budget=sac_real_env``).
 
 Every stage resumes: the runs, the mixed buffer and each budget's evaluation skip what is done.
 
+It runs gymnasium's 17-D layout (``--env halfcheetah_v5``), as the documented check did;
+``--env halfcheetah`` runs it on the authors' 19-D observation, in another ``--out``.
+
 Usage::
 
     python studies/learnability.py                        # runs/learnability, seed 10
@@ -40,7 +43,6 @@ from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, load_buffer, transiti
 from torchrl_bmbrl.storage.results import read_rows
 from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
 
-TASKS = ("halfcheetah-running", "halfcheetah-flipping")
 SCALE = "cpu20k"
 # The ladder: evaluation.policy overrides over the scale's. SAC updates per task agent:
 # reactive_updates + episodes x horizon (one update per imagined step, the authors' schedule).
@@ -60,12 +62,12 @@ SAC_OVERRIDES = ["evaluation.policy.sac.hidden_sizes=[256,256]", "evaluation.ste
 logger = logging.getLogger("learnability")
 
 
-def mixed_buffer(random_dir: pathlib.Path, sac_dir: pathlib.Path, out: pathlib.Path) -> int:
+def mixed_buffer(random_dir: pathlib.Path, sac_dir: pathlib.Path, out: pathlib.Path, *, env: str, tasks: list[str]) -> int:
     """Writes the varied transitions as a run's transition log in ``out``; returns their count."""
     if (out / HEADER).exists():
         return len(load_buffer(out))
     parts = [transitions(load_buffer(random_dir))[:10_000]]
-    parts += [transitions(load_buffer(sac_dir / f"buffer_{task}"))[-5_000:] for task in TASKS]
+    parts += [transitions(load_buffer(sac_dir / f"buffer_{task}"))[-5_000:] for task in tasks]
     n = sum(len(p) for p in parts)
     rows = []
     for part in parts:
@@ -77,7 +79,7 @@ def mixed_buffer(random_dir: pathlib.Path, sac_dir: pathlib.Path, out: pathlib.P
             fields.setdefault(key, false)
         rows.append(TensorDict(fields, [len(part)]))
     data = torch.cat(rows)
-    log = TransitionLog.create(out, data[0], meta={"env": "HalfCheetah-v5", "sources": [str(random_dir), str(sac_dir)]})
+    log = TransitionLog.create(out, data[0], meta={"env": env, "sources": [str(random_dir), str(sac_dir)]})
     for k in range(n):
         log.append(data[k])
     log.close()
@@ -86,21 +88,27 @@ def mixed_buffer(random_dir: pathlib.Path, sac_dir: pathlib.Path, out: pathlib.P
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/learnability"))
-    parser.add_argument("--csv", type=pathlib.Path, default=pathlib.Path("docs/results/20k/learnability.csv"))
+    parser.add_argument("--out", type=pathlib.Path, help="default: runs/learnability (halfcheetah_v5), runs/learnability_halfcheetah")
+    parser.add_argument("--csv", type=pathlib.Path,
+                        help="default: docs/results/20k/learnability.csv (halfcheetah_v5), docs/results/learnability_halfcheetah.csv")
     parser.add_argument("--seed", type=int, default=10, help="outside the study's seeds 0-2")
     parser.add_argument("--budgets", nargs="*", default=list(BUDGETS), choices=list(BUDGETS))
+    parser.add_argument("--env", default="halfcheetah_v5", choices=["halfcheetah", "halfcheetah_v5"])
     args = parser.parse_args()
+    v5 = args.env == "halfcheetah_v5"
+    args.out = args.out or pathlib.Path("runs/learnability" if v5 else f"runs/learnability_{args.env}")
+    args.csv = args.csv or pathlib.Path("docs/results/20k/learnability.csv" if v5 else f"docs/results/learnability_{args.env}.csv")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    common = [f"scale={SCALE}", f"seed={args.seed}", "progress=false", "logger=csv"]
+    common = [f"scale={SCALE}", f"seed={args.seed}", "progress=false", "logger=csv", f"env={args.env}"]
 
     random_dir, sac_dir = args.out / f"Random_seed{args.seed}", args.out / f"SAC_seed{args.seed}"
     random_cfg = load_config("Random", [*common, f"run_dir={random_dir}"])
+    tasks = list(random_cfg.evaluation.tasks)
     start_run(random_cfg)  # one torch thread, as the study's runs
     ExplorationRun(random_cfg).run()
     ModelFreeTrainer(load_config("SAC", [*common, *SAC_OVERRIDES, f"run_dir={sac_dir}"])).run()
     varied = args.out / "varied"
-    n = mixed_buffer(random_dir, sac_dir, varied)
+    n = mixed_buffer(random_dir, sac_dir, varied, env=random_cfg.env, tasks=tasks)
     logger.info("varied buffer: %d transitions", n)
 
     rows = [{"budget": "sac_real_env", "updates": "", "sac_hidden": "256x256", "task": r["task"], "episode": r["episode"],
@@ -113,7 +121,7 @@ def main() -> None:
             if file.is_file() and not (run_dir / file.name).exists():
                 (run_dir / file.name).write_bytes(file.read_bytes())
         cfg = load_config("Random", [*common, *BUDGETS[name], f"run_dir={run_dir}", f"evaluation.steps=[{n}]",
-                                     "evaluation.episodes=3", f"evaluation.tasks=[{','.join(TASKS)}]"])
+                                     "evaluation.episodes=3"])
         start = time.perf_counter()
         done_before = len(read_rows(run_dir / "evaluation.csv"))
         results = EvaluationTrainer(cfg).run()
@@ -128,7 +136,7 @@ def main() -> None:
         per_agent = timing.read_text().strip() if timing.exists() else ""
         rows += [{"budget": name, "updates": updates, "sac_hidden": hidden, "task": r["task"], "episode": r["episode"],
                   "return": r["return"], "seconds_per_agent": per_agent} for r in results]
-        scores = {t: [float(r["return"]) for r in results if r["task"] == t] for t in TASKS}
+        scores = {t: [float(r["return"]) for r in results if r["task"] == t] for t in tasks}
         logger.info("%s (%d updates, %s): %s", name, updates, hidden,
                     ", ".join(f"{t} {sum(v) / len(v):.1f}" for t, v in scores.items() if v))
     args.csv.parent.mkdir(parents=True, exist_ok=True)

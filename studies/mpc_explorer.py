@@ -52,12 +52,14 @@ def main() -> None:
     parser.add_argument("--csv", type=pathlib.Path, default=pathlib.Path("docs/results/solvers/mpc_explorer.csv"))
     parser.add_argument("--seeds", nargs="+", type=int, default=[51, 52, 53])
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--env", default="halfcheetah_v5", choices=["halfcheetah", "halfcheetah_v5"],
+                        help="the documented table ran gymnasium's 17-D layout")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     seconds = {}
     for seed in args.seeds:
         for variant in args.variants:
-            cfg = load_config("quickstart", [f"seed={seed}", "progress=false", "logger=none", "threads=1",
+            cfg = load_config("quickstart", [f"seed={seed}", "progress=false", "logger=none", "threads=1", f"env={args.env}",
                                              f"run_dir={args.out / variant / f'seed{seed}'}", *VARIANTS[variant]])
             start_run(cfg)
             timing = pathlib.Path(cfg.run_dir) / "explore_seconds.txt"
@@ -66,7 +68,8 @@ def main() -> None:
             if not timing.exists():  # timed only by the process that ran the whole exploration
                 timing.write_text(f"{time.perf_counter() - started:.1f}\n")
             seconds[variant, seed] = float(timing.read_text())
-    probe = get_probe("HalfCheetah-v5")
+    env = cfg.env
+    probe = get_probe(env)
     randoms = [args.out / "random" / f"seed{s}" for s in args.seeds if (args.out / "random" / f"seed{s}" / "transitions.bin").exists()]
     occupied = [probe.grid.occupied(transitions(load_buffer(d))["next", "observation"]) for d in randoms]
     reference = torch.unique(torch.cat(occupied)) if occupied else None
@@ -74,8 +77,8 @@ def main() -> None:
     for variant in args.variants:
         for seed in args.seeds:
             data = transitions(load_buffer(args.out / variant / f"seed{seed}"))
-            quality = exploration_metrics("HalfCheetah-v5", data, reference=reference)
-            warmup = exploration_metrics("HalfCheetah-v5", data[:200])["cells"]
+            quality = exploration_metrics(env, data, reference=reference)
+            warmup = exploration_metrics(env, data[:200])["cells"]
             rows.append({"variant": variant, "seed": seed, "cells": quality["cells"], "added_after_warmup": quality["cells"] - warmup,
                          "beyond_every_random": quality.get("beyond", ""), "upside_down_steps": quality.get("upside_down_steps", ""),
                          "seconds": seconds.get((variant, seed), "")})

@@ -412,13 +412,14 @@ def learnability_table(path: pathlib.Path) -> list[str]:
     for budget in dict.fromkeys(r["budget"] for r in rows):
         cells = [r for r in rows if r["budget"] == budget]
         score = {}
-        for task in ("halfcheetah-running", "halfcheetah-flipping"):
-            values = [float(r["return"]) for r in cells if r["task"] == task]
+        # By the task's kind: the CSV names either layout's tasks (halfcheetah-*, halfcheetah_v5-*).
+        for task in ("running", "flipping"):
+            values = [float(r["return"]) for r in cells if r["task"].endswith(f"-{task}")]
             score[task] = (f"{mean_std(values)[0]:.1f} ± {mean_std(values)[1]:.1f} [" + ", ".join(f"{v:.0f}" for v in values) + "]"
                            if values else "–")
         first = cells[0]
-        lines.append(f"| {budget} | {first['updates'] or '–'} | {first['sac_hidden']} | {score['halfcheetah-running']} | "
-                     f"{score['halfcheetah-flipping']} | {first['seconds_per_agent'] or '–'} |")
+        lines.append(f"| {budget} | {first['updates'] or '–'} | {first['sac_hidden']} | {score['running']} | "
+                     f"{score['flipping']} | {first['seconds_per_agent'] or '–'} |")
     return lines + [""]
 
 

@@ -41,8 +41,9 @@ from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import MPCPolicy, SACSolver, make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
-TASKS = ("halfcheetah-running", "halfcheetah-flipping")
 SCALE = "cpu20k"
+#: Where `studies/learnability.py --env <env>` leaves its data, beside --out.
+LEARNABILITY_DIRS = {"halfcheetah_v5": "learnability", "halfcheetah": "learnability_halfcheetah"}
 MPC = "evaluation.solver.kind=mpc"
 #: name -> overrides over scale=cpu20k (evaluation.solver.* and evaluation.policy.*).
 SOLVERS = {
@@ -91,16 +92,16 @@ class Recorder(torch.nn.Module):
         return out
 
 
-def data_dir(name: str, out: pathlib.Path) -> pathlib.Path:
-    """The run dir holding the transitions of data set ``name`` (made here for ``random5k``)."""
+def data_dir(name: str, out: pathlib.Path, *, env: str) -> pathlib.Path:
+    """The run dir holding the transitions of data set ``name`` on ``env`` (made here for ``random5k``)."""
     if name == "learnability":
-        path = out.parent / "learnability" / "varied"
+        path = out.parent / LEARNABILITY_DIRS[env] / "varied"
         if not (path / "transitions.bin").exists():
             raise FileNotFoundError(f"{path}: run `python studies/learnability.py --budgets` first (it makes the data).")
         return path
-    path = out / "random5k"
+    path = out / ("random5k" if env == "halfcheetah_v5" else f"random5k_{env}")
     cfg = load_config("Random", [f"scale={SCALE}", "seed=77", "progress=false", "logger=none", f"run_dir={path}",
-                                 "exploration.steps=5000", "evaluation.steps=[5000]"])
+                                 "exploration.steps=5000", "evaluation.steps=[5000]", f"env={env}"])
     ExplorationRun(cfg).run()  # resumes / skips when done
     return path
 
@@ -113,10 +114,13 @@ def main() -> None:
     parser.add_argument("--solvers", nargs="+", default=["mpc"], choices=list(SOLVERS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[10, 11, 12])
     parser.add_argument("--episodes", type=int, default=3)
-    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--env", default="halfcheetah_v5", choices=["halfcheetah", "halfcheetah_v5"],
+                        help="the layout of the data (the learnability data of docs/results.md is halfcheetah_v5)")
+    parser.add_argument("--tasks", nargs="+", help="default: the env's tasks")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    source = data_dir(args.data, args.out)
+    args.tasks = args.tasks or list(load_config("Random", [f"env={args.env}"]).evaluation.tasks)
+    source = data_dir(args.data, args.out, env=args.env)
     data = transitions(load_buffer(source))
     n = len(data)
     done = set()
@@ -130,7 +134,8 @@ def main() -> None:
             model_overrides = [o for o in SOLVERS[name] if o.startswith(MODEL_KEYS)]
             model_dir = args.out / args.data / (f"model_seed{seed}" + (f"_{name}" if model_overrides else ""))
             cfg = load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
-                                         f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}", *SOLVERS[name]])
+                                         f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}",
+                                         f"env={args.env}", *SOLVERS[name]])
             start_run(cfg)  # one torch thread, as the study's runs
             todo = [(t, k) for t in args.tasks for k in range(args.episodes) if (args.data, name, seed, t, k) not in done]
             if not todo:

@@ -42,6 +42,7 @@ import statistics
 import time
 
 import torch
+from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_bmbrl.configs.factories import make_imagined_env
@@ -188,7 +189,8 @@ def run_one(run_dir: pathlib.Path, seed: int, overrides: list[str]) -> None:
         return
     cfg = load_config("quickstart", [
         f"seed={seed}", f"run_dir={run_dir}", "progress=false", "logger=none", "threads=1",
-        "exploration.save_every=100", "compare={}", *overrides,
+        # The documented study ran gymnasium's 17-D layout; an `env=halfcheetah` override runs the authors'.
+        "exploration.save_every=100", "compare={}", "env=halfcheetah_v5", *overrides,
     ])
     torch.set_num_threads(1)
     start = time.perf_counter()
@@ -230,7 +232,9 @@ def report(out: pathlib.Path, report_dir: pathlib.Path) -> None:
 
     report_dir.mkdir(parents=True, exist_ok=True)
     table, agents_table, seeds_table = [], [], []
-    probe = get_probe("HalfCheetah-v5")
+    finished = [d for variant in VARIANTS for d in _finished(out, variant)]
+    env = OmegaConf.load(finished[0] / "config.yaml").env if finished else "HalfCheetah-v5"
+    probe = get_probe(env)
     random_cells = [probe.grid.occupied(transitions(load_buffer(d))["next", "observation"]) for d in _finished(out, "random")]
     reference = torch.unique(torch.cat(random_cells)) if random_cells else None
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
@@ -245,8 +249,8 @@ def report(out: pathlib.Path, report_dir: pathlib.Path) -> None:
             for row in rows:
                 per_step.setdefault(int(row["step"]), []).append(int(row["cells"]))
             data = transitions(load_buffer(d))
-            quality = exploration_metrics("HalfCheetah-v5", data, reference=reference)
-            warmup = exploration_metrics("HalfCheetah-v5", data[:200])["cells"]
+            quality = exploration_metrics(env, data, reference=reference)
+            warmup = exploration_metrics(env, data[:200])["cells"]
             seeds_table.append({"variant": variant, "seed": d.name[4:], "cells": quality["cells"],
                                 "added_after_warmup": quality["cells"] - warmup, "beyond_every_random": quality.get("beyond", "")})
             with (d / "agents.csv").open() as f:

@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 
 from torchrl_bmbrl.envs.real import register_env
+from torchrl_bmbrl.envs.tasks import Task, register_task
 
 LENGTH, SPEED = 10.0, 0.25
 
@@ -30,3 +31,6 @@ class Corridor(gym.Env):
 
 
 register_env("toy-corridor", lambda **kwargs: Corridor(), overwrite=True)
+
+# Its task: move right (the recipes' tasks must run in the recipe's env).
+register_task(Task("toy-corridor-right", env_id="toy-corridor", reward_fn=lambda s, a, s2: s2[..., 0], episode_length=15), overwrite=True)

@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-import torchrl_bmbrl.envs.halfcheetah as halfcheetah
+import torchrl_bmbrl.envs.halfcheetah_v5 as halfcheetah_v5
 from torchrl_bmbrl.configs.factories import make_model, make_utility_module
 from torchrl_bmbrl.configs.recipes import ConfigError, load_config
 from torchrl_bmbrl.metrics.coverage import GridAxis, StateGrid, coverage, exploration_metrics
@@ -44,7 +44,7 @@ def test_wrapped_angle_axis_and_halfcheetah_upside_down_steps():
     nxt[:, 1] = torch.tensor([0.0, 1.0, 2.0, 3.0, 2 * math.pi, 2 * math.pi + 3.0])  # body angle
     nxt[:, 8] = torch.tensor([0.0, 0.5, 1.5, 2.5, 3.5, 13.9])  # x velocity, 1 m/s cells
     td = TensorDict({"observation": obs, ("next", "observation"): nxt}, [6])
-    out = exploration_metrics(halfcheetah.ENV_ID, td)
+    out = exploration_metrics(halfcheetah_v5.ENV_ID, td)
     # Upside down: wrapped |angle| > π/2, i.e. 2.0, 3.0 and 2π + 3.0.
     assert out["upside_down_steps"] == 3
     assert out["transitions"] == 6

@@ -150,7 +150,7 @@ def coverage(positions: torch.Tensor) -> float:
 @pytest.mark.parametrize("planner", ["sac", "mpc"])
 def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path, planner):
     common = [
-        "env=toy-corridor", "evaluation.tasks=[halfcheetah-running]", "exploration.steps=200",
+        "env=toy-corridor", "evaluation.tasks=[toy-corridor-right]", "exploration.steps=200",
         "exploration.warmup_steps=40", "exploration.replan_every=40", "exploration.episode_length=40",
         "exploration.observation_noise=0.0", "evaluation.steps=[200]", "seed=0",
     ]

@@ -1,4 +1,4 @@
-"""Real environments and HalfCheetah tasks.
+"""Real environments and the tasks of gymnasium's stock HalfCheetah-v5 layout (17-D, env=halfcheetah_v5).
 
 The task rewards are checked term by term against gymnasium's own ``HalfCheetah-v5`` step:
 
@@ -28,7 +28,7 @@ from tensordict import TensorDict
 from torchrl.envs import GymEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from torchrl_bmbrl.envs import halfcheetah
+from torchrl_bmbrl.envs import halfcheetah_v5
 from torchrl_bmbrl.envs.noise import ObservationNoise
 from torchrl_bmbrl.envs.real import make_env, register_env
 from torchrl_bmbrl.envs.tasks import get_task, list_tasks
@@ -36,7 +36,7 @@ from torchrl_bmbrl.envs.tasks import get_task, list_tasks
 
 def _random_steps(n_steps: int, seed: int, **make_kwargs):
     """Runs gymnasium's HalfCheetah with random actions; yields (s, a, s', info, env)."""
-    env = gym.make(halfcheetah.ENV_ID, **make_kwargs)
+    env = gym.make(halfcheetah_v5.ENV_ID, **make_kwargs)
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     for _ in range(n_steps):
@@ -48,8 +48,8 @@ def _random_steps(n_steps: int, seed: int, **make_kwargs):
 
 
 def test_tasks_are_registered():
-    assert {"halfcheetah-running", "halfcheetah-flipping"} <= set(list_tasks())
-    for name in ("halfcheetah-running", "halfcheetah-flipping"):
+    assert {"halfcheetah_v5-running", "halfcheetah_v5-flipping"} <= set(list_tasks())
+    for name in ("halfcheetah_v5-running", "halfcheetah_v5-flipping"):
         task = get_task(name)
         assert task.env_id == "HalfCheetah-v5"
         assert task.episode_length == 100
@@ -58,13 +58,13 @@ def test_tasks_are_registered():
 
 @pytest.mark.parametrize(
     "task_name, qvel_index",
-    [("halfcheetah-running", 0), ("halfcheetah-flipping", 2)],
+    [("halfcheetah_v5-running", 0), ("halfcheetah_v5-flipping", 2)],
 )
 def test_task_rewards_match_gymnasium_terms(task_name, qvel_index):
     task = get_task(task_name)
     for obs, action, next_obs, _, info, env in _random_steps(30, seed=1):
         assert obs.shape == (17,) and action.shape == (6,)
-        control = halfcheetah.control_reward(action)
+        control = halfcheetah_v5.control_reward(action)
         assert control == info["reward_ctrl"]  # bit-identical, not approximately
         velocity = env.unwrapped.data.qvel[qvel_index]
         assert task.reward(obs, action, next_obs) == velocity + info["reward_ctrl"]
@@ -73,7 +73,7 @@ def test_task_rewards_match_gymnasium_terms(task_name, qvel_index):
 def test_running_velocity_vs_gymnasium_finite_difference():
     instantaneous, averaged = [], []
     for _, _, next_obs, _, info, _ in _random_steps(300, seed=0):
-        instantaneous.append(next_obs[halfcheetah.X_VELOCITY_INDEX])
+        instantaneous.append(next_obs[halfcheetah_v5.X_VELOCITY_INDEX])
         averaged.append(info["x_velocity"])
     instantaneous, averaged = np.array(instantaneous), np.array(averaged)
     # Same signal (strongly correlated, no bias) but not the same number step by step.
@@ -86,13 +86,13 @@ def test_step_averaged_running_reward_is_gymnasium_reward():
     steps = _random_steps(30, seed=2, exclude_current_positions_from_observation=False)
     for obs, action, next_obs, reward, info, env in steps:
         assert obs.shape == (18,)
-        averaged = halfcheetah.running_reward_step_averaged(
+        averaged = halfcheetah_v5.running_reward_step_averaged(
             obs, action, next_obs, dt=env.unwrapped.dt
         )
         np.testing.assert_allclose(averaged, reward, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("reward_fn", [halfcheetah.running_reward, halfcheetah.flipping_reward])
+@pytest.mark.parametrize("reward_fn", [halfcheetah_v5.running_reward, halfcheetah_v5.flipping_reward])
 def test_numpy_and_batched_torch_rewards_agree(reward_fn):
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(4, 5, 17)).astype(np.float32)
@@ -110,9 +110,9 @@ def test_numpy_and_batched_torch_rewards_agree(reward_fn):
 
 def test_reward_rejects_wrong_dims():
     with pytest.raises(ValueError, match="expected"):
-        halfcheetah.running_reward(torch.zeros(3, 17), torch.zeros(3, 5), torch.zeros(3, 17))
+        halfcheetah_v5.running_reward(torch.zeros(3, 17), torch.zeros(3, 5), torch.zeros(3, 17))
     with pytest.raises(ValueError, match="x position"):
-        halfcheetah.running_reward_step_averaged(np.zeros(17), np.zeros(6), np.zeros(18))
+        halfcheetah_v5.running_reward_step_averaged(np.zeros(17), np.zeros(6), np.zeros(18))
 
 
 def test_make_env_halfcheetah_specs_and_dtype():
@@ -135,7 +135,7 @@ def test_make_env_torch_rewards_match_numpy_on_real_steps():
     rollout = env.rollout(20)
     obs, action = rollout["observation"], rollout["action"]
     next_obs = rollout["next", "observation"]
-    for name in ("halfcheetah-running", "halfcheetah-flipping"):
+    for name in ("halfcheetah_v5-running", "halfcheetah_v5-flipping"):
         task = get_task(name)
         batched = task.reward(obs, action, next_obs)
         rows = zip(obs.numpy(), action.numpy(), next_obs.numpy())
@@ -238,7 +238,7 @@ def test_make_env_on_cuda_with_noise():
     rollout = env.rollout(5)
     assert rollout["next", "observation"].device.type == "cuda"
     assert rollout["next", "observation"].dtype == torch.float32
-    reward = get_task("halfcheetah-running").reward(
+    reward = get_task("halfcheetah_v5-running").reward(
         rollout["observation"], rollout["action"], rollout["next", "observation"]
     )
     assert reward.shape == (5,) and reward.device.type == "cuda"
@@ -256,12 +256,14 @@ def test_own_gymnasium_ids_are_imported_lazily():
         "env = make_env('torchrl_bmbrl/PandaTabletop-v0', seed=0, max_episode_steps=2)\n"
         "assert 'torchrl_bmbrl.envs.panda' in sys.modules\n"
         "print(env.rollout(5).shape)\n"
+        "assert 'torchrl_bmbrl.envs.halfcheetah' not in sys.modules\n"
+        "print(make_env('torchrl_bmbrl/MagellanHalfCheetah-v5', seed=0).rollout(3)['next', 'observation'].shape)\n"
     )
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
     )
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "torch.Size([2])" in result.stdout
+    assert "torch.Size([2])" in result.stdout and "torch.Size([3, 19])" in result.stdout
 
 
 def test_mujoco_warnings_go_to_logging_not_the_console(capfd, caplog):

@@ -46,7 +46,7 @@ TINY = [
     "exploration.model.epochs=3", "exploration.model.batch_size=32", "exploration.policy.episodes=1",
     "exploration.policy.horizon=5", "exploration.policy.num_actors=8", "exploration.policy.warmup_episodes=1",
     "exploration.policy.reactive_updates=2", "exploration.policy.sac.hidden_sizes=[16]", "exploration.policy.sac.batch_size=32",
-    "evaluation.tasks=[halfcheetah-running]",
+    "evaluation.tasks=[toy-corridor-right]",
 ]
 
 

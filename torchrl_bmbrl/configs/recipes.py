@@ -81,6 +81,16 @@ def list_recipes(kind: str = "run") -> list[str]:
     return sorted(p.stem for p in recipes_dir().glob("calibration*.yaml"))
 
 
+def env_options() -> dict[str, str]:
+    """The env id each ``env=`` option sets -> that option, e.g. ``{"HalfCheetah-v5": "halfcheetah_v5", ...}``.
+
+    Example:
+        >>> env_options()["torchrl_bmbrl/PandaTabletop-v0"]
+        'panda'
+    """
+    return {str(OmegaConf.load(recipes_dir() / "env" / f"{name}.yaml").env): name for name in list_options("env")}
+
+
 def list_scales() -> list[str]:
     """Names of the size presets accepted by the ``scale=`` override (``recipes/scale/``)."""
     return list_options("scale")
@@ -386,11 +396,17 @@ def validate(cfg: DictConfig | RunConfig) -> None:
                 fail(f"{prefix}.policy.{key}", getattr(policy, key), "a non-negative integer")
     if not ev.tasks:
         fail("evaluation.tasks", list(ev.tasks), "at least one task")
-    from torchrl_bmbrl.envs.tasks import list_tasks
+    from torchrl_bmbrl.envs.tasks import get_task, list_tasks
 
     for task in ev.tasks:
         if task not in list_tasks():
             fail("evaluation.tasks", task, f"registered task names {list_tasks()}")
+        if get_task(task).env_id != cfg.env:
+            # A task scores episodes of its own env with a model of cfg.env's states.
+            own = [name for name in list_tasks() if get_task(name).env_id == cfg.env]
+            option = env_options().get(cfg.env)
+            hint = f" (env={option} selects them)" if option else ""
+            fail("evaluation.tasks", task, f"tasks of env={cfg.env!r}, {own or 'none registered'}{hint}; {task!r} runs in {get_task(task).env_id!r}")
     bad = [s for s in ev.steps if not 0 < s <= ex.steps]
     if bad:
         fail("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")

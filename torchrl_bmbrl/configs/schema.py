@@ -381,9 +381,10 @@ class RunConfig:
     # The size preset composed over the recipe (``recipes/scale/<name>.yaml``): "paper" (the
     # recipe's own sizes) or "cpu" (the CPU study's); selected with the ``scale=cpu`` override.
     scale: str = "paper"
-    # The env id (``env=panda`` selects ``recipes/env/panda.yaml``, which sets it with the
-    # Panda settings; ``env=<id>`` of a registered env sets only the id).
-    env: str = "HalfCheetah-v5"
+    # The env id: the authors' 19-D HalfCheetah (``env=halfcheetah``). ``env=halfcheetah_v5`` and
+    # ``env=panda`` select ``recipes/env/<name>.yaml``, which set it with that env's tasks and
+    # settings; ``env=<id>`` of a registered env sets only the id (its tasks must be that env's).
+    env: str = "torchrl_bmbrl/MagellanHalfCheetah-v5"
     seed: int = 0
     device: str = "cpu"
     threads: Optional[int] = None  # torch CPU threads (None: torch's default)

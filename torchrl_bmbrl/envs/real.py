@@ -36,7 +36,10 @@ EnvFactory = Callable[..., Any]
 _FACTORIES: dict[str, EnvFactory] = {}
 
 # Gymnasium ids under this namespace are registered by our own modules on import.
-_OWN_NAMESPACES = {"torchrl_bmbrl/": "torchrl_bmbrl.envs.panda"}
+_OWN_NAMESPACES = {
+    "torchrl_bmbrl/Panda": "torchrl_bmbrl.envs.panda",
+    "torchrl_bmbrl/MagellanHalfCheetah": "torchrl_bmbrl.envs.halfcheetah",
+}
 
 
 def register_env(name: str, factory: EnvFactory, *, overwrite: bool = False) -> EnvFactory:
@@ -90,8 +93,8 @@ def make_env(
 
     Args:
         env_id: a name registered with :func:`register_env`, or a gymnasium id (ids starting
-            with ``torchrl_bmbrl/`` are registered by :mod:`torchrl_bmbrl.envs.panda`, which is
-            imported on demand).
+            with ``torchrl_bmbrl/`` are registered by :mod:`torchrl_bmbrl.envs.halfcheetah` and
+            :mod:`torchrl_bmbrl.envs.panda`, which are imported on demand).
         device: device of the env's tensors.
         seed: seeds the env and the observation noise (reproducible episodes).
         observation_noise_std: std of the Gaussian noise added to every observation the agent

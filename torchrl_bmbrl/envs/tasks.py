@@ -102,7 +102,7 @@ def _load_builtin_tasks() -> None:
     # `import torchrl_bmbrl.envs.tasks` free of mujoco/pybullet.
     import importlib
 
-    for module in ("torchrl_bmbrl.envs.halfcheetah", "torchrl_bmbrl.envs.panda"):
+    for module in ("torchrl_bmbrl.envs.halfcheetah", "torchrl_bmbrl.envs.halfcheetah_v5", "torchrl_bmbrl.envs.panda"):
         try:
             importlib.import_module(module)
         except ModuleNotFoundError as err:

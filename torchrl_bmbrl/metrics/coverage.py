@@ -1,13 +1,14 @@
 """Exploration quality: state-space coverage on a fixed grid, and how often named behaviours occur.
 
 A :class:`StateGrid` cuts a few named state dimensions into equal bins (values outside the
-bounds fall into the edge bins; an angle can be wrapped to ``[−π, π)`` first). The coverage of
+bounds fall into the edge bins; an angle can be wrapped to ``[−π, π)`` first, or read from its
+sine and cosine). The coverage of
 a set of states is the number of occupied cells. Random actions fill many cells near rest, so
 a comparison should also count the cells a run reaches that a reference (e.g. every Random
 run) never does: :func:`coverage`'s ``beyond``.
 
 Each environment registers an :class:`ExplorationProbe` (its grid and its behaviour counters)
-under its env id: HalfCheetah (x-velocity × body angle × angular velocity; steps upside down)
+under its env id: HalfCheetah, both layouts (x-velocity × body angle × angular velocity; steps upside down)
 and the Panda scene (tool-tip xyz × block xy; steps pressing the button, steps moving the
 block). :func:`exploration_metrics` applies the probe of an env to a batch of transitions.
 
@@ -55,6 +56,13 @@ class GridAxis:
         low, high: the range cut into ``bins`` equal cells.
         bins: number of cells, >= 1.
         wrap: wrap the value to ``[−π, π)`` before binning (an unbounded angle).
+        cos_index: the state holds an angle as its sine (at ``index``) and its cosine (here):
+            the axis bins ``atan2(sin, cos)``.
+
+    Example:
+        >>> axis = GridAxis("angle", 0, -math.pi, math.pi, 4, cos_index=1)
+        >>> axis.values(torch.tensor([[1.0, 0.0]])), axis.label
+        (tensor([1.5708], dtype=torch.float64), 'angle (atan2(s[0], s[1]))')
     """
 
     name: str
@@ -63,12 +71,36 @@ class GridAxis:
     high: float
     bins: int
     wrap: bool = False
+    cos_index: int | None = None
 
     def __post_init__(self):
         if not (isinstance(self.bins, int) and self.bins >= 1):
             raise ValueError(f"GridAxis {self.name!r}: bins={self.bins!r}, expected an int >= 1.")
         if not self.high > self.low:
             raise ValueError(f"GridAxis {self.name!r}: low={self.low}, high={self.high}, expected high > low.")
+        if self.wrap and self.cos_index is not None:
+            raise ValueError(f"GridAxis {self.name!r}: wrap=True and cos_index={self.cos_index}: an angle read from its sine and "
+                             "cosine needs no wrapping.")
+
+    @property
+    def indices(self) -> tuple[int, ...]:
+        """The state entries the axis reads."""
+        return (self.index,) if self.cos_index is None else (self.index, self.cos_index)
+
+    @property
+    def label(self) -> str:
+        """The name and what it reads, e.g. ``"x_velocity (s[8])"``."""
+        read = f"s[{self.index}]" if self.cos_index is None else f"atan2(s[{self.index}], s[{self.cos_index}])"
+        return f"{self.name} ({read})"
+
+    def values(self, states: torch.Tensor) -> torch.Tensor:
+        """The binned quantity of ``states`` ``[*batch, D]``, ``[*batch]`` float64 (wrapped or
+        read from sine and cosine)."""
+        states = torch.as_tensor(states)
+        value = states[..., self.index].double()
+        if self.cos_index is not None:
+            return torch.atan2(value, states[..., self.cos_index].double())
+        return wrap_angle(value) if self.wrap else value
 
 
 class StateGrid:
@@ -90,14 +122,12 @@ class StateGrid:
     def cells(self, states: torch.Tensor) -> torch.Tensor:
         """The cell id of each state, ``[*batch]`` long, for ``states`` ``[*batch, D]``."""
         states = torch.as_tensor(states)
-        need = max(axis.index for axis in self.axes) + 1
+        need = max(max(axis.indices) for axis in self.axes) + 1
         if states.shape[-1] < need:
             raise ValueError(f"states have {states.shape[-1]} features; the grid reads index {need - 1}.")
         cell = torch.zeros(states.shape[:-1], dtype=torch.long, device=states.device)
         for axis in self.axes:
-            value = states[..., axis.index].double()
-            if axis.wrap:
-                value = wrap_angle(value)
+            value = axis.values(states)
             index = ((value - axis.low) / (axis.high - axis.low) * axis.bins).floor().long()
             cell = cell * axis.bins + index.clamp(0, axis.bins - 1)
         return cell
@@ -107,7 +137,7 @@ class StateGrid:
         return torch.unique(self.cells(states).reshape(-1))
 
     def __repr__(self) -> str:
-        axes = ", ".join(f"{a.name}[{a.index}]:{a.bins}" for a in self.axes)
+        axes = ", ".join(f"{a.name}[{','.join(map(str, a.indices))}]:{a.bins}" for a in self.axes)
         return f"StateGrid({axes}; {self.num_cells} cells)"
 
 

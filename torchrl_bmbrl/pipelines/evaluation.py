@@ -23,7 +23,7 @@ from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of, 
 from torchrl_bmbrl.solvers import make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.loggers import NullLogger, make_logger, progress_bar
-from torchrl_bmbrl.storage.results import append_rows, carried_hyperparameters, read_rows, write_summary
+from torchrl_bmbrl.storage.results import append_rows, carried_hyperparameters, read_rows, rename_legacy_tasks, write_summary
 from torchrl_bmbrl.storage.run_files import save_tensors
 
 logger = logging.getLogger(__name__)
@@ -128,6 +128,7 @@ class EvaluationTrainer:
         if not buffer_path.exists():
             raise FileNotFoundError(f"{buffer_path} does not exist: run the exploration first (bmbrl explore ...).")
         buffer = load_buffer(self.run_dir)
+        rename_legacy_tasks(self.run_dir)
         done = {(int(r["step"]), r["task"], int(r["episode"])) for r in read_rows(self.csv_path) if r["method"] == cfg.method}
         todo = [(s, t, k) for s in ev.steps for t in self.tasks for k in range(ev.episodes) if (s, t.name, k) not in done]
         too_long = [s for s, _, _ in todo if s > len(buffer)]
@@ -200,7 +201,7 @@ def rendering(env_id: str) -> dict:
         view = {"render_size": (VIDEO_SIZE, VIDEO_SIZE)}
     else:
         view = {"width": VIDEO_SIZE, "height": VIDEO_SIZE}
-        if env_id.startswith("HalfCheetah"):
+        if "HalfCheetah" in env_id:
             view["camera_name"] = "track"  # the asset's camera that follows the torso; the default one stays put
     os.environ.setdefault("MUJOCO_GL", "egl")
     return {"from_pixels": True, "pixels_only": False, "render_mode": "rgb_array", **view}

@@ -20,7 +20,7 @@ from tensordict import TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_bmbrl.configs.factories import make_model, make_utility_module
-from torchrl_bmbrl.configs.recipes import ConfigError, typed_config
+from torchrl_bmbrl.configs.recipes import ConfigError, env_options, typed_config
 from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
@@ -30,7 +30,7 @@ from torchrl_bmbrl.seeding import drawing_from, stream_generator
 from torchrl_bmbrl.solvers import MPCPolicy, action_bounds
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.storage.loggers import make_logger
-from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, write_metrics_row
+from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, rename_legacy_tasks, write_metrics_row
 from torchrl_bmbrl.storage.run_files import save_tensors, write_text
 from torchrl_bmbrl.storage.run_lock import locked_run_dir
 from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
@@ -125,15 +125,18 @@ class ExplorationRun:
 
     def _prepare_run_dir(self) -> int:
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        rename_legacy_tasks(self.run_dir)
         config_path = self.run_dir / "config.yaml"
         text = OmegaConf.to_yaml(self.cfg)
         if config_path.exists() and config_path.read_text() != text:
             old = OmegaConf.load(config_path)
             if _resumable_part(old) != _resumable_part(self.cfg):
+                option = env_options().get(old.env) if old.env != self.cfg.env else None
+                hint = f" It was run on env={option}: add that override to resume it." if option else ""
                 raise ValueError(
                     f"{config_path} holds a different run (method {old.method!r}, env {old.env!r}, seed {old.seed}): "
                     "resuming needs the same env, method, seed and exploration settings (only exploration.steps "
-                    "and save_every may change); use another run_dir."
+                    f"and save_every may change); use another run_dir.{hint}"
                 )
         write_text(config_path, text)
         self.buffer = new_buffer(self.cfg.exploration.steps)

@@ -19,7 +19,7 @@ from torchrl_bmbrl.pipelines.evaluation import run_real_episode
 from torchrl_bmbrl.seeding import drawing_from, stream_generator
 from torchrl_bmbrl.storage.buffers import save_buffer
 from torchrl_bmbrl.storage.loggers import make_logger
-from torchrl_bmbrl.storage.results import append_rows, read_rows, write_summary
+from torchrl_bmbrl.storage.results import append_rows, read_rows, rename_legacy_tasks, write_summary
 from torchrl_bmbrl.storage.run_files import write_text
 from torchrl_bmbrl.trainers.hooks import EvaluateTasks
 from torchrl_bmbrl.trainers.sac import make_sac_trainer
@@ -55,6 +55,7 @@ class ModelFreeTrainer:
     def run(self) -> list[dict]:
         cfg, ex, ev = self.cfg, self.cfg.exploration, self.cfg.evaluation
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        rename_legacy_tasks(self.run_dir)
         # The run's settings beside its results, as the exploration pipeline writes them.
         write_text(self.run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
         metrics = make_logger(cfg, self.run_dir, "model_free")

@@ -17,15 +17,18 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import pathlib
 
 import torch
 
-from torchrl_bmbrl.storage.run_files import append_text, write_csv
+from torchrl_bmbrl.storage.run_files import append_text, write_csv, write_text
+
+logger = logging.getLogger(__name__)
 
 __all__ = [
     "CSV_FIELDS", "HYPERPARAMETERS_CSV", "append_rows", "carried_hyperparameters", "format_table", "read_rows",
-    "summarize", "write_metrics_row", "write_summary",
+    "rename_legacy_tasks", "summarize", "write_metrics_row", "write_summary",
 ]
 
 CSV_FIELDS = ("step", "method", "task", "episode", "return")
@@ -57,6 +60,50 @@ def read_rows(path: pathlib.Path) -> list[dict]:
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
     return list(csv.DictReader(io.StringIO(text, newline="")))
+
+
+def rename_legacy_tasks(run_dir: str | pathlib.Path) -> int:
+    """Gives a run dir saved on gymnasium's 17-D HalfCheetah before it became ``env=halfcheetah_v5``
+    its tasks' names of today (``halfcheetah-running`` -> ``halfcheetah_v5-running``, ...: the
+    old names now belong to the authors' 19-D env), in ``evaluation.csv``, ``summary.csv`` and
+    ``config.yaml`` (each replaced atomically, ``config.yaml`` last, so a cut-short upgrade is
+    redone) and in the model-free baseline's ``buffer_<task>`` folders. Any other run dir is
+    left as it is.
+
+    Returns:
+        The number of evaluation rows renamed.
+    """
+    from omegaconf import OmegaConf
+
+    # The envs import torch and gymnasium's MuJoCo registry: only when a run dir is upgraded.
+    from torchrl_bmbrl.envs.halfcheetah_v5 import ENV_ID, LEGACY_TASK_NAMES
+
+    run_dir = pathlib.Path(run_dir)
+    config_path = run_dir / "config.yaml"
+    if not config_path.exists():
+        return 0
+    cfg = OmegaConf.load(config_path)
+    tasks = list(OmegaConf.select(cfg, "evaluation.tasks", default=None) or [])
+    if cfg.get("env") != ENV_ID or not any(t in LEGACY_TASK_NAMES for t in tasks):
+        return 0
+    renamed = 0
+    for name in ("evaluation.csv", "summary.csv"):
+        path = run_dir / name
+        rows = read_rows(path)
+        if not rows:
+            continue
+        for row in rows:
+            renamed += name == "evaluation.csv" and row["task"] in LEGACY_TASK_NAMES
+            row["task"] = LEGACY_TASK_NAMES.get(row["task"], row["task"])
+        write_csv(path, rows, fields=list(rows[0]))
+    for old, new in LEGACY_TASK_NAMES.items():  # the model-free baseline's buffer per task
+        if (run_dir / f"buffer_{old}").is_dir() and not (run_dir / f"buffer_{new}").exists():
+            (run_dir / f"buffer_{old}").rename(run_dir / f"buffer_{new}")
+    cfg.evaluation.tasks = [LEGACY_TASK_NAMES.get(t, t) for t in tasks]
+    write_text(config_path, OmegaConf.to_yaml(cfg))
+    logger.info("%s holds gymnasium's 17-D HalfCheetah: its tasks are now named %s (%d rows).",
+                                     run_dir, sorted(LEGACY_TASK_NAMES.values()), renamed)
+    return renamed
 
 
 def write_metrics_row(path: pathlib.Path, row: dict) -> None:

@@ -138,7 +138,7 @@ def plot_coverage(configs, out: str | pathlib.Path) -> pathlib.Path | None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from torchrl_bmbrl.metrics.coverage import get_probe, wrap_angle
+    from torchrl_bmbrl.metrics.coverage import get_probe
     from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
     runs = []
@@ -152,10 +152,7 @@ def plot_coverage(configs, out: str | pathlib.Path) -> pathlib.Path | None:
     fig, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 4.0), squeeze=False, sharex=True, sharey=True)
     for ax, (method, grid, states) in zip(axes[0], runs):
         y_axis, x_axis = grid.axes[0], grid.axes[1]
-        values = []
-        for axis in (x_axis, y_axis):
-            v = states[:, axis.index].double()
-            values.append((wrap_angle(v) if axis.wrap else v).numpy())
+        values = [axis.values(states).numpy() for axis in (x_axis, y_axis)]
         points = ax.scatter(values[0], values[1], c=np.arange(len(states)), s=4, cmap="viridis", alpha=0.7)
         for axis, draw in ((x_axis, ax.axvline), (y_axis, ax.axhline)):
             for edge in np.linspace(axis.low, axis.high, axis.bins + 1):
@@ -163,8 +160,8 @@ def plot_coverage(configs, out: str | pathlib.Path) -> pathlib.Path | None:
         ax.set_xlim(x_axis.low, x_axis.high)
         ax.set_ylim(y_axis.low, y_axis.high)
         ax.set_title(f"{method}: {int(grid.occupied(states).numel())} cells, {len(states)} steps", fontsize=9)
-        ax.set_xlabel(f"{x_axis.name} (s[{x_axis.index}])")
-        ax.set_ylabel(f"{y_axis.name} (s[{y_axis.index}])")
+        ax.set_xlabel(x_axis.label)
+        ax.set_ylabel(y_axis.label)
     fig.colorbar(points, ax=axes[0].tolist(), label="real step")
     out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -71,6 +71,10 @@ SOLVERS = {
     "mpc_mppi": [MPC, "evaluation.solver.planner=mppi", "evaluation.solver.temperature=1.0"],
     # A larger evaluation model with weight decay (PETS's HalfCheetah ensemble is 4 x 200 with decay).
     "mpc_model3x200": [MPC, "evaluation.ensemble.hidden_sizes=[200,200,200]", "evaluation.ensemble.weight_decay=0.00005"],
+    "mpc_pen1_model3x200": [MPC, "evaluation.solver.penalty=1.0", "evaluation.ensemble.hidden_sizes=[200,200,200]",
+                            "evaluation.ensemble.weight_decay=0.00005"],
+    # The evaluation model fitted longer: 200 epochs (the schema's default) instead of cpu20k's 60.
+    "mpc_pen1_e200": [MPC, "evaluation.solver.penalty=1.0", "evaluation.epochs=200"],
 }
 #: Overrides that change the evaluation model (a solver with some fits its own).
 MODEL_KEYS = ("evaluation.ensemble", "evaluation.epochs", "evaluation.model")

@@ -89,7 +89,7 @@ def test_every_imagined_actor_starts_from_the_current_real_state(tmp_path, plans
         # 1 random + 2 policy episodes, each reset at its start (and auto-reset at its horizon).
         assert len(plan["resets"]) >= 3
         for states in plan["resets"]:
-            assert states.shape == (6, 17)
+            assert states.shape == (6, real["observation"].shape[-1])
             assert torch.equal(states, plan["observation"].expand_as(states))
 
 

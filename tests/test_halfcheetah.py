@@ -179,3 +179,15 @@ def test_a_run_dir_saved_on_the_17d_layout_resumes_under_halfcheetah_v5(tmp_path
     start(load_config("Random", [f"run_dir={new}", "progress=false", *EXPLORATION, *EVALUATION]))
     text = (new / "evaluation.csv").read_text()
     assert rename_legacy_tasks(new) == 0 and (new / "evaluation.csv").read_text() == text
+
+
+def test_an_env_without_tasks_explores_but_its_evaluation_refuses_another_envs_task(tmp_path):
+    import corridor
+
+    from torchrl_bmbrl.envs import register_env
+    from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+
+    register_env("toy-untasked", lambda **kw: corridor.Corridor(), overwrite=True)
+    cfg = load_config("Random", ["env=toy-untasked", f"run_dir={tmp_path}", "progress=false", "logger=none"])
+    with pytest.raises(ValueError, match=r"'halfcheetah-running' runs in '\S+MagellanHalfCheetah-v5', but the model learns env 'toy-untasked'"):
+        EvaluationTrainer(cfg)

@@ -259,7 +259,7 @@ def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     trainer.metrics = make_logger(cfg, tmp_path, "evaluate")
     task = get_task("halfcheetah-running")
     data = make_env(task.env_id, seed=0).rollout(40, break_when_any_done=False).reshape(-1)
-    model = DeepEnsemble(17, 6, num_members=2, hidden_sizes=(8,))
+    model = DeepEnsemble(19, 6, num_members=2, hidden_sizes=(8,))
     model.fit(data, epochs=1, seed=0)
     score = trainer.score_episode(model, data, step=40, task=task, episode=0)
     clip = Image.open(tmp_path / "videos" / "halfcheetah-running_step40_episode0.gif")

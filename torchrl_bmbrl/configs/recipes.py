@@ -401,12 +401,13 @@ def validate(cfg: DictConfig | RunConfig) -> None:
     for task in ev.tasks:
         if task not in list_tasks():
             fail("evaluation.tasks", task, f"registered task names {list_tasks()}")
-        if get_task(task).env_id != cfg.env:
-            # A task scores episodes of its own env with a model of cfg.env's states.
-            own = [name for name in list_tasks() if get_task(name).env_id == cfg.env]
+        own = [name for name in list_tasks() if get_task(name).env_id == cfg.env]
+        # A task scores episodes of its own env with a model of cfg.env's states. An env without
+        # registered tasks may still explore; its evaluation refuses the task (EvaluationTrainer).
+        if own and get_task(task).env_id != cfg.env:
             option = env_options().get(cfg.env)
             hint = f" (env={option} selects them)" if option else ""
-            fail("evaluation.tasks", task, f"tasks of env={cfg.env!r}, {own or 'none registered'}{hint}; {task!r} runs in {get_task(task).env_id!r}")
+            fail("evaluation.tasks", task, f"tasks of env={cfg.env!r}, {own}{hint}; {task!r} runs in {get_task(task).env_id!r}")
     bad = [s for s in ev.steps if not 0 < s <= ex.steps]
     if bad:
         fail("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")

@@ -99,7 +99,7 @@ class MagellanHalfCheetah(gymnasium.Wrapper):
     Example:
         >>> env = MagellanHalfCheetah()
         >>> obs, _ = env.reset(seed=0)
-        >>> obs.shape, obs[0], round(float(obs[2] ** 2 + obs[3] ** 2), 12)
+        >>> obs.shape, float(obs[0]), round(float(obs[2] ** 2 + obs[3] ** 2), 12)
         ((19,), 0.0, 1.0)
     """
 

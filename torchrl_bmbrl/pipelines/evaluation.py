@@ -117,6 +117,10 @@ class EvaluationTrainer:
         self.device = torch.device(cfg.device)
         self.csv_path = self.run_dir / "evaluation.csv"
         self.tasks = [get_task(name) for name in cfg.evaluation.tasks]
+        for task in self.tasks:
+            if task.env_id != cfg.env:
+                raise ValueError(f"evaluation.tasks: {task.name!r} runs in {task.env_id!r}, but the model learns env {cfg.env!r}: "
+                                 f"expected a task of that env (register one with torchrl_bmbrl.envs.register_task).")
         self.solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
         # What scores and clips go through; run() opens the run's logger.
         self.metrics = NullLogger()

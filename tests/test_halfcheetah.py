@@ -45,6 +45,17 @@ def test_each_entry_is_mujocos_state_after_a_reset_and_every_step():
             assert abs(obs[2] ** 2 + obs[3] ** 2 - 1) < 1e-12
 
 
+def test_the_step_averaged_velocity_is_close_to_but_not_gymnasiums_x_velocity():
+    # xpos after mj_step holds the last substep's start: the authors' (mujoco-py) reading, kept.
+    env = MagellanHalfCheetah()
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    ours, gymnasiums = np.array([(lambda out: (out[0][0], out[4]["x_velocity"]))(env.step(rng.uniform(-1, 1, 6)))
+                                 for _ in range(300)]).T
+    assert np.corrcoef(ours, gymnasiums)[0, 1] > 0.9
+    assert 0.05 * gymnasiums.std() < np.abs(ours - gymnasiums).mean() < 0.5 * gymnasiums.std()
+
+
 def test_the_torchrl_env_passes_its_specs_and_matches_mujoco_to_float32():
     env = make_env(halfcheetah.ENV_ID, seed=3, max_episode_steps=100)
     check_env_specs(env)

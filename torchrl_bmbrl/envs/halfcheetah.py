@@ -18,6 +18,11 @@ index       entry
 10–18       the 9 velocities (``qvel``); the rooty angular velocity is at 12
 ==========  ========================================================================
 
+MuJoCo's ``xpos``, which ``get_body_com`` reads, holds the kinematics of the last substep's
+start once ``mj_step`` returns, in mujoco-py as here, so ``s[0]`` is not gymnasium's
+``info["x_velocity"]`` (the ``qpos[0]`` difference over the whole step): over 300 random steps
+the two correlate at 0.96 and differ by 0.14 m/s on average (``tests/test_halfcheetah.py``).
+
 The physics is gymnasium's: the authors' ``envs/assets/half_cheetah.xml`` and gymnasium 1.4's
 asset have the same bodies, joints, geoms, actuators, options and defaults; they differ only in
 what is drawn (the floor's size, 200 against 40, and its texture repeat; the tracking camera's

@@ -125,6 +125,8 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     args.tasks = args.tasks or list(load_config("Random", [f"env={args.env}"]).evaluation.tasks)
     source = data_dir(args.data, args.out, env=args.env)
+    # The rows and fitted models of the authors' layout are kept apart from the 17-D ones.
+    label = args.data if args.env == "halfcheetah_v5" else f"{args.data}_{args.env}"
     data = transitions(load_buffer(source))
     n = len(data)
     done = set()
@@ -136,12 +138,12 @@ def main() -> None:
         models = {}
         for name in args.solvers:
             model_overrides = [o for o in SOLVERS[name] if o.startswith(MODEL_KEYS)]
-            model_dir = args.out / args.data / (f"model_seed{seed}" + (f"_{name}" if model_overrides else ""))
+            model_dir = args.out / label / (f"model_seed{seed}" + (f"_{name}" if model_overrides else ""))
             cfg = load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
                                          f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}",
                                          f"env={args.env}", *SOLVERS[name]])
             start_run(cfg)  # one torch thread, as the study's runs
-            todo = [(t, k) for t in args.tasks for k in range(args.episodes) if (args.data, name, seed, t, k) not in done]
+            todo = [(t, k) for t in args.tasks for k in range(args.episodes) if (label, name, seed, t, k) not in done]
             if not todo:
                 continue
             if model_dir not in models:
@@ -169,7 +171,7 @@ def main() -> None:
                     imagined = 100 * solver.last_stats["episode_returns"][-1] / cfg.evaluation.policy.horizon
                 else:
                     imagined = float("nan")
-                row = {"data": args.data, "solver": name, "seed": seed, "task": task.name, "episode": episode,
+                row = {"data": label, "solver": name, "seed": seed, "task": task.name, "episode": episode,
                        "return": round(score, 3), "imagined_per_100": round(imagined, 2), "seconds": round(seconds, 1)}
                 new = not args.csv.exists()
                 with open(args.csv, "a", newline="") as f:

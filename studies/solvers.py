@@ -9,7 +9,9 @@ solve, run). The data sets:
 
 - ``learnability``: the ~20k varied transitions of ``studies/learnability.py`` (seed 10; run
   it first: ``python studies/learnability.py --budgets``, which makes only the data);
-- ``random5k``: a fresh Random exploration of 5000 steps at seed 77, used nowhere before.
+- ``random5k``: a fresh Random exploration of 5000 steps at seed 77 (``--env halfcheetah``:
+  seed 91; seed 77's actions were tuned on in the 17-D probes, and Random acts alike on both
+  layouts), used nowhere before.
 
 Rows (data, solver, seed, task, episode, return, imagined return per 100 steps, seconds) go
 to the CSV as they come; rows already there are skipped, so the study resumes.
@@ -44,6 +46,8 @@ from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 SCALE = "cpu20k"
 #: Where `studies/learnability.py --env <env>` leaves its data, beside --out.
 LEARNABILITY_DIRS = {"halfcheetah_v5": "learnability", "halfcheetah": "learnability_halfcheetah"}
+#: The seed of the fresh Random buffer of `--data random5k`, per layout.
+RANDOM5K_SEEDS = {"halfcheetah_v5": 77, "halfcheetah": 91}
 MPC = "evaluation.solver.kind=mpc"
 #: name -> overrides over scale=cpu20k (evaluation.solver.* and evaluation.policy.*).
 SOLVERS = {
@@ -60,6 +64,11 @@ SOLVERS = {
     "mpc_p4": [MPC, "evaluation.solver.particles=4"],
     # Every member once per candidate (its return: the ensemble's average), at the reference's cost per candidate.
     "mpc_p8": [MPC, "evaluation.solver.particles=8"],
+    # 4 particles per candidate (a balanced random half of the members each) and more candidates: 0.83 x mpc_p8's rows.
+    "mpc_p4_c500": [MPC, "evaluation.solver.particles=4", "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
+    # Every member per candidate, 500 candidates, 3 iterations: mpc_p8's model evaluations per step.
+    "mpc_p8_c500_i3": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
+                       "evaluation.solver.iterations=3"],
     "mpc_p8_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
@@ -68,6 +77,8 @@ SOLVERS = {
     "mpc_pen3": [MPC, "evaluation.solver.penalty=3.0"],
     "mpc_pen10": [MPC, "evaluation.solver.penalty=10.0"],
     "mpc_pen1_h30": [MPC, "evaluation.solver.penalty=1.0", "evaluation.solver.horizon=30"],
+    "mpc_c500": [MPC, "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
+    "mpc_h30_c500": [MPC, "evaluation.solver.horizon=30", "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
     "mpc_mppi": [MPC, "evaluation.solver.planner=mppi", "evaluation.solver.temperature=1.0"],
     # A larger evaluation model with weight decay (PETS's HalfCheetah ensemble is 4 x 200 with decay).
     "mpc_model3x200": [MPC, "evaluation.ensemble.hidden_sizes=[200,200,200]", "evaluation.ensemble.weight_decay=0.00005"],
@@ -104,7 +115,8 @@ def data_dir(name: str, out: pathlib.Path, *, env: str) -> pathlib.Path:
             raise FileNotFoundError(f"{path}: run `python studies/learnability.py --budgets` first (it makes the data).")
         return path
     path = out / ("random5k" if env == "halfcheetah_v5" else f"random5k_{env}")
-    cfg = load_config("Random", [f"scale={SCALE}", "seed=77", "progress=false", "logger=none", f"run_dir={path}",
+    seed = RANDOM5K_SEEDS[env]
+    cfg = load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none", f"run_dir={path}",
                                  "exploration.steps=5000", "evaluation.steps=[5000]", f"env={env}"])
     ExplorationRun(cfg).run()  # resumes / skips when done
     return path
@@ -139,9 +151,7 @@ def main() -> None:
         for name in args.solvers:
             model_overrides = [o for o in SOLVERS[name] if o.startswith(MODEL_KEYS)]
             model_dir = args.out / label / (f"model_seed{seed}" + (f"_{name}" if model_overrides else ""))
-            cfg = load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
-                                         f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}",
-                                         f"env={args.env}", *SOLVERS[name]])
+            cfg = study_config(seed, model_dir, n, args.env, SOLVERS[name])
             start_run(cfg)  # one torch thread, as the study's runs
             todo = [(t, k) for t in args.tasks for k in range(args.episodes) if (label, name, seed, t, k) not in done]
             if not todo:
@@ -180,6 +190,13 @@ def main() -> None:
                         writer.writeheader()
                     writer.writerow(row)
                 logger.info("%s", row)
+
+
+def study_config(seed: int, model_dir: pathlib.Path, n: int, env: str, overrides: list[str]):
+    """``scale=cpu20k``'s config at ``seed`` for ``n`` transitions, its evaluation model kept in ``model_dir``."""
+    return load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
+                                  f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}",
+                                  f"env={env}", *overrides])
 
 
 def load_or_fit(cfg, data, n):

@@ -353,6 +353,21 @@ def validate(cfg: DictConfig | RunConfig) -> None:
             OmegaConf.to_object(section) if isinstance(section, DictConfig) else section.__post_init__()
         except ValueError as err:
             raise ConfigError(f"{key}.{err}") from None
+    # TS∞ holds one member or posterior sample per particle for a whole plan: refused at load,
+    # before any exploration, for a model whose samples are drawn anew at every forward.
+    own = ev.model == "method" and ex.mode in ("active", "reactive")
+    for key, solver, model, model_key in (
+        ("evaluation.solver", ev.solver, ex.model if own else ev.ensemble, "exploration.model" if own else "evaluation.ensemble"),
+        ("exploration.mpc", ex.mpc, ex.model, "exploration.model"),
+    ):
+        if key == "exploration.mpc" and ex.planner != "mpc":
+            continue
+        if getattr(solver, "kind", "mpc") == "mpc" and getattr(solver, "propagation", None) == "ts_inf" and not holds_draws(model):
+            fail(f"{key}.propagation", "ts_inf",
+                 f"'mean', 'moments' or 'ts1' for the model of {model_key} ({model.kind}"
+                 + (f", predictive={model.predictive!r}" if model.kind == "laplace" else "")
+                 + "), whose samples are drawn anew at every forward"
+                 + ("; or evaluation.model=ensemble" if key == "evaluation.solver" else ""))
     if ex.planner not in ("sac", "mpc"):
         fail("exploration.planner", ex.planner, "'sac' or 'mpc'")
     if ex.planner == "mpc" and ex.mode == "reactive":
@@ -424,6 +439,13 @@ def validate(cfg: DictConfig | RunConfig) -> None:
 def fail(key: str, value, expected: str):
     """Raises the :class:`ConfigError` of one bad setting."""
     raise ConfigError(f"{key}={value!r}: expected {expected}.")
+
+
+def holds_draws(model: ModelConfig) -> bool:
+    """Whether the model a config section builds keeps its samples between forwards (ensemble
+    members, Laplace MC's posterior samples): what TS∞ propagation needs
+    (:meth:`~torchrl_bmbrl.models.BayesianWorldModel.can_hold_draws`)."""
+    return model.kind == "ensemble" or (model.kind == "laplace" and model.predictive == "mc")
 
 
 def validate_model(model: ModelConfig, prefix: str) -> None:

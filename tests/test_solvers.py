@@ -269,3 +269,29 @@ def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     # An env that cannot render is evaluated without a clip.
     toy = Task("toy-corridor-clip", env_id="toy-corridor", reward_fn=lambda s, a, s2: s2[..., 0], episode_length=5)
     assert "pixels" not in make_episode_env(toy, seed=0, observation_noise=0.0, video=True).observation_spec.keys()
+
+
+def test_ts_inf_on_a_model_that_cannot_hold_its_samples_is_refused_at_load():
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.propagation='ts_inf'.*exploration\.model \(dropout\)"):
+        load_config("MCDropEnt", ["evaluation.solver.kind=mpc"])
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.propagation='ts_inf'.*predictive='linearized'"):
+        load_config("LapLinEnt", ["evaluation.solver.kind=mpc"])
+    with pytest.raises(ConfigError, match=r"exploration\.mpc\.propagation='ts_inf'.*\(dropout\)"):
+        load_config("MCDropEnt", ["exploration.planner=mpc"])
+    # The ensemble evaluation model, Laplace MC and other propagations are accepted.
+    load_config("MCDropEnt", ["evaluation.solver.kind=mpc", "evaluation.model=ensemble"])
+    load_config("LapLinEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.propagation=moments"])
+    load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "exploration.planner=mpc"])
+
+
+@pytest.mark.parametrize("env", ["halfcheetah", "panda"])
+def test_the_cpu_presets_plan_with_mpc_in_an_ensemble_and_the_paper_keeps_the_authors_sac(env):
+    for scale in ("cpu", "cpu20k"):
+        cfg = load_config("LapMCEnt", [f"env={env}", f"scale={scale}"])
+        solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
+        assert isinstance(solver, MPCSolver) and cfg.evaluation.model == "ensemble"
+        assert {k: solver.options[k] for k in ("candidates", "particles", "elites", "horizon", "iterations", "propagation")} == {
+            "candidates": 500, "particles": 8, "elites": 50, "horizon": 20, "iterations": 3, "propagation": "ts_inf"}
+    for recipe, overrides in (("LapMCEnt", []), ("LapMCEnt", ["scale=paper"]), ("quickstart", [])):
+        cfg = load_config(recipe, [f"env={env}", *overrides])
+        assert cfg.evaluation.solver.kind == "sac" and cfg.evaluation.model == "method"

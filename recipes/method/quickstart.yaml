@@ -81,11 +81,13 @@ evaluation:
   # none). Rendering adds about 10 s per recorded episode here.
   video: true
   video_episodes: 1
-  # The tasks are solved by the authors' in-model SAC (evaluation.solver.kind: sac). At this
-  # size the MPC solver of docs/solving.md (pessimistic CEM, 100 x 15 x 3, penalty 1, one
-  # ensemble for both methods) scored -33 running and -11 flipping on LapMCEnt's 1000
-  # transitions (this SAC: -13 and -17), negative too, at about 150 s per episode on a busy
-  # 2-core machine (docs/results.md, "Task solving").
+  # The tasks are solved by the authors' in-model SAC (evaluation.solver.kind: sac), not by the
+  # CPU presets' MPC solver: from 1000 transitions every planner tried exploits the model. On
+  # the 17-D layout pessimistic CEM (100 x 15 x 3, penalty 1, one ensemble for both methods)
+  # scored -33 running and -11 flipping on LapMCEnt's buffer (this SAC: -13 and -17); on the
+  # 19-D layout CEM 100 x 15 x 3 with 5 particles per candidate in the 5-member ensemble scored
+  # -35.3 / -41.9 running and -37.5 / -28.2 flipping at seed 51 (this SAC: -3.4, -20.5)
+  # (docs/results.md, "Task solving").
   policy:
     episodes: 12
     horizon: 40

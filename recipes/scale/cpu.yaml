@@ -5,7 +5,8 @@
 # (and, with 100-step real episodes, a fresh agent every 100 steps), 8 members / samples of
 # 2 x 128, SAC 2 x 64 trained by 30 reactive updates + 6 imagined episodes x 40 steps x 32
 # actors per fresh agent (plus 1 random); evaluation at 1000 and 2000 steps, one real
-# episode per task and seed (the spread is over seeds). About 5 minutes per active run.
+# episode per task and seed (the spread is over seeds), planned by MPC. About 5 minutes per
+# active run before its evaluation, which adds about 75 s per real episode (4 per run).
 scale: cpu
 threads: 1
 exploration:
@@ -33,6 +34,18 @@ evaluation:
   episodes: 1
   epochs: 60
   ensemble: {num_samples: 8, hidden_sizes: [128, 128]}
+  # The task solver (docs/solving.md): MPC in an ensemble fitted on the buffer, for every method
+  # (the paper's text; the authors' code evaluates each method with its own model, and an MPC
+  # plan in a Laplace model's held posterior samples costs every sample for every candidate).
+  # On the 19-D learnability data (docs/results.md, "Task solving") this planner, CEM with 500
+  # candidates x 20 steps x 3 iterations, each candidate's return the mean of 8 TS-inf particles
+  # (one per member), reached 114.3 running and 150.9 flipping (3 model seeds x 3 episodes)
+  # at 63-93 s per episode here; scale=cpu20k's in-model SAC (50 imagined episodes, more than
+  # this scale's 15 below) ran 3.5 and flipped 92 there.
+  # `evaluation.solver.kind=sac evaluation.model=method` restores the authors' evaluation.
+  model: ensemble
+  solver: {kind: mpc, particles: 8, candidates: 500, elites: 50, iterations: 3}
+  # The in-model SAC of `evaluation.solver.kind=sac`.
   policy:
     episodes: 15
     warmup_episodes: 1

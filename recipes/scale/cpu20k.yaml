@@ -8,7 +8,8 @@
 # (max_updates: 20 epochs up to ~5k transitions, 5 at 20k; the authors train 50 epochs at every
 # size). What was still missing came from the schedule: a refit every 50 steps (the authors' 25),
 # with a fresh exploration agent at every refit and every real episode end (100 steps) as theirs.
-# Evaluation at 2k, 10k and 20k, one real episode per task and seed, with the task-policy budget
+# Evaluation at 2k, 10k and 20k, one real episode per task and seed, planned by MPC (below;
+# about 75 s per real episode). For `evaluation.solver.kind=sac`, the task-policy budget
 # the learnability check (studies/learnability.py, docs/results.md) chose: in an ensemble fitted
 # on 20k varied transitions, scale=cpu's 700 SAC updates per task agent stay negative on both
 # tasks (running -3.1, flipping -10.0 over 3 episodes); 50 imagined episodes (2100 updates, ~18 s
@@ -36,6 +37,17 @@ evaluation:
   episodes: 1
   epochs: 60
   ensemble: {num_samples: 8, hidden_sizes: [128, 128]}
+  # The task solver (docs/solving.md): MPC in an ensemble fitted on the buffer, for every method
+  # (the paper's text; the authors' code evaluates each method with its own model, and an MPC
+  # plan in a Laplace model's held posterior samples costs every sample for every candidate).
+  # On the 19-D learnability data (docs/results.md, "Task solving") this planner, CEM with 500
+  # candidates x 20 steps x 3 iterations, each candidate's return the mean of 8 TS-inf particles
+  # (one per member), reached 114.3 running and 150.9 flipping (3 model seeds x 3 episodes)
+  # at 63-93 s per episode here; the in-model SAC below ran 3.5 and flipped 92 there.
+  # `evaluation.solver.kind=sac evaluation.model=method` restores the authors' evaluation.
+  model: ensemble
+  solver: {kind: mpc, particles: 8, candidates: 500, elites: 50, iterations: 3}
+  # The in-model SAC of `evaluation.solver.kind=sac`.
   policy:
     episodes: 50
     warmup_episodes: 1

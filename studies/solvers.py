@@ -48,12 +48,16 @@ SCALE = "cpu20k"
 LEARNABILITY_DIRS = {"halfcheetah_v5": "learnability", "halfcheetah": "learnability_halfcheetah"}
 #: The seed of the fresh Random buffer of `--data random5k`, per layout.
 RANDOM5K_SEEDS = {"halfcheetah_v5": 77, "halfcheetah": 91}
-MPC = "evaluation.solver.kind=mpc"
+# Each solver spells out what it departs from, so the rows do not move with the presets
+# (scale=cpu20k's solver is mpc_p8_c500_i3 since it was measured here).
+MPC = ("evaluation.solver.kind=mpc evaluation.solver.particles=1 evaluation.solver.candidates=300 "
+       "evaluation.solver.elites=30 evaluation.solver.iterations=5")
+SAC = "evaluation.solver.kind=sac"
 #: name -> overrides over scale=cpu20k (evaluation.solver.* and evaluation.policy.*).
 SOLVERS = {
     # scale=cpu20k's in-model SAC before this issue (the learnability check's 50 episodes).
-    "sac": [],
-    "sac_pessimistic1": ["evaluation.solver.penalty=1.0"],
+    "sac": [SAC],
+    "sac_pessimistic1": [SAC, "evaluation.solver.penalty=1.0"],
     # ../shared/bench/cem_reference.py's planner: 300 x 20 x 5, 30 elites, TS∞ member means.
     "mpc": [MPC],
     "mpc_h30": [MPC, "evaluation.solver.horizon=30"],
@@ -194,6 +198,7 @@ def main() -> None:
 
 def study_config(seed: int, model_dir: pathlib.Path, n: int, env: str, overrides: list[str]):
     """``scale=cpu20k``'s config at ``seed`` for ``n`` transitions, its evaluation model kept in ``model_dir``."""
+    overrides = [part for o in overrides for part in o.split(" ")]
     return load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
                                   f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}",
                                   f"env={env}", *overrides])

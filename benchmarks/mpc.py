@@ -1,7 +1,8 @@
 """Time per real step of the MPC solver against the plain-PyTorch CEM reference and TorchRL's planner.
 
 Run: ``python benchmarks/mpc.py [--transitions 2000] [--calls 3] [--candidates 300 --horizon 20
---iterations 5 --elites 30] [--members 8 --hidden 128 128] [--device cpu]``
+--iterations 5 --elites 30] [--particles 4] [--members 8 --hidden 128 128] [--device cpu]``
+(the CPU presets' solver: ``--candidates 500 --elites 50 --particles 4``)
 
 On one HalfCheetah model (an ensemble fitted briefly on random transitions: the timing does not
 depend on its quality) and one real state, times a planning call (one real step) of
@@ -9,8 +10,9 @@ depend on its quality) and one real state, times a planning call (one real step)
 - ``../shared/bench/cem_reference.py``'s ``plan`` (every member predicts every candidate, each
   candidate follows one member's mean), the baseline;
 - :class:`~torchrl_bmbrl.solvers.MPCPolicy` at the same candidates, horizon, iterations and
-  elites with ``propagation="ts_inf"`` (each member predicts only its own particles) and with
-  ``"ts1"`` (every member predicts every candidate, as the reference);
+  elites with ``propagation="ts_inf"`` (each member predicts only its own particles), with
+  ``--particles`` TS∞ particles per candidate (returns averaged) and with ``"ts1"`` (every
+  member predicts every candidate, as the reference);
 - TorchRL's :class:`~torchrl.modules.CEMPlanner` over the batch-free
   :class:`~torchrl_bmbrl.envs.BayesianModelEnv` (``torchrl_planner``, ``ts_inf``);
 
@@ -45,6 +47,7 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=20)
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--elites", type=int, default=30)
+    parser.add_argument("--particles", type=int, default=1, help="TS-inf particles per candidate (a second MPCPolicy row)")
     parser.add_argument("--members", type=int, default=8)
     parser.add_argument("--hidden", type=int, nargs="+", default=[128, 128])
     parser.add_argument("--threads", type=int, default=1)
@@ -64,10 +67,13 @@ def main() -> None:
     warm = torch.zeros(args.horizon, 6, device=args.device)
     fast = {p: MPCPolicy(model, task.reward, horizon=args.horizon, propagation=p, **sizes,
                          generator=torch.Generator(device=args.device).manual_seed(0)) for p in ("ts_inf", "ts1")}
+    particles = MPCPolicy(model, task.reward, horizon=args.horizon, propagation="ts_inf", particles=args.particles, **sizes,
+                          generator=torch.Generator(device=args.device).manual_seed(0))
     planner = torchrl_planner(model, task.reward, horizon=args.horizon, propagation="ts_inf", seed=0, **sizes)
     calls = {
         "cem_reference.plan": lambda: reference["plan"](model, state, task.reward, warm, **sizes),
         "MPCPolicy ts_inf": lambda: fast["ts_inf"].plan(state),
+        **({f"MPCPolicy ts_inf, {args.particles} particles": lambda: particles.plan(state)} if args.particles > 1 else {}),
         "MPCPolicy ts1": lambda: fast["ts1"].plan(state),
         "TorchRL CEMPlanner ts_inf": lambda: planner(TensorDict({"observation": state[0]}, device=args.device)),
     }

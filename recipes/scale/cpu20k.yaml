@@ -43,7 +43,8 @@ evaluation:
   # On the 19-D learnability data (docs/results.md, "Task solving") this planner, CEM with 500
   # candidates x 20 steps x 3 iterations, each candidate's return the mean of 8 TS-inf particles
   # (one per member), reached 114.3 running and 150.9 flipping (3 model seeds x 3 episodes)
-  # at 63-93 s per episode here; the in-model SAC below ran 3.5 and flipped 92 there.
+  # at 63-93 s per episode here; the in-model SAC below ran 5.5 and flipped 184.9 there
+  # (it flips further; the planner runs 21 times as far; on 5000 random transitions both fail).
   # `evaluation.solver.kind=sac evaluation.model=method` restores the authors' evaluation.
   model: ensemble
   solver: {kind: mpc, particles: 8, candidates: 500, elites: 50, iterations: 3}

@@ -134,6 +134,14 @@ def open_loop_errors(model, observations, actions, scale, entry):
     return out
 
 
+def trajectory_errors(model, task, trajectory, scale, entry) -> dict:
+    """The real return of one trajectory (transitions ``[T]``) and its k-step errors (:func:`open_loop_errors`)."""
+    observations = torch.cat([trajectory["observation"], trajectory["next", "observation"][-1:]])
+    errors = open_loop_errors(model, observations, trajectory["action"], scale, entry)
+    real = float(task.reward(trajectory["observation"], trajectory["action"], trajectory["next", "observation"]).sum())
+    return {"real_return": real} | {f"rms_k{k}": e[0] for k, e in errors.items()} | {f"entry_k{k}": e[1] for k, e in errors.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/solvers"))
@@ -191,21 +199,11 @@ def main() -> None:
                 policy, _, env, reset = in_model_agent(model, task, cfg, data, seed, n)
                 with drawing_from(generator_of(evaluation_seeds(seed, n, task.name, 0)["solver"])):
                     rollout = env.rollout(task.episode_length, policy, tensordict=reset, auto_reset=False, break_when_any_done=True)
-                observations = torch.cat([rollout["observation"], rollout["next", "observation"][-1:]])
-                errors = open_loop_errors(model, observations, rollout["action"], scale, REWARD_ENTRY[args.env][kind])
-                real = float(task.reward(rollout["observation"], rollout["action"], rollout["next", "observation"]).sum())
-                values = ({"real_return": real} | {f"rms_k{k}": e[0] for k, e in errors.items()}
-                          | {f"entry_k{k}": e[1] for k, e in errors.items()})
-                write("error", seed, task.name, "in_model_sac", values)
+                write("error", seed, task.name, "in_model_sac", trajectory_errors(model, task, rollout, scale, REWARD_ENTRY[args.env][kind]))
             if "error" in args.parts and (label, "error", seed, task.name, "data_best_episode") not in done:
                 # The reference: the same errors along the data's own best episode for the task (in distribution).
                 episode = best_episode(data, task)
-                observations = torch.cat([episode["observation"], episode["next", "observation"][-1:]])
-                errors = open_loop_errors(model, observations, episode["action"], scale, REWARD_ENTRY[args.env][kind])
-                real = float(task.reward(episode["observation"], episode["action"], episode["next", "observation"]).sum())
-                values = ({"real_return": real} | {f"rms_k{k}": e[0] for k, e in errors.items()}
-                          | {f"entry_k{k}": e[1] for k, e in errors.items()})
-                write("error", seed, task.name, "data_best_episode", values)
+                write("error", seed, task.name, "data_best_episode", trajectory_errors(model, task, episode, scale, REWARD_ENTRY[args.env][kind]))
             if "exploitation" in args.parts:
                 for episodes in EPISODES:
                     if (label, "exploitation", seed, task.name, f"episodes{episodes}") in done:

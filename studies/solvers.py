@@ -73,11 +73,6 @@ SOLVERS = {
     # Every member per candidate, 500 candidates, 3 iterations: mpc_p8's model evaluations per step.
     "mpc_p8_c500_i3": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
                        "evaluation.solver.iterations=3"],
-    # The presets' planner made pessimistic: probes for the fresh Random buffer (issue 31's open item).
-    "mpc_p8_c500_i3_pen1": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
-                            "evaluation.solver.iterations=3", "evaluation.solver.penalty=1.0"],
-    "mpc_p8_c500_i3_pen3": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
-                            "evaluation.solver.iterations=3", "evaluation.solver.penalty=3.0"],
     "mpc_p8_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],

@@ -73,6 +73,11 @@ SOLVERS = {
     # Every member per candidate, 500 candidates, 3 iterations: mpc_p8's model evaluations per step.
     "mpc_p8_c500_i3": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
                        "evaluation.solver.iterations=3"],
+    # The presets' planner with a shorter horizon: probes for data with little skill in it (the Random buffer).
+    "mpc_p8_c500_i3_h10": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
+                           "evaluation.solver.iterations=3", "evaluation.solver.horizon=10"],
+    "mpc_p8_c500_i3_h5": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
+                          "evaluation.solver.iterations=3", "evaluation.solver.horizon=5"],
     "mpc_p8_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],

@@ -282,6 +282,14 @@ def test_ts_inf_on_a_model_that_cannot_hold_its_samples_is_refused_at_load():
     load_config("MCDropEnt", ["evaluation.solver.kind=mpc", "evaluation.model=ensemble"])
     load_config("LapLinEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.propagation=moments"])
     load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "exploration.planner=mpc"])
+    # The load-time rule agrees with what each built model says of itself.
+    from torchrl_bmbrl.configs.factories import make_model
+    from torchrl_bmbrl.configs.recipes import holds_draws
+
+    tiny = ["exploration.model.hidden_sizes=[8]", "exploration.model.subnet_size=10", "exploration.model.dropout_after=1"]
+    for recipe in ("MAX", "MCDropEnt", "LapLinEnt", "LapMCEnt"):
+        section = load_config(recipe, tiny).exploration.model
+        assert holds_draws(section) == make_model(section, 3, 2).can_hold_draws() == (recipe in ("MAX", "LapMCEnt"))
 
 
 @pytest.mark.parametrize("env", ["halfcheetah", "panda"])

@@ -45,6 +45,7 @@ from torchrl_bmbrl.configs.schema import (
     RunConfig,
     TrainingNoise,
     UtilityConfig,
+    evaluation_model_key,
 )
 from torchrl_bmbrl.models.precision import PRECISIONS
 
@@ -355,14 +356,12 @@ def validate(cfg: DictConfig | RunConfig) -> None:
             raise ConfigError(f"{key}.{err}") from None
     # TS∞ holds one member or posterior sample per particle for a whole plan: refused at load,
     # before any exploration, for a model whose samples are drawn anew at every forward.
-    own = ev.model == "method" and ex.mode in ("active", "reactive")
-    for key, solver, model, model_key in (
-        ("evaluation.solver", ev.solver, ex.model if own else ev.ensemble, "exploration.model" if own else "evaluation.ensemble"),
-        ("exploration.mpc", ex.mpc, ex.model, "exploration.model"),
-    ):
-        if key == "exploration.mpc" and ex.planner != "mpc":
-            continue
-        if getattr(solver, "kind", "mpc") == "mpc" and getattr(solver, "propagation", None) == "ts_inf" and not holds_draws(model):
+    evaluated = evaluation_model_key(cfg)
+    plans = [("evaluation.solver", ev.solver, evaluated)] if ev.solver.kind == "mpc" else []
+    plans += [("exploration.mpc", ex.mpc, "exploration.model")] if ex.planner == "mpc" else []
+    for key, solver, model_key in plans:
+        model = ex.model if model_key == "exploration.model" else ev.ensemble
+        if solver.propagation == "ts_inf" and not holds_draws(model):
             fail(f"{key}.propagation", "ts_inf",
                  f"'mean', 'moments' or 'ts1' for the model of {model_key} ({model.kind}"
                  + (f", predictive={model.predictive!r}" if model.kind == "laplace" else "")

@@ -408,6 +408,14 @@ UTILITY_CONFIGS: Dict[str, UtilityConfig] = {
 }
 
 
+def evaluation_model_key(cfg) -> str:
+    """The config section the evaluation model is built from: ``"exploration.model"`` (the
+    method's own model, ``evaluation.model: method`` for a method that has one) or
+    ``"evaluation.ensemble"``."""
+    own = cfg.evaluation.model == "method" and cfg.exploration.mode in ("active", "reactive")
+    return "exploration.model" if own else "evaluation.ensemble"
+
+
 def register_configs() -> None:
     """Stores the schema and the ``model/`` and ``utility/`` nodes in Hydra's ConfigStore
     (idempotent; done on import)."""

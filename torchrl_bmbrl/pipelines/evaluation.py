@@ -13,7 +13,7 @@ from torchrl.envs.utils import step_mdp
 from torchrl.record import VideoRecorder
 
 from torchrl_bmbrl.configs.factories import make_model
-from torchrl_bmbrl.configs.schema import RunConfig
+from torchrl_bmbrl.configs.schema import RunConfig, evaluation_model_key
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import Task, get_task
 from torchrl_bmbrl.models.base import BayesianWorldModel
@@ -61,9 +61,8 @@ def evaluation_model_config(cfg: RunConfig):
     ``max_updates`` cap does not carry over: the evaluation model is fitted a few times per run,
     for its full ``evaluation.epochs``."""
     ev = cfg.evaluation
-    own = ev.model == "method" and cfg.exploration.mode in ("active", "reactive")
-    return OmegaConf.merge(cfg.exploration.model if own else ev.ensemble,
-                           {"epochs": ev.epochs, "train_noise": ev.train_noise, "max_updates": None})
+    section = cfg.exploration.model if evaluation_model_key(cfg) == "exploration.model" else ev.ensemble
+    return OmegaConf.merge(section, {"epochs": ev.epochs, "train_noise": ev.train_noise, "max_updates": None})
 
 
 def fit_evaluation_model(cfg: RunConfig, data, *, step: int, run_dir: pathlib.Path, device) -> BayesianWorldModel:

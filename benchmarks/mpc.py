@@ -1,8 +1,8 @@
 """Time per real step of the MPC solver against the plain-PyTorch CEM reference and TorchRL's planner.
 
 Run: ``python benchmarks/mpc.py [--transitions 2000] [--calls 3] [--candidates 300 --horizon 20
---iterations 5 --elites 30] [--particles 4] [--members 8 --hidden 128 128] [--device cpu]``
-(the CPU presets' solver: ``--candidates 500 --elites 50 --particles 4``)
+--iterations 5 --elites 30] [--particles 8] [--members 8 --hidden 128 128] [--device cpu]``
+(the CPU presets' solver: ``--candidates 500 --elites 50 --iterations 3 --particles 8``)
 
 On one HalfCheetah model (an ensemble fitted briefly on random transitions: the timing does not
 depend on its quality) and one real state, times a planning call (one real step) of

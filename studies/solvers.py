@@ -50,51 +50,50 @@ LEARNABILITY_DIRS = {"halfcheetah_v5": "learnability", "halfcheetah": "learnabil
 RANDOM5K_SEEDS = {"halfcheetah_v5": 77, "halfcheetah": 91}
 # Each solver spells out what it departs from, so the rows do not move with the presets
 # (scale=cpu20k's solver is mpc_p8_c500_i3 since it was measured here).
-MPC = ("evaluation.solver.kind=mpc evaluation.solver.particles=1 evaluation.solver.candidates=300 "
-       "evaluation.solver.elites=30 evaluation.solver.iterations=5")
-SAC = "evaluation.solver.kind=sac"
+MPC = ["evaluation.solver.kind=mpc", "evaluation.solver.particles=1", "evaluation.solver.candidates=300",
+       "evaluation.solver.elites=30", "evaluation.solver.iterations=5"]
+#: The CPU presets' planner (mpc_p8_c500_i3): 8 particles, 500 candidates, 3 iterations.
+PRESET = [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
+          "evaluation.solver.iterations=3"]
+SAC = ["evaluation.solver.kind=sac"]
 #: name -> overrides over scale=cpu20k (evaluation.solver.* and evaluation.policy.*).
 SOLVERS = {
     # scale=cpu20k's in-model SAC before this issue (the learnability check's 50 episodes).
-    "sac": [SAC],
-    "sac_pessimistic1": [SAC, "evaluation.solver.penalty=1.0"],
+    "sac": SAC,
+    "sac_pessimistic1": [*SAC, "evaluation.solver.penalty=1.0"],
     # ../shared/bench/cem_reference.py's planner: 300 x 20 x 5, 30 elites, TS∞ member means.
-    "mpc": [MPC],
-    "mpc_h30": [MPC, "evaluation.solver.horizon=30"],
-    "mpc_icem": [MPC, "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
-    "mpc_icem_c500": [MPC, "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3",
+    "mpc": MPC,
+    "mpc_h30": [*MPC, "evaluation.solver.horizon=30"],
+    "mpc_icem": [*MPC, "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
+    "mpc_icem_c500": [*MPC, "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3",
                       "evaluation.solver.momentum=0.1", "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
-    "mpc_mean": [MPC, "evaluation.solver.propagation=mean"],
-    "mpc_p4": [MPC, "evaluation.solver.particles=4"],
+    "mpc_mean": [*MPC, "evaluation.solver.propagation=mean"],
+    "mpc_p4": [*MPC, "evaluation.solver.particles=4"],
     # Every member once per candidate (its return: the ensemble's average), at the reference's cost per candidate.
-    "mpc_p8": [MPC, "evaluation.solver.particles=8"],
+    "mpc_p8": [*MPC, "evaluation.solver.particles=8"],
     # 4 particles per candidate (a balanced random half of the members each) and more candidates: 0.83 x mpc_p8's rows.
-    "mpc_p4_c500": [MPC, "evaluation.solver.particles=4", "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
+    "mpc_p4_c500": [*MPC, "evaluation.solver.particles=4", "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
     # Every member per candidate, 500 candidates, 3 iterations: mpc_p8's model evaluations per step.
-    "mpc_p8_c500_i3": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
-                       "evaluation.solver.iterations=3"],
+    "mpc_p8_c500_i3": PRESET,
     # The presets' planner with a shorter horizon: probes for data with little skill in it (the Random buffer).
-    "mpc_p8_c500_i3_h10": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
-                           "evaluation.solver.iterations=3", "evaluation.solver.horizon=10"],
-    "mpc_p8_c500_i3_h5": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
-                          "evaluation.solver.iterations=3", "evaluation.solver.horizon=5"],
-    "mpc_p8_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
-    "mpc_p8_icem_c200": [MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
+    "mpc_p8_c500_i3_h10": [*PRESET, "evaluation.solver.horizon=10"],
+    "mpc_p8_c500_i3_h5": [*PRESET, "evaluation.solver.horizon=5"],
+    "mpc_p8_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
+    "mpc_p8_icem_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
-    "mpc_pen0.3": [MPC, "evaluation.solver.penalty=0.3"],
-    "mpc_pen1": [MPC, "evaluation.solver.penalty=1.0"],
-    "mpc_pen3": [MPC, "evaluation.solver.penalty=3.0"],
-    "mpc_pen10": [MPC, "evaluation.solver.penalty=10.0"],
-    "mpc_pen1_h30": [MPC, "evaluation.solver.penalty=1.0", "evaluation.solver.horizon=30"],
-    "mpc_c500": [MPC, "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
-    "mpc_h30_c500": [MPC, "evaluation.solver.horizon=30", "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
-    "mpc_mppi": [MPC, "evaluation.solver.planner=mppi", "evaluation.solver.temperature=1.0"],
+    "mpc_pen0.3": [*MPC, "evaluation.solver.penalty=0.3"],
+    "mpc_pen1": [*MPC, "evaluation.solver.penalty=1.0"],
+    "mpc_pen3": [*MPC, "evaluation.solver.penalty=3.0"],
+    "mpc_pen10": [*MPC, "evaluation.solver.penalty=10.0"],
+    "mpc_pen1_h30": [*MPC, "evaluation.solver.penalty=1.0", "evaluation.solver.horizon=30"],
+    "mpc_c500": [*MPC, "evaluation.solver.candidates=500", "evaluation.solver.elites=50"],
+    "mpc_mppi": [*MPC, "evaluation.solver.planner=mppi", "evaluation.solver.temperature=1.0"],
     # A larger evaluation model with weight decay (PETS's HalfCheetah ensemble is 4 x 200 with decay).
-    "mpc_model3x200": [MPC, "evaluation.ensemble.hidden_sizes=[200,200,200]", "evaluation.ensemble.weight_decay=0.00005"],
-    "mpc_pen1_model3x200": [MPC, "evaluation.solver.penalty=1.0", "evaluation.ensemble.hidden_sizes=[200,200,200]",
+    "mpc_model3x200": [*MPC, "evaluation.ensemble.hidden_sizes=[200,200,200]", "evaluation.ensemble.weight_decay=0.00005"],
+    "mpc_pen1_model3x200": [*MPC, "evaluation.solver.penalty=1.0", "evaluation.ensemble.hidden_sizes=[200,200,200]",
                             "evaluation.ensemble.weight_decay=0.00005"],
     # The evaluation model fitted longer: 200 epochs (the schema's default) instead of cpu20k's 60.
-    "mpc_pen1_e200": [MPC, "evaluation.solver.penalty=1.0", "evaluation.epochs=200"],
+    "mpc_pen1_e200": [*MPC, "evaluation.solver.penalty=1.0", "evaluation.epochs=200"],
 }
 #: Overrides that change the evaluation model (a solver with some fits its own).
 MODEL_KEYS = ("evaluation.ensemble", "evaluation.epochs", "evaluation.model")
@@ -203,7 +202,6 @@ def main() -> None:
 
 def study_config(seed: int, model_dir: pathlib.Path, n: int, env: str, overrides: list[str]):
     """``scale=cpu20k``'s config at ``seed`` for ``n`` transitions, its evaluation model kept in ``model_dir``."""
-    overrides = [part for o in overrides for part in o.split(" ")]
     return load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
                                   f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}",
                                   f"env={env}", *overrides])

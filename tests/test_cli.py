@@ -2,6 +2,9 @@
 
 import csv
 
+import pytest
+import torch
+
 from torchrl_bmbrl.cli import main
 
 
@@ -11,6 +14,23 @@ def test_bad_override_exits_2_naming_the_key(capsys):
     assert main(["run", "quickstart", "exploration.stepz=3"]) == 2
     assert "exploration.stepz" in capsys.readouterr().err
     assert main(["evaluate", "LapMCEnd"]) == 2
+
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a machine with CUDA runs device=cuda")
+def test_cuda_without_cuda_exits_2_naming_the_key_before_any_work(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    for command in ("explore", "run"):
+        assert main([command, "quickstart", "device=cuda", f"run_dir={run_dir}"]) == 2
+        err = capsys.readouterr().err
+        assert "device='cuda': expected 'cpu' on this machine" in err and "Traceback" not in err
+    assert main(["calibrate", "calibration_quick", "device=cuda", f"output_dir={tmp_path / 'cal'}"]) == 2
+    assert "device='cuda'" in capsys.readouterr().err
+    assert not run_dir.exists()  # refused before the run dir was made
+    # The config still composes: a sweep's head builds its GPU runs' configs without a GPU.
+    from torchrl_bmbrl.configs.recipes import load_config
+
+    assert load_config("quickstart", ["device=cuda"]).device == "cuda"
 
 
 def test_recipes_and_plot(tmp_path, capsys):

@@ -435,6 +435,24 @@ def validate(cfg: DictConfig | RunConfig) -> None:
         fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
 
 
+def require_device(cfg) -> None:
+    """Raises the :class:`ConfigError` of a ``device`` this machine does not have.
+
+    Kept out of :func:`validate`: a config names the device of the machine that runs it, and a
+    sweep's head composes its GPU runs' configs on a machine that may have none.
+    """
+    import torch
+
+    device = str(cfg.device)
+    if not device.startswith("cuda"):
+        return
+    if not torch.cuda.is_available():
+        fail("device", device, "'cpu' on this machine (torch finds no CUDA device: torch.cuda.is_available() is False)")
+    index = torch.device(device).index
+    if index is not None and index >= torch.cuda.device_count():
+        fail("device", device, f"a CUDA index below {torch.cuda.device_count()}, the devices torch finds here")
+
+
 def fail(key: str, value, expected: str):
     """Raises the :class:`ConfigError` of one bad setting."""
     raise ConfigError(f"{key}={value!r}: expected {expected}.")

@@ -15,7 +15,7 @@ import time
 
 from omegaconf import DictConfig
 
-from torchrl_bmbrl.configs.recipes import checked, comparison_configs, typed_config
+from torchrl_bmbrl.configs.recipes import checked, comparison_configs, require_device, typed_config
 from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.storage.results import format_table, read_rows, summarize
 from torchrl_bmbrl.storage.run_files import RunWriteError
@@ -25,10 +25,15 @@ logger = logging.getLogger("torchrl_bmbrl")
 
 
 def start(cfg) -> None:
-    """Process-wide settings of a run: torch's CPU threads, and a quiet TorchRL logger."""
+    """Process-wide settings of a run: torch's CPU threads, and a quiet TorchRL logger.
+
+    Raises:
+        ConfigError: for a ``device`` this machine does not have, before any work.
+    """
     import torch
     import torchrl  # noqa: F401  (it sets its logger's level on import)
 
+    require_device(cfg)
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     # TorchRL announces every storage it allocates; keep the report readable.

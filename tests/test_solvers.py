@@ -114,6 +114,38 @@ def test_uncertainty_penalty_against_a_hand_computation():
     torch.testing.assert_close(UncertaintyPenalty(2.0)._call(td)["reward"], torch.tensor([[-2.0 * 0.125**0.5]]))
 
 
+
+def test_particle_spread_penalty_against_a_brute_force_rollout():
+    # Clock's members drift apart by ±0.5 per step: after step t the two particles of a
+    # candidate sit 2·0.5·t apart in x (std 0.5·t; t agrees), so u_t = sqrt((0.5 t)² / 2).
+    model, obs, actions = Clock((0.5, -0.5)), torch.zeros(2, 2), torch.ones(2, 3, 1)
+    model.independent_members = 2  # its members are fixed functions: TS∞ can hold them
+    plain = imagined_returns(model, obs, actions, alternating, particles=2)
+    penalised = imagined_returns(model, obs, actions, alternating, particles=2, penalty=2.0, uncertainty="particles")
+    by_hand = sum(2.0 * ((0.5 * t) ** 2 / 2) ** 0.5 for t in (1, 2, 3))
+    torch.testing.assert_close(plain - penalised, torch.full((2,), by_hand))
+    # On a fitted ensemble: a brute-force rollout of every member, and after the first step the
+    # spread equals the members' disagreement at the shared start (epistemic_std).
+    from torchrl_bmbrl.solvers.mpc import epistemic_std
+
+    model, _ = fitted_pendulum_model()
+    start, acts = torch.randn(1, 3), torch.rand(1, 4, 1) * 2 - 1
+    rows = acts.expand(4, 4, 1)  # one candidate, 4 particles: each member once
+    got = imagined_returns(model, start.expand(4, 3), rows, upright, particles=4, penalty=0.7, uncertainty="particles")
+    scale = model.normalizer.target_scale
+    s, expected = start.expand(4, 3), torch.zeros(4)
+    for t in range(4):
+        s2 = torch.stack([model.predict(s[i : i + 1], rows[i : i + 1, t]).loc[0, i] for i in range(4)])
+        if t == 0:
+            torch.testing.assert_close((s2 / scale).var(0, unbiased=False).mean().sqrt().view(1),
+                                       epistemic_std(model, model.predict(start, acts[:, 0]).loc), atol=1e-5, rtol=1e-5)
+        expected += upright(s, rows[:, t], s2) - 0.7 * (s2 / scale).var(0, unbiased=False).mean().sqrt()
+        s = s2
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="uncertainty='particles' with propagation='mean'"):
+        imagined_returns(model, start.expand(4, 3), rows, upright, propagation="mean", particles=4, penalty=1.0,
+                         uncertainty="particles")
+
 def fitted_pendulum_model():
     torch.manual_seed(0)
     real = make_env("Pendulum-v1", seed=0, max_episode_steps=20)
@@ -221,6 +253,16 @@ def test_bad_solver_settings_are_named_at_load():
         load_config("LapMCEnt", ["evaluation.solver.kind=plan"])
     with pytest.raises(ConfigError, match=r"evaluation\.solver\.penalty=-1.0"):
         load_config("LapMCEnt", ["evaluation.solver.penalty=-1"])
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.uncertainty='particles'.*particles=1"):
+        load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.penalty=1",
+                                 "evaluation.solver.uncertainty=particles"])
+    with pytest.raises(ValueError, match=r"particles=8 with backend='torchrl'"):
+        MPCSolver(backend="torchrl", particles=8)
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.noise_beta=2.0 with backend='torchrl'"):
+        load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.backend=torchrl",
+                                 "evaluation.solver.noise_beta=2"])
+    with pytest.raises(ConfigError, match=r"evaluation\.solver\.uncertainty='spread'"):
+        load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.uncertainty=spread"])
     cfg = load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.horizon=12"])
     assert "horizon" in cfg.evaluation.solver and make_solver(cfg.evaluation.solver, cfg.evaluation.policy).options["horizon"] == 12
     assert "horizon" not in load_config("LapMCEnt").evaluation.solver  # narrowed to the sac fields

@@ -226,10 +226,12 @@ class ExplorationConfig:
 PLANNERS = ("cem", "mppi")
 #: How an MPC candidate's imagined state is propagated through the model (PETS).
 PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
+#: What an MPC penalty measures (:func:`torchrl_bmbrl.solvers.mpc.imagined_returns`).
+UNCERTAINTIES = ("members", "particles")
 
 
 def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
-                      keep_elites, temperature, propagation, particles, penalty) -> None:
+                      keep_elites, temperature, propagation, particles, penalty, uncertainty) -> None:
     """Raises ``ValueError`` naming the first bad MPC option."""
     def bad(name, value, expected):
         raise ValueError(f"{name}={value!r}: expected {expected}.")
@@ -258,7 +260,25 @@ def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_
         bad("temperature", temperature, "a positive finite inverse temperature")
     if not penalty >= 0:
         bad("penalty", penalty, "a non-negative coefficient")
+    if uncertainty not in UNCERTAINTIES:
+        bad("uncertainty", uncertainty, f"one of {UNCERTAINTIES}")
+    if uncertainty == "particles" and (propagation != "ts_inf" or particles < 2):
+        bad("uncertainty", uncertainty, f"'members' with propagation={propagation!r} and particles={particles} "
+            "('particles' measures the spread of a candidate's TS-inf particles: propagation='ts_inf', particles >= 2)")
 
+
+def check_mpc_backend(backend: str, options) -> None:
+    """Raises ``ValueError`` naming an MPC option that ``backend`` does not have."""
+    if backend not in ("fast", "torchrl"):
+        raise ValueError(f"backend={backend!r}: expected 'fast' or 'torchrl'.")
+    if backend == "torchrl":
+        # TorchRL's planners roll out one particle per candidate and take a penalty from every
+        # member (UncertaintyPenalty); the iCEM refinements are the fast loop's alone.
+        fast_only = {"particles": 1, "uncertainty": "members", "momentum": 0.0, "noise_beta": 0.0, "keep_elites": 0.0}
+        for name, value in fast_only.items():
+            if options[name] != value:
+                raise ValueError(f"{name}={options[name]!r} with backend='torchrl': expected {value!r} "
+                                 "(TorchRL's planners have no such option; backend='fast' has).")
 
 
 @dataclasses.dataclass
@@ -316,13 +336,15 @@ class MPCSolverConfig(SolverConfig):
     propagation: str = "ts_inf"  # "ts1", "ts_inf", "mean" or "moments"
     particles: int = 1
     penalty: float = 0.0  # reward - penalty x epistemic std
+    # The std the penalty weighs: "members" (every member predicts every particle, MOPO's) or
+    # "particles" (the spread of each candidate's TS-inf particles; no extra prediction).
+    uncertainty: str = "members"
     warm_start: bool = True
 
     def __post_init__(self):
         super().__post_init__()
-        if self.backend not in ("fast", "torchrl"):
-            raise ValueError(f"backend={self.backend!r}: expected 'fast' or 'torchrl'.")
         options = {f.name: getattr(self, f.name) for f in dataclasses.fields(MPCSolverConfig)}
+        check_mpc_backend(self.backend, options)
         check_mpc_options(**{k: v for k, v in options.items() if k not in ("kind", "backend", "warm_start")})
 
 

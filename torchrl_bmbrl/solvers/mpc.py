@@ -14,7 +14,9 @@ The imagined return follows PETS (Chua et al. 2018) in how a candidate's state i
 ``"ts1"`` (a new member/posterior sample per step), ``"ts_inf"`` (one per particle for the
 whole horizon), ``"mean"`` (the predictive mean) or ``"moments"`` (a draw from the
 moment-matched Gaussian). The reward is the task's ``reward(s, a, s')`` minus
-``penalty × u(s, a)``, ``u`` the model's epistemic std (:func:`epistemic_std`).
+``penalty × u``: ``u`` the model's epistemic std at each particle's input (:func:`epistemic_std`,
+MOPO's; every member predicts every particle) or, cheaper, the spread of each candidate's TS∞
+particles (:func:`particle_spread`; no prediction beyond the particles' own).
 
 The planner here is a tensor loop over ``model.predict``; the same planners run through
 TorchRL's :class:`~torchrl.modules.CEMPlanner` / :class:`~torchrl.modules.MPPIPlanner` over a
@@ -31,7 +33,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_bmbrl.configs.schema import PLANNERS, PROPAGATIONS, check_mpc_options
+from torchrl_bmbrl.configs.schema import PLANNERS, PROPAGATIONS, UNCERTAINTIES, check_mpc_backend, check_mpc_options
 from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
 from torchrl_bmbrl.seeding import generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
@@ -65,6 +67,26 @@ def epistemic_std(model: BayesianWorldModel, loc: torch.Tensor | None = None, *,
     return var.mean(-1).clamp_min(0).sqrt()
 
 
+def particle_spread(model: BayesianWorldModel, state: torch.Tensor, particles: int) -> torch.Tensor:
+    """The spread of each candidate's particles: the RMS over state dims of the std of its
+    ``particles`` consecutive rows of ``state [R, D]``, in the units of :func:`epistemic_std`,
+    repeated for each particle, ``[R]``.
+
+    After the first step from a shared start state, with every member once per candidate, it
+    equals :func:`epistemic_std` at that state; later it is the members' disagreement about the
+    whole imagined trajectory so far, which grows where the plan leaves the data.
+
+    Example:
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(1, 1, num_members=2, hidden_sizes=(4,))
+        >>> particle_spread(model, torch.tensor([[0.0], [2.0], [1.0], [1.0]]), 2)  # two candidates
+        tensor([1., 1., 0., 0.])
+    """
+    scale = model.normalizer.target_scale
+    grouped = (state / scale).view(-1, particles, state.shape[-1])
+    return grouped.var(1, unbiased=False).mean(-1).clamp_min(0).sqrt().repeat_interleave(particles)
+
+
 @torch.no_grad()
 def imagined_returns(
     model: BayesianWorldModel,
@@ -74,6 +96,7 @@ def imagined_returns(
     *,
     propagation: str = "ts_inf",
     penalty: float = 0.0,
+    uncertainty: str = "members",
     particles: int = 1,
     utility: TensorDictModuleBase | None = None,
     generator: torch.Generator | None = None,
@@ -90,8 +113,11 @@ def imagined_returns(
         propagation: ``"ts1"``, ``"ts_inf"``, ``"mean"`` or ``"moments"`` (module docstring).
             The trajectory-sampling modes follow their member's mean: the reward is a function
             of the state, and the aleatoric noise would only add variance to the ranking.
-        penalty: ``λ``: each step's reward is ``reward_fn(s, a, s') − λ·u(s, a)``
-            (:func:`epistemic_std`).
+        penalty: ``λ``: each step's reward is ``reward_fn(s, a, s') − λ·u``.
+        uncertainty: ``u``: ``"members"``, the epistemic std at the step's input
+            (:func:`epistemic_std`; every member predicts every row), or ``"particles"``, the
+            spread of the candidate's particles after the step (:func:`particle_spread`; TS∞
+            with ``particles >= 2``).
         particles: consecutive rows that are particles of one candidate (TS∞ covers the
             members evenly among them, :func:`assign_members`).
         utility: an exploration utility module (:mod:`torchrl_bmbrl.utilities`) whose value
@@ -104,6 +130,12 @@ def imagined_returns(
     """
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation={propagation!r}: expected one of {PROPAGATIONS}.")
+    if uncertainty not in UNCERTAINTIES:
+        raise ValueError(f"uncertainty={uncertainty!r}: expected one of {UNCERTAINTIES}.")
+    spread = penalty and uncertainty == "particles"
+    if spread and (propagation != "ts_inf" or particles < 2 or actions.shape[0] % particles):
+        raise ValueError(f"uncertainty='particles' with propagation={propagation!r}, particles={particles}, "
+                         f"{actions.shape[0]} rows: expected 'ts_inf', particles >= 2 dividing the rows.")
     rows, horizon = actions.shape[0], actions.shape[1]
     device = model.device
     state = observation.to(device, model.dtype)
@@ -122,12 +154,14 @@ def imagined_returns(
     with model.drawing_from(pool):
         for t in range(horizon):
             action = actions[:, t]
-            if propagation == "ts_inf" and not penalty and utility is None:
-                # Each member predicts for its own particles only (the penalty needs them all).
+            if propagation == "ts_inf" and (not penalty or spread) and utility is None:
+                # Each member predicts for its own particles only (MOPO's penalty needs them all).
                 grouped = model.predict_members(state[groups], action[groups]).loc  # [N, k, D]
                 next_state = torch.empty_like(state)
                 next_state[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
                 total += torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
+                if spread:
+                    total -= penalty * particle_spread(model, next_state, particles)
                 state = next_state
                 continue
             if closed_form:
@@ -254,6 +288,8 @@ class MPCPolicy(TensorDictModuleBase):
         particles: rollouts per candidate (returns averaged); with ``"ts_inf"`` and a multiple
             of ``N``, they cover every member equally (:func:`assign_members`).
         penalty: ``λ`` of the reward ``r − λ·u`` (:func:`imagined_returns`).
+        uncertainty: ``u``: ``"members"`` (:func:`epistemic_std`) or ``"particles"``
+            (:func:`particle_spread`: free, for TS∞ with ``particles >= 2``).
         warm_start: shift the last plan into the next call (else every call starts from zero mean).
         generator: the source of every draw (default: torch's global generator).
         observation_key, action_key: where the policy reads and writes.
@@ -289,6 +325,7 @@ class MPCPolicy(TensorDictModuleBase):
         propagation: str = "ts_inf",
         particles: int = 1,
         penalty: float = 0.0,
+        uncertainty: str = "members",
         warm_start: bool = True,
         generator: torch.Generator | None = None,
         observation_key="observation",
@@ -298,7 +335,7 @@ class MPCPolicy(TensorDictModuleBase):
         check_mpc_options(planner=planner, horizon=horizon, candidates=candidates, iterations=iterations, elites=elites,
                           init_std=init_std, min_std=min_std, momentum=momentum, noise_beta=noise_beta,
                           keep_elites=keep_elites, temperature=temperature, propagation=propagation,
-                          particles=particles, penalty=penalty)
+                          particles=particles, penalty=penalty, uncertainty=uncertainty)
         if propagation == "ts_inf" and not model.can_hold_draws():
             model.held_draw()  # raises, naming the model
         if (reward_fn is None) == (utility is None):
@@ -312,7 +349,7 @@ class MPCPolicy(TensorDictModuleBase):
         self.planner, self.horizon, self.candidates, self.iterations, self.elites = planner, horizon, candidates, iterations, elites
         self.init_std, self.min_std, self.momentum = init_std, min_std, momentum
         self.noise_beta, self.keep_elites, self.temperature = noise_beta, keep_elites, temperature
-        self.propagation, self.particles, self.penalty = propagation, particles, penalty
+        self.propagation, self.particles, self.penalty, self.uncertainty = propagation, particles, penalty, uncertainty
         self.warm_start, self.generator = warm_start, generator
         self.in_keys, self.out_keys = [observation_key], [action_key]
         self._mean: torch.Tensor | None = None
@@ -353,7 +390,7 @@ class MPCPolicy(TensorDictModuleBase):
                 actions[:, : kept.shape[1]] = kept
             rows = actions.repeat_interleave(p, 1).reshape(b * c * p, h, a)
             returns = imagined_returns(model, start, rows, self.reward_fn, propagation=self.propagation, penalty=self.penalty,
-                                       particles=p, utility=self.utility, generator=self.generator).view(b, c, p).mean(-1)
+                                       uncertainty=self.uncertainty, particles=p, utility=self.utility, generator=self.generator).view(b, c, p).mean(-1)
             top, index = returns.topk(self.elites, dim=1)
             best = actions.gather(1, index[..., None, None].expand(b, self.elites, h, a))
             if self.planner == "mppi":
@@ -445,13 +482,12 @@ class MPCSolver(TaskSolver):
     """
 
     def __init__(self, *, backend: str = "fast", **options):
-        if backend not in ("fast", "torchrl"):
-            raise ValueError(f"backend={backend!r}: expected 'fast' or 'torchrl'.")
         defaults = {k: v.default for k, v in inspect.signature(MPCPolicy).parameters.items() if v.kind is v.KEYWORD_ONLY}
         unknown = sorted(set(options) - set(defaults))
         if unknown:
             raise ValueError(f"MPCSolver: unknown options {unknown}; expected some of {sorted(defaults)}.")
         self.backend, self.options = backend, {**defaults, **options}
+        check_mpc_backend(backend, self.options)
         check_mpc_options(**{k: self.options[k] for k in inspect.signature(check_mpc_options).parameters})
 
     def solve(self, model, task, *, start_state, data, action_spec, seed: int, device="cpu"):

@@ -11,7 +11,8 @@ solve, run). The data sets:
   it first: ``python studies/learnability.py --budgets``, which makes only the data);
 - ``random5k``: a fresh Random exploration of 5000 steps at seed 77 (``--env halfcheetah``:
   seed 91; seed 77's actions were tuned on in the 17-D probes, and Random acts alike on both
-  layouts), used nowhere before.
+  layouts), used nowhere before; ``--data-seed`` makes another, once those have been tuned on
+  (seed 92 checks the uncertainty penalty tuned on seed 91).
 
 Rows (data, solver, seed, task, episode, return, imagined return per 100 steps, seconds) go
 to the CSV as they come; rows already there are skipped, so the study resumes.
@@ -78,6 +79,11 @@ SOLVERS = {
     # The presets' planner with a shorter horizon: probes for data with little skill in it (the Random buffer).
     "mpc_p8_c500_i3_h10": [*PRESET, "evaluation.solver.horizon=10"],
     "mpc_p8_c500_i3_h5": [*PRESET, "evaluation.solver.horizon=5"],
+    # The presets' planner, pessimistic at no extra cost: the reward minus λ x the spread of each
+    # candidate's 8 particles (one per member), probes for the Random buffer's exploitation.
+    "mpc_p8_c500_i3_spread0.3": [*PRESET, "evaluation.solver.penalty=0.3", "evaluation.solver.uncertainty=particles"],
+    "mpc_p8_c500_i3_spread1": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles"],
+    "mpc_p8_c500_i3_spread3": [*PRESET, "evaluation.solver.penalty=3.0", "evaluation.solver.uncertainty=particles"],
     "mpc_p8_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
@@ -115,15 +121,16 @@ class Recorder(torch.nn.Module):
         return out
 
 
-def data_dir(name: str, out: pathlib.Path, *, env: str) -> pathlib.Path:
-    """The run dir holding the transitions of data set ``name`` on ``env`` (made here for ``random5k``)."""
+def data_dir(name: str, out: pathlib.Path, *, env: str, seed: int | None = None) -> pathlib.Path:
+    """The run dir holding the transitions of data set ``name`` on ``env`` (made here for
+    ``random5k``, at ``seed``: default :data:`RANDOM5K_SEEDS`)."""
     if name == "learnability":
         path = out.parent / LEARNABILITY_DIRS[env] / "varied"
         if not (path / "transitions.bin").exists():
             raise FileNotFoundError(f"{path}: run `python studies/learnability.py --budgets` first (it makes the data).")
         return path
-    path = out / ("random5k" if env == "halfcheetah_v5" else f"random5k_{env}")
-    seed = RANDOM5K_SEEDS[env]
+    path = out / data_label(name, env, seed)
+    seed = RANDOM5K_SEEDS[env] if seed is None else seed
     cfg = load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none", f"run_dir={path}",
                                  "exploration.steps=5000", "evaluation.steps=[5000]", f"env={env}"])
     ExplorationRun(cfg).run()  # resumes / skips when done
@@ -141,12 +148,12 @@ def main() -> None:
     parser.add_argument("--env", default="halfcheetah_v5", choices=["halfcheetah", "halfcheetah_v5"],
                         help="the layout of the data (the learnability data of docs/results.md is halfcheetah_v5)")
     parser.add_argument("--tasks", nargs="+", help="default: the env's tasks")
+    parser.add_argument("--data-seed", type=int, help="random5k: another fresh buffer's seed (its rows and dir are named after it)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     args.tasks = args.tasks or list(load_config("Random", [f"env={args.env}"]).evaluation.tasks)
-    source = data_dir(args.data, args.out, env=args.env)
-    # The rows and fitted models of the authors' layout are kept apart from the 17-D ones.
-    label = args.data if args.env == "halfcheetah_v5" else f"{args.data}_{args.env}"
+    source = data_dir(args.data, args.out, env=args.env, seed=args.data_seed)
+    label = data_label(args.data, args.env, args.data_seed)
     data = transitions(load_buffer(source))
     n = len(data)
     done = set()
@@ -198,6 +205,13 @@ def main() -> None:
                         writer.writeheader()
                     writer.writerow(row)
                 logger.info("%s", row)
+
+
+def data_label(name: str, env: str, seed: int | None) -> str:
+    """The rows' ``data`` and the folder name of a data set: the authors' layout is kept apart
+    from the 17-D one, and a random5k buffer at another seed than the default from both."""
+    label = name if env == "halfcheetah_v5" else f"{name}_{env}"
+    return label if seed is None or name != "random5k" or seed == RANDOM5K_SEEDS[env] else f"{label}_seed{seed}"
 
 
 def study_config(seed: int, model_dir: pathlib.Path, n: int, env: str, overrides: list[str]):

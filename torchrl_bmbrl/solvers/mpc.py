@@ -390,7 +390,8 @@ class MPCPolicy(TensorDictModuleBase):
                 actions[:, : kept.shape[1]] = kept
             rows = actions.repeat_interleave(p, 1).reshape(b * c * p, h, a)
             returns = imagined_returns(model, start, rows, self.reward_fn, propagation=self.propagation, penalty=self.penalty,
-                                       uncertainty=self.uncertainty, particles=p, utility=self.utility, generator=self.generator).view(b, c, p).mean(-1)
+                                       uncertainty=self.uncertainty, particles=p, utility=self.utility,
+                                       generator=self.generator).view(b, c, p).mean(-1)
             top, index = returns.topk(self.elites, dim=1)
             best = actions.gather(1, index[..., None, None].expand(b, self.elites, h, a))
             if self.planner == "mppi":

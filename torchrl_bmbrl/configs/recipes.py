@@ -1,7 +1,7 @@
 """Run configs as Hydra structured configs, and composing recipes with ``key=value`` overrides.
 
-The dataclasses below are the typed schema of a run; the ones that describe an object carry a
-``_target_`` (as TorchRL's ``torchrl/trainers/algorithms/configs``) and are built with
+The dataclasses of :mod:`torchrl_bmbrl.configs.schema` are the typed schema of a run; the ones
+that describe an object carry a ``_target_`` (as TorchRL's ``torchrl/trainers/algorithms/configs``) and are built with
 :func:`hydra.utils.instantiate` (see :func:`~torchrl_bmbrl.configs.factories.make_model`). They
 are registered in Hydra's :class:`~hydra.core.config_store.ConfigStore`: ``run_config`` (the
 schema), the groups ``model/`` (``ensemble``, ``dropout``, ``laplace``) and ``utility/``

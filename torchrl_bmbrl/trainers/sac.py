@@ -53,8 +53,6 @@ from torchrl.trainers import OptimizationStepper, ReplayBufferTrainer, SelectKey
 from torchrl_bmbrl.agents.sac import SACAgent
 from torchrl_bmbrl.collectors import ImaginedEpisodeCollector, episode_collector_unsupported
 
-logger = logging.getLogger(__name__)
-
 
 class SACOptimizationStepper(OptimizationStepper):
     """A TorchRL optimisation stepper running :meth:`SACAgent.optimize`: one backward pass

@@ -61,9 +61,3 @@ The slices tile ``range(OBS_DIM)`` in order without overlap; every slice, even a
 one-element one, keeps the feature dimension, so ``obs[..., PANDA_LAYOUT[name]]`` works on
 batched arrays and tensors alike.
 """
-
-ROBOT_SLICE = slice(0, ROBOT_DIM)
-"""The RLBench-style robot part, ``obs[..., :37]``."""
-
-OBJECTS_SLICE = slice(ROBOT_DIM, OBS_DIM)
-"""The task-object part, ``obs[..., 37:]``."""

@@ -14,9 +14,9 @@ independent copies and their target copies), the loss with a TD(0) value estimat
 trains on any TensorDict of transitions with ``observation``, ``action`` and
 ``("next", observation | <reward key> | done | terminated)``.
 
-The reward it learns from is a key, so one agent class serves both jobs of the pipeline: an
-exploration policy on ``("next", "utility")`` and a task policy on ``("next", "reward")``
-(:meth:`SACAgent.set_reward_key`).
+One agent class serves both jobs of the pipeline: an exploration policy and a task policy both
+learn from ``("next", "reward")``, which the pipelines fill with the exploration utility or the
+task's reward (the key can be changed: :meth:`SACAgent.set_reward_key`).
 
 Example:
     >>> import torch

@@ -84,6 +84,8 @@ SOLVERS = {
     "mpc_p8_c500_i3_spread0.3": [*PRESET, "evaluation.solver.penalty=0.3", "evaluation.solver.uncertainty=particles"],
     "mpc_p8_c500_i3_spread1": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles"],
     "mpc_p8_c500_i3_spread3": [*PRESET, "evaluation.solver.penalty=3.0", "evaluation.solver.uncertainty=particles"],
+    # ... the std of each step's reward over the particles instead (a lower confidence bound per step).
+    "mpc_p8_c500_i3_rstd1": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=reward"],
     "mpc_p8_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],

@@ -115,7 +115,7 @@ def test_uncertainty_penalty_against_a_hand_computation():
 
 
 
-def test_particle_spread_penalty_against_a_brute_force_rollout():
+def test_particle_spread_penalties_against_a_brute_force_rollout():
     # Clock's members drift apart by ±0.5 per step: after step t the two particles of a
     # candidate sit 2·0.5·t apart in x (std 0.5·t; t agrees), so u_t = sqrt((0.5 t)² / 2).
     model, obs, actions = Clock((0.5, -0.5)), torch.zeros(2, 2), torch.ones(2, 3, 1)
@@ -124,6 +124,9 @@ def test_particle_spread_penalty_against_a_brute_force_rollout():
     penalised = imagined_returns(model, obs, actions, alternating, particles=2, penalty=2.0, uncertainty="particles")
     by_hand = sum(2.0 * ((0.5 * t) ** 2 / 2) ** 0.5 for t in (1, 2, 3))
     torch.testing.assert_close(plain - penalised, torch.full((2,), by_hand))
+    # The reward's spread: the particles' Δx differ by ±0.5, so their rewards' std is 0.5 per step.
+    reward_penalised = imagined_returns(model, obs, actions, alternating, particles=2, penalty=2.0, uncertainty="reward")
+    torch.testing.assert_close(plain - reward_penalised, torch.full((2,), 3 * 2.0 * 0.5))
     # On a fitted ensemble: a brute-force rollout of every member, and after the first step the
     # spread equals the members' disagreement at the shared start (epistemic_std).
     from torchrl_bmbrl.solvers.mpc import epistemic_std

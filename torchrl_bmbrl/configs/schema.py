@@ -227,7 +227,7 @@ PLANNERS = ("cem", "mppi")
 #: How an MPC candidate's imagined state is propagated through the model (PETS).
 PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
 #: What an MPC penalty measures (:func:`torchrl_bmbrl.solvers.mpc.imagined_returns`).
-UNCERTAINTIES = ("members", "particles")
+UNCERTAINTIES = ("members", "particles", "reward")
 
 
 def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
@@ -262,9 +262,9 @@ def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_
         bad("penalty", penalty, "a non-negative coefficient")
     if uncertainty not in UNCERTAINTIES:
         bad("uncertainty", uncertainty, f"one of {UNCERTAINTIES}")
-    if uncertainty == "particles" and (propagation != "ts_inf" or particles < 2):
+    if uncertainty != "members" and (propagation != "ts_inf" or particles < 2):
         bad("uncertainty", uncertainty, f"'members' with propagation={propagation!r} and particles={particles} "
-            "('particles' measures the spread of a candidate's TS-inf particles: propagation='ts_inf', particles >= 2)")
+            f"({uncertainty!r} measures the spread of a candidate's TS-inf particles: propagation='ts_inf', particles >= 2)")
 
 
 def check_mpc_backend(backend: str, options) -> None:
@@ -337,7 +337,8 @@ class MPCSolverConfig(SolverConfig):
     particles: int = 1
     penalty: float = 0.0  # reward - penalty x epistemic std
     # The std the penalty weighs: "members" (every member predicts every particle, MOPO's) or
-    # "particles" (the spread of each candidate's TS-inf particles; no extra prediction).
+    # "particles" (the spread of each candidate's TS-inf particles' states; no extra prediction)
+    # or "reward" (the spread of their rewards, in reward units; no extra prediction).
     uncertainty: str = "members"
     warm_start: bool = True
 

@@ -117,7 +117,8 @@ def imagined_returns(
         uncertainty: ``u``: ``"members"``, the epistemic std at the step's input
             (:func:`epistemic_std`; every member predicts every row), or ``"particles"``, the
             spread of the candidate's particles after the step (:func:`particle_spread`; TS∞
-            with ``particles >= 2``).
+            with ``particles >= 2``), or ``"reward"``, the std of the step's reward over the
+            candidate's particles (reward units; TS∞ with ``particles >= 2``).
         particles: consecutive rows that are particles of one candidate (TS∞ covers the
             members evenly among them, :func:`assign_members`).
         utility: an exploration utility module (:mod:`torchrl_bmbrl.utilities`) whose value
@@ -132,9 +133,9 @@ def imagined_returns(
         raise ValueError(f"propagation={propagation!r}: expected one of {PROPAGATIONS}.")
     if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty={uncertainty!r}: expected one of {UNCERTAINTIES}.")
-    spread = penalty and uncertainty == "particles"
+    spread = penalty and uncertainty != "members"
     if spread and (propagation != "ts_inf" or particles < 2 or actions.shape[0] % particles):
-        raise ValueError(f"uncertainty='particles' with propagation={propagation!r}, particles={particles}, "
+        raise ValueError(f"uncertainty={uncertainty!r} with propagation={propagation!r}, particles={particles}, "
                          f"{actions.shape[0]} rows: expected 'ts_inf', particles >= 2 dividing the rows.")
     rows, horizon = actions.shape[0], actions.shape[1]
     device = model.device
@@ -159,9 +160,13 @@ def imagined_returns(
                 grouped = model.predict_members(state[groups], action[groups]).loc  # [N, k, D]
                 next_state = torch.empty_like(state)
                 next_state[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
-                total += torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
-                if spread:
+                reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
+                total += reward
+                if uncertainty == "particles" and penalty:
                     total -= penalty * particle_spread(model, next_state, particles)
+                elif uncertainty == "reward" and penalty:
+                    spread_r = reward.view(-1, particles).std(1, unbiased=False).repeat_interleave(particles)
+                    total -= penalty * spread_r
                 state = next_state
                 continue
             if closed_form:

@@ -1,8 +1,8 @@
 """Time per real step of the MPC solver against the plain-PyTorch CEM reference and TorchRL's planner.
 
 Run: ``python benchmarks/mpc.py [--transitions 2000] [--calls 3] [--candidates 300 --horizon 20
---iterations 5 --elites 30] [--particles 8] [--members 8 --hidden 128 128] [--device cpu]``
-(the CPU presets' solver: ``--candidates 500 --elites 50 --iterations 3 --particles 8``)
+--iterations 5 --elites 30] [--particles 8 [--penalty 1 --uncertainty particles]] [--members 8 --hidden 128 128]
+[--device cpu]`` (the CPU presets' solver: ``--candidates 500 --elites 50 --iterations 3 --particles 8``)
 
 On one HalfCheetah model (an ensemble fitted briefly on random transitions: the timing does not
 depend on its quality) and one real state, times a planning call (one real step) of
@@ -48,6 +48,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--elites", type=int, default=30)
     parser.add_argument("--particles", type=int, default=1, help="TS-inf particles per candidate (a second MPCPolicy row)")
+    parser.add_argument("--penalty", type=float, default=0.0, help="a third MPCPolicy row with the particles and this penalty")
+    parser.add_argument("--uncertainty", default="particles", help="the penalty's measure (members, particles, reward)")
     parser.add_argument("--members", type=int, default=8)
     parser.add_argument("--hidden", type=int, nargs="+", default=[128, 128])
     parser.add_argument("--threads", type=int, default=1)
@@ -69,11 +71,15 @@ def main() -> None:
                          generator=torch.Generator(device=args.device).manual_seed(0)) for p in ("ts_inf", "ts1")}
     particles = MPCPolicy(model, task.reward, horizon=args.horizon, propagation="ts_inf", particles=args.particles, **sizes,
                           generator=torch.Generator(device=args.device).manual_seed(0))
+    penalised = MPCPolicy(model, task.reward, horizon=args.horizon, propagation="ts_inf", particles=args.particles, **sizes,
+                          penalty=args.penalty, uncertainty=args.uncertainty,
+                          generator=torch.Generator(device=args.device).manual_seed(0)) if args.penalty else None
     planner = torchrl_planner(model, task.reward, horizon=args.horizon, propagation="ts_inf", seed=0, **sizes)
     calls = {
         "cem_reference.plan": lambda: reference["plan"](model, state, task.reward, warm, **sizes),
         "MPCPolicy ts_inf": lambda: fast["ts_inf"].plan(state),
         **({f"MPCPolicy ts_inf, {args.particles} particles": lambda: particles.plan(state)} if args.particles > 1 else {}),
+        **({f"  + penalty ({args.uncertainty})": lambda: penalised.plan(state)} if args.penalty else {}),
         "MPCPolicy ts1": lambda: fast["ts1"].plan(state),
         "TorchRL CEMPlanner ts_inf": lambda: planner(TensorDict({"observation": state[0]}, device=args.device)),
     }

@@ -82,9 +82,10 @@ def particle_spread(model: BayesianWorldModel, state: torch.Tensor, particles: i
         >>> particle_spread(model, torch.tensor([[0.0], [2.0], [1.0], [1.0]]), 2)  # two candidates
         tensor([1., 1., 0., 0.])
     """
-    scale = model.normalizer.target_scale
-    grouped = (state / scale).view(-1, particles, state.shape[-1])
-    return grouped.var(1, unbiased=False).mean(-1).clamp_min(0).sqrt().repeat_interleave(particles)
+    grouped = state.view(-1, particles, state.shape[-1])
+    # By hand: torch's var over a middle dim is about 10 times slower here.
+    deviation = (grouped - grouped.mean(1, keepdim=True)) / model.normalizer.target_scale
+    return deviation.square().mean((1, 2)).sqrt().repeat_interleave(particles)
 
 
 @torch.no_grad()

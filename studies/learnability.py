@@ -46,6 +46,8 @@ from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
 SCALE = "cpu20k"
 # The ladder: evaluation.policy overrides over the scale's. SAC updates per task agent:
 # reactive_updates + episodes x horizon (one update per imagined step, the authors' schedule).
+# The ladder is the in-model SAC's (scale=cpu20k plans by MPC since issue 31): the authors' solver, unpenalised.
+IN_MODEL_SAC = ["evaluation.solver.kind=sac", "evaluation.solver.penalty=0.0"]
 BUDGETS = {
     "cpu20k": [],
     "episodes50": ["evaluation.policy.episodes=50"],
@@ -120,7 +122,7 @@ def main() -> None:
         for file in varied.iterdir():
             if file.is_file() and not (run_dir / file.name).exists():
                 (run_dir / file.name).write_bytes(file.read_bytes())
-        cfg = load_config("Random", [*common, *BUDGETS[name], f"run_dir={run_dir}", f"evaluation.steps=[{n}]",
+        cfg = load_config("Random", [*common, *IN_MODEL_SAC, *BUDGETS[name], f"run_dir={run_dir}", f"evaluation.steps=[{n}]",
                                      "evaluation.episodes=3"])
         start = time.perf_counter()
         done_before = len(read_rows(run_dir / "evaluation.csv"))

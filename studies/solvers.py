@@ -32,17 +32,18 @@ import pathlib
 import time
 
 import torch
+from torchrl.record import VideoRecorder
 
 from torchrl_bmbrl.configs.factories import make_model
 from torchrl_bmbrl.configs.recipes import load_config
-from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
-from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config, fit_evaluation_model, run_real_episode
+from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config, fit_evaluation_model, make_episode_env, run_real_episode
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import MPCPolicy, SACSolver, make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
+from torchrl_bmbrl.storage.loggers import ReportingLogger
 
 SCALE = "cpu20k"
 #: Where `studies/learnability.py --env <env>` leaves its data, beside --out.
@@ -50,13 +51,15 @@ LEARNABILITY_DIRS = {"halfcheetah_v5": "learnability", "halfcheetah": "learnabil
 #: The seed of the fresh Random buffer of `--data random5k`, per layout.
 RANDOM5K_SEEDS = {"halfcheetah_v5": 77, "halfcheetah": 91}
 # Each solver spells out what it departs from, so the rows do not move with the presets
-# (scale=cpu20k's solver is mpc_p8_c500_i3 since it was measured here).
+# (scale=cpu20k's solver was mpc_p8_c500_i3, and is mpc_p8_c500_i3_spread1 since both were measured here).
 MPC = ["evaluation.solver.kind=mpc", "evaluation.solver.particles=1", "evaluation.solver.candidates=300",
-       "evaluation.solver.elites=30", "evaluation.solver.iterations=5"]
-#: The CPU presets' planner (mpc_p8_c500_i3): 8 particles, 500 candidates, 3 iterations.
+       "evaluation.solver.elites=30", "evaluation.solver.iterations=5", "evaluation.solver.penalty=0.0",
+       "evaluation.solver.uncertainty=members"]
+#: The CPU presets' planner until the particles' penalty (mpc_p8_c500_i3): 8 particles, 500
+#: candidates, 3 iterations; with the penalty (mpc_p8_c500_i3_spread1) it is theirs since.
 PRESET = [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=500", "evaluation.solver.elites=50",
           "evaluation.solver.iterations=3"]
-SAC = ["evaluation.solver.kind=sac"]
+SAC = ["evaluation.solver.kind=sac", "evaluation.solver.penalty=0.0"]
 #: name -> overrides over scale=cpu20k (evaluation.solver.* and evaluation.policy.*).
 SOLVERS = {
     # scale=cpu20k's in-model SAC before this issue (the learnability check's 50 episodes).
@@ -150,6 +153,9 @@ def main() -> None:
     parser.add_argument("--env", default="halfcheetah_v5", choices=["halfcheetah", "halfcheetah_v5"],
                         help="the layout of the data (the learnability data of docs/results.md is halfcheetah_v5)")
     parser.add_argument("--tasks", nargs="+", help="default: the env's tasks")
+    parser.add_argument("--video", type=pathlib.Path,
+                        help="record each episode as <video>/<task>_<solver>_seed<k>_episode<i>.gif (rows go to --csv as usual)")
+    parser.add_argument("--episode", type=int, nargs="+", help="only these episode indices (with --video: the clips to record)")
     parser.add_argument("--data-seed", type=int, help="random5k: another fresh buffer's seed (its rows and dir are named after it)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -170,7 +176,8 @@ def main() -> None:
             model_dir = args.out / label / (f"model_seed{seed}" + (f"_{name}" if model_overrides else ""))
             cfg = study_config(seed, model_dir, n, args.env, SOLVERS[name])
             start_run(cfg)  # one torch thread, as the study's runs
-            todo = [(t, k) for t in args.tasks for k in range(args.episodes) if (label, name, seed, t, k) not in done]
+            todo = [(t, k) for t in args.tasks for k in range(args.episodes) if (label, name, seed, t, k) not in done
+                    and (args.episode is None or k in args.episode)]
             if not todo:
                 continue
             if model_dir not in models:
@@ -180,8 +187,13 @@ def main() -> None:
             for task_name, episode in todo:
                 task = get_task(task_name)
                 seeds = evaluation_seeds(seed, n, task.name, episode)
-                env = make_env(task.env_id, seed=seeds["env"], observation_noise_std=cfg.evaluation.observation_noise,
-                               max_episode_steps=task.episode_length)
+                env = make_episode_env(task, seed=seeds["env"], observation_noise=cfg.evaluation.observation_noise,
+                                       video=args.video is not None)
+                recorder = None
+                if args.video is not None:  # as the evaluation records its clips: every second frame, real speed
+                    clips = ReportingLogger(None, args.video, csv=True, video_dir=args.video)
+                    recorder = VideoRecorder(clips, f"{task.name}_{name}_seed{seed}_episode{episode}", in_keys=["pixels"], skip=2, fps=10)
+                    env.append_transform(recorder)
                 start = time.perf_counter()
                 reset = env.reset()
                 policy = solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec,
@@ -191,6 +203,8 @@ def main() -> None:
                 with drawing_from(generator_of(seeds["solver"])):
                     score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
                 seconds = time.perf_counter() - start
+                if recorder is not None:
+                    recorder.dump()
                 env.close()
                 if isinstance(policy, Recorder):
                     imagined = 100 * sum(policy.imagined) / len(policy.imagined)

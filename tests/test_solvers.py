@@ -343,8 +343,10 @@ def test_the_cpu_presets_plan_with_mpc_in_an_ensemble_and_the_paper_keeps_the_au
         cfg = load_config("LapMCEnt", [f"env={env}", f"scale={scale}"])
         solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
         assert isinstance(solver, MPCSolver) and cfg.evaluation.model == "ensemble"
-        assert {k: solver.options[k] for k in ("candidates", "particles", "elites", "horizon", "iterations", "propagation")} == {
-            "candidates": 500, "particles": 8, "elites": 50, "horizon": 20, "iterations": 3, "propagation": "ts_inf"}
+        keys = ("candidates", "particles", "elites", "horizon", "iterations", "propagation", "penalty", "uncertainty")
+        assert {k: solver.options[k] for k in keys} == {
+            "candidates": 500, "particles": 8, "elites": 50, "horizon": 20, "iterations": 3, "propagation": "ts_inf",
+            "penalty": 1.0, "uncertainty": "particles"}
     for recipe, overrides in (("LapMCEnt", []), ("LapMCEnt", ["scale=paper"]), ("quickstart", [])):
         cfg = load_config(recipe, [f"env={env}", *overrides])
         assert cfg.evaluation.solver.kind == "sac" and cfg.evaluation.model == "method"

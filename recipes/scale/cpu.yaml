@@ -6,7 +6,7 @@
 # 2 x 128, SAC 2 x 64 trained by 30 reactive updates + 6 imagined episodes x 40 steps x 32
 # actors per fresh agent (plus 1 random); evaluation at 1000 and 2000 steps, one real
 # episode per task and seed (the spread is over seeds), planned by MPC. About 5 minutes per
-# active run before its evaluation, which adds about 75 s per real episode (4 per run).
+# active run before its evaluation, which adds about 50-75 s per real episode (4 per run).
 scale: cpu
 threads: 1
 exploration:
@@ -39,13 +39,16 @@ evaluation:
   # plan in a Laplace model's held posterior samples costs every sample for every candidate).
   # On the 19-D learnability data (docs/results.md, "Task solving") this planner, CEM with 500
   # candidates x 20 steps x 3 iterations, each candidate's return the mean of 8 TS-inf particles
-  # (one per member), reached 114.3 running and 150.9 flipping (3 model seeds x 3 episodes)
-  # at 63-93 s per episode here; scale=cpu20k's in-model SAC (50 imagined episodes, more than
-  # this scale's 15 below) ran 5.5 and flipped 184.9 there
-  # (it flips further; the planner runs 21 times as far; on 5000 random transitions both fail).
-  # `evaluation.solver.kind=sac evaluation.model=method` restores the authors' evaluation.
+  # (one per member), each step's reward minus 1 x the spread of the candidate's particles (a
+  # pessimism that costs no extra prediction), reached 132.2 running and 169.8 flipping (3 model
+  # seeds x 3 episodes) at 42-54 s per episode here, and 32.0 running / 20.0 flipping on 5000
+  # fresh random transitions (without the penalty: 114.3 / 150.9 and -0.4 / 38.7);
+  # scale=cpu20k's in-model SAC (50 imagined episodes, more than this scale's 15 below) ran 5.5
+  # and flipped 184.9 on the learnability data.
+  # `evaluation.solver.kind=sac evaluation.solver.penalty=0 evaluation.model=method` restores the
+  # authors' evaluation.
   model: ensemble
-  solver: {kind: mpc, particles: 8, candidates: 500, elites: 50, iterations: 3}
+  solver: {kind: mpc, particles: 8, candidates: 500, elites: 50, iterations: 3, penalty: 1.0, uncertainty: particles}
   # The in-model SAC of `evaluation.solver.kind=sac`.
   policy:
     episodes: 15

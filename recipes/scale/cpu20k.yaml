@@ -9,7 +9,7 @@
 # size). What was still missing came from the schedule: a refit every 50 steps (the authors' 25),
 # with a fresh exploration agent at every refit and every real episode end (100 steps) as theirs.
 # Evaluation at 2k, 10k and 20k, one real episode per task and seed, planned by MPC (below;
-# about 75 s per real episode). For `evaluation.solver.kind=sac`, the task-policy budget
+# about 50-75 s per real episode). For `evaluation.solver.kind=sac`, the task-policy budget
 # the learnability check (studies/learnability.py, docs/results.md) chose: in an ensemble fitted
 # on 20k varied transitions, scale=cpu's 700 SAC updates per task agent stay negative on both
 # tasks (running -3.1, flipping -10.0 over 3 episodes); 50 imagined episodes (2100 updates, ~18 s
@@ -42,12 +42,15 @@ evaluation:
   # plan in a Laplace model's held posterior samples costs every sample for every candidate).
   # On the 19-D learnability data (docs/results.md, "Task solving") this planner, CEM with 500
   # candidates x 20 steps x 3 iterations, each candidate's return the mean of 8 TS-inf particles
-  # (one per member), reached 114.3 running and 150.9 flipping (3 model seeds x 3 episodes)
-  # at 63-93 s per episode here; the in-model SAC below ran 5.5 and flipped 184.9 there
-  # (it flips further; the planner runs 21 times as far; on 5000 random transitions both fail).
-  # `evaluation.solver.kind=sac evaluation.model=method` restores the authors' evaluation.
+  # (one per member), each step's reward minus 1 x the spread of the candidate's particles (a
+  # pessimism that costs no extra prediction), reached 132.2 running and 169.8 flipping (3 model
+  # seeds x 3 episodes) at 42-54 s per episode here, and 32.0 running / 20.0 flipping on 5000
+  # fresh random transitions (without the penalty: 114.3 / 150.9 and -0.4 / 38.7);
+  # the in-model SAC below ran 5.5 and flipped 184.9 on the learnability data.
+  # `evaluation.solver.kind=sac evaluation.solver.penalty=0 evaluation.model=method` restores the
+  # authors' evaluation.
   model: ensemble
-  solver: {kind: mpc, particles: 8, candidates: 500, elites: 50, iterations: 3}
+  solver: {kind: mpc, particles: 8, candidates: 500, elites: 50, iterations: 3, penalty: 1.0, uncertainty: particles}
   # The in-model SAC of `evaluation.solver.kind=sac`.
   policy:
     episodes: 50

@@ -20,7 +20,11 @@
 # partial study has every method at seed 0 first and the two job slots stay busy.
 #   bash studies/evidence3.sh                 # JOBS=2 runs at a time, one torch thread each
 #   SEEDS="0" bash studies/evidence3.sh       # one seed's cells only
-#   python studies/report.py runs/evidence3 --out docs/results/evidence3 --partial
+# Run dirs do not outlive a session on the project's machines: archive each finished cell's
+# small files (results, coverage occupancy, timings) into the repository, where the report
+# reads them beside the run dirs:
+#   python studies/report.py runs/evidence3 --archive docs/results/evidence3/cells
+#   python studies/report.py docs/results/evidence3/cells --out docs/results/evidence3
 set -uo pipefail
 OUT=${OUT:-runs/evidence3}
 JOBS=${JOBS:-2}
@@ -47,12 +51,12 @@ mkdir -p "$OUT/logs"
     SAC) recipe=SAC; extra=("evaluation.policy.sac.hidden_sizes=[256,256]") ;;
     *) recipe=$name; extra=() ;;
   esac
-  if [ "$env" = panda ]; then scale=cpu; dir='"$OUT"'/Panda_$name/seed$seed; log=Panda_${name}_seed$seed
-  else scale=cpu20k; dir='"$OUT"'/$name/seed$seed; log=${name}_seed$seed; fi
+  if [ "$env" = panda ]; then scale=cpu; cell=Panda_$name; else scale=cpu20k; cell=$name; fi
+  dir='"$OUT"'/$cell/seed$seed; log=${cell}_seed$seed
   start=$(date +%s)
   if bmbrl run "$recipe" method="$name" env="$env" scale="$scale" seed="$seed" progress=false run_dir="$dir" \
       evaluation.episodes=3 "${extra[@]}" >> '"$OUT"'/logs/$log.log 2>&1; then
-    echo "$(date +%H:%M:%S) done   $log in $(( $(date +%s) - start )) s"
+    echo "$(date +%H:%M:%S) done   $cell seed $seed in $(( $(date +%s) - start )) s"
   else
-    echo "$(date +%H:%M:%S) FAILED $log (see '"$OUT"'/logs/$log.log)"
-  fi'
+    echo "$(date +%H:%M:%S) FAILED $cell seed $seed (see '"$OUT"'/logs/$log.log)"
+  fi' | tee -a "$OUT/study.log"

@@ -32,6 +32,8 @@ Usage::
     python studies/report.py runs/study_cpu --out docs/results
     python studies/report.py runs/study_20k --out docs/results/20k
     python studies/report.py runs/study_20k --out docs/results/20k --partial   # a study still running
+    python studies/report.py runs/evidence3 --archive docs/results/evidence3/cells  # keep finished cells
+    python studies/report.py docs/results/evidence3/cells --out docs/results/evidence3
 """
 
 from __future__ import annotations
@@ -78,33 +80,54 @@ def mean_std(values: list[float]) -> tuple[float, float]:
     return statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0
 
 
-def coverage_rows(all_runs: list[dict]) -> list[dict]:
-    states, steps = {}, defaultdict(set)
-    for run in all_runs:
-        if run["mode"] == "model_free" or not (run["dir"] / "transitions.bin").exists():
-            continue
+def occupancy(run: dict) -> dict[int, dict] | None:
+    """What the coverage tables read of a run: at each of its save steps and at its last, the
+    cell ids its next states occupy by then (``"cells"``, a sorted tensor) and its behaviour
+    counts. From the run's ``transitions.bin``, or from the ``occupancy.json`` that
+    :func:`archive` keeps of it; ``None`` for a run with neither or an env without a probe."""
+    import json
+
+    probe = get_probe(run["env"])
+    if probe is None or run["mode"] == "model_free":
+        return None
+    if (run["dir"] / "transitions.bin").exists():
         data = transitions(load_buffer(run["dir"]))
-        states[run["method"], run["env"], run["seed"]] = data
-        steps[run["env"]].update(range(run["save_every"], len(data) + 1, run["save_every"]))
+        n, out = len(data), {}
+        for step in sorted({*range(run["save_every"], n + 1, run["save_every"]), n} - {0}):
+            behaviours = {k: v for k, v in exploration_metrics(run["env"], data[:step]).items() if k not in ("transitions", "cells")}
+            out[step] = {"cells": probe.grid.occupied(data["next", "observation"][:step].reshape(step, -1)), **behaviours}
+        return out
+    if (run["dir"] / "occupancy.json").exists():
+        stored = json.loads((run["dir"] / "occupancy.json").read_text())
+        return {int(step): {**record, "cells": torch.tensor(record["cells"], dtype=torch.long)} for step, record in stored.items()}
+    return None
+
+
+def coverage_rows(all_runs: list[dict]) -> list[dict]:
+    records, steps = {}, defaultdict(set)
+    for run in all_runs:
+        if (occupied := occupancy(run)) is None:
+            continue
+        records[run["method"], run["env"], run["seed"]] = occupied
+        steps[run["env"]].update(s for s in occupied if s % run["save_every"] == 0)
     out = []
     for env in sorted(steps):
-        probe = get_probe(env)
-        if probe is None:
-            continue
         for step in sorted(steps[env]):
             # Random's reference: every cell any Random run of this env had reached by this step.
-            random_cells = [probe.grid.occupied(d["next", "observation"][:step]) for (m, e, _), d in states.items()
-                            if e == env and m.endswith("Random") and len(d) >= step]
+            random_cells = [r[step]["cells"] for (m, e, _), r in records.items() if e == env and m.endswith("Random") and step in r]
             reference = torch.unique(torch.cat(random_cells)) if random_cells else None
             per_method = defaultdict(list)
-            for (method, e, seed), data in sorted(states.items()):
-                if e == env and len(data) >= step:
-                    per_method[method].append(exploration_metrics(env, data[:step], reference=reference))
+            for (method, e, seed), r in sorted(records.items()):
+                if e == env and step in r:
+                    cells = r[step]["cells"]
+                    metrics = {"cells": int(cells.numel())}
+                    if reference is not None:
+                        metrics["beyond"] = int((~torch.isin(cells, reference)).sum())
+                    per_method[method].append({**metrics, **{k: v for k, v in r[step].items() if k != "cells"}})
             for method, metrics in sorted(per_method.items()):
                 row = {"env": env, "method": method, "step": step, "seeds": len(metrics)}
                 for key in metrics[0]:
-                    if key != "transitions":
-                        row[f"{key}_mean"], row[f"{key}_std"] = mean_std([m[key] for m in metrics])
+                    row[f"{key}_mean"], row[f"{key}_std"] = mean_std([m[key] for m in metrics])
                 out.append(row)
     return out
 
@@ -114,11 +137,9 @@ def seed_cells(all_runs: list[dict]) -> dict[tuple, float]:
     like :func:`seed_scores` so that an outside seed's coverage goes through :func:`extra_rows` too."""
     out = {}
     for run in all_runs:
-        if run["mode"] == "model_free" or not (run["dir"] / "transitions.bin").exists():
-            continue
-        data = transitions(load_buffer(run["dir"]))
-        if get_probe(run["env"]) is not None:
-            out[run["method"], "cells", len(data), run["seed"]] = float(exploration_metrics(run["env"], data)["cells"])
+        if (occupied := occupancy(run)) is not None:
+            last = max(occupied)
+            out[run["method"], "cells", last, run["seed"]] = float(occupied[last]["cells"].numel())
     return out
 
 
@@ -321,6 +342,45 @@ def outside_seed_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The small files of a run dir that the report reads (besides its transitions).
+ARCHIVED = ("config.yaml", "evaluation.csv", "summary.csv", "exploration.json")
+
+
+def archive(study: pathlib.Path, dest: pathlib.Path) -> list[pathlib.Path]:
+    """Keeps what the report reads of every complete run of ``study`` in ``dest``, in the same
+    layout: its small files (:data:`ARCHIVED`), its coverage (:func:`occupancy`, as
+    ``occupancy.json``), the lines of its cell log that :func:`evaluation_seconds` reads, and the
+    study log's lines. A study whose run dirs will not outlive a session keeps its finished
+    cells this way (``python studies/report.py <study> --archive <dest>``), and the report reads
+    ``dest`` as a study; held-out errors, which need the buffers, are left out there. Returns
+    the archived run dirs."""
+    import json
+    import re
+
+    done = []
+    for run in runs(study):
+        target = dest / run["dir"].relative_to(study)
+        target.mkdir(parents=True, exist_ok=True)
+        for name in ARCHIVED:
+            if (run["dir"] / name).exists():
+                (target / name).write_bytes((run["dir"] / name).read_bytes())
+        if (occupied := occupancy(run)) is not None:
+            stored = {str(step): {**r, "cells": r["cells"].tolist()} for step, r in occupied.items()}
+            (target / "occupancy.json").write_text(json.dumps(stored, separators=(",", ":")) + "\n")
+        log = study / "logs" / f"{run['dir'].parent.name}_seed{run['seed']}.log"
+        if log.exists():
+            wanted = re.compile(r"pipelines\.evaluation: step \d+|SAC on '|^\d{4}-\d\d-\d\d ")
+            (dest / "logs").mkdir(parents=True, exist_ok=True)
+            (dest / "logs" / log.name).write_text("".join(line for line in log.read_text().splitlines(keepends=True)
+                                                          if wanted.search(line)))
+        done.append(target)
+    if (study / "study.log").exists():
+        kept = (dest / "study.log").read_text().splitlines(keepends=True) if (dest / "study.log").exists() else []
+        new = [line for line in (study / "study.log").read_text().splitlines(keepends=True) if line not in kept]
+        (dest / "study.log").write_text("".join(kept + new))
+    return done
+
+
 def write_csv(rows: list[dict], path: pathlib.Path) -> None:
     fields = list(dict.fromkeys(k for r in rows for k in r))
     with path.open("w", newline="") as f:
@@ -497,9 +557,14 @@ def main(argv=None) -> None:
     parser.add_argument("study", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/results"))
     parser.add_argument("--partial", action="store_true", help="report a running study: every run dir as it stands")
+    parser.add_argument("--archive", type=pathlib.Path, help="only keep the study's complete runs in this folder (see archive())")
     parser.add_argument("--extra-seeds", type=int, nargs="*", default=[3],
                         help="seeds of the outside-seed re-runs: tabled against the study's spread, not pooled with it")
     args = parser.parse_args(argv)
+    if args.archive is not None:
+        kept = archive(args.study, args.archive)
+        print(f"{len(kept)} complete runs archived in {args.archive}")
+        return
     args.out.mkdir(parents=True, exist_ok=True)
     every_run = runs(args.study, partial=args.partial)
     all_runs = [r for r in every_run if r["seed"] not in args.extra_seeds]

@@ -143,3 +143,45 @@ def test_an_outside_seed_coverage_is_tabled_against_the_study_seeds(report, tmp_
     # The coverage table gives each seed's cells beside the mean ± std.
     tables = report.markdown_tables(report.coverage_rows(study), [], [], cells=cells)
     assert "| LapMCEnt | 3 | 2.0 ± 0.8 [1, 2, 3] |" in tables
+
+
+def test_a_study_archived_without_its_buffers_reports_the_same(report, tmp_path):
+    from tensordict import TensorDict
+
+    from torchrl_bmbrl.storage.transition_log import TransitionLog
+
+    study = tmp_path / "study"
+    for method, velocities in (("Random", [0.0, 0.0, 100.0, 0.0]), ("LapMCEnt", [-100.0, 0.0, 100.0, 50.0])):
+        for seed in (0, 1):
+            make_run(study, method, seed, steps=(2, 4), episodes=1)
+            run = study / method / f"seed{seed}"
+            config = (run / "config.yaml").read_text().replace("save_every: 1000", "save_every: 2")
+            (run / "config.yaml").write_text(config)
+            log = None
+            for v in velocities[seed:] + velocities[:seed]:
+                nxt = torch.zeros(17)
+                nxt[8] = v
+                step = TensorDict({"observation": torch.zeros(17), "action": torch.zeros(6),
+                                   "next": {"observation": nxt, "reward": torch.zeros(1)}}, [])
+                log = log or TransitionLog.create(run, step, meta={"env": "HalfCheetah-v5"})
+                log.append(step)
+            log.close()
+    make_run(study, "MAX", 0, steps=(2, 4), episodes=1, missing=1)  # incomplete: not archived
+    (study / "study.log").write_text("22:00:00 done   LapMCEnt seed 1 in 60 s\n")
+    cells = tmp_path / "cells"
+    report.main([str(study), "--archive", str(cells)])
+    report.main([str(cells), "--archive", str(tmp_path / "again")])  # an archive archives as a study
+    assert sorted(p.relative_to(cells).as_posix() for p in cells.glob("*/seed*")) == [
+        "LapMCEnt/seed0", "LapMCEnt/seed1", "Random/seed0", "Random/seed1"]
+    assert not list(cells.rglob("transitions.bin")) and (cells / "study.log").read_text() == (study / "study.log").read_text()
+    import shutil
+
+    shutil.rmtree(study / "MAX")
+    # --partial: no evaluation model is fitted for the held-out errors (the archive has none).
+    for source, out in ((study, tmp_path / "from_runs"), (cells, tmp_path / "from_cells")):
+        report.main([str(source), "--out", str(out), "--extra-seeds", "--partial"])
+    for name in ("coverage.csv", "returns.csv", "returns_per_seed.csv", "paired.csv", "cost.csv"):
+        assert (tmp_path / "from_runs" / name).read_text() == (tmp_path / "from_cells" / name).read_text(), name
+    coverage = {(r["method"], int(r["step"])): r for r in read(tmp_path / "from_cells" / "coverage.csv")}
+    # LapMCEnt's 4 velocities fall in 3 cells at step 4 in both seeds; Random's in 2.
+    assert coverage["LapMCEnt", 4]["cells_mean"] == "3" and coverage["Random", 4]["cells_mean"] == "2"

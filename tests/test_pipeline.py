@@ -130,12 +130,26 @@ def test_a_run_dir_saved_by_an_older_schema_resumes(tmp_path):
 
 @pytest.mark.parametrize("kind", ["laplace", "dropout"])
 def test_exploration_runs_with_each_model(tmp_path, kind):
-    ExplorationRun(tiny(tmp_path, kind=kind, steps=30)).run()
-    assert len(load_buffer(tmp_path)) == 30
+    ExplorationRun(tiny(tmp_path / "active", kind=kind, steps=30)).run()
+    ExplorationRun(tiny(tmp_path / "random", "exploration.mode=random", steps=30)).run()
+    active, random = (transitions(load_buffer(tmp_path / name)) for name in ("active", "random"))
+    assert len(active) == 30
+    # Both start from the seed's random warm-up (20 steps); after it the model's agent acts.
+    torch.testing.assert_close(active["action"][:20], random["action"][:20])
+    assert (active["action"][20:] - random["action"][20:]).abs().amax(-1).min() > 1e-3
 
 
 def test_reactive_and_random_modes(tmp_path):
-    ExplorationRun(tiny(tmp_path / "perx", "exploration.mode=reactive", "exploration.utility.name=prediction_error", steps=30)).run()
+    def scalars(run):
+        return {p.stem for p in (run / "logs").rglob("*.csv")}
+
+    perx, active = tmp_path / "perx", tmp_path / "active"
+    ExplorationRun(tiny(perx, "exploration.mode=reactive", "exploration.utility.name=prediction_error", "logger=csv",
+                        steps=30)).run()
+    ExplorationRun(tiny(active, "logger=csv", steps=30)).run()
+    # Reactive: agents trained on the relabelled real data only, with no imagined episode.
+    assert "utility_real_mean" in scalars(perx) and "utility_real_mean" in scalars(active)
+    assert "imagined_return" in scalars(active) and "imagined_return" not in scalars(perx)
     ExplorationRun(tiny(tmp_path / "random", "exploration.mode=random", steps=30)).run()
     a = transitions(load_buffer(tmp_path / "random"))
     assert (a["action"].abs() <= 1).all() and a["action"].std() > 0.3

@@ -33,6 +33,7 @@ Usage::
     python studies/report.py runs/study_20k --out docs/results/20k
     python studies/report.py runs/study_20k --out docs/results/20k --partial   # a study still running
     python studies/report.py runs/evidence3 --archive docs/results/evidence3/cells  # keep finished cells
+    python studies/report.py - --out docs/results/20k --replot   # the figures again, from the CSVs
     python studies/report.py docs/results/evidence3/cells --out docs/results/evidence3
 """
 
@@ -397,8 +398,8 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
     import matplotlib.pyplot as plt
 
     panels = [(env, field) for env in sorted({r["env"] for r in rows}) for field in ("cells", "beyond")]
-    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
-    for ax, (env, field) in zip(axes[0], panels):
+    fig, axes = panel_grid(plt, len(panels), width=6.0, height=4.2)
+    for ax, (env, field) in zip(axes, panels):
         lines = defaultdict(list)
         for r in rows:
             if r["env"] == env and f"{field}_mean" in r:
@@ -410,6 +411,17 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
         label_axes(ax, f"{env}: {'occupied cells' if field == 'cells' else 'cells no Random run reached'}",
                    "real steps", "cells (mean ± std over seeds)")
     save_figure(fig, path)
+
+
+def panel_grid(plt, n: int, *, width: float, height: float):
+    """A figure of ``n`` panels, two to a row: a page shows it at a readable size. Returns the
+    figure and its ``n`` axes (a spare cell of an odd count is hidden)."""
+    cols = min(2, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, list(axes.flat[:n])
 
 
 def label_axes(ax, title: str, xlabel: str, ylabel: str) -> None:
@@ -431,30 +443,42 @@ def save_figure(fig, path: pathlib.Path) -> None:
 def plot_seed_returns(scores: dict[tuple, float], path: pathlib.Path) -> None:
     """Task score vs real steps, one panel per task: each method's mean ± std over seeds, each
     seed a thin line, and the authors' published LapMCEnt points (stars) where they exist."""
+    lines = defaultdict(dict)
+    for method, task in sorted({(m, t) for m, t, _, _ in scores}):
+        cells = {(s, k): v for (m, t, s, k), v in scores.items() if (m, t) == (method, task)}
+        steps = sorted({s for s, _ in cells})
+        stats = [mean_std([v for (s2, _), v in cells.items() if s2 == s]) for s in steps]
+        seeds = [sorted((s, v) for (s, k), v in cells.items() if k == seed) for seed in sorted({k for _, k in cells})]
+        lines[task][method] = (steps, [a for a, _ in stats], [b for _, b in stats], seeds)
+    draw_returns(lines, path)
+
+
+def draw_returns(lines: dict, path: pathlib.Path) -> None:
+    """``lines[task][method] = (steps, means, stds, per-seed point lists)``, drawn as
+    :func:`plot_seed_returns` says (a summary without seeds has no thin lines)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = sorted({t for _, t, _, _ in scores})
-    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4.2), squeeze=False)
-    for ax, task in zip(axes[0], tasks):
-        methods = sorted({m for m, t, _, _ in scores if t == task})
-        for method in methods:
-            cells = {(s, k): v for (m, t, s, k), v in scores.items() if (m, t) == (method, task)}
-            steps = sorted({s for s, _ in cells})
-            stats = [mean_std([v for (s2, _), v in cells.items() if s2 == s]) for s in steps]
-            y, sd = [a for a, _ in stats], [b for _, b in stats]
+    tasks = sorted(lines)
+    fig, axes = panel_grid(plt, len(tasks), width=6.0, height=4.5)
+    for ax, task in zip(axes, tasks):
+        for method, (steps, y, sd, seeds) in sorted(lines[task].items()):
             (line,) = ax.plot(steps, y, marker="o", markersize=3, lw=1.8, label=method)
             ax.fill_between(steps, [a - b for a, b in zip(y, sd)], [a + b for a, b in zip(y, sd)], color=line.get_color(), alpha=0.12)
-            for seed in sorted({k for _, k in cells}):
-                points = sorted((s, v) for (s, k), v in cells.items() if k == seed)
+            for points in seeds:
                 ax.plot(*zip(*points), color=line.get_color(), lw=0.7, alpha=0.45)
-        authors = sorted((s, v) for (t, s), v in AUTHORS.items() if t == task)
+        # The authors' points and the zero line only where the study's own data reach: a 2k
+        # study's panels are not stretched to 20k, a Panda score's to 0.
+        last = max(s for steps, *_ in lines[task].values() for s in steps)
+        authors = sorted((s, v) for (t, s), v in AUTHORS.items() if t == task and s <= last)
         if authors:
             ax.plot(*zip(*authors), linestyle="none", marker="*", markersize=11, color="black",
                     label="authors' LapMCEnt (one run, paper sizes)")
-        ax.axhline(0.0, color="grey", lw=0.6)
+        low, high = ax.get_ylim()
+        if low < 0 < high:
+            ax.axhline(0.0, color="grey", lw=0.6)
         label_axes(ax, f"{task}: task score vs real steps", "real steps (SAC: on this task)", "sum of the 100-step episode's rewards")
     save_figure(fig, path)
 
@@ -547,6 +571,29 @@ def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict], *, sc
     return "\n".join(lines)
 
 
+def replot(out: pathlib.Path) -> None:
+    """Redraws ``coverage.png`` and ``returns.png`` of a report folder from its own CSVs (the
+    same figures as a full report, for a study whose run dirs are gone)."""
+    def number(value: str):
+        return float(value) if value not in ("", None) else None
+
+    if (out / "coverage.csv").exists():
+        cov = [{k: (v if k in ("env", "method") else int(v) if k in ("step", "seeds") else number(v))
+                for k, v in r.items() if v != ""} for r in read_rows(out / "coverage.csv")]
+        plot_coverage(cov, out / "coverage.png")
+    if (out / "returns_per_seed.csv").exists():
+        scores = {(r["method"], r["task"], int(r["step"]), int(r["seed"])): float(r["score"])
+                  for r in read_rows(out / "returns_per_seed.csv")}
+        plot_seed_returns(scores, out / "returns.png")
+    elif (out / "returns.csv").exists():  # an older report kept only the summary
+        lines = defaultdict(dict)
+        for method, task in sorted({(r["method"], r["task"]) for r in read_rows(out / "returns.csv")}):
+            rows = sorted((int(r["step"]), float(r["mean"]), float(r["std"])) for r in read_rows(out / "returns.csv")
+                          if (r["method"], r["task"]) == (method, task))
+            lines[task][method] = ([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows], [])
+        draw_returns(lines, out / "returns.png")
+
+
 def main(argv=None) -> None:
     import logging
 
@@ -557,6 +604,8 @@ def main(argv=None) -> None:
     parser.add_argument("study", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/results"))
     parser.add_argument("--partial", action="store_true", help="report a running study: every run dir as it stands")
+    parser.add_argument("--replot", action="store_true",
+                        help="only redraw the figures of --out from its coverage.csv and returns_per_seed.csv")
     parser.add_argument("--archive", type=pathlib.Path, help="only keep the study's complete runs in this folder (see archive())")
     parser.add_argument("--extra-seeds", type=int, nargs="*", default=[3],
                         help="seeds of the outside-seed re-runs: tabled against the study's spread, not pooled with it")
@@ -564,6 +613,9 @@ def main(argv=None) -> None:
     if args.archive is not None:
         kept = archive(args.study, args.archive)
         print(f"{len(kept)} complete runs archived in {args.archive}")
+        return
+    if args.replot:
+        replot(args.out)
         return
     args.out.mkdir(parents=True, exist_ok=True)
     every_run = runs(args.study, partial=args.partial)

@@ -129,3 +129,18 @@ def test_trainers_hold_under_a_third_of_the_package():
     lines = {p: len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
     trainers = sum(n for p, n in lines.items() if "trainers" in p.relative_to(PACKAGE).parts)
     assert trainers < sum(lines.values()) / 3, (trainers, sum(lines.values()))
+
+
+def test_no_seed_arithmetic_in_the_package():
+    # Every draw comes from a named stream of seeding.py (keyed by seed, stream, step, index):
+    # `seed + step` collides across seeds (seed 0 at step 1 is seed 1 at step 0).
+    def is_seed(node):
+        name = node.id if isinstance(node, ast.Name) else node.attr if isinstance(node, ast.Attribute) else ""
+        return name == "seed" or name.endswith("_seed")
+
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.BinOp) and (is_seed(node.left) or is_seed(node.right)):
+                found.append(f"{path.relative_to(PACKAGE)}:{node.lineno}: {ast.unparse(node)}")
+    assert not found, found

@@ -1,6 +1,6 @@
 """Explicit random streams: one :class:`torch.Generator` per purpose, made from the run's seed.
 
-A run draws from named streams (:data:`STREAMS`): the real env's warm-up actions, the world
+A run draws from named streams (:data:`STREAMS`): the real env's resets and noise, its warm-up actions, the world
 model's initial weights, its fits (minibatch order, training noise, re-initialisation), its
 posterior and dropout samples, the imagined env, and SAC's own draws. Each stream at a real
 step is its own generator, derived from ``(seed, stream, step)`` alone
@@ -39,7 +39,7 @@ import torch
 
 #: The named streams of a run.
 STREAMS = ("warmup", "model_init", "model_fit", "posterior", "imagination", "sac", "act", "evaluation", "evaluation_env",
-           "evaluation_fit")
+           "evaluation_fit", "real_env")
 
 
 def stream_seed(seed: int, stream: str, step: int = 0, index: int = 0) -> int:

@@ -26,7 +26,7 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.pipelines.planning import fit_model, plan_in_model, relabel, train_reactive
-from torchrl_bmbrl.seeding import drawing_from, stream_generator
+from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
 from torchrl_bmbrl.solvers import MPCPolicy, action_bounds
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.storage.loggers import make_logger
@@ -109,7 +109,8 @@ class ExplorationRun:
         self.device = torch.device(cfg.device)
         ex = cfg.exploration
         self.env = make_env(
-            cfg.env, seed=cfg.seed, observation_noise_std=ex.observation_noise, max_episode_steps=ex.episode_length
+            cfg.env, seed=stream_seed(cfg.seed, "real_env"), observation_noise_std=ex.observation_noise,
+            max_episode_steps=ex.episode_length,
         )
         self.observation_dim = self.env.observation_spec["observation"].shape[-1]
         self.action_dim = self.env.action_spec.shape[-1]
@@ -171,7 +172,7 @@ class ExplorationRun:
         cfg, ex = self.cfg, self.cfg.exploration
         step = self._prepare_run_dir()
         metrics = self.metrics = make_logger(cfg, self.run_dir, "explore")
-        self.env.set_seed(cfg.seed + step)
+        self.env.set_seed(stream_seed(cfg.seed, "real_env", step))  # a resumed run reseeds where it stopped
         try:
             if step < ex.steps:
                 self.trainer = self.make_trainer(step)
@@ -345,7 +346,7 @@ class ExplorationRun:
         losses = []
         for attempt, reinit in enumerate((ex.model.reinitialize, True)):
             try:
-                losses = fit_model(model, data, ex.model, seed=cfg.seed * 1_000_003 + step + attempt, reinitialize=reinit)
+                losses = fit_model(model, data, ex.model, seed=stream_seed(cfg.seed, "model_fit", step, attempt), reinitialize=reinit)
                 with torch.no_grad():
                     pred = model.predict(probe["observation"], probe["action"])
                 if not (torch.isfinite(pred.loc).all() and torch.isfinite(pred.var).all()):
@@ -419,7 +420,7 @@ class ExplorationRun:
             elif ex.mode == "active":
                 agent, stats = plan_in_model(
                     model, start_states, self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
-                    device=self.device, seed=cfg.seed + step,
+                    device=self.device, seed=stream_seed(cfg.seed, "imagination", step),
                 )
             else:
                 agent, stats = train_reactive(model, self.env.action_spec, ex.policy, relabelled, device=self.device)

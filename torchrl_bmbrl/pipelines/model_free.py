@@ -16,7 +16,7 @@ from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
-from torchrl_bmbrl.seeding import drawing_from, stream_generator
+from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
 from torchrl_bmbrl.storage.buffers import save_buffer
 from torchrl_bmbrl.storage.loggers import make_logger
 from torchrl_bmbrl.storage.results import append_rows, read_rows, rename_legacy_tasks, write_summary
@@ -65,12 +65,15 @@ class ModelFreeTrainer:
             if all((s, task.name) in done for s in ev.steps):
                 continue
             # TorchRL's SAC and collector draw from torch's default generator: here, from this stream.
-            with drawing_from(stream_generator(cfg.seed, "sac", index=ev.tasks.index(task_name), device=self.device)):
+            index = ev.tasks.index(task_name)
+            with drawing_from(stream_generator(cfg.seed, "sac", index=index, device=self.device)):
                 env = TransformedEnv(
-                    make_env(task.env_id, seed=cfg.seed, max_episode_steps=task.episode_length, **task.env_kwargs),
+                    make_env(task.env_id, seed=stream_seed(cfg.seed, "real_env", index=index), max_episode_steps=task.episode_length,
+                             **task.env_kwargs),
                     TaskReward(task),
                 )
-                eval_env = make_env(task.env_id, seed=cfg.seed + 1, max_episode_steps=task.episode_length, **task.env_kwargs)
+                eval_env = make_env(task.env_id, seed=stream_seed(cfg.seed, "evaluation_env", index=index),
+                                    max_episode_steps=task.episode_length, **task.env_kwargs)
                 sac = sac_config(ev.policy)
                 sac = dataclasses.replace(sac, replay_capacity=min(sac.replay_capacity, ex.steps))
                 agent = make_sac(env.observation_spec["observation"].shape[-1], env.action_spec, config=sac, device=self.device,

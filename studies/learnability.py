@@ -4,7 +4,7 @@ Before the 20k study compares what methods explored, this check trains the task 
 data no explorer chose: a model fitted on ~20k varied real transitions, the first 10k of a
 Random run and the last 5k of a model-free SAC run on each task (the SAC runs' most skilled
 steps, running and flipping). Each budget of a ladder then trains the usual evaluation, the
-study's evaluation pipeline unchanged (``EvaluationTrainer``: the ensemble fitted for
+study's evaluation pipeline unchanged (``EvaluationRun``: the ensemble fitted for
 ``evaluation.epochs``, a fresh task agent per real episode, pre-filled with the task-rewarded
 real data, imagined episodes from the episode's reset state), and runs it in the real env. A
 budget whose returns stay negative here cannot show a difference between explorers either.
@@ -36,9 +36,9 @@ from tensordict import TensorDict
 
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.pipelines.commands import start as start_run
-from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+from torchrl_bmbrl.pipelines.evaluation import EvaluationRun
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-from torchrl_bmbrl.pipelines.model_free import ModelFreeTrainer
+from torchrl_bmbrl.pipelines.model_free import ModelFreeRun
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, load_buffer, transitions
 from torchrl_bmbrl.storage.results import read_rows
 from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
@@ -108,7 +108,7 @@ def main() -> None:
     tasks = list(random_cfg.evaluation.tasks)
     start_run(random_cfg)  # one torch thread, as the study's runs
     ExplorationRun(random_cfg).run()
-    ModelFreeTrainer(load_config("SAC", [*common, *SAC_OVERRIDES, f"run_dir={sac_dir}"])).run()
+    ModelFreeRun(load_config("SAC", [*common, *SAC_OVERRIDES, f"run_dir={sac_dir}"])).run()
     varied = args.out / "varied"
     n = mixed_buffer(random_dir, sac_dir, varied, env=random_cfg.env, tasks=tasks)
     logger.info("varied buffer: %d transitions", n)
@@ -126,7 +126,7 @@ def main() -> None:
                                      "evaluation.episodes=3"])
         start = time.perf_counter()
         done_before = len(read_rows(run_dir / "evaluation.csv"))
-        results = EvaluationTrainer(cfg).run()
+        results = EvaluationRun(cfg).run()
         elapsed = time.perf_counter() - start
         new = len(results) - done_before
         timing = run_dir / "seconds_per_agent.txt"

@@ -4,7 +4,7 @@ Each solver of :data:`SOLVERS` (``evaluation.solver`` / ``evaluation.policy`` ov
 ``scale=cpu20k``) is scored on fixed data: the evaluation model of ``scale=cpu20k`` (an
 8-member 2 x 128 ensemble, 60 epochs) is fitted on the data with each evaluation seed, and
 each task is scored on real episodes exactly as the evaluation pipeline scores them
-(:meth:`~torchrl_bmbrl.pipelines.evaluation.EvaluationTrainer.score_episode`'s streams: reset,
+(:meth:`~torchrl_bmbrl.pipelines.evaluation.EvaluationRun.score_episode`'s streams: reset,
 solve, run). The data sets:
 
 - ``learnability``: the ~20k varied transitions of ``studies/learnability.py`` (seed 10; run

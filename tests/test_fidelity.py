@@ -20,7 +20,7 @@ from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.objectives import WorldModelLoss
 from torchrl_bmbrl.pipelines import evaluation as evaluation_module
 from torchrl_bmbrl.pipelines import planning as planning_module
-from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer, evaluation_model_config
+from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, evaluation_model_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.pipelines.planning import relabel
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
@@ -116,7 +116,7 @@ def test_evaluation_actors_start_from_the_real_episode_reset_state(tmp_path, mon
         return original(env, policy, task, device=device, tensordict=tensordict)
 
     monkeypatch.setattr(evaluation_module, "run_real_episode", recording)
-    EvaluationTrainer(cfg).run()
+    EvaluationRun(cfg).run()
     assert len(episodes) == 2
     assert not torch.equal(episodes[0]["reset"], episodes[1]["reset"])
     for episode in episodes:
@@ -212,7 +212,7 @@ def test_evaluation_agent_prefills_task_rewards_and_keeps_its_replay(tmp_path, u
         return agent, stats
 
     monkeypatch.setattr(planning_module, "plan_in_model", recording)
-    EvaluationTrainer(cfg).run()
+    EvaluationRun(cfg).run()
     real = transitions(load_buffer(tmp_path))[:30]
     task = get_task("halfcheetah-running")
     expected = task.reward(real["observation"], real["action"], real["next", "observation"]).unsqueeze(-1)
@@ -333,7 +333,7 @@ def test_evaluation_model_is_the_methods_own_unless_asked_for_the_ensemble(tmp_p
     monkeypatch.setattr(evaluation_module, "make_model", recording)
     cfg = tiny(tmp_path, "evaluation.episodes=1", kind="dropout", steps=21)
     ExplorationRun(cfg).run()
-    EvaluationTrainer(cfg).run()
+    EvaluationRun(cfg).run()
     assert built == [("dropout", 3)]
 
 
@@ -443,7 +443,7 @@ def test_the_evaluation_model_starts_from_the_explorations_last_carried_hyperpar
         return original(model, data, model_cfg, **kwargs)
 
     monkeypatch.setattr(evaluation_module, "fit_model", recording)
-    EvaluationTrainer(cfg).run()  # evaluation at step 40: the values of the refit at 30
+    EvaluationRun(cfg).run()  # evaluation at step 40: the values of the refit at 30
     assert seen == [pytest.approx((float(rows[30]["prior_precision"]), float(rows[30]["noise_std"])))]
     assert seen[0] != pytest.approx((5.0, 1.0))
 
@@ -613,7 +613,7 @@ def test_an_entropy_methods_task_policies_imagine_with_the_moment_matched_predic
         original(self, *args, **kwargs)
 
     monkeypatch.setattr(BayesianModelEnv, "__init__", recording)
-    EvaluationTrainer(cfg).run()
+    EvaluationRun(cfg).run()
     assert built == ["moments"]
     # Random is evaluated with MAX's model, which imagines with TS1 (the quickstart's comparison).
     (random,) = comparison_configs(load_config("quickstart"))

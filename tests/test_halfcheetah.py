@@ -196,9 +196,9 @@ def test_an_env_without_tasks_explores_but_its_evaluation_refuses_another_envs_t
     import corridor
 
     from torchrl_bmbrl.envs import register_env
-    from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+    from torchrl_bmbrl.pipelines.evaluation import EvaluationRun
 
     register_env("toy-untasked", lambda **kw: corridor.Corridor(), overwrite=True)
     cfg = load_config("Random", ["env=toy-untasked", f"run_dir={tmp_path}", "progress=false", "logger=none"])
     with pytest.raises(ValueError, match=r"'halfcheetah-running' runs in '\S+MagellanHalfCheetah-v5', but the model learns env 'toy-untasked'"):
-        EvaluationTrainer(cfg)
+        EvaluationRun(cfg)

@@ -8,7 +8,7 @@ import torch
 
 from torchrl_bmbrl.configs.recipes import ConfigError, load_config
 from torchrl_bmbrl.envs.tasks import get_task
-from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+from torchrl_bmbrl.pipelines.evaluation import EvaluationRun
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 
@@ -93,17 +93,17 @@ def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_
         ExplorationRun(tiny(tmp_path, "seed=3", steps=50)).run()
 
     cfg = tiny(tmp_path, steps=50)
-    rows = EvaluationTrainer(cfg).run()
+    rows = EvaluationRun(cfg).run()
     assert len(rows) == 1 * 2 * 2  # steps x tasks x episodes
     keys = {(r["step"], r["method"], r["task"], r["episode"]) for r in rows}
     assert len(keys) == len(rows)
     with open(tmp_path / "evaluation.csv") as f:
         assert next(csv.reader(f)) == ["step", "method", "task", "episode", "return"]
     # Re-running skips what is done; an interrupted evaluation computes only what is missing.
-    assert len(EvaluationTrainer(cfg).run()) == 4
+    assert len(EvaluationRun(cfg).run()) == 4
     lines = (tmp_path / "evaluation.csv").read_text().splitlines()
     (tmp_path / "evaluation.csv").write_text("\n".join(lines[:-1]) + "\n")
-    rows = EvaluationTrainer(cfg).run()
+    rows = EvaluationRun(cfg).run()
     assert len(rows) == 4 and len({(r["task"], r["episode"]) for r in rows}) == 4
     # The recomputed episode draws from its own stream, (seed, "evaluation", step, episode): the
     # same task agent and the same score as the uninterrupted evaluation's.
@@ -194,7 +194,7 @@ def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_pa
         *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
     ])
     ExplorationRun(cfg).run()
-    rows = EvaluationTrainer(cfg).run()
+    rows = EvaluationRun(cfg).run()
     assert sorted(r["task"] for r in rows) == ["panda-move-block", "panda-push-button"]
     # The paper's Panda score is the best reward of the episode, within the rewards' range.
     assert all(0.0 <= float(r["return"]) <= 100.0 for r in rows)
@@ -202,16 +202,16 @@ def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_pa
 
 
 def test_model_free_sac_baseline_writes_the_evaluation_csv(tmp_path):
-    from torchrl_bmbrl.pipelines.model_free import ModelFreeTrainer
+    from torchrl_bmbrl.pipelines.model_free import ModelFreeRun
 
     cfg = load_config("SAC", [
         f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=60", "exploration.warmup_steps=20",
         "evaluation.steps=[30,60]", "evaluation.episodes=1", "evaluation.tasks=[halfcheetah-running]",
         "evaluation.policy.sac.hidden_sizes=[16]", "evaluation.policy.sac.batch_size=16",
     ])
-    rows = ModelFreeTrainer(cfg).run()
+    rows = ModelFreeRun(cfg).run()
     assert [(int(r["step"]), r["task"], r["method"]) for r in rows] == [(30, "halfcheetah-running", "SAC"), (60, "halfcheetah-running", "SAC")]
-    assert len(ModelFreeTrainer(cfg).run()) == 2  # done steps are not trained again
+    assert len(ModelFreeRun(cfg).run()) == 2  # done steps are not trained again
     assert load_config(tmp_path / "config.yaml").method == "SAC"  # its settings beside its results
     # The real transitions it learned from, in order: each step starts where the last ended
     # (within an episode), rewarded by the task.

@@ -294,13 +294,13 @@ def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     from PIL import Image
 
     from torchrl_bmbrl.envs.tasks import get_task
-    from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer, make_episode_env
+    from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, make_episode_env
     from torchrl_bmbrl.storage.loggers import make_logger
 
     cfg = load_config("quickstart", [f"run_dir={tmp_path}", "evaluation.video=true", "evaluation.solver.kind=mpc",
                                      "evaluation.solver.candidates=8", "evaluation.solver.elites=2",
                                      "evaluation.solver.iterations=1", "evaluation.solver.horizon=2"])
-    trainer = EvaluationTrainer(cfg)
+    trainer = EvaluationRun(cfg)
     trainer.metrics = make_logger(cfg, tmp_path, "evaluate")
     task = get_task("halfcheetah-running")
     data = make_env(task.env_id, seed=0).rollout(40, break_when_any_done=False).reshape(-1)

@@ -417,7 +417,7 @@ def validate(cfg: DictConfig | RunConfig) -> None:
             fail("evaluation.tasks", task, f"registered task names {list_tasks()}")
         own = [name for name in list_tasks() if get_task(name).env_id == cfg.env]
         # A task scores episodes of its own env with a model of cfg.env's states. An env without
-        # registered tasks may still explore; its evaluation refuses the task (EvaluationTrainer).
+        # registered tasks may still explore; its evaluation refuses the task (EvaluationRun).
         if own and get_task(task).env_id != cfg.env:
             option = env_options().get(cfg.env)
             hint = f" (env={option} selects them)" if option else ""

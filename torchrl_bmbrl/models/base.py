@@ -243,7 +243,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         ``train_batches``), so every step sees ``batch_size`` rows.
 
         Args:
-            trainer: the :class:`~torchrl_bmbrl.trainers.world_model.WorldModelTrainer` of this
+            trainer: the :class:`~torchrl_bmbrl.models.fitting.WorldModelFitter` of this
                 fit: its ``loss_module`` scores a minibatch, its ``step(loss)`` takes an
                 optimiser step.
             x, t: the normalised training inputs and targets.
@@ -310,16 +310,16 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         max_updates: int | None = None,
     ) -> list[float]:
         """Fits the normaliser and the model on transitions: one
-        :class:`~torchrl_bmbrl.trainers.world_model.WorldModelTrainer` run (see its
-        :meth:`~torchrl_bmbrl.trainers.world_model.WorldModelTrainer.fit` for the arguments).
+        :class:`~torchrl_bmbrl.models.fitting.WorldModelFitter` run (see its
+        :meth:`~torchrl_bmbrl.models.fitting.WorldModelFitter.fit` for the arguments).
 
         Returns:
             The mean training loss of each epoch.
         """
         # The trainer builds on the models (it calls their fit hooks): imported where both are complete.
-        from torchrl_bmbrl.trainers.world_model import WorldModelTrainer
+        from torchrl_bmbrl.models.fitting import WorldModelFitter
 
-        trainer = WorldModelTrainer(self, lr=lr, weight_decay=weight_decay, grad_clip=grad_clip, train_noise=train_noise)
+        trainer = WorldModelFitter(self, lr=lr, weight_decay=weight_decay, grad_clip=grad_clip, train_noise=train_noise)
         return trainer.fit(data, epochs=epochs, batch_size=batch_size, reinitialize=reinitialize, seed=seed, max_updates=max_updates)
 
     def training_tensors(self, data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

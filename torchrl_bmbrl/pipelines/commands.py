@@ -73,9 +73,9 @@ def explore(cfg):
     returns its buffer (model-free: its evaluation rows)."""
     with locked_run_dir(cfg.run_dir, command="explore"):
         if cfg.exploration.mode == "model_free":
-            from torchrl_bmbrl.pipelines.model_free import ModelFreeTrainer
+            from torchrl_bmbrl.pipelines.model_free import ModelFreeRun
 
-            return ModelFreeTrainer(cfg).run()
+            return ModelFreeRun(cfg).run()
         from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 
         return ExplorationRun(cfg).run()
@@ -87,9 +87,9 @@ def evaluate(cfg) -> list[dict]:
         if cfg.exploration.mode == "model_free":
             logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
             return read_rows(pathlib.Path(cfg.run_dir) / "evaluation.csv")
-        from torchrl_bmbrl.pipelines.evaluation import EvaluationTrainer
+        from torchrl_bmbrl.pipelines.evaluation import EvaluationRun
 
-        return EvaluationTrainer(cfg).run()
+        return EvaluationRun(cfg).run()
 
 
 def report(cfg) -> str:

@@ -87,7 +87,7 @@ def fit_evaluation_model(cfg: RunConfig, data, *, step: int, run_dir: pathlib.Pa
     return model
 
 
-class EvaluationTrainer:
+class EvaluationRun:
     """Scores the exploration buffer of a run at chosen steps on each task: fit, solve, run.
 
     For every ``step`` in ``evaluation.steps``, **fit** the evaluation model on the first

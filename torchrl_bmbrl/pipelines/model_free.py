@@ -27,7 +27,7 @@ from torchrl_bmbrl.trainers.sac import make_sac_trainer
 logger = logging.getLogger(__name__)
 
 
-class ModelFreeTrainer:
+class ModelFreeRun:
     """SAC on the real env with the task reward, for ``exploration.steps`` real steps per task.
 
     This is the paper's model-free reference: it spends ``n_tasks × steps`` real steps where

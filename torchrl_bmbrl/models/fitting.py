@@ -1,6 +1,6 @@
-"""The world model's fit loop, a small trainer beside its loss (after mbrl-lib's ``ModelTrainer``).
+"""The world model's fit loop (after mbrl-lib's ``ModelTrainer``; a plain loop, not a TorchRL ``Trainer``).
 
-:class:`WorldModelTrainer` normalises the data once, runs minibatch epochs of
+:class:`WorldModelFitter` normalises the data once, runs minibatch epochs of
 :class:`~torchrl_bmbrl.objectives.WorldModelLoss` with one Adam optimiser and gradient
 clipping, and calls the model's fit hooks: ``_before_fit`` (which rows train, e.g. a Laplace
 validation split), ``_fit_epoch`` (how an epoch draws its minibatches: a deep ensemble gives
@@ -14,8 +14,8 @@ Example:
     >>> from torchrl_bmbrl.models import DeepEnsemble
     >>> data = TensorDict({"observation": torch.randn(64, 3), "action": torch.randn(64, 1),
     ...                    ("next", "observation"): torch.randn(64, 3)}, [64])
-    >>> trainer = WorldModelTrainer(DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,)), lr=1e-3)
-    >>> len(trainer.fit(data, epochs=3, batch_size=16, seed=0))
+    >>> fitter = WorldModelFitter(DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,)), lr=1e-3)
+    >>> len(fitter.fit(data, epochs=3, batch_size=16, seed=0))
     3
 """
 
@@ -33,7 +33,7 @@ from torchrl_bmbrl.objectives.world_model import WorldModelLoss, check_train_noi
 logger = logging.getLogger(__name__)
 
 
-class WorldModelTrainer:
+class WorldModelFitter:
     """Fits a Bayesian world model on transitions with :class:`~torchrl_bmbrl.objectives.WorldModelLoss`.
 
     Args:

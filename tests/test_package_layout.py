@@ -144,3 +144,18 @@ def test_no_seed_arithmetic_in_the_package():
             if isinstance(node, ast.BinOp) and (is_seed(node.left) or is_seed(node.right)):
                 found.append(f"{path.relative_to(PACKAGE)}:{node.lineno}: {ast.unparse(node)}")
     assert not found, found
+
+
+def test_every_class_named_trainer_is_a_torchrl_trainer():
+    import importlib
+    import inspect
+
+    from torchrl.trainers import Trainer
+
+    named = []
+    for module in sorted(_modules()):
+        for name, obj in inspect.getmembers(importlib.import_module(module), inspect.isclass):
+            if obj.__module__ == module and name.endswith("Trainer"):
+                named.append(name)
+                assert issubclass(obj, Trainer), f"{module}.{name} is not a torchrl.trainers.Trainer"
+    assert {"ExplorationTrainer", "WarmupBoundaryTrainer"} <= set(named)

@@ -19,7 +19,7 @@ import torch
 from torchrl_bmbrl.configs.factories import make_model, make_utility_module
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
-from torchrl_bmbrl.pipelines.planning import fit_model, plan_in_model, relabel
+from torchrl_bmbrl.pipelines.training import fit_model, relabel, train_in_model
 
 
 def main(argv: list[str]) -> None:
@@ -44,7 +44,7 @@ def main(argv: list[str]) -> None:
     prefill = relabel(model, utility, data)
     t_relabel = time.perf_counter() - start
     start = time.perf_counter()
-    _, stats = plan_in_model(model, data["observation"], env.action_spec, ex.policy, utility=utility, prefill=prefill, device=device, seed=0)
+    _, stats = train_in_model(model, data["observation"], env.action_spec, ex.policy, utility=utility, prefill=prefill, device=device, seed=0)
     t_plan = time.perf_counter() - start
     cycle = t_fit + t_relabel + t_plan
     imagined_rate = stats["env_steps"] / stats["time_env_s"]

@@ -42,7 +42,7 @@ from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env, make_
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
-from torchrl_bmbrl.pipelines.planning import fit_model
+from torchrl_bmbrl.pipelines.training import fit_model
 
 SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench"
 

@@ -43,7 +43,7 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
-from torchrl_bmbrl.pipelines.planning import task_relabel
+from torchrl_bmbrl.pipelines.training import task_relabel
 from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import SACSolver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions

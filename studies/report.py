@@ -195,7 +195,7 @@ def evaluation_model(run: dict, step: int, data):
     from torchrl_bmbrl.configs.factories import make_model
     from torchrl_bmbrl.configs.recipes import load_config
     from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config
-    from torchrl_bmbrl.pipelines.planning import fit_model
+    from torchrl_bmbrl.pipelines.training import fit_model
 
     cfg = load_config(run["dir"] / "config.yaml", ["progress=false"])
     model_cfg = evaluation_model_config(cfg)

@@ -19,10 +19,10 @@ from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.objectives import WorldModelLoss
 from torchrl_bmbrl.pipelines import evaluation as evaluation_module
-from torchrl_bmbrl.pipelines import planning as planning_module
+from torchrl_bmbrl.pipelines import training as training_module
 from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, evaluation_model_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-from torchrl_bmbrl.pipelines.planning import relabel
+from torchrl_bmbrl.pipelines.training import relabel
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, format_table, read_rows, summarize
 
@@ -203,15 +203,15 @@ def test_evaluation_agent_prefills_task_rewards_and_keeps_its_replay(tmp_path, u
     ExplorationRun(cfg).run()
     updates.clear()
     agents = []
-    # The evaluation's default solver (`sac`) trains each task agent with plan_in_model.
-    original = planning_module.plan_in_model
+    # The evaluation's default solver (`sac`) trains each task agent with train_in_model.
+    original = training_module.train_in_model
 
     def recording(*args, **kwargs):
         agent, stats = original(*args, **kwargs)
         agents.append(agent)
         return agent, stats
 
-    monkeypatch.setattr(planning_module, "plan_in_model", recording)
+    monkeypatch.setattr(training_module, "train_in_model", recording)
     EvaluationRun(cfg).run()
     real = transitions(load_buffer(tmp_path))[:30]
     task = get_task("halfcheetah-running")
@@ -654,14 +654,14 @@ def test_squash_settings_and_the_stochastic_deployment_reach_the_library():
     assert (utility.squash, utility.squash_scale, utility.squash_temperature) == (True, 2.0, 10.0)
     from torchrl.data import Bounded
 
-    from torchrl_bmbrl.trainers.hooks import PlanningPolicy
+    from torchrl_bmbrl.trainers.hooks import ExplorationPolicy
 
     model = DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,))
     model.fit(small_data(), epochs=1, batch_size=32, seed=0)
     agent = make_agent(model, Bounded(-1.0, 1.0, shape=(2,)), cfg.exploration.policy)
     td = TensorDict({"observation": torch.zeros(200, 3)}, [200])
     for deterministic in (True, False):
-        policy = PlanningPolicy(lambda obs, fallback: agent, device="cpu", deterministic=deterministic)
+        policy = ExplorationPolicy(lambda obs, fallback: agent, device="cpu", deterministic=deterministic)
         actions = policy(td.clone())["action"]
         spread = actions.std(0).max().item()  # the same state: one action, or samples of the policy
         assert spread < 1e-6 if deterministic else spread > 0.05, (deterministic, spread)

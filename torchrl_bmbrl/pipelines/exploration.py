@@ -25,7 +25,7 @@ from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.pipelines.planning import fit_model, plan_in_model, relabel, train_reactive
+from torchrl_bmbrl.pipelines.training import fit_model, relabel, train_in_model, train_reactive
 from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
 from torchrl_bmbrl.solvers import MPCPolicy, action_bounds
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
@@ -418,7 +418,7 @@ class ExplorationRun:
             if ex.planner == "mpc":
                 agent, stats = PlannerAgent(self._mpc_policy(model, utility, step)), {}
             elif ex.mode == "active":
-                agent, stats = plan_in_model(
+                agent, stats = train_in_model(
                     model, start_states, self.env.action_spec, ex.policy, utility=utility, prefill=relabelled,
                     device=self.device, seed=stream_seed(cfg.seed, "imagination", step),
                 )

@@ -17,7 +17,7 @@ from torchrl_bmbrl.solvers.base import TaskSolver
 class SACSolver(TaskSolver):
     """A fresh SAC task agent per real episode, trained in the model; its deterministic policy acts.
 
-    The authors' schedule (:func:`~torchrl_bmbrl.pipelines.planning.plan_in_model`): the replay
+    The authors' schedule (:func:`~torchrl_bmbrl.pipelines.training.train_in_model`): the replay
     is pre-filled with the real transitions rewarded by the task, ``policy.reactive_updates``
     updates run on them, then imagined episodes from the episode's reset state
     (``policy.start_states="current"``) or from buffer states, rewarded by
@@ -39,14 +39,14 @@ class SACSolver(TaskSolver):
 
     def solve(self, model: BayesianWorldModel, task: Task, *, start_state: torch.Tensor, data: TensorDictBase,
               action_spec: TensorSpec, seed: int, device: torch.device | str = "cpu") -> TensorDictModuleBase:
-        from torchrl_bmbrl.pipelines.planning import plan_in_model, task_relabel
+        from torchrl_bmbrl.pipelines.training import task_relabel, train_in_model
 
         device = torch.device(device)
         prefill = task_relabel(data, task.reward, device=device)
         start_states = start_state.reshape(1, -1) if self.policy.start_states == "current" else data["observation"]
         # TorchRL's SAC draws from torch's default generator: here, from this solve's stream.
         with drawing_from(generator_of(seed, device=device)):
-            agent, self.last_stats = plan_in_model(
+            agent, self.last_stats = train_in_model(
                 model, start_states, action_spec, self.policy, reward_fn=task.reward, prefill=prefill,
                 device=device, seed=seed, progress=False, penalty=self.penalty,
             )

@@ -22,11 +22,11 @@ from torchrl.trainers import Trainer
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS
 from torchrl_bmbrl.trainers.hooks import (
     AppendTransitions,
-    PlanningPolicy,
+    ExplorationPolicy,
     RandomActions,
     RefitWorldModel,
     RelabelWithUtility,
-    Replan,
+    RenewAgent,
     SaveSnapshots,
 )
 
@@ -96,7 +96,7 @@ class ExplorationTrainer(Trainer):
     (:class:`~torchrl_bmbrl.trainers.hooks.RandomActions`); then every ``replan_every`` steps
     the world model is refitted on all real data and the policy discarded; whenever there is
     no policy (after a refit, and after a real episode ends) the run plans a fresh agent from
-    the current real state (:class:`~torchrl_bmbrl.trainers.hooks.PlanningPolicy`). A random
+    the current real state (:class:`~torchrl_bmbrl.trainers.hooks.ExplorationPolicy`). A random
     run (``state=None``) has no model hooks. Every transition goes to ``run.record`` (the
     durable log) before the next step; ``run.save`` snapshots every ``save_every`` steps.
 
@@ -124,7 +124,7 @@ class ExplorationTrainer(Trainer):
         low, high = (b.reshape(-1, env.action_spec.shape[-1])[0].to(device) for b in (space.low, space.high))
         policy = RandomActions(low, high, seed=seed, start_step=start_step)
         if state is not None:
-            policy = PlanningPolicy(
+            policy = ExplorationPolicy(
                 lambda observation, fallback: run.plan(observation, self.step, fallback), device=device,
                 deterministic=deterministic, random_actions=policy, warmup_steps=warmup_steps, seed=seed, start_step=start_step,
             )
@@ -147,7 +147,7 @@ class ExplorationTrainer(Trainer):
             self.register_module("planning_state", state)
             refit = RefitWorldModel(run.refit, state, warmup_steps=warmup_steps, every=replan_every, start_step=start_step)
             refit.register(self)
-            Replan(policy, refit).register(self)
+            RenewAgent(policy, refit).register(self)
             RelabelWithUtility(run.relabel, policy, refit, start_step=start_step).register(self)
         SaveSnapshots(run.save, every=save_every, total_steps=total_steps, start_step=start_step).register(self)
 

@@ -1,14 +1,14 @@
 """The pipeline's own steps as TorchRL trainer hooks (:class:`~torchrl.trainers.TrainerHookBase`).
 
 The exploration pipeline is a :class:`~torchrl.trainers.Trainer` whose collector steps the
-real env one transition per batch with a :class:`PlanningPolicy`; everything else is a hook:
+real env one transition per batch with a :class:`ExplorationPolicy`; everything else is a hook:
 
 - :class:`AppendTransitions` (``batch_process``): every real transition goes to the durable
   :class:`~torchrl_bmbrl.storage.transition_log.TransitionLog` and the real replay buffer
   before the next step;
 - :class:`RefitWorldModel` (``setup``, ``post_steps``): refits the world model on all real
   data after the warm-up and every ``every`` real steps;
-- :class:`Replan` (``post_steps``): drops the policy's agent after every refit and every real
+- :class:`RenewAgent` (``post_steps``): drops the policy's agent after every refit and every real
   episode end, so that a fresh one is planned from the state it next acts in;
 - :class:`RelabelWithUtility` (``setup``, ``post_steps``): before each plan, rewards every real
   transition with the utility under the current model (the fresh agent's replay starts there);
@@ -35,7 +35,7 @@ from torchrl_bmbrl.seeding import drawing_from, stream_generator
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "AppendTransitions", "EvaluateTasks", "PlanningPolicy", "RefitWorldModel", "RelabelWithUtility", "Replan",
+    "AppendTransitions", "EvaluateTasks", "ExplorationPolicy", "RefitWorldModel", "RelabelWithUtility", "RenewAgent",
     "SaveSnapshots", "replan_due",
 ]
 
@@ -89,7 +89,7 @@ class RandomActions(TensorDictModuleBase):
         return tensordict.set("action", (self.low.cpu() + (self.high - self.low).cpu() * u).to(self.low.device))
 
 
-class PlanningPolicy(TensorDictModuleBase):
+class ExplorationPolicy(TensorDictModuleBase):
     """The real env's policy: random warm-up actions, then the actor of the current SAC agent.
 
     Until real step ``warmup_steps`` it acts with ``random_actions``. When it has no agent
@@ -248,17 +248,17 @@ class RefitWorldModel(_BeforeActing):
             self.state.fitted, self.state.refitted_at = True, step
 
 
-class Replan(_StatelessHook):
+class RenewAgent(_StatelessHook):
     """``post_steps``: a fresh agent after every refit and every real episode end.
 
     Register it after :class:`RefitWorldModel`, whose ``refitted_at`` it reads.
 
     Args:
-        policy: the :class:`PlanningPolicy` of the collector.
+        policy: the :class:`ExplorationPolicy` of the collector.
         refit: the trainer's :class:`RefitWorldModel` hook.
     """
 
-    def __init__(self, policy: PlanningPolicy, refit: RefitWorldModel):
+    def __init__(self, policy: ExplorationPolicy, refit: RefitWorldModel):
         self.policy, self.refit = policy, refit
         self._episode_ended = False
 
@@ -271,7 +271,7 @@ class Replan(_StatelessHook):
         if self._episode_ended or self.refit.refitted_at == self.refit.step:
             self.policy.forget()
 
-    def register(self, trainer: Trainer, name: str = "replan") -> None:
+    def register(self, trainer: Trainer, name: str = "renew_agent") -> None:
         trainer.register_op("batch_process", self.on_batch)
         trainer.register_op("post_steps", self.post_steps)
         trainer.register_module(name, self)
@@ -283,17 +283,17 @@ class RelabelWithUtility(_BeforeActing):
     Whenever the policy is about to plan a fresh agent (it has none, and the model is fitted),
     at ``setup`` and ``post_steps``, it calls ``relabel(step)`` and keeps the result as the
     shared planning state's ``relabelled``, the data the planner pre-fills the agent's replay
-    with. Register it after :class:`Replan`, whose ``forget`` it follows.
+    with. Register it after :class:`RenewAgent`, whose ``forget`` it follows.
 
     Args:
         relabel: ``relabel(step)`` returns the first ``step`` real transitions rewarded by the
-            utility (see :func:`~torchrl_bmbrl.pipelines.planning.relabel`).
-        policy: the :class:`PlanningPolicy` of the collector.
+            utility (see :func:`~torchrl_bmbrl.pipelines.training.relabel`).
+        policy: the :class:`ExplorationPolicy` of the collector.
         refit: the trainer's :class:`RefitWorldModel` hook (whether the model is fitted).
         start_step: real steps logged before this trainer started.
     """
 
-    def __init__(self, relabel: Callable[[int], TensorDictBase], policy: PlanningPolicy, refit: RefitWorldModel, *, start_step: int = 0):
+    def __init__(self, relabel: Callable[[int], TensorDictBase], policy: ExplorationPolicy, refit: RefitWorldModel, *, start_step: int = 0):
         super().__init__(start_step)
         self.relabel, self.policy, self.refit = relabel, policy, refit
 

@@ -333,7 +333,7 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
 
 def _run(cfg: DictConfig) -> CalibrationResult:
     from torchrl_bmbrl.configs.factories import make_model
-    from torchrl_bmbrl.pipelines.planning import fit_model
+    from torchrl_bmbrl.pipelines.training import fit_model
 
     device = torch.device(cfg.device)
     output_dir = pathlib.Path(cfg.output_dir)

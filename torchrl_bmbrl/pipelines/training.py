@@ -1,6 +1,6 @@
 """Training fresh policies inside a fitted world model, and rewarding real transitions for them.
 
-:func:`plan_in_model` is the authors' re-plan (reactive updates on relabelled real data, then
+:func:`train_in_model` trains the authors' fresh agent of a re-plan (reactive updates on relabelled real data, then
 imagined episodes); :func:`train_reactive` is PERX's reactive-only agent; :func:`relabel` and
 :func:`task_relabel` reward real transitions with a utility or a task.
 """
@@ -80,7 +80,7 @@ def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> Ten
     return rewarded_transitions(td, reward)
 
 
-def plan_in_model(
+def train_in_model(
     model: BayesianWorldModel,
     start_states: torch.Tensor,
     action_spec: TensorSpec,

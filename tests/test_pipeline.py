@@ -122,6 +122,7 @@ def test_a_run_dir_saved_by_an_older_schema_resumes(tmp_path):
     for section in ("exploration", "evaluation"):
         for key in ("target_entropy", "loss_function"):
             old[section]["policy"]["sac"].pop(key)
+    old["exploration"]["mpc"].pop("uncertainty")  # a key added after the run was made
     (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(old)))
     assert len(ExplorationRun(tiny(tmp_path, steps=30)).run()) == 30
     with pytest.raises(ValueError, match="different run"):

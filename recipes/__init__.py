@@ -3,7 +3,7 @@
 ``explore.py``, ``evaluate.py``, ``run.py`` (primary config ``config.yaml``: groups ``method/``,
 ``env/``, ``method_env/``, ``scale/``) and ``calibrate.py`` (``calibration_*.yaml``) are
 ``@hydra.main`` scripts around the library's commands (:mod:`torchrl_bmbrl.pipelines.commands`,
-:mod:`torchrl_bmbrl.studies.calibration.command`), which ``bmbrl explore|evaluate|run|calibrate``
+:mod:`torchrl_bmbrl.experiments.calibration.command`), which ``bmbrl explore|evaluate|run|calibrate``
 call too. The library never imports these scripts. From a checkout or an installed package::
 
     python recipes/run.py scale=cpu

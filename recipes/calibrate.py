@@ -19,9 +19,9 @@ logger = logging.getLogger("torchrl_bmbrl")
 @hydra.main(config_path=".", config_name="calibration_quick", version_base="1.3")
 def main(composed) -> None:
     from torchrl_bmbrl.configs.recipes import typed_config
+    from torchrl_bmbrl.experiments.calibration.command import calibrate
+    from torchrl_bmbrl.experiments.calibration.schema import CalibrationConfig, validate_calibration_config
     from torchrl_bmbrl.pipelines.commands import exit_status
-    from torchrl_bmbrl.studies.calibration.command import calibrate
-    from torchrl_bmbrl.studies.calibration.schema import CalibrationConfig, validate_calibration_config
 
     cfg = typed_config(composed, [], CalibrationConfig)
     validate_calibration_config(cfg)

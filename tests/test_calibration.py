@@ -14,11 +14,11 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_bmbrl.configs.factories import make_model
+from torchrl_bmbrl.experiments.calibration.command import main
+from torchrl_bmbrl.experiments.calibration.measure import WARMUP_CALLS, ConfigError, collect_random_transitions, run_calibration
+from torchrl_bmbrl.experiments.calibration.schema import CalibrationConfig, CalibrationModelConfig, CalibrationUtilityConfig, load_calibration_config
 from torchrl_bmbrl.metrics import SparsificationCurves, ause
 from torchrl_bmbrl.storage.buffers import load_buffer, new_buffer, save_buffer, transitions
-from torchrl_bmbrl.studies.calibration.command import main
-from torchrl_bmbrl.studies.calibration.measure import WARMUP_CALLS, ConfigError, collect_random_transitions, run_calibration
-from torchrl_bmbrl.studies.calibration.schema import CalibrationConfig, CalibrationModelConfig, CalibrationUtilityConfig, load_calibration_config
 from torchrl_bmbrl.utilities import functional as UF
 
 OBS, ACT = 3, 2

@@ -5,7 +5,7 @@ import matplotlib
 matplotlib.use("Agg")
 from matplotlib.axes import Axes  # noqa: E402
 
-from torchrl_bmbrl.studies.figures import plot_returns  # noqa: E402
+from torchrl_bmbrl.experiments.figures import plot_returns  # noqa: E402
 
 
 def _rows(steps):
@@ -37,8 +37,8 @@ def test_coverage_figure_has_a_panel_per_explored_run(monkeypatch, tmp_path):
     from tiny import EXPLORATION
 
     from torchrl_bmbrl.configs.recipes import comparison_configs, load_config
+    from torchrl_bmbrl.experiments.figures import plot_coverage
     from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-    from torchrl_bmbrl.studies.figures import plot_coverage
 
     cfg = load_config("quickstart", [f"run_dir={tmp_path}/LapMCEnt/seed0", "progress=false", *EXPLORATION])
     configs = [cfg, *comparison_configs(cfg)]

@@ -15,9 +15,9 @@ import torch
 from tiny import EVALUATION, EXPLORATION
 
 from torchrl_bmbrl.cli import main
+from torchrl_bmbrl.experiments.sweep.scheduler import read_state, run_sweep
+from torchrl_bmbrl.experiments.sweep.schema import ATTEMPTS, cell_name, parse_seeds
 from torchrl_bmbrl.storage.transition_log import TransitionLog
-from torchrl_bmbrl.studies.sweep.scheduler import read_state, run_sweep
-from torchrl_bmbrl.studies.sweep.schema import ATTEMPTS, cell_name, parse_seeds
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -1,7 +1,7 @@
 """Command line: ``bmbrl explore|evaluate|run|sweep|config|plot|calibrate|recipes``.
 
 ``explore``, ``evaluate``, ``run`` and ``calibrate`` call the commands the recipe scripts call
-(:mod:`torchrl_bmbrl.pipelines.commands`, :mod:`torchrl_bmbrl.studies.calibration.command`); a recipe is a
+(:mod:`torchrl_bmbrl.pipelines.commands`, :mod:`torchrl_bmbrl.experiments.calibration.command`); a recipe is a
 ``method/`` option, ``env=`` and ``scale=`` select those groups' options.
 
 Examples::
@@ -33,9 +33,9 @@ def _load(args):
 
 
 def _sweep(args) -> int:
-    from torchrl_bmbrl.studies.sweep.report import format_sweep_table
-    from torchrl_bmbrl.studies.sweep.scheduler import run_sweep
-    from torchrl_bmbrl.studies.sweep.schema import RayMissingError
+    from torchrl_bmbrl.experiments.sweep.report import format_sweep_table
+    from torchrl_bmbrl.experiments.sweep.scheduler import run_sweep
+    from torchrl_bmbrl.experiments.sweep.schema import RayMissingError
 
     recipes = [item for item in args.items if "=" not in item]
     overrides = [item for item in args.items if "=" in item]
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             print("  env=" + "|".join(list_options("env")) + "   scale=" + "|".join(list_options("scale")))
             print("calibrate:\n  " + "\n  ".join(list_recipes("calibration")))
         elif args.command == "plot":
-            from torchrl_bmbrl.studies.figures import collect_rows, plot_returns
+            from torchrl_bmbrl.experiments.figures import collect_rows, plot_returns
 
             print(f"figure: {plot_returns(collect_rows(args.paths), args.out)}")
         elif args.command == "sweep":
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
 
             print(to_yaml(_load(args)), end="")
         elif args.command == "calibrate":
-            from torchrl_bmbrl.studies.calibration.command import main as calibrate
+            from torchrl_bmbrl.experiments.calibration.command import main as calibrate
 
             return calibrate([args.recipe, *args.overrides])
         else:

@@ -100,7 +100,7 @@ def report(cfg) -> str:
 def run(cfg) -> str:
     """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside), holding the lock
     of every run dir throughout; returns the printed report."""
-    from torchrl_bmbrl.studies.figures import collect_rows, format_coverage, plot_coverage, plot_returns
+    from torchrl_bmbrl.experiments.figures import collect_rows, format_coverage, plot_coverage, plot_returns
 
     begin = time.perf_counter()
     configs = [cfg, *comparison_configs(cfg)]

@@ -21,15 +21,15 @@ sweep dir as they read a study.
   node, provided the run dirs are on storage every node and the driver share.
 - **Results.** ``<sweep_dir>/summary.csv`` (per recipe, task and step: mean ± std over seeds of
   each seed's mean return; the rows of other sweeps into the same dir are kept), ``<sweep_dir>/returns.png``
-  (:func:`~torchrl_bmbrl.studies.figures.plot_returns`,
+  (:func:`~torchrl_bmbrl.experiments.figures.plot_returns`,
   the figure of ``bmbrl plot <sweep_dir>``) and :func:`format_sweep_table`.
 
 Ray is imported only here, lazily: install it with ``pip install -e .[ray]``.
 
 Example::
 
-    from torchrl_bmbrl.studies.sweep.report import format_sweep_table
-    from torchrl_bmbrl.studies.sweep.scheduler import run_sweep
+    from torchrl_bmbrl.experiments.sweep.report import format_sweep_table
+    from torchrl_bmbrl.experiments.sweep.scheduler import run_sweep
 
     result = run_sweep(["LapMCEnt", "Random"], seeds=[0, 1, 2], overrides=["scale=cpu"],
                        sweep_dir="runs/sweep", num_cpus=1, jobs=2)
@@ -47,10 +47,8 @@ import time
 import uuid
 
 from torchrl_bmbrl.configs.recipes import load_config
-from torchrl_bmbrl.storage.results import read_rows
-from torchrl_bmbrl.storage.run_files import append_text, write_csv
-from torchrl_bmbrl.studies.sweep.report import cell_done, summarize_sweep
-from torchrl_bmbrl.studies.sweep.schema import (
+from torchrl_bmbrl.experiments.sweep.report import cell_done, summarize_sweep
+from torchrl_bmbrl.experiments.sweep.schema import (
     ATTEMPTS,
     INSTALL_HINT,
     STATE_FIELDS,
@@ -61,6 +59,8 @@ from torchrl_bmbrl.studies.sweep.schema import (
     make_cells,
     parse_seeds,
 )
+from torchrl_bmbrl.storage.results import read_rows
+from torchrl_bmbrl.storage.run_files import append_text, write_csv
 
 logger = logging.getLogger(__name__)
 #: How long a cell's task waits for its run dir's lock before failing (see :func:`run_cell`).
@@ -256,7 +256,7 @@ def run_sweep(
     complete += [pathlib.Path(r["run_dir"]) for k, r in state.items() if k not in keys and r["status"] in ("done", "skipped")]
     figure = None
     if complete:
-        from torchrl_bmbrl.studies.figures import collect_rows, plot_returns
+        from torchrl_bmbrl.experiments.figures import collect_rows, plot_returns
 
         rows = collect_rows([d for d in complete if d.exists()])
         figure = plot_returns(rows, sweep_dir / "returns.png") if rows else None

@@ -21,7 +21,7 @@ random-action steps of ``env`` in episodes of ``episode_length`` steps, collecte
 saved to ``<output_dir>/buffer`` so later runs can reuse them with ``data=``.
 
 Example:
-    >>> from torchrl_bmbrl.studies.calibration.schema import load_calibration_config
+    >>> from torchrl_bmbrl.experiments.calibration.schema import load_calibration_config
     >>> cfg = load_calibration_config("calibration_quick", ["train_size=300", "test_size=100"])
     >>> list(cfg.models), cfg.train_size, cfg.test_size
     (['MAX', 'LapMCEnt', 'MCDropRenyi'], 300, 100)
@@ -44,11 +44,8 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_bmbrl.configs.recipes import ConfigError
-from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
-from torchrl_bmbrl.seeding import stream_generator
-from torchrl_bmbrl.storage.run_files import write_text
-from torchrl_bmbrl.studies.calibration.report import format_calibration_table, plot_sparsification, write_csv
-from torchrl_bmbrl.studies.calibration.schema import (
+from torchrl_bmbrl.experiments.calibration.report import format_calibration_table, plot_sparsification, write_csv
+from torchrl_bmbrl.experiments.calibration.schema import (
     PREDICTIVE_STD,
     CalibrationConfig,
     CalibrationRow,
@@ -56,6 +53,9 @@ from torchrl_bmbrl.studies.calibration.schema import (
     data_of,
     validate_calibration_config,
 )
+from torchrl_bmbrl.metrics.sparsification import SparsificationCurves, sparsification_curves
+from torchrl_bmbrl.seeding import stream_generator
+from torchrl_bmbrl.storage.run_files import write_text
 
 logger = logging.getLogger(__name__)
 _EVAL_CHUNK = 4096
@@ -306,7 +306,7 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
         Toy sizes (a few seconds on a CPU): 60 + 20 random-action steps and 8-unit networks.
 
         >>> import logging, tempfile
-        >>> from torchrl_bmbrl.studies.calibration.schema import load_calibration_config
+        >>> from torchrl_bmbrl.experiments.calibration.schema import load_calibration_config
         >>> logging.getLogger("torchrl").setLevel(logging.WARNING)  # TorchRL logs storages on stdout
         >>> tiny = [f"models.{m}.{k}" for m in ("MAX", "LapMCEnt", "MCDropRenyi")
         ...         for k in ("hidden_sizes=[8]", "epochs=1", "num_samples=2")]

@@ -8,10 +8,10 @@ import sys
 import time
 
 from torchrl_bmbrl.configs.recipes import ConfigError
+from torchrl_bmbrl.experiments.calibration.measure import run_calibration
+from torchrl_bmbrl.experiments.calibration.schema import load_calibration_config
 from torchrl_bmbrl.storage.run_files import RunWriteError
 from torchrl_bmbrl.storage.run_lock import RunDirLockedError
-from torchrl_bmbrl.studies.calibration.measure import run_calibration
-from torchrl_bmbrl.studies.calibration.schema import load_calibration_config
 
 logger = logging.getLogger(__name__)
 

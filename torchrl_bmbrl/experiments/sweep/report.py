@@ -7,8 +7,8 @@ import pathlib
 import statistics
 from collections import defaultdict
 
+from torchrl_bmbrl.experiments.sweep.schema import Cell
 from torchrl_bmbrl.storage.results import read_rows
-from torchrl_bmbrl.studies.sweep.schema import Cell
 
 logger = logging.getLogger(__name__)
 

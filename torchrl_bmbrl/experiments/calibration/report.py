@@ -6,9 +6,9 @@ import dataclasses
 import logging
 import pathlib
 
+from torchrl_bmbrl.experiments.calibration.schema import VARIANTS, CalibrationRow
 from torchrl_bmbrl.storage.run_files import replace_atomically
 from torchrl_bmbrl.storage.run_files import write_csv as write_csv_file
-from torchrl_bmbrl.studies.calibration.schema import VARIANTS, CalibrationRow
 
 logger = logging.getLogger(__name__)
 

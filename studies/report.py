@@ -253,23 +253,28 @@ def heldout_error_rows(all_runs: list[dict], *, fit_missing: bool = True) -> lis
 
 
 def evaluation_seconds(log: pathlib.Path) -> float:
-    """Seconds a cell's log shows its evaluation spending: each evaluation model's fit and each
+    """Seconds a cell's log shows its evaluation spending: each evaluation model's fit, each
     task agent's SAC training (the SAC line right before an evaluation episode's; the explorer's
-    agents log the same line with no episode after it). Work repeated after a kill counts: it was
-    spent."""
+    agents log the same line with no episode after it), and each episode's own time since the
+    line before it (an MPC solver's planning and every real rollout). Work repeated after a kill
+    counts: it was spent."""
+    import datetime
     import re
 
-    total, last_sac = 0.0, None
+    total, last_sac, last_time = 0.0, None, None
     for line in log.read_text().splitlines() if log.exists() else ():
+        stamp = re.match(r"(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) ", line)
+        now = datetime.datetime.strptime(stamp[1], "%Y-%m-%d %H:%M:%S,%f") if stamp else None
         if match := re.search(r"pipelines\.evaluation: step \d+: evaluation model .* fitted in ([\d.]+) s", line):
             total += float(match[1])
         elif match := re.search(r"SAC on '[^']*': .* in ([\d.]+) s \(updates", line):
             last_sac = float(match[1])
         elif re.search(r"pipelines\.evaluation: step \d+, .*, episode \d+: return", line):
-            total += last_sac or 0.0
+            total += (last_sac or 0.0) + ((now - last_time).total_seconds() if now and last_time else 0.0)
             last_sac = None
-        elif re.match(r"\d{4}-\d\d-\d\d ", line):
+        elif stamp:
             last_sac = None
+        last_time = now or last_time
     return total
 
 
@@ -302,7 +307,9 @@ def cost_rows(study: pathlib.Path, all_runs: list[dict]) -> list[dict]:
         if (run["dir"] / "exploration.json").exists():
             timings = json.loads((run["dir"] / "exploration.json").read_text()).get("timings", {})
         cell = run["dir"].parent.name, run["seed"]
-        eval_s = round(evaluation_seconds(study / "logs" / f"{cell[0]}_seed{cell[1]}.log"), 1)
+        log, kept = study / "logs" / f"{cell[0]}_seed{cell[1]}.log", run["dir"] / "evaluation_seconds.json"
+        seconds = json.loads(kept.read_text())["eval_s"] if kept.exists() and not log.exists() else evaluation_seconds(log)
+        eval_s = round(seconds, 1)
         wall = walls.get(cell, "")
         if run["mode"] == "model_free":
             core = wall
@@ -350,13 +357,12 @@ ARCHIVED = ("config.yaml", "evaluation.csv", "summary.csv", "exploration.json")
 def archive(study: pathlib.Path, dest: pathlib.Path) -> list[pathlib.Path]:
     """Keeps what the report reads of every complete run of ``study`` in ``dest``, in the same
     layout: its small files (:data:`ARCHIVED`), its coverage (:func:`occupancy`, as
-    ``occupancy.json``), the lines of its cell log that :func:`evaluation_seconds` reads, and the
-    study log's lines. A study whose run dirs will not outlive a session keeps its finished
+    ``occupancy.json``), its cell log's :func:`evaluation_seconds` (``evaluation_seconds.json``)
+    and the study log's lines. A study whose run dirs will not outlive a session keeps its finished
     cells this way (``python studies/report.py <study> --archive <dest>``), and the report reads
     ``dest`` as a study; held-out errors, which need the buffers, are left out there. Returns
     the archived run dirs."""
     import json
-    import re
 
     done = []
     for run in runs(study):
@@ -369,11 +375,8 @@ def archive(study: pathlib.Path, dest: pathlib.Path) -> list[pathlib.Path]:
             stored = {str(step): {**r, "cells": r["cells"].tolist()} for step, r in occupied.items()}
             (target / "occupancy.json").write_text(json.dumps(stored, separators=(",", ":")) + "\n")
         log = study / "logs" / f"{run['dir'].parent.name}_seed{run['seed']}.log"
-        if log.exists():
-            wanted = re.compile(r"pipelines\.evaluation: step \d+|SAC on '|^\d{4}-\d\d-\d\d ")
-            (dest / "logs").mkdir(parents=True, exist_ok=True)
-            (dest / "logs" / log.name).write_text("".join(line for line in log.read_text().splitlines(keepends=True)
-                                                          if wanted.search(line)))
+        if log.exists():  # the cell's log is large: keep what cost_rows reads of it
+            (target / "evaluation_seconds.json").write_text(json.dumps({"eval_s": evaluation_seconds(log)}) + "\n")
         done.append(target)
     if (study / "study.log").exists():
         kept = (dest / "study.log").read_text().splitlines(keepends=True) if (dest / "study.log").exists() else []

@@ -168,6 +168,11 @@ def test_a_study_archived_without_its_buffers_reports_the_same(report, tmp_path)
             log.close()
     make_run(study, "MAX", 0, steps=(2, 4), episodes=1, missing=1)  # incomplete: not archived
     (study / "study.log").write_text("22:00:00 done   LapMCEnt seed 1 in 60 s\n")
+    (study / "logs").mkdir()
+    # An MPC solver logs no SAC line: its episode's time is the time since the line before it.
+    (study / "logs" / "LapMCEnt_seed1.log").write_text(
+        "2026-12-23 00:00:00,000 torchrl_bmbrl.pipelines.evaluation: step 2: evaluation model (ensemble) fitted in 2.5 s\n"
+        "2026-12-23 00:01:00,500 torchrl_bmbrl.pipelines.evaluation: step 2, halfcheetah-running, episode 0: return 1.0\n")
     cells = tmp_path / "cells"
     report.main([str(study), "--archive", str(cells)])
     report.main([str(cells), "--archive", str(tmp_path / "again")])  # an archive archives as a study
@@ -182,6 +187,7 @@ def test_a_study_archived_without_its_buffers_reports_the_same(report, tmp_path)
         report.main([str(source), "--out", str(out), "--extra-seeds", "--partial"])
     for name in ("coverage.csv", "returns.csv", "returns_per_seed.csv", "paired.csv", "cost.csv"):
         assert (tmp_path / "from_runs" / name).read_text() == (tmp_path / "from_cells" / name).read_text(), name
+    assert {(r["method"], r["seed"]): r["eval_s"] for r in read(tmp_path / "from_cells" / "cost.csv")}["LapMCEnt", "1"] == "63"
     coverage = {(r["method"], int(r["step"])): r for r in read(tmp_path / "from_cells" / "coverage.csv")}
     # LapMCEnt's 4 velocities fall in 3 cells at step 4 in both seeds; Random's in 2.
     assert coverage["LapMCEnt", 4]["cells_mean"] == "3" and coverage["Random", 4]["cells_mean"] == "2"

@@ -167,8 +167,10 @@ def per_seed_rows(scores: dict[tuple, float]) -> list[dict]:
 
 
 #: The paper's claims as (method, versus) pairs: active > Random, LapMCEnt >= MAX, model-based > model-free SAC.
-COMPARISONS = [(m, "Random") for m in ("LapMCEnt", "MAX", "LapLinEnt")] + [("LapMCEnt", "MAX")] + [
-    (m, "SAC") for m in ("LapMCEnt", "MAX", "LapLinEnt", "Random")]
+COMPARISONS = [(m, "Random") for m in ("LapMCEnt", "LapMCEnt_q", "MAX", "LapLinEnt")] + [("LapMCEnt", "MAX")] + [
+    (m, "SAC") for m in ("LapMCEnt", "LapMCEnt_q", "MAX", "LapLinEnt", "Random")] + [
+    # Evidence III's control: the same explorer with the utility scaled to ~0.
+    ("LapMCEnt_q", "NoUtility")]
 
 
 def paired_rows(scores: dict[tuple, float]) -> list[dict]:

@@ -20,6 +20,7 @@
 # partial study has every method at seed 0 first and the two job slots stay busy.
 #   bash studies/evidence3.sh                 # JOBS=2 runs at a time, one torch thread each
 #   SEEDS="0" bash studies/evidence3.sh       # one seed's cells only
+#   SEEDS=0 METHODS="NoUtility MAX" EXTRA= PANDA= bash studies/evidence3.sh   # some cells (empty: none)
 # Run dirs do not outlive a session on the project's machines: archive each finished cell's
 # small files (results, coverage occupancy, timings) into the repository, where the report
 # reads them beside the run dirs:
@@ -29,9 +30,9 @@ set -uo pipefail
 OUT=${OUT:-runs/evidence3}
 JOBS=${JOBS:-2}
 SEEDS=${SEEDS:-"0 1 2"}
-METHODS=${METHODS:-"LapMCEnt LapMCEnt_q NoUtility MAX SAC Random"}
-EXTRA=${EXTRA:-"LapMCEnt:3"}
-PANDA=${PANDA:-"LapMCEnt MAX Random"}
+METHODS=${METHODS-"LapMCEnt LapMCEnt_q NoUtility MAX SAC Random"}
+EXTRA=${EXTRA-"LapMCEnt:3"}
+PANDA=${PANDA-"LapMCEnt MAX Random"}
 mkdir -p "$OUT/logs"
 {
   for seed in $SEEDS; do

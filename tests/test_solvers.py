@@ -264,6 +264,9 @@ def test_bad_solver_settings_are_named_at_load():
     with pytest.raises(ConfigError, match=r"evaluation\.solver\.noise_beta=2.0 with backend='torchrl'"):
         load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.backend=torchrl",
                                  "evaluation.solver.noise_beta=2"])
+    with pytest.raises(ConfigError, match=r"exploration\.mpc\.uncertainty='particles': expected 'members'"):
+        load_config("LapMCEnt", ["exploration.planner=mpc", "exploration.model.kind=ensemble", "exploration.mpc.particles=8",
+                                 "exploration.mpc.penalty=1", "exploration.mpc.uncertainty=particles"])
     with pytest.raises(ConfigError, match=r"evaluation\.solver\.uncertainty='spread'"):
         load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.uncertainty=spread"])
     cfg = load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "evaluation.solver.horizon=12"])

@@ -367,6 +367,9 @@ def validate(cfg: DictConfig | RunConfig) -> None:
                  + (f", predictive={model.predictive!r}" if model.kind == "laplace" else "")
                  + "), whose samples are drawn anew at every forward"
                  + ("; or evaluation.model=ensemble" if key == "evaluation.solver" else ""))
+    if ex.planner == "mpc" and ex.mpc.penalty and ex.mpc.uncertainty != "members":
+        # The particles' spread is of a task plan's rewards and states; the exploring plan's reward is the utility.
+        fail("exploration.mpc.uncertainty", ex.mpc.uncertainty, "'members' for the exploring planner")
     if ex.planner not in ("sac", "mpc"):
         fail("exploration.planner", ex.planner, "'sac' or 'mpc'")
     if ex.planner == "mpc" and ex.mode == "reactive":

@@ -135,9 +135,10 @@ def imagined_returns(
     if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty={uncertainty!r}: expected one of {UNCERTAINTIES}.")
     spread = penalty and uncertainty != "members"
-    if spread and (propagation != "ts_inf" or particles < 2 or actions.shape[0] % particles):
+    if spread and (propagation != "ts_inf" or particles < 2 or actions.shape[0] % particles or utility is not None):
         raise ValueError(f"uncertainty={uncertainty!r} with propagation={propagation!r}, particles={particles}, "
-                         f"{actions.shape[0]} rows: expected 'ts_inf', particles >= 2 dividing the rows.")
+                         f"{actions.shape[0]} rows{', a utility' if utility is not None else ''}: expected 'ts_inf', "
+                         "particles >= 2 dividing the rows, and a task reward.")
     rows, horizon = actions.shape[0], actions.shape[1]
     device = model.device
     state = observation.to(device, model.dtype)
@@ -163,11 +164,10 @@ def imagined_returns(
                 next_state[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
                 reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
                 total += reward
-                if uncertainty == "particles" and penalty:
-                    total -= penalty * particle_spread(model, next_state, particles)
-                elif uncertainty == "reward" and penalty:
-                    spread_r = reward.view(-1, particles).std(1, unbiased=False).repeat_interleave(particles)
-                    total -= penalty * spread_r
+                if spread:
+                    u = (particle_spread(model, next_state, particles) if uncertainty == "particles"
+                         else reward.view(-1, particles).std(1, unbiased=False).repeat_interleave(particles))
+                    total -= penalty * u
                 state = next_state
                 continue
             if closed_form:

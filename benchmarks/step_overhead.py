@@ -38,11 +38,11 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from torchrl_bmbrl.collectors import ImaginedEpisodeCollector
-from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env, make_model, make_utility_module
+from torchrl_bmbrl.configs.factories import fit_model, make_model, make_utility_module
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
-from torchrl_bmbrl.pipelines.training import fit_model
+from torchrl_bmbrl.pipelines.training import make_agent, make_imagined_env
 
 SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench"
 

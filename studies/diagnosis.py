@@ -38,12 +38,11 @@ import torch
 from solvers import LEARNABILITY_DIRS, load_or_fit, study_config
 from torchrl.envs import Compose, TransformedEnv
 
-from torchrl_bmbrl.configs.factories import make_agent, normalize_transitions
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
-from torchrl_bmbrl.pipelines.training import task_relabel
+from torchrl_bmbrl.pipelines.training import make_agent, task_relabel
 from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import SACSolver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
@@ -95,7 +94,7 @@ def budget(model, task, cfg, data, seed, n, multiplier):
                                   max_episode_steps=task.episode_length), Compose(*transforms))
     prefill = task_relabel(data, task.reward)
     if agent.observation_transform is not None:
-        prefill = normalize_transitions(prefill, agent.observation_transform)
+        prefill = agent.normalize(prefill)
     with drawing_from(generator_of(seeds["solver"])):
         stats = train_policy_in_env(
             env, agent, episodes=multiplier * p.episodes, steps_per_episode=p.horizon, warmup_episodes=p.warmup_episodes,

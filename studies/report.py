@@ -194,10 +194,9 @@ def paired_rows(scores: dict[tuple, float]) -> list[dict]:
 def evaluation_model(run: dict, step: int, data):
     """The run's evaluation model at ``step``: loaded from ``evaluation_model_<step>.pt``, or
     fitted again on the first ``step`` transitions when the file is missing."""
-    from torchrl_bmbrl.configs.factories import make_model
+    from torchrl_bmbrl.configs.factories import fit_model, make_model
     from torchrl_bmbrl.configs.recipes import load_config
     from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config
-    from torchrl_bmbrl.pipelines.training import fit_model
 
     cfg = load_config(run["dir"] / "config.yaml", ["progress=false"])
     model_cfg = evaluation_model_config(cfg)

@@ -45,9 +45,9 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_bmbrl.configs.factories import make_imagined_env
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+from torchrl_bmbrl.pipelines.training import make_imagined_env
 from torchrl_bmbrl.storage.buffers import transitions
 
 #: Every variant starts from the quickstart's LapMCEnt run as the authors' algorithm (moment-

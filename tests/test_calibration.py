@@ -281,9 +281,9 @@ def test_missing_or_short_model_data_names_its_key(recipe, data_dir, tmp_path):
 
 @pytest.mark.filterwarnings("ignore:uncertainties are constant")
 def test_raw_error_is_a_hand_computed_mae(recipe, data_dir, tmp_path, monkeypatch):
-    import torchrl_bmbrl.pipelines.training as training
+    import torchrl_bmbrl.configs.factories as factories
 
-    real_fit = training.fit_model
+    real_fit = factories.fit_model
 
     def fit_then_zero(model, data, cfg, **kwargs):
         out = real_fit(model, data, cfg, **kwargs)
@@ -292,7 +292,7 @@ def test_raw_error_is_a_hand_computed_mae(recipe, data_dir, tmp_path, monkeypatc
                 p.zero_()
         return out
 
-    monkeypatch.setattr(training, "fit_model", fit_then_zero)
+    monkeypatch.setattr(factories, "fit_model", fit_then_zero)
     # An all-zero network predicts the normalised Δs 0, i.e. the training mean of Δs: raw
     # next state ŝ' = s + mean(Δs_train), for every member.
     cfg = load_calibration_config(recipe, [f"data={data_dir}", f"output_dir={tmp_path}", "error_space=raw",
@@ -394,12 +394,12 @@ def test_bad_data_path_is_a_config_error(recipe, tmp_path):
 
 
 def test_run_fails_before_training(monkeypatch, data_dir, tmp_path):
-    import torchrl_bmbrl.pipelines.training as training
+    import torchrl_bmbrl.configs.factories as factories
 
     def no_fit(*args, **kwargs):
         raise AssertionError("training started")
 
-    monkeypatch.setattr(training, "fit_model", no_fit)
+    monkeypatch.setattr(factories, "fit_model", no_fit)
     small = CalibrationModelConfig(kind="laplace", hidden_sizes=[4], epochs=1,
                                    utilities=[CalibrationUtilityConfig(name="entropy")])
     too_short = CalibrationConfig(data=str(data_dir), train_size=250, test_size=60, models={"L": small},

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 from torchrl_bmbrl.agents.sac import SACAgent
 from torchrl_bmbrl.cli import main as cli
-from torchrl_bmbrl.configs.factories import make_agent, make_utility_module
+from torchrl_bmbrl.configs.factories import make_utility_module
 from torchrl_bmbrl.configs.recipes import comparison_configs, load_config
 from torchrl_bmbrl.configs.schema import MODEL_CONFIGS
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
@@ -22,7 +22,7 @@ from torchrl_bmbrl.pipelines import evaluation as evaluation_module
 from torchrl_bmbrl.pipelines import training as training_module
 from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, evaluation_model_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-from torchrl_bmbrl.pipelines.training import relabel
+from torchrl_bmbrl.pipelines.training import make_agent, relabel
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, format_table, read_rows, summarize
 

@@ -159,3 +159,15 @@ def test_every_class_named_trainer_is_a_torchrl_trainer():
                 named.append(name)
                 assert issubclass(obj, Trainer), f"{module}.{name} is not a torchrl.trainers.Trainer"
     assert {"ExplorationTrainer", "WarmupBoundaryTrainer"} <= set(named)
+
+
+def test_the_config_factories_build_no_runtime():
+    # configs/factories.py turns config sections into models and utilities; the agent, the
+    # imagined env and the collectors a pipeline runs are assembled in pipelines/.
+    tree = ast.parse((PACKAGE / "configs" / "factories.py").read_text())
+    imported = [node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)]
+    imported += [alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names]
+    runtime = ("torchrl_bmbrl.agents", "torchrl_bmbrl.envs", "torchrl_bmbrl.collectors", "torchrl_bmbrl.trainers",
+               "torchrl_bmbrl.pipelines", "torchrl.envs", "torchrl.collectors", "torchrl.objectives")
+    assert [name for name in imported if name.startswith(runtime)] == []
+    assert "fit_model" in {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}

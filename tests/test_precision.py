@@ -14,12 +14,12 @@ from test_bayesian_model_env import fitted
 from torchrl.data import Bounded
 
 from torchrl_bmbrl.agents.sac import SACConfig
-from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env
 from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.models.precision import autocast
+from torchrl_bmbrl.pipelines.training import make_agent, make_imagined_env
 from torchrl_bmbrl.utilities import make_utility
 
 

@@ -266,6 +266,15 @@ class SACAgent:
         self.set_reward_key(reward_key)
         self.fused_loss = FusedSACv1Loss(loss) if config.fused and config.version == 1 else None
 
+    def normalize(self, transitions: TensorDictBase) -> TensorDictBase:
+        """``transitions`` as the actor reads them: the observation transform applied to the
+        root and ``"next"`` entries (a copy), or ``transitions`` itself without a transform."""
+        if self.observation_transform is None:
+            return transitions
+        out = self.observation_transform(transitions.clone(False))
+        out.set("next", self.observation_transform(out.get("next").clone(False)))
+        return out
+
     @property
     def reward_key(self) -> NestedKey:
         """The key under ``"next"`` that the critic regresses on."""

@@ -1,22 +1,18 @@
-"""From config sections to library objects: world model, utility, SAC agent, policy in the model."""
+"""From config sections to library objects: the world model (built and fitted) and its utility.
+
+The runtime a pipeline assembles from them (the SAC agent, the imagined env) is built where it
+runs: :mod:`torchrl_bmbrl.pipelines.training`.
+"""
 
 from __future__ import annotations
-
-import dataclasses
-import logging
 
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
-from torchrl.data import TensorSpec
-from torchrl.envs import Compose, ObservationNorm, StepCounter, TransformedEnv
+from omegaconf import OmegaConf
 
-from torchrl_bmbrl.agents.sac import SACAgent, SACConfig, make_sac
 from torchrl_bmbrl.configs.recipes import bind_targets
-from torchrl_bmbrl.configs.schema import ModelConfig, PolicyConfig, UtilityConfig
-from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
+from torchrl_bmbrl.configs.schema import ModelConfig, UtilityConfig
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
@@ -25,15 +21,8 @@ from torchrl_bmbrl.utilities import (
     GaussianEntropy,
     JensenRenyiDivergence,
     PredictionError,
-    UncertaintyPenalty,
     UtilityModule,
-    UtilityReward,
 )
-
-logger = logging.getLogger(__name__)
-
-#: Where the policy reads the normalised state (the raw ``"observation"`` feeds the model).
-NORMALIZED_OBSERVATION_KEY = "observation_norm"
 
 
 def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, device="cpu",
@@ -61,6 +50,16 @@ def _instantiate(node, **kwargs):
         # Hydra wraps the constructor's own error (e.g. a ValueError naming the setting), which
         # callers and the CLI report as a bad setting.
         raise (err.__cause__ or err) from None
+
+
+def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, reinitialize: bool | None = None) -> list[float]:
+    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start, unless overridden)."""
+    return model.fit(
+        data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
+        reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,
+        train_noise=(cfg.train_noise.state, cfg.train_noise.action, cfg.train_noise.target),
+        max_updates=cfg.max_updates,
+    )
 
 
 # The model/ group's factories. Each receives every field of the shared ModelConfig: the fit
@@ -145,89 +144,3 @@ def prediction_error_utility(model: BayesianWorldModel, *, squash: bool, error_s
     if error_space == "state":
         keys = {"loc_key": model.prediction_keys["state_loc"], "target_key": model.prediction_keys["state_target"]}
     return PredictionError(**_squash(squash, squash_scale, squash_temperature), **keys)
-
-
-def observation_norm(model: BayesianWorldModel) -> ObservationNorm:
-    """The policy-input transform: states standardised with the model's input normaliser.
-
-    It writes ``"observation_norm"`` beside the raw ``"observation"`` (which the world model
-    keeps reading). The statistics are copied, so a later refit does not change what an
-    existing policy sees.
-    """
-    d = model.observation_dim
-    return ObservationNorm(
-        loc=model.normalizer.inputs.mean[:d].detach().clone(),
-        scale=model.normalizer.inputs.std[:d].detach().clone(),
-        in_keys=["observation"],
-        out_keys=[NORMALIZED_OBSERVATION_KEY],
-        standard_normal=True,
-    )
-
-
-def normalize_transitions(transitions: TensorDictBase, transform: ObservationNorm) -> TensorDictBase:
-    """Applies ``transform`` to the root and ``"next"`` observations of a batch of transitions."""
-    out = transform(transitions.clone(False))
-    out.set("next", transform(out.get("next").clone(False)))
-    return out
-
-
-def sac_config(cfg: PolicyConfig) -> SACConfig:
-    """The :class:`~torchrl_bmbrl.agents.sac.SACConfig` of a policy section (a config node or the dataclass)."""
-    sac = cfg.sac
-    return OmegaConf.to_object(sac) if isinstance(sac, DictConfig) else sac
-
-
-def make_agent(
-    model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, *, device="cpu", capacity: int | None = None
-) -> SACAgent:
-    """A fresh SAC agent for a policy trained in ``model`` (see :class:`PolicyConfig`).
-
-    With ``cfg.normalize_observations`` the agent reads ``"observation_norm"`` and carries the
-    :func:`observation_norm` transform of the model as its policy input, so its deterministic
-    policy acts on raw real observations.
-
-    Args:
-        capacity: transitions the replay must hold without overwriting (default: the
-            configured ``replay_capacity``); the storage is sized to ``min`` of both.
-    """
-    sac = sac_config(cfg)
-    if capacity is not None:
-        sac = dataclasses.replace(sac, replay_capacity=max(1, min(sac.replay_capacity, capacity)))
-    where = {"device": device, "precision": cfg.precision}
-    if not cfg.normalize_observations:
-        return make_sac(model.observation_dim, action_spec, config=sac, **where)
-    return make_sac(
-        model.observation_dim, action_spec, config=sac, observation_key=NORMALIZED_OBSERVATION_KEY,
-        observation_transform=observation_norm(model).to(device), **where,
-    )
-
-
-def make_imagined_env(
-    model: BayesianWorldModel,
-    start_states: torch.Tensor,
-    action_spec: TensorSpec,
-    cfg: PolicyConfig,
-    *,
-    utility=None,
-    reward_fn=None,
-    observation_transform: ObservationNorm | None = None,
-    device="cpu",
-    seed: int | None = None,
-    penalty: float = 0.0,
-) -> TransformedEnv:
-    """The imagined MDP of ``cfg``: the model, a horizon, a utility or task reward (minus
-    ``penalty ×`` the epistemic std), and the policy's observation transform."""
-    low, high = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0], action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
-    env = BayesianModelEnv(
-        model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
-        sampling=cfg.sampling, moments_covariance=cfg.moments_covariance, reward_fn=reward_fn, device=device, seed=seed,
-        precision=cfg.precision, compile=cfg.compile, cudagraphs=cfg.cudagraphs,
-    )
-    transforms = [StepCounter(cfg.horizon)]
-    if utility is not None:
-        transforms.append(UtilityReward(utility))
-    if penalty:
-        transforms.append(UncertaintyPenalty(penalty))
-    if observation_transform is not None:
-        transforms.append(observation_transform.clone())
-    return TransformedEnv(env, Compose(*transforms))

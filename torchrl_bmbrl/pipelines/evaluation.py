@@ -12,13 +12,12 @@ from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 from torchrl.record import VideoRecorder
 
-from torchrl_bmbrl.configs.factories import make_model
+from torchrl_bmbrl.configs.factories import fit_model, make_model
 from torchrl_bmbrl.configs.schema import RunConfig, evaluation_model_key
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import Task, get_task
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.pipelines.training import fit_model
 from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of, stream_generator, stream_seed
 from torchrl_bmbrl.solvers import make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions

@@ -19,13 +19,13 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 
-from torchrl_bmbrl.configs.factories import make_model, make_utility_module
+from torchrl_bmbrl.configs.factories import fit_model, make_model, make_utility_module
 from torchrl_bmbrl.configs.recipes import ConfigError, env_options, typed_config
 from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.pipelines.training import fit_model, relabel, train_in_model, train_reactive
+from torchrl_bmbrl.pipelines.training import relabel, train_in_model, train_reactive
 from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
 from torchrl_bmbrl.solvers import MPCPolicy, action_bounds
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions

@@ -11,11 +11,11 @@ from omegaconf import OmegaConf
 from torchrl.envs import TransformedEnv
 
 from torchrl_bmbrl.agents.sac import make_sac
-from torchrl_bmbrl.configs.factories import sac_config
 from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
+from torchrl_bmbrl.pipelines.training import sac_config
 from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
 from torchrl_bmbrl.storage.buffers import save_buffer
 from torchrl_bmbrl.storage.loggers import make_logger

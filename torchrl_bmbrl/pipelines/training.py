@@ -2,34 +2,112 @@
 
 :func:`train_in_model` trains the authors' fresh agent of a re-plan (reactive updates on relabelled real data, then
 imagined episodes); :func:`train_reactive` is PERX's reactive-only agent; :func:`relabel` and
-:func:`task_relabel` reward real transitions with a utility or a task.
+:func:`task_relabel` reward real transitions with a utility or a task. What they train is
+assembled here from a policy section: the agent (:func:`make_agent`, reading states standardised
+by :func:`observation_norm`) and its imagined env (:func:`make_imagined_env`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorSpec
+from torchrl.envs import Compose, ObservationNorm, StepCounter, TransformedEnv
 
-from torchrl_bmbrl.agents.sac import SACAgent
-from torchrl_bmbrl.configs.factories import make_agent, make_imagined_env, normalize_transitions
-from torchrl_bmbrl.configs.schema import ModelConfig, PolicyConfig
+from torchrl_bmbrl.agents.sac import SACAgent, SACConfig, make_sac
+from torchrl_bmbrl.configs.schema import PolicyConfig
+from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.trainers.sac import train_policy_in_env
+from torchrl_bmbrl.utilities import UncertaintyPenalty, UtilityReward
 
 logger = logging.getLogger(__name__)
 
+#: Where the policy reads the normalised state (the raw ``"observation"`` feeds the model).
+NORMALIZED_OBSERVATION_KEY = "observation_norm"
 
-def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, reinitialize: bool | None = None) -> list[float]:
-    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start, unless overridden)."""
-    return model.fit(
-        data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
-        reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,
-        train_noise=(cfg.train_noise.state, cfg.train_noise.action, cfg.train_noise.target),
-        max_updates=cfg.max_updates,
+
+def observation_norm(model: BayesianWorldModel) -> ObservationNorm:
+    """The policy-input transform: states standardised with the model's input normaliser.
+
+    It writes ``"observation_norm"`` beside the raw ``"observation"`` (which the world model
+    keeps reading). The statistics are copied, so a later refit does not change what an
+    existing policy sees.
+    """
+    d = model.observation_dim
+    return ObservationNorm(
+        loc=model.normalizer.inputs.mean[:d].detach().clone(),
+        scale=model.normalizer.inputs.std[:d].detach().clone(),
+        in_keys=["observation"],
+        out_keys=[NORMALIZED_OBSERVATION_KEY],
+        standard_normal=True,
     )
+
+
+def sac_config(cfg: PolicyConfig) -> SACConfig:
+    """The :class:`~torchrl_bmbrl.agents.sac.SACConfig` of a policy section (a config node or the dataclass)."""
+    sac = cfg.sac
+    return OmegaConf.to_object(sac) if isinstance(sac, DictConfig) else sac
+
+
+def make_agent(
+    model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, *, device="cpu", capacity: int | None = None
+) -> SACAgent:
+    """A fresh SAC agent for a policy trained in ``model`` (see :class:`PolicyConfig`).
+
+    With ``cfg.normalize_observations`` the agent reads ``"observation_norm"`` and carries the
+    :func:`observation_norm` transform of the model as its policy input, so its deterministic
+    policy acts on raw real observations.
+
+    Args:
+        capacity: transitions the replay must hold without overwriting (default: the
+            configured ``replay_capacity``); the storage is sized to ``min`` of both.
+    """
+    sac = sac_config(cfg)
+    if capacity is not None:
+        sac = dataclasses.replace(sac, replay_capacity=max(1, min(sac.replay_capacity, capacity)))
+    where = {"device": device, "precision": cfg.precision}
+    if not cfg.normalize_observations:
+        return make_sac(model.observation_dim, action_spec, config=sac, **where)
+    return make_sac(
+        model.observation_dim, action_spec, config=sac, observation_key=NORMALIZED_OBSERVATION_KEY,
+        observation_transform=observation_norm(model).to(device), **where,
+    )
+
+
+def make_imagined_env(
+    model: BayesianWorldModel,
+    start_states: torch.Tensor,
+    action_spec: TensorSpec,
+    cfg: PolicyConfig,
+    *,
+    utility=None,
+    reward_fn=None,
+    observation_transform: ObservationNorm | None = None,
+    device="cpu",
+    seed: int | None = None,
+    penalty: float = 0.0,
+) -> TransformedEnv:
+    """The imagined MDP of ``cfg``: the model, a horizon, a utility or task reward (minus
+    ``penalty ×`` the epistemic std), and the policy's observation transform."""
+    low, high = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0], action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
+    env = BayesianModelEnv(
+        model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
+        sampling=cfg.sampling, moments_covariance=cfg.moments_covariance, reward_fn=reward_fn, device=device, seed=seed,
+        precision=cfg.precision, compile=cfg.compile, cudagraphs=cfg.cudagraphs,
+    )
+    transforms = [StepCounter(cfg.horizon)]
+    if utility is not None:
+        transforms.append(UtilityReward(utility))
+    if penalty:
+        transforms.append(UncertaintyPenalty(penalty))
+    if observation_transform is not None:
+        transforms.append(observation_transform.clone())
+    return TransformedEnv(env, Compose(*transforms))
 
 
 def rewarded_transitions(transitions: TensorDictBase, reward: torch.Tensor) -> TensorDictBase:
@@ -122,8 +200,8 @@ def train_in_model(
         model, start_states, action_spec, cfg, utility=utility, reward_fn=reward_fn,
         observation_transform=agent.observation_transform, device=device, seed=seed, penalty=penalty,
     )
-    if prefill is not None and agent.observation_transform is not None:
-        prefill = normalize_transitions(prefill.to(device), agent.observation_transform)
+    if prefill is not None:
+        prefill = agent.normalize(prefill.to(device))
     stats = train_policy_in_env(
         env, agent, episodes=cfg.episodes, steps_per_episode=cfg.horizon, warmup_episodes=cfg.warmup_episodes,
         updates_per_step=cfg.updates_per_step, update_schedule=cfg.update_schedule, prefill=prefill,
@@ -140,8 +218,7 @@ def train_reactive(
     """A fresh agent trained only by ``cfg.reactive_updates`` SAC updates on relabelled real
     transitions: the reactive mode (PERX), whose utility needs the true next state."""
     agent = make_agent(model, action_spec, cfg, device=device, capacity=len(relabelled))
-    if agent.observation_transform is not None:
-        relabelled = normalize_transitions(relabelled.to(device), agent.observation_transform)
+    relabelled = agent.normalize(relabelled.to(device))
     stats = train_policy_in_env(
         None, agent, episodes=0, steps_per_episode=1, warmup_episodes=0, prefill=relabelled,
         reactive_updates=max(cfg.reactive_updates, 1),

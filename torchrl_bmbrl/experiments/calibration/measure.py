@@ -332,8 +332,7 @@ def run_calibration(cfg: DictConfig | CalibrationConfig) -> CalibrationResult:
 
 
 def _run(cfg: DictConfig) -> CalibrationResult:
-    from torchrl_bmbrl.configs.factories import make_model
-    from torchrl_bmbrl.pipelines.training import fit_model
+    from torchrl_bmbrl.configs.factories import fit_model, make_model
 
     device = torch.device(cfg.device)
     output_dir = pathlib.Path(cfg.output_dir)

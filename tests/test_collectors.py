@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -20,7 +22,7 @@ from torchrl_bmbrl.utilities import make_utility
 B, T = 4, 5
 
 
-def _setup(kind: str, sampling: str, device: str = "cpu"):
+def _setup(kind: str, sampling: str, device: str = "cpu", penalty: float = 0.0):
     g = torch.Generator().manual_seed(0)
     obs, act = torch.randn(96, 3, generator=g), torch.rand(96, 2, generator=g) * 2 - 1
     data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + 0.1 * act.sum(-1, keepdim=True)}, [96])
@@ -39,17 +41,19 @@ def _setup(kind: str, sampling: str, device: str = "cpu"):
 
     def env():
         return make_imagined_env(model, obs.to(device), spec, cfg, utility=utility,
-                                 observation_transform=agent.observation_transform, device=device, seed=4)
+                                 observation_transform=agent.observation_transform, device=device, seed=4, penalty=penalty)
 
     return env, agent, cfg
 
 
-@pytest.mark.parametrize("kind,sampling", [("ensemble", "ts1"), ("laplace", "moments"), ("laplace", "mean")])
+@pytest.mark.parametrize("kind,sampling,penalty", [("ensemble", "ts1", 0.0), ("laplace", "moments", 0.0),
+                                                   ("laplace", "mean", 0.0), ("ensemble", "ts1", 0.7)])
 @pytest.mark.parametrize("deterministic", [True, False])
-def test_episode_batches_equal_torchrl_collector_batches(kind, sampling, deterministic, device="cpu"):
+def test_episode_batches_equal_torchrl_collector_batches(kind, sampling, penalty, deterministic, device="cpu"):
     """One random and two policy episodes: every entry TorchRL's collector yields (but the
-    root copies of the predictions) is there, equal from the same seeds."""
-    env, agent, _ = _setup(kind, sampling, device)
+    root copies of the predictions) is there, equal from the same seeds; with the MOPO penalty
+    too (a penalised task agent trains on the episode collector)."""
+    env, agent, _ = _setup(kind, sampling, device, penalty)
     policy = agent.policy(deterministic=deterministic)
     torch.manual_seed(1)
     with torch.random.fork_rng():  # as make_sac_trainer builds it: its probe of the policy draws
@@ -96,14 +100,23 @@ def test_training_with_either_collector_is_the_same_training(monkeypatch):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5, msg=name)
 
 
-def test_the_trainer_picks_the_episode_collector_only_where_it_applies():
+def test_the_trainer_picks_the_episode_collector_only_where_it_applies(caplog):
     env, agent, _ = _setup("ensemble", "ts1")
     kwargs = dict(total_steps=2 * T, steps_per_episode=T)
+    caplog.set_level(logging.DEBUG, logger="torchrl_bmbrl.trainers.sac")
     assert isinstance(make_sac_trainer(env(), agent, **kwargs).collector, ImaginedEpisodeCollector)
+    assert "make_sac_trainer: ImaginedEpisodeCollector (collector='auto'" in caplog.messages[-1]
     assert isinstance(make_sac_trainer(env(), agent, collector="torchrl", **kwargs).collector, Collector)
+    assert "TorchRL's Collector (collector='torchrl')" in caplog.messages[-1]
     assert isinstance(make_sac_trainer(env(), agent, update_schedule="step", **kwargs).collector, Collector)
+    assert "does not apply: the schedule is per step" in caplog.messages[-1]
     other = env().append_transform(RewardScaling(0.0, 2.0))
     assert isinstance(make_sac_trainer(other, agent, **kwargs).collector, Collector)
+    # A transform the episode collector does not know falls back, and the log says which.
+    assert "does not apply: it has transforms ['RewardScaling']" in caplog.messages[-1]
+    assert caplog.records[-1].levelno == logging.INFO
+    make_sac_trainer(other, agent, **kwargs)  # the same choice again: logged once at INFO
+    assert caplog.records[-1].levelno == logging.DEBUG
     with pytest.raises(ValueError, match="RewardScaling"):
         make_sac_trainer(other, agent, collector="imagined", **kwargs)
     with pytest.raises(ValueError, match="the schedule is per step"):
@@ -120,4 +133,4 @@ def test_the_trainer_picks_the_episode_collector_only_where_it_applies():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 @pytest.mark.parametrize("kind,sampling", [("ensemble", "ts1"), ("laplace", "moments")])
 def test_episode_batches_equal_torchrl_collector_batches_on_cuda(kind, sampling):
-    test_episode_batches_equal_torchrl_collector_batches(kind, sampling, deterministic=False, device="cuda")
+    test_episode_batches_equal_torchrl_collector_batches(kind, sampling, 0.0, deterministic=False, device="cuda")

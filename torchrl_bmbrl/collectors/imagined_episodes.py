@@ -10,12 +10,13 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, EnvBase, ObservationNorm, StepCounter, TransformedEnv
 
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
-from torchrl_bmbrl.utilities.transforms import UtilityReward
+from torchrl_bmbrl.utilities.transforms import UncertaintyPenalty, UtilityReward
 
-__all__ = ["ImaginedEpisodeCollector", "episode_collector_unsupported"]
+__all__ = ["EPISODE_TRANSFORMS", "ImaginedEpisodeCollector", "episode_collector_unsupported"]
 
-#: Transforms that read one step's output alone: applied to a whole episode at once.
-_EPISODE_TRANSFORMS = (UtilityReward, ObservationNorm)
+#: Transforms that read one step's output alone: each runs once on a whole episode, through its
+#: public call. Another transform needs TorchRL's per-step collector (the trainer logs why).
+EPISODE_TRANSFORMS = (UtilityReward, UncertaintyPenalty, ObservationNorm)
 
 
 def episode_collector_unsupported(env: EnvBase, steps_per_episode: int | None) -> str | None:
@@ -23,8 +24,8 @@ def episode_collector_unsupported(env: EnvBase, steps_per_episode: int | None) -
 
     It can for the env :func:`~torchrl_bmbrl.pipelines.training.make_imagined_env` builds: a
     :class:`~torchrl_bmbrl.envs.BayesianModelEnv` under a ``StepCounter(steps_per_episode)``
-    followed by any of :class:`~torchrl_bmbrl.utilities.UtilityReward` and
-    :class:`~torchrl.envs.ObservationNorm`.
+    followed by any of :data:`EPISODE_TRANSFORMS`: :class:`~torchrl_bmbrl.utilities.UtilityReward`,
+    :class:`~torchrl_bmbrl.utilities.UncertaintyPenalty` and :class:`~torchrl.envs.ObservationNorm`.
     """
     if not isinstance(env, TransformedEnv) or not isinstance(env.base_env, BayesianModelEnv):
         return f"{type(env).__name__} is not a TransformedEnv over a BayesianModelEnv"
@@ -33,7 +34,7 @@ def episode_collector_unsupported(env: EnvBase, steps_per_episode: int | None) -
         return "its first transform is not a StepCounter"
     if transforms[0].max_steps is None or transforms[0].max_steps != steps_per_episode:
         return f"its StepCounter's max_steps={transforms[0].max_steps} is not steps_per_episode={steps_per_episode}"
-    others = [type(t).__name__ for t in transforms[1:] if not isinstance(t, _EPISODE_TRANSFORMS)]
+    others = [type(t).__name__ for t in transforms[1:] if not isinstance(t, EPISODE_TRANSFORMS)]
     if others:
         return f"it has transforms {others} that an episode-wide pass cannot replace"
     return None
@@ -50,8 +51,8 @@ class ImaginedEpisodeCollector:
     seeds), at the cost of the model's step alone.
 
     Each step runs the policy and :class:`~torchrl_bmbrl.envs.BayesianModelEnv`'s own step,
-    nothing else. The transforms that read one step's output alone, the utility reward and the
-    observation norm, then run once on the whole episode, and the horizon's counter and
+    nothing else. The transforms that read one step's output alone (the utility reward, the
+    uncertainty penalty, the observation norm) then run once on the whole episode, and the horizon's counter and
     truncation flags are written for it. Per step, that skips ``EnvBase.step``'s checks, three
     transforms, ``step_mdp`` and the collector's bookkeeping, which cost as much as the model
     at the quickstart's size (docs/benchmarks.md). The policy never sees rewards, so computing
@@ -137,9 +138,9 @@ class ImaginedEpisodeCollector:
         batch.update({"step_count": count - 1, "done": no, "terminated": no, "truncated": no})
         nxt.update({"step_count": count, "truncated": truncated, "done": nxt.get("done") | truncated})
         for transform in self._transforms:
-            transform._call(nxt)
+            transform(nxt)
             if isinstance(transform, ObservationNorm):
-                transform._call(batch)
+                transform(batch)
         batch.set("next", nxt)
         return batch.to(self.storing_device)
 

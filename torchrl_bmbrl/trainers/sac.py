@@ -82,6 +82,13 @@ _LOGGED = ("loss_actor", "loss_qvalue", "loss_value", "loss_alpha", "alpha", "en
 UPDATE_SCHEDULES = ("episode", "step")
 #: Which collector a trainer uses (see :func:`make_sac_trainer`).
 COLLECTORS = ("auto", "imagined", "torchrl")
+_LOGGED_CHOICES: set[str] = set()
+
+
+def _log_choice(choice: str) -> None:
+    # A run builds a trainer per re-plan: each distinct choice is logged once at INFO.
+    _LOG.log(logging.DEBUG if choice in _LOGGED_CHOICES else logging.INFO, "make_sac_trainer: %s.", choice)
+    _LOGGED_CHOICES.add(choice)
 
 
 class WarmupBoundaryTrainer(Trainer):
@@ -289,11 +296,14 @@ def make_sac_trainer(
     steps_per_batch = steps_per_episode if update_schedule == "episode" else 1
     has_step_counter = any("step_count" in _as_tuple(key) for key in env.output_spec.keys(True, True))
     if collector != "torchrl" and why_not is None:
+        _log_choice(f"ImaginedEpisodeCollector (collector={collector!r}: whole episodes of a frozen policy)")
         collector = ImaginedEpisodeCollector(
             env, agent.policy(deterministic=False), total_frames=total_steps * actors,
             init_random_frames=random_steps * actors, storing_device=agent.device,
         )
     else:
+        _log_choice(f"TorchRL's Collector (collector={collector!r}"
+                    + (")" if collector == "torchrl" else f"; the episode collector does not apply: {why_not})"))
         collector = Collector(
             env,
             agent.policy(deterministic=False),

@@ -142,7 +142,7 @@ class UncertaintyPenalty(Transform):
         >>> from tensordict import TensorDict
         >>> t = UncertaintyPenalty(0.5)
         >>> td = TensorDict({"reward": torch.ones(1, 1), ("prediction", "delta_loc"): torch.tensor([[[1.0], [3.0]]])}, [1])
-        >>> t._call(td)["reward"]  # 1 - 0.5 * sqrt(1)
+        >>> t(td)["reward"]  # 1 - 0.5 * sqrt(1)
         tensor([[0.5000]])
     """
 
@@ -159,6 +159,10 @@ class UncertaintyPenalty(Transform):
             uncertainty = F.disagreement(next_tensordict.get(loc_key)).clamp_min(0).sqrt()
         next_tensordict.set(reward_key, reward - self.penalty * uncertainty.reshape(reward.shape).to(reward.dtype))
         return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Lowers ``tensordict``'s reward by the penalty of its predictions, in place."""
+        return self._call(tensordict)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         return tensordict_reset

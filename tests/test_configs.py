@@ -12,7 +12,8 @@ from hydra.utils import instantiate
 from tiny import EXPLORATION
 
 from torchrl_bmbrl.configs.factories import make_model, make_utility_module
-from torchrl_bmbrl.configs.recipes import ConfigError, list_options, load_config, recipes_dir
+from torchrl_bmbrl.configs.options import list_options, recipes_dir
+from torchrl_bmbrl.configs.recipes import ConfigError, load_config
 from torchrl_bmbrl.configs.schema import MODEL_CONFIGS, UTILITY_CONFIGS
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.laplace import SubnetLaplace

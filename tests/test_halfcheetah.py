@@ -14,7 +14,8 @@ from tensordict import TensorDict
 from tiny import EVALUATION, EXPLORATION
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_bmbrl.configs.recipes import ConfigError, list_recipes, load_config
+from torchrl_bmbrl.configs.options import list_recipes
+from torchrl_bmbrl.configs.recipes import ConfigError, load_config
 from torchrl_bmbrl.envs import halfcheetah, halfcheetah_v5, make_env
 from torchrl_bmbrl.envs.halfcheetah import MagellanHalfCheetah
 from torchrl_bmbrl.envs.tasks import get_task

@@ -187,7 +187,7 @@ def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path, pl
     assert cov_active >= cov_random + 0.25, (cov_active, cov_random)
 
 
-def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_path):
+def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_path, monkeypatch):
     cfg = load_config("quickstart", ["env=panda",
         f"run_dir={tmp_path}", "progress=false", "logger=none", "exploration.steps=30", "exploration.warmup_steps=20",
         "exploration.replan_every=10", "evaluation.steps=[30]", "evaluation.episodes=1", "evaluation.model=ensemble", "evaluation.epochs=5",
@@ -195,10 +195,35 @@ def test_panda_recipe_explores_once_and_scores_both_tasks_from_one_buffer(tmp_pa
         *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
     ])
     ExplorationRun(cfg).run()
+    # Record the real evaluation episodes, as the simulator sees them.
+    from torchrl_bmbrl.envs.panda.env import PandaTabletopEnv
+
+    episodes, reset, step = [], PandaTabletopEnv.reset, PandaTabletopEnv.step
+
+    def recording_reset(self, **kwargs):
+        obs, info = reset(self, **kwargs)
+        episodes.append({"obs": [obs.copy()], "action": []})
+        return obs, info
+
+    def recording_step(self, action):
+        out = step(self, action)
+        episodes[-1]["obs"].append(out[0].copy())
+        episodes[-1]["action"].append(action.copy())
+        return out
+
+    monkeypatch.setattr(PandaTabletopEnv, "reset", recording_reset)
+    monkeypatch.setattr(PandaTabletopEnv, "step", recording_step)
     rows = EvaluationRun(cfg).run()
-    assert sorted(r["task"] for r in rows) == ["panda-move-block", "panda-push-button"]
-    # The paper's Panda score is the best reward of the episode, within the rewards' range.
-    assert all(0.0 <= float(r["return"]) <= 100.0 for r in rows)
+    episodes = [e for e in episodes if e["action"]]  # building an env resets it once more
+    assert [r["task"] for r in rows] == cfg.evaluation.tasks and len(episodes) == 2
+    # The paper's Panda score is the best of the task's rewards of the episode's recorded states.
+    for row, episode in zip(rows, episodes):
+        task = get_task(row["task"])
+        obs = torch.as_tensor(episode["obs"], dtype=torch.float32)
+        actions = torch.as_tensor(episode["action"], dtype=torch.float32)
+        assert task.score == "max" and len(actions) == task.episode_length
+        best = max(float(task.reward(obs[t], actions[t], obs[t + 1])) for t in range(len(actions)))
+        assert float(row["return"]) == pytest.approx(best, rel=1e-5, abs=1e-6), row
     assert transitions(load_buffer(tmp_path))["observation"].shape == (30, 47)
 
 

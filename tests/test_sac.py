@@ -82,7 +82,7 @@ def test_sac_v1_trains_its_value_network():
     assert "loss_value" in agent.update(env.rollout(2).reshape(-1))
     value_after = list(agent.loss.value_network_params.values(True, True))
     assert any(not torch.equal(a, b) for a, b in zip(value_before, value_after))
-    with pytest.raises(ValueError, match="SACConfig.version=3"):
+    with pytest.raises(ValueError, match="version=3: expected one of"):
         SACConfig(version=3)
     with pytest.raises(ValueError, match="precision='fp16'"):
         make_sac(1, env.action_spec, config=SACConfig(**SMALL), precision="fp16")
@@ -223,9 +223,9 @@ def test_logger_receives_episode_scalars(tmp_path):
 def test_bad_inputs_fail_before_any_step():
     env = ToyTargetEnv(batch_size=(4,), seed=7)
     agent = _agent(env, batch_size=8)
-    with pytest.raises(ValueError, match="SACConfig.alpha"):
+    with pytest.raises(ValueError, match="^alpha="):
         SACConfig(alpha=0.0)
-    with pytest.raises(ValueError, match="SACConfig.activation"):
+    with pytest.raises(ValueError, match="^activation="):
         SACConfig(activation="swish!")
     with pytest.raises(ValueError, match="Bounded"):
         make_sac(3, Unbounded(shape=(2,)))
@@ -427,7 +427,7 @@ def test_bad_schedule_and_sac_options_are_named_before_any_step():
     with pytest.raises(ValueError, match="update_schedule='batch'"):
         train_policy_in_env(env, agent, episodes=1, steps_per_episode=2, update_schedule="batch")
     for field, value in (("init", "xavier"), ("log_std", "exp"), ("grad_clip", 0.0), ("action_penalty", -1.0)):
-        with pytest.raises(ValueError, match=f"SACConfig.{field}"):
+        with pytest.raises(ValueError, match=f"^{field}="):
             SACConfig(**{field: value})
     assert len(agent.replay_buffer) == 0 and agent.num_updates == 0
     from torchrl_bmbrl.configs.recipes import ConfigError, load_config
@@ -494,7 +494,7 @@ def test_fused_loss_rejects_what_it_does_not_reproduce():
     agent = make_sac(3, spec, config=SACConfig(hidden_sizes=(8,)))
     with pytest.raises(ValueError, match="batch of 63 transitions, expected an even number"):
         agent.update(_batch(n=63))
-    with pytest.raises(ValueError, match=r"SACConfig.fused='yes', expected a bool"):
+    with pytest.raises(ValueError, match=r"fused='yes': expected true or false"):
         SACConfig(fused="yes")
 
 

@@ -332,7 +332,7 @@ def test_ts_inf_on_a_model_that_cannot_hold_its_samples_is_refused_at_load():
     load_config("LapMCEnt", ["evaluation.solver.kind=mpc", "exploration.planner=mpc"])
     # The load-time rule agrees with what each built model says of itself.
     from torchrl_bmbrl.configs.factories import make_model
-    from torchrl_bmbrl.configs.recipes import holds_draws
+    from torchrl_bmbrl.configs.schema import holds_draws
 
     tiny = ["exploration.model.hidden_sizes=[8]", "exploration.model.subnet_size=10", "exploration.model.dropout_after=1"]
     for recipe in ("MAX", "MCDropEnt", "LapLinEnt", "LapMCEnt"):

@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "recipes":
-            from torchrl_bmbrl.configs.recipes import list_options, list_recipes
+            from torchrl_bmbrl.configs.options import list_options, list_recipes
 
             print("explore / evaluate / run:\n  " + "\n  ".join(list_recipes()))
             print("  env=" + "|".join(list_options("env")) + "   scale=" + "|".join(list_options("scale")))

@@ -53,6 +53,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss
 
+from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_non_negative, check_positive
 from torchrl_bmbrl.models.networks import ACTIVATIONS
 from torchrl_bmbrl.models.precision import autocast, check_precision
 from torchrl_bmbrl.objectives.fused_sac import FusedSACv1Loss
@@ -71,7 +72,7 @@ LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 
 @dataclasses.dataclass
-class SACConfig:
+class SACConfig(Checked):
     """Hyperparameters of :func:`make_sac` (defaults: the authors' SAC).
 
     Args:
@@ -141,42 +142,30 @@ class SACConfig:
     fused: bool = True
 
     def __post_init__(self):
-        self.hidden_sizes = list(self.hidden_sizes)
-        checks = {
-            "hidden_sizes": (
-                all(isinstance(h, int) and h >= 1 for h in self.hidden_sizes),
-                "positive integers",
-            ),
-            "activation": (self.activation in ACTIVATIONS, f"one of {sorted(ACTIVATIONS)}"),
-            "lr": (self.lr > 0, "> 0"),
-            "alpha": (self.alpha > 0, "> 0"),
-            "target_entropy": (
-                self.target_entropy == "auto" or isinstance(self.target_entropy, (int, float)),
-                "'auto' or a number",
-            ),
-            "gamma": (0 <= self.gamma <= 1, "in [0, 1]"),
-            "tau": (0 < self.tau <= 1, "in (0, 1]"),
-            "batch_size": (isinstance(self.batch_size, int) and self.batch_size >= 1, ">= 1"),
-            "replay_capacity": (
-                isinstance(self.replay_capacity, int) and self.replay_capacity >= 1,
-                ">= 1",
-            ),
-            "loss_function": (
-                self.loss_function in ("l2", "l1", "smooth_l1"),
-                "'l2', 'l1' or 'smooth_l1'",
-            ),
-            "version": (self.version in (1, 2), "1 or 2"),
-            "init": (self.init in INITS, f"one of {INITS}"),
-            "log_std": (self.log_std in LOG_STD_MAPPINGS, f"one of {LOG_STD_MAPPINGS}"),
-            "grad_clip": (self.grad_clip is None or self.grad_clip > 0, "> 0 or None"),
-            "action_penalty": (self.action_penalty >= 0, ">= 0"),
-            "fused": (isinstance(self.fused, bool), "a bool"),
-        }
-        for name, (ok, expected) in checks.items():
-            if not ok:
-                raise ValueError(
-                    f"SACConfig.{name}={getattr(self, name)!r}, expected {expected}."
-                )
+        if isinstance(self.hidden_sizes, tuple):
+            self.hidden_sizes = list(self.hidden_sizes)
+        super().__post_init__()
+
+    def check(self) -> None:
+        if not all(h >= 1 for h in self.hidden_sizes):
+            bad("hidden_sizes", self.hidden_sizes, "positive integers")
+        if self.activation not in ACTIVATIONS:
+            bad("activation", self.activation, f"one of {sorted(ACTIVATIONS)}")
+        check_positive(self, "lr", "alpha", what="> 0")
+        if self.target_entropy != "auto" and isinstance(self.target_entropy, str):
+            bad("target_entropy", self.target_entropy, "'auto' or a number")
+        if not 0 <= self.gamma <= 1:
+            bad("gamma", self.gamma, "in [0, 1]")
+        if not 0 < self.tau <= 1:
+            bad("tau", self.tau, "in (0, 1]")
+        check_positive(self, "batch_size", "replay_capacity", what=">= 1")
+        check_choice(self, "loss_function", ("l2", "l1", "smooth_l1"))
+        check_choice(self, "version", (1, 2))
+        check_choice(self, "init", INITS)
+        check_choice(self, "log_std", LOG_STD_MAPPINGS)
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            bad("grad_clip", self.grad_clip, "> 0 or None")
+        check_non_negative(self, "action_penalty", what=">= 0")
 
 
 class _FixedExplorationPolicy(TensorDictModuleBase):

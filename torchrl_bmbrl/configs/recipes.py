@@ -23,78 +23,30 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib.resources
 import pathlib
 
-from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from torchrl_bmbrl.configs.options import RECIPES_PACKAGE, list_options, list_recipes, list_scales
 from torchrl_bmbrl.configs.schema import (
-    EVALUATION_MODELS,
     MODEL_CONFIGS,
     MODEL_KINDS,
-    MODES,
-    OBJECTIVES,
-    SCORES,
     SOLVER_KINDS,
-    START_STATES,
     UTILITY_CONFIGS,
     AnyModelConfig,
     AnySolverConfig,
     ModelConfig,
     RunConfig,
-    TrainingNoise,
     UtilityConfig,
-    evaluation_model_key,
 )
-from torchrl_bmbrl.models.precision import PRECISIONS
 
-#: The package the recipe YAMLs and scripts are installed as (the checkout's ``recipes/``).
-RECIPES_PACKAGE = "torchrl_bmbrl.recipes"
 #: Groups an override selects (``env=panda``, ``scale=cpu``) rather than sets.
 SELECTED_GROUPS = ("env", "scale")
 
 
 class ConfigError(ValueError):
     """A recipe or override that does not fit the schema; the message names the key."""
-
-
-def recipes_dir() -> pathlib.Path:
-    """The installed recipes (:mod:`torchrl_bmbrl.recipes`), found through the package.
-
-    Example:
-        >>> (recipes_dir() / "config.yaml").exists()
-        True
-    """
-    return pathlib.Path(str(importlib.resources.files(RECIPES_PACKAGE)))
-
-
-def list_options(group: str) -> list[str]:
-    """Names of the YAML options of a recipe group (``method``, ``env``, ``scale``, ...)."""
-    return sorted(p.stem for p in (recipes_dir() / group).glob("*.yaml"))
-
-
-def list_recipes(kind: str = "run") -> list[str]:
-    """Names of the shipped recipes of ``kind``: ``"run"`` (the ``method/`` options, for
-    explore/evaluate/run) or ``"calibration"``."""
-    if kind == "run":
-        return list_options("method")
-    return sorted(p.stem for p in recipes_dir().glob("calibration*.yaml"))
-
-
-def env_options() -> dict[str, str]:
-    """The env id each ``env=`` option sets -> that option, e.g. ``{"HalfCheetah-v5": "halfcheetah_v5", ...}``.
-
-    Example:
-        >>> env_options()["torchrl_bmbrl/PandaTabletop-v0"]
-        'panda'
-    """
-    return {str(OmegaConf.load(recipes_dir() / "env" / f"{name}.yaml").env): name for name in list_options("env")}
-
-
-def list_scales() -> list[str]:
-    """Names of the size presets accepted by the ``scale=`` override (``recipes/scale/``)."""
-    return list_options("scale")
 
 
 def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, schema, *, kind: str = "run") -> DictConfig:
@@ -303,139 +255,44 @@ def comparison_configs(cfg: DictConfig) -> list[DictConfig]:
 
 
 def validate(cfg: DictConfig | RunConfig) -> None:
-    """Checks the settings that types alone cannot (ranges, names, consistency).
+    """Builds every section of ``cfg`` as its dataclass, which checks its own values
+    (:class:`~torchrl_bmbrl.configs.schema.Checked`): the ranges, names and consistency that
+    types alone cannot say. This only names the key.
 
     Raises:
         ConfigError: naming the first offending key.
     """
-    from torchrl_bmbrl.agents.sac import ACTIVATIONS, INITS, LOG_STD_MAPPINGS, SACConfig
-    from torchrl_bmbrl.envs.bayesian_model_env import SAMPLINGS
-    from torchrl_bmbrl.trainers.sac import UPDATE_SCHEDULES
-    from torchrl_bmbrl.utilities import utility_names
-
-    if OmegaConf.is_missing(cfg, "method") if isinstance(cfg, DictConfig) else cfg.method is MISSING:
+    node = cfg if isinstance(cfg, DictConfig) else OmegaConf.structured(cfg)
+    if OmegaConf.is_missing(node, "method"):
         fail("method", None, "a method name (the recipe must set it)")
-    ex, ev = cfg.exploration, cfg.evaluation
-    if ex.mode not in MODES:
-        fail("exploration.mode", ex.mode, f"one of {MODES}")
-    if ex.steps < 1:
-        fail("exploration.steps", ex.steps, "a positive number of real steps")
-    if ex.mode != "model_free" and not 0 <= ex.warmup_steps <= ex.steps:
-        fail("exploration.warmup_steps", ex.warmup_steps, f"between 0 and exploration.steps={ex.steps}")
-    if ex.mode in ("active", "reactive") and ex.warmup_steps < 2:
-        fail("exploration.warmup_steps", ex.warmup_steps, "at least 2 random steps before the first model fit")
-    for key, value in (("exploration.replan_every", ex.replan_every), ("exploration.save_every", ex.save_every),
-                       ("exploration.episode_length", ex.episode_length), ("evaluation.episodes", ev.episodes)):
-        if value < 1:
-            fail(key, value, "a positive integer")
-    if ex.deploy not in ("deterministic", "stochastic"):
-        fail("exploration.deploy", ex.deploy, "'deterministic' or 'stochastic'")
-    if ex.observation_noise < 0:
-        fail("exploration.observation_noise", ex.observation_noise, "a non-negative std")
-    if ev.observation_noise < 0:
-        fail("evaluation.observation_noise", ev.observation_noise, "a non-negative std")
-    if ex.utility.name not in utility_names():
-        fail("exploration.utility.name", ex.utility.name, f"one of {utility_names()}")
-    if ex.utility.name == "prediction_error" and ex.mode == "active":
-        fail("exploration.mode", ex.mode, "'reactive' for the prediction_error utility (it needs the true next state)")
-    for key in ("squash_scale", "squash_temperature"):
-        if not getattr(ex.utility, key) > 0:
-            fail(f"exploration.utility.{key}", getattr(ex.utility, key), "a positive number")
-    if ex.utility.error_space not in ("state", "delta"):
-        fail("exploration.utility.error_space", ex.utility.error_space, "'state' or 'delta'")
-    if ev.model not in EVALUATION_MODELS:
-        fail("evaluation.model", ev.model, f"one of {EVALUATION_MODELS}")
-    if ev.score not in SCORES:
-        fail("evaluation.score", ev.score, f"one of {SCORES}")
-    if ev.epochs < 0:
-        fail("evaluation.epochs", ev.epochs, "a non-negative integer")
-    for key, section in (("evaluation.solver", ev.solver), ("exploration.mpc", ex.mpc)):
-        try:  # a solver section checks itself as it is built
-            OmegaConf.to_object(section) if isinstance(section, DictConfig) else section.__post_init__()
-        except ValueError as err:
-            raise ConfigError(f"{key}.{err}") from None
-    # TS∞ holds one member or posterior sample per particle for a whole plan: refused at load,
-    # before any exploration, for a model whose samples are drawn anew at every forward.
-    evaluated = evaluation_model_key(cfg)
-    plans = [("evaluation.solver", ev.solver, evaluated)] if ev.solver.kind == "mpc" else []
-    plans += [("exploration.mpc", ex.mpc, "exploration.model")] if ex.planner == "mpc" else []
-    for key, solver, model_key in plans:
-        model = ex.model if model_key == "exploration.model" else ev.ensemble
-        if solver.propagation == "ts_inf" and not holds_draws(model):
-            fail(f"{key}.propagation", "ts_inf",
-                 f"'mean', 'moments' or 'ts1' for the model of {model_key} ({model.kind}"
-                 + (f", predictive={model.predictive!r}" if model.kind == "laplace" else "")
-                 + "), whose samples are drawn anew at every forward"
-                 + ("; or evaluation.model=ensemble" if key == "evaluation.solver" else ""))
-    if ex.planner == "mpc" and ex.mpc.penalty and ex.mpc.uncertainty != "members":
-        # The particles' spread is of a task plan's rewards and states; the exploring plan's reward is the utility.
-        fail("exploration.mpc.uncertainty", ex.mpc.uncertainty, "'members' for the exploring planner")
-    if ex.planner not in ("sac", "mpc"):
-        fail("exploration.planner", ex.planner, "'sac' or 'mpc'")
-    if ex.planner == "mpc" and ex.mode == "reactive":
-        fail("exploration.planner", ex.planner,
-             "'sac' with exploration.mode='reactive' (the planner imagines; a reactive utility needs the true next state)")
-    validate_model(ex.model, "exploration.model")
-    validate_model(ev.ensemble, "evaluation.ensemble")
-    validate_train_noise(ev.train_noise, "evaluation.train_noise")
-    for prefix, section in (("exploration", ex), ("evaluation", ev)):
-        policy = section.policy
-        if policy.sampling not in SAMPLINGS:
-            fail(f"{prefix}.policy.sampling", policy.sampling, f"one of {SAMPLINGS}")
-        if policy.sac.version not in (1, 2):
-            fail(f"{prefix}.policy.sac.version", policy.sac.version, "1 (with a value network, the authors') or 2")
-        if policy.update_schedule not in UPDATE_SCHEDULES:
-            fail(f"{prefix}.policy.update_schedule", policy.update_schedule, f"one of {UPDATE_SCHEDULES}")
-        for key, allowed in (("activation", tuple(ACTIVATIONS)), ("init", INITS), ("log_std", LOG_STD_MAPPINGS)):
-            if getattr(policy.sac, key) not in allowed:
-                fail(f"{prefix}.policy.sac.{key}", getattr(policy.sac, key), f"one of {allowed}")
-        if policy.sac.grad_clip is not None and not policy.sac.grad_clip > 0:
-            fail(f"{prefix}.policy.sac.grad_clip", policy.sac.grad_clip, "a positive clip value or null")
-        if policy.sac.action_penalty < 0:
-            fail(f"{prefix}.policy.sac.action_penalty", policy.sac.action_penalty, "a non-negative coefficient")
-        try:  # the rest of the section, as make_sac will read it
-            SACConfig(**(OmegaConf.to_container(policy.sac) if isinstance(policy.sac, DictConfig) else dataclasses.asdict(policy.sac)))
-        except ValueError as err:
-            raise ConfigError(str(err).replace("SACConfig.", f"{prefix}.policy.sac.")) from None
-        if policy.moments_covariance not in ("diagonal", "full"):
-            fail(f"{prefix}.policy.moments_covariance", policy.moments_covariance, "'diagonal' or 'full'")
-        if policy.cudagraphs and not str(cfg.device).startswith("cuda"):
-            fail(f"{prefix}.policy.cudagraphs", policy.cudagraphs, f"false on device {cfg.device!r} (CUDA graphs need device=cuda)")
-        if policy.precision not in PRECISIONS:
-            fail(f"{prefix}.policy.precision", policy.precision, f"one of {PRECISIONS}")
-        if policy.start_states not in START_STATES:
-            fail(f"{prefix}.policy.start_states", policy.start_states, f"one of {START_STATES}")
-        for key in ("horizon", "num_actors"):
-            if getattr(policy, key) < 1:
-                fail(f"{prefix}.policy.{key}", getattr(policy, key), "a positive integer")
-        for key in ("episodes", "warmup_episodes", "updates_per_step", "reactive_updates"):
-            if getattr(policy, key) < 0:
-                fail(f"{prefix}.policy.{key}", getattr(policy, key), "a non-negative integer")
-    if not ev.tasks:
-        fail("evaluation.tasks", list(ev.tasks), "at least one task")
-    from torchrl_bmbrl.envs.tasks import get_task, list_tasks
+    check_sections(node)
 
-    for task in ev.tasks:
-        if task not in list_tasks():
-            fail("evaluation.tasks", task, f"registered task names {list_tasks()}")
-        own = [name for name in list_tasks() if get_task(name).env_id == cfg.env]
-        # A task scores episodes of its own env with a model of cfg.env's states. An env without
-        # registered tasks may still explore; its evaluation refuses the task (EvaluationRun).
-        if own and get_task(task).env_id != cfg.env:
-            option = env_options().get(cfg.env)
-            hint = f" (env={option} selects them)" if option else ""
-            fail("evaluation.tasks", task, f"tasks of env={cfg.env!r}, {own}{hint}; {task!r} runs in {get_task(task).env_id!r}")
-    bad = [s for s in ev.steps if not 0 < s <= ex.steps]
-    if bad:
-        fail("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
-    if ev.get("video_episodes") is not None and ev.video_episodes < 1:
-        fail("evaluation.video_episodes", ev.video_episodes, "a positive number of episodes, or null for every one")
-    if cfg.logger not in ("csv", "tensorboard", "wandb", "none"):
-        fail("logger", cfg.logger, "'csv', 'tensorboard', 'wandb' or 'none'")
-    if cfg.threads is not None and cfg.threads < 1:
-        fail("threads", cfg.threads, "a positive number of CPU threads or null")
-    if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
-        fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
+
+def check_sections(node: DictConfig) -> None:
+    """Builds ``node`` as its dataclass (``OmegaConf.to_object``, which runs each section's
+    ``__post_init__``); a ``ValueError`` becomes a :class:`ConfigError` whose key is the
+    innermost section that refuses its own values, as ``<section key>.<field>``."""
+    try:
+        OmegaConf.to_object(node)
+    except ValueError as err:
+        _locate(node, "")
+        raise ConfigError(str(err)) from None
+
+
+def _locate(node, prefix: str) -> None:
+    # Children are built before their parent: the first section to fail on its own values is
+    # the deepest failing one, in order.
+    items = enumerate(node) if isinstance(node, ListConfig) else ((key, node[key]) for key in node)
+    for key, child in items:
+        if isinstance(child, (DictConfig, ListConfig)):
+            _locate(child, f"{prefix}{key}.")
+    kind = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
+    if not (isinstance(kind, type) and dataclasses.is_dataclass(kind)):
+        return
+    try:
+        OmegaConf.to_object(node)
+    except ValueError as err:
+        raise ConfigError(f"{prefix}{err}") from None
 
 
 def require_device(cfg) -> None:
@@ -459,58 +316,6 @@ def require_device(cfg) -> None:
 def fail(key: str, value, expected: str):
     """Raises the :class:`ConfigError` of one bad setting."""
     raise ConfigError(f"{key}={value!r}: expected {expected}.")
-
-
-def holds_draws(model: ModelConfig) -> bool:
-    """Whether the model a config section builds keeps its samples between forwards (ensemble
-    members, Laplace MC's posterior samples): what TS∞ propagation needs
-    (:meth:`~torchrl_bmbrl.models.BayesianWorldModel.can_hold_draws`)."""
-    return model.kind == "ensemble" or (model.kind == "laplace" and model.predictive == "mc")
-
-
-def validate_model(model: ModelConfig, prefix: str) -> None:
-    """Checks one world-model section; ``prefix`` is its key (e.g. ``exploration.model``)."""
-    if model.kind not in MODEL_CONFIGS:
-        fail(f"{prefix}.kind", model.kind, f"one of {tuple(MODEL_CONFIGS)}")
-    if model.num_samples < 2:
-        fail(f"{prefix}.num_samples", model.num_samples, "N >= 2 members/samples")
-    if not model.hidden_sizes or min(model.hidden_sizes) < 1:
-        fail(f"{prefix}.hidden_sizes", list(model.hidden_sizes), "a non-empty list of positive widths")
-    if model.init not in ("authors", "torch"):
-        fail(f"{prefix}.init", model.init, "'authors' or 'torch'")
-    if model.kind == "laplace" and model.predictive not in ("mc", "linearized"):
-        fail(f"{prefix}.predictive", model.predictive, "'mc' or 'linearized'")
-    if model.kind == "laplace" and model.prior_precision not in ("marglik", "validation"):
-        try:
-            float(model.prior_precision)
-        except ValueError:
-            fail(f"{prefix}.prior_precision", model.prior_precision, "'marglik', 'validation' or a number")
-    if model.epochs < 0:
-        fail(f"{prefix}.epochs", model.epochs, "a non-negative integer")
-    if model.get("max_updates") is not None and model.max_updates < 1:
-        fail(f"{prefix}.max_updates", model.max_updates, "a positive integer or null")
-    if model.batch_size < 1:
-        fail(f"{prefix}.batch_size", model.batch_size, "a positive integer")
-    if not model.lr > 0:
-        fail(f"{prefix}.lr", model.lr, "a positive learning rate")
-    if model.kind == "dropout" and model.dropout_after is not None and not 1 <= model.dropout_after <= len(model.hidden_sizes):
-        fail(f"{prefix}.dropout_after", model.dropout_after, f"a hidden layer index in [1, {len(model.hidden_sizes)}] (or null)")
-    if model.objective not in OBJECTIVES:
-        fail(f"{prefix}.objective", model.objective, f"one of {OBJECTIVES}")
-    if model.objective == "map" and model.kind != "laplace":
-        fail(f"{prefix}.objective", model.objective, "'nll' for a non-Laplace model (the MAP prior is the Laplace prior precision)")
-    if model.kind == "laplace" and not (model.marglik_prior_init > 0 and model.marglik_noise_init > 0):
-        fail(f"{prefix}.marglik_prior_init", [model.marglik_prior_init, model.marglik_noise_init], "positive initial prior precision and noise std")
-    if model.kind == "laplace" and not (model.prior_precision_init > 0 and model.noise_std_init > 0):
-        fail(f"{prefix}.prior_precision_init", [model.prior_precision_init, model.noise_std_init], "positive prior precision and noise std")
-    validate_train_noise(model.train_noise, f"{prefix}.train_noise")
-
-
-def validate_train_noise(noise: TrainingNoise, prefix: str) -> None:
-    """Checks a training-noise section (three non-negative stds)."""
-    for name in ("state", "action", "target"):
-        if getattr(noise, name) < 0:
-            fail(f"{prefix}.{name}", getattr(noise, name), "a non-negative std")
 
 
 def to_yaml(cfg) -> str:

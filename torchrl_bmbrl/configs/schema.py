@@ -6,6 +6,11 @@ The dataclasses that describe an object carry a ``_target_`` (as TorchRL's
 :class:`~hydra.core.config_store.ConfigStore` on import: ``run_config`` (the schema), the groups
 ``model/`` (``ensemble``, ``dropout``, ``laplace``) and ``utility/`` (``entropy``, ``jrd``,
 ``disagreement``, ``prediction_error``).
+
+Every dataclass checks itself as it is built (:class:`~torchrl_bmbrl.configs.checks.Checked`): the type of each field, then
+its range and its consistency with the others, raising ``ValueError("field=value: expected
+...")``. A recipe's section is built by OmegaConf (``OmegaConf.to_object``), and
+:func:`~torchrl_bmbrl.configs.recipes.validate` adds the section's key to the message.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from torchrl_bmbrl.agents.sac import SACConfig
+from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_non_negative, check_positive
 
 MODES = ("active", "reactive", "random", "model_free")
 START_STATES = ("current", "buffer")
@@ -28,16 +34,19 @@ _BUILDERS = "torchrl_bmbrl.configs.factories"
 
 
 @dataclasses.dataclass
-class TrainingNoise:
+class TrainingNoise(Checked):
     """Gaussian noise added to each training minibatch, in normalised units (authors' Panda: 0.002)."""
 
     state: float = 0.0
     action: float = 0.0
     target: float = 0.0
 
+    def check(self) -> None:
+        check_non_negative(self, "state", "action", "target", what="a non-negative std")
+
 
 @dataclasses.dataclass
-class ModelConfig:
+class ModelConfig(Checked):
     """World model: which kind, its size, and how it is fitted (see :mod:`torchrl_bmbrl.models`).
 
     The fields every kind shares; :class:`EnsembleConfig`, :class:`DropoutConfig` and
@@ -78,6 +87,27 @@ class ModelConfig:
     reinitialize: bool = True
     train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
 
+    def check(self) -> None:
+        from torchrl_bmbrl.models.networks import ACTIVATIONS, INITS
+
+        check_choice(self, "kind", MODEL_KINDS)
+        if self.num_samples < 2:
+            bad("num_samples", self.num_samples, "N >= 2 members/samples")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            bad("hidden_sizes", list(self.hidden_sizes), "a non-empty list of positive widths")
+        if self.activation.lower() not in ACTIVATIONS:
+            bad("activation", self.activation, f"one of {sorted(ACTIVATIONS)}")
+        check_choice(self, "init", INITS)
+        check_choice(self, "objective", OBJECTIVES)
+        if self.objective == "map" and self.kind != "laplace":
+            bad("objective", self.objective, "'nll' for a non-Laplace model (the MAP prior is the Laplace prior precision)")
+        check_non_negative(self, "epochs")
+        if self.max_updates is not None and self.max_updates < 1:
+            bad("max_updates", self.max_updates, "a positive integer or null")
+        check_positive(self, "batch_size")
+        check_positive(self, "lr", what="a positive learning rate")
+        check_non_negative(self, "weight_decay", what="a non-negative coefficient")
+
 
 @dataclasses.dataclass
 class EnsembleConfig(ModelConfig):
@@ -97,6 +127,13 @@ class DropoutConfig(ModelConfig):
     # 1-based hidden layer the dropout follows; null: the third (the authors' 0-based index 2
     # of four layers), or the last of fewer.
     dropout_after: Optional[int] = None
+
+    def check(self) -> None:
+        super().check()
+        if not 0 <= self.dropout < 1:
+            bad("dropout", self.dropout, "a probability in [0, 1)")
+        if self.dropout_after is not None and not 1 <= self.dropout_after <= len(self.hidden_sizes):
+            bad("dropout_after", self.dropout_after, f"a hidden layer index in [1, {len(self.hidden_sizes)}] (or null)")
 
 
 @dataclasses.dataclass
@@ -123,6 +160,22 @@ class LaplaceConfig(ModelConfig):
     variance_offset: bool = True
     predictive: str = "mc"
 
+    def check(self) -> None:
+        from torchrl_bmbrl.models.laplace.selection import SELECTIONS
+
+        super().check()
+        check_positive(self, "subnet_size")
+        check_choice(self, "subnet_selection", SELECTIONS)
+        if self.prior_precision not in ("marglik", "validation"):
+            try:
+                float(self.prior_precision)
+            except ValueError:
+                bad("prior_precision", self.prior_precision, "'marglik', 'validation' or a number")
+        check_positive(self, "noise_multiplier", what="a positive factor")
+        check_positive(self, "marglik_prior_init", "prior_precision_init", what="a positive prior precision")
+        check_positive(self, "marglik_noise_init", "noise_std_init", what="a positive noise std")
+        check_choice(self, "predictive", ("mc", "linearized"))
+
 
 @dataclasses.dataclass
 class AnyModelConfig(LaplaceConfig, DropoutConfig):
@@ -140,7 +193,7 @@ def kind_fields(kind: str) -> set[str]:
 
 
 @dataclasses.dataclass
-class UtilityConfig:
+class UtilityConfig(Checked):
     """Exploration utility (see :mod:`torchrl_bmbrl.utilities`), built for a model with
     ``instantiate(cfg, model=model)``.
 
@@ -160,9 +213,23 @@ class UtilityConfig:
     # state std); "delta" normalises the state change as the models' targets are.
     error_space: str = "state"
 
+    def check(self) -> None:
+        self.check_name()
+        check_positive(self, "squash_scale", "squash_temperature", what="a positive number")
+        check_choice(self, "covariance", ("diagonal", "full"))
+        if self.decay is not None and not 0.0 <= self.decay <= 1.0:
+            bad("decay", self.decay, "a value in [0, 1] or null")
+        check_choice(self, "error_space", ("state", "delta"))
+
+    def check_name(self) -> None:
+        """Raises :func:`bad` unless ``name`` is a utility this section may build."""
+        from torchrl_bmbrl.utilities import utility_names
+
+        check_choice(self, "name", utility_names())
+
 
 @dataclasses.dataclass
-class PolicyConfig:
+class PolicyConfig(Checked):
     """Training a policy inside the model (imagined env + SAC)."""
 
     episodes: int = 47  # + 3 random warm-up episodes: the authors' 50, the first 3 random
@@ -197,9 +264,22 @@ class PolicyConfig:
     # init=torchrl log_std=softplus grad_clip=null action_penalty=0``.
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
 
+    def check(self) -> None:
+        from torchrl_bmbrl.envs.bayesian_model_env import SAMPLINGS
+        from torchrl_bmbrl.models.precision import PRECISIONS
+        from torchrl_bmbrl.trainers.sac import UPDATE_SCHEDULES
+
+        check_positive(self, "horizon", "num_actors")
+        check_non_negative(self, "episodes", "warmup_episodes", "updates_per_step", "reactive_updates")
+        check_choice(self, "update_schedule", UPDATE_SCHEDULES)
+        check_choice(self, "start_states", START_STATES)
+        check_choice(self, "sampling", SAMPLINGS)
+        check_choice(self, "moments_covariance", ("diagonal", "full"))
+        check_choice(self, "precision", PRECISIONS)
+
 
 @dataclasses.dataclass
-class ExplorationConfig:
+class ExplorationConfig(Checked):
     """The exploration pipeline: warm-up, then refit / re-plan / act every ``replan_every`` steps."""
 
     mode: str = "active"
@@ -221,6 +301,28 @@ class ExplorationConfig:
     mpc: MPCSolverConfig = dataclasses.field(default_factory=lambda: MPCSolverConfig())
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
 
+    def check(self) -> None:
+        check_choice(self, "mode", MODES)
+        check_positive(self, "steps", what="a positive number of real steps")
+        if self.mode != "model_free" and not 0 <= self.warmup_steps <= self.steps:
+            bad("warmup_steps", self.warmup_steps, f"between 0 and exploration.steps={self.steps}")
+        if self.mode in ("active", "reactive") and self.warmup_steps < 2:
+            bad("warmup_steps", self.warmup_steps, "at least 2 random steps before the first model fit")
+        check_positive(self, "replan_every", "save_every", "episode_length")
+        check_choice(self, "deploy", ("deterministic", "stochastic"))
+        check_non_negative(self, "observation_noise", what="a non-negative std")
+        if self.utility.name == "prediction_error" and self.mode == "active":
+            bad("mode", self.mode, "'reactive' for the prediction_error utility (it needs the true next state)")
+        check_choice(self, "planner", ("sac", "mpc"))
+        if self.planner == "mpc" and self.mode == "reactive":
+            bad("planner", self.planner,
+                "'sac' with exploration.mode='reactive' (the planner imagines; a reactive utility needs the true next state)")
+        if self.planner == "mpc":
+            check_plan_model(self.mpc, self.model, "mpc", "exploration.model")
+            if self.mpc.penalty and self.mpc.uncertainty != "members":
+                # The particles' spread is of a task plan's rewards and states; the exploring plan's reward is the utility.
+                bad("mpc.uncertainty", self.mpc.uncertainty, "'members' for the exploring planner")
+
 
 #: How an MPC planner turns scored candidates into the next sampling distribution.
 PLANNERS = ("cem", "mppi")
@@ -233,9 +335,6 @@ UNCERTAINTIES = ("members", "particles", "reward")
 def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
                       keep_elites, temperature, propagation, particles, penalty, uncertainty) -> None:
     """Raises ``ValueError`` naming the first bad MPC option."""
-    def bad(name, value, expected):
-        raise ValueError(f"{name}={value!r}: expected {expected}.")
-
     if planner not in PLANNERS:
         bad("planner", planner, f"one of {PLANNERS}")
     if propagation not in PROPAGATIONS:
@@ -281,8 +380,25 @@ def check_mpc_backend(backend: str, options) -> None:
                                  "(TorchRL's planners have no such option; backend='fast' has).")
 
 
+def holds_draws(model: ModelConfig) -> bool:
+    """Whether the model a config section builds keeps its samples between forwards (ensemble
+    members, Laplace MC's posterior samples): what TS∞ propagation needs
+    (:meth:`~torchrl_bmbrl.models.BayesianWorldModel.can_hold_draws`)."""
+    return model.kind == "ensemble" or (model.kind == "laplace" and model.predictive == "mc")
+
+
+def check_plan_model(solver, model: ModelConfig, key: str, model_key: str, hint: str = "") -> None:
+    """TS∞ holds one member or posterior sample per particle for a whole plan: refused, before
+    any run, for a model whose samples are drawn anew at every forward."""
+    if solver.propagation == "ts_inf" and not holds_draws(model):
+        bad(f"{key}.propagation", "ts_inf",
+            f"'mean', 'moments' or 'ts1' for the model of {model_key} ({model.kind}"
+            + (f", predictive={model.predictive!r}" if model.kind == "laplace" else "")
+            + f"), whose samples are drawn anew at every forward{hint}")
+
+
 @dataclasses.dataclass
-class SolverConfig:
+class SolverConfig(Checked):
     """How a task is solved from the fitted evaluation model (``evaluation.solver``).
 
     ``kind`` picks the solver and its fields, as a model section's ``kind`` does:
@@ -293,9 +409,8 @@ class SolverConfig:
 
     kind: str = "sac"
 
-    def __post_init__(self):
-        if self.kind not in SOLVER_KINDS:
-            raise ValueError(f"kind={self.kind!r}: expected one of {tuple(SOLVER_KINDS)}.")
+    def check(self) -> None:
+        check_choice(self, "kind", SOLVER_KINDS)
 
 
 @dataclasses.dataclass
@@ -307,10 +422,9 @@ class SACSolverConfig(SolverConfig):
     # The imagined reward minus penalty x the model's epistemic std (MOPO); 0: the authors'.
     penalty: float = 0.0
 
-    def __post_init__(self):
-        super().__post_init__()
-        if not self.penalty >= 0:
-            raise ValueError(f"penalty={self.penalty!r}: expected a non-negative coefficient.")
+    def check(self) -> None:
+        super().check()
+        check_non_negative(self, "penalty", what="a non-negative coefficient")
 
 
 @dataclasses.dataclass
@@ -342,8 +456,8 @@ class MPCSolverConfig(SolverConfig):
     uncertainty: str = "members"
     warm_start: bool = True
 
-    def __post_init__(self):
-        super().__post_init__()
+    def check(self) -> None:
+        super().check()
         options = {f.name: getattr(self, f.name) for f in dataclasses.fields(MPCSolverConfig)}
         check_mpc_backend(self.backend, options)
         check_mpc_options(**{k: v for k, v in options.items() if k not in ("kind", "backend", "warm_start")})
@@ -362,7 +476,7 @@ SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig}
 
 
 @dataclasses.dataclass
-class EvaluationConfig:
+class EvaluationConfig(Checked):
     """Offline evaluation of saved buffers: evaluation model, task policies, real episodes."""
 
     steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
@@ -395,9 +509,22 @@ class EvaluationConfig:
         default_factory=lambda: PolicyConfig(episodes=247, horizon=100, reset_replay=False, sac=SACConfig(alpha=0.4))
     )
 
+    def check(self) -> None:
+        if not all(step > 0 for step in self.steps):
+            bad("steps", list(self.steps), "positive real steps")
+        if not self.tasks:
+            bad("tasks", list(self.tasks), "at least one task")
+        check_positive(self, "episodes")
+        check_choice(self, "model", EVALUATION_MODELS)
+        check_non_negative(self, "epochs")
+        check_choice(self, "score", SCORES)
+        check_non_negative(self, "observation_noise", what="a non-negative std")
+        if self.video_episodes is not None and self.video_episodes < 1:
+            bad("video_episodes", self.video_episodes, "a positive number of episodes, or null for every one")
+
 
 @dataclasses.dataclass
-class RunConfig:
+class RunConfig(Checked):
     """One run: a method preset on an environment, exploration then evaluation."""
 
     method: str = MISSING
@@ -420,6 +547,37 @@ class RunConfig:
     # differ (e.g. ``{Random: {exploration: {mode: random}}}``), each in a sibling run dir.
     compare: Dict[str, Any] = dataclasses.field(default_factory=dict)
     extra: Any = None  # free-form notes carried into the saved config
+
+    def check(self) -> None:
+        from torchrl_bmbrl.envs.tasks import get_task, list_tasks
+
+        ex, ev = self.exploration, self.evaluation
+        check_choice(self, "logger", ("csv", "tensorboard", "wandb", "none"))
+        if self.threads is not None and self.threads < 1:
+            bad("threads", self.threads, "a positive number of CPU threads or null")
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            bad("device", self.device, "'cpu' or 'cuda[:i]'")
+        for prefix, policy in (("exploration", ex.policy), ("evaluation", ev.policy)):
+            if policy.cudagraphs and not self.device.startswith("cuda"):
+                bad(f"{prefix}.policy.cudagraphs", policy.cudagraphs, f"false on device {self.device!r} (CUDA graphs need device=cuda)")
+        if ev.solver.kind == "mpc":
+            model_key = evaluation_model_key(self)
+            check_plan_model(ev.solver, ex.model if model_key == "exploration.model" else ev.ensemble,
+                             "evaluation.solver", model_key, hint="; or evaluation.model=ensemble")
+        for task in ev.tasks:
+            if task not in list_tasks():
+                bad("evaluation.tasks", task, f"registered task names {list_tasks()}")
+            own = [name for name in list_tasks() if get_task(name).env_id == self.env]
+            # A task scores episodes of its own env with a model of env's states. An env without
+            # registered tasks may still explore; its evaluation refuses the task (EvaluationRun).
+            if own and get_task(task).env_id != self.env:
+                from torchrl_bmbrl.configs.options import env_options
+
+                option = env_options().get(self.env)
+                hint = f" (env={option} selects them)" if option else ""
+                bad("evaluation.tasks", task, f"tasks of env={self.env!r}, {own}{hint}; {task!r} runs in {get_task(task).env_id!r}")
+        if any(not 0 < step <= ex.steps for step in ev.steps):
+            bad("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
 
 
 #: ``model/`` group: kind -> its node (the factory ``_target_`` builds, and the defaults).

@@ -20,7 +20,8 @@ from tensordict import TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_bmbrl.configs.factories import fit_model, make_model, make_utility_module
-from torchrl_bmbrl.configs.recipes import ConfigError, env_options, typed_config
+from torchrl_bmbrl.configs.options import env_options
+from torchrl_bmbrl.configs.recipes import ConfigError, typed_config
 from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics

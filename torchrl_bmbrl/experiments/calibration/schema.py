@@ -9,11 +9,11 @@ from typing import Dict, List, Optional
 
 import torch
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
-from torchrl_bmbrl.configs.recipes import ConfigError, compose_recipe, fail, validate_model
-from torchrl_bmbrl.configs.schema import AnyModelConfig, UtilityConfig
+from torchrl_bmbrl.configs.recipes import ConfigError, check_sections, compose_recipe, fail
+from torchrl_bmbrl.configs.schema import AnyModelConfig, Checked, UtilityConfig, bad, check_choice, check_positive
 
 logger = logging.getLogger(__name__)
 ERROR_SPACES = ("normalized", "raw")
@@ -35,6 +35,14 @@ class CalibrationUtilityConfig(UtilityConfig):
     label: Optional[str] = None  # column name in the table; defaults to ``name``
     squash: bool = False
 
+    def check_name(self) -> None:
+        from torchrl_bmbrl.utilities import utility_names
+
+        if self.name == "prediction_error":
+            bad("name", self.name, "an uncertainty that does not read the true next state "
+                "(prediction_error is the error itself)")
+        check_choice(self, "name", (*(u for u in utility_names() if u != "prediction_error"), PREDICTIVE_STD))
+
 
 @dataclasses.dataclass
 class CalibrationModelConfig(AnyModelConfig):
@@ -50,9 +58,21 @@ class CalibrationModelConfig(AnyModelConfig):
         default_factory=lambda: [CalibrationUtilityConfig()]
     )
 
+    def check(self) -> None:
+        super().check()
+        if not self.utilities:
+            bad("utilities", [], "at least one utility, e.g. [{name: jrd}]")
+        labels = set()
+        for i, utility in enumerate(self.utilities):
+            label = utility.label or utility.name
+            if label in labels:
+                bad(f"utilities.{i}.label", utility.label, f"a label distinct from the model's other utilities "
+                    f"({label!r} is taken)")
+            labels.add(label)
+
 
 @dataclasses.dataclass
-class CalibrationConfig:
+class CalibrationConfig(Checked):
     """A calibration run: data, split, models with their utilities, timing and outputs."""
 
     # A run dir or a buffer dir, for the models without their own ``models.<name>.data``;
@@ -76,6 +96,23 @@ class CalibrationConfig:
     # thread keeps small-op timings from being inflated by threads waiting on each other.
     num_threads: Optional[int] = None
     output_dir: str = "runs/calibration"
+
+    def check(self) -> None:
+        for key in ("train_size", "test_size"):
+            if getattr(self, key) < 2:
+                bad(key, getattr(self, key), "at least 2 transitions")
+        check_positive(self, "episode_length", what="a positive number of steps")
+        check_choice(self, "error_space", ERROR_SPACES)
+        if self.num_fractions < 2:
+            bad("num_fractions", self.num_fractions, "an integer >= 2")
+        check_positive(self, "inference_batch", "inference_repeats")
+        if self.num_threads is not None and self.num_threads < 1:
+            bad("num_threads", self.num_threads, "a positive number of threads or null")
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            bad("device", self.device, "'cpu' or 'cuda[:i]'")
+        for name in self.select:
+            if name not in self.models:
+                bad("select", list(self.select), f"names among models {sorted(self.models)}")
 
 
 ConfigStore.instance().store(name="calibration_config", node=CalibrationConfig)
@@ -119,55 +156,12 @@ def validate_calibration_config(cfg: DictConfig | CalibrationConfig) -> None:
         ConfigError: naming the first offending key (``data`` or ``models.<name>.data`` for
             the data).
     """
-    from torchrl_bmbrl.utilities import utility_names
-
-    for key in ("train_size", "test_size"):
-        if getattr(cfg, key) < 2:
-            fail(key, getattr(cfg, key), "at least 2 transitions")
-    if cfg.episode_length < 1:
-        fail("episode_length", cfg.episode_length, "a positive number of steps")
-    if cfg.error_space not in ERROR_SPACES:
-        fail("error_space", cfg.error_space, f"one of {ERROR_SPACES}")
-    if cfg.num_fractions < 2:
-        fail("num_fractions", cfg.num_fractions, "an integer >= 2")
-    for key in ("inference_batch", "inference_repeats"):
-        if getattr(cfg, key) < 1:
-            fail(key, getattr(cfg, key), "a positive integer")
-    if cfg.num_threads is not None and cfg.num_threads < 1:
-        fail("num_threads", cfg.num_threads, "a positive number of threads or null")
-    if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
-        fail("device", cfg.device, "'cpu' or 'cuda[:i]'")
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        fail("device", cfg.device, "'cpu' on this machine (CUDA is not available)")
+    # As a run's method, the models are what a recipe must name: the default has none.
     if not cfg.models:
         fail("models", {}, "at least one named model, e.g. models.MAX.kind=ensemble")
-    for name in cfg.select:
-        if name not in cfg.models:
-            fail("select", list(cfg.select), f"names among models {sorted(cfg.models)}")
-    utilities = utility_names()
-    for name, model in cfg.models.items():
-        prefix = f"models.{name}"
-        validate_model(model, prefix)
-        if not model.utilities:
-            fail(f"{prefix}.utilities", [], "at least one utility, e.g. [{name: jrd}]")
-        labels = set()
-        for i, utility in enumerate(model.utilities):
-            key = f"{prefix}.utilities.{i}"
-            if utility.name == "prediction_error":
-                fail(f"{key}.name", utility.name, "an uncertainty that does not read the true next state "
-                     "(prediction_error is the error itself)")
-            if utility.name not in (*utilities, PREDICTIVE_STD):
-                fail(f"{key}.name", utility.name,
-                     f"one of {[u for u in utilities if u != 'prediction_error'] + [PREDICTIVE_STD]}")
-            if utility.covariance not in ("diagonal", "full"):
-                fail(f"{key}.covariance", utility.covariance, "'diagonal' or 'full'")
-            if utility.decay is not None and not 0.0 <= utility.decay <= 1.0:
-                fail(f"{key}.decay", utility.decay, "a value in [0, 1] or null")
-            label = utility.label or utility.name
-            if label in labels:
-                fail(f"{key}.label", utility.label, f"a label distinct from the other utilities of {name} "
-                     f"({label!r} is taken)")
-            labels.add(label)
+    check_sections(cfg if isinstance(cfg, DictConfig) else OmegaConf.structured(cfg))
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        fail("device", cfg.device, "'cpu' on this machine (CUDA is not available)")
     needed = cfg.train_size + cfg.test_size
     lengths: dict[str, int] = {}
     for name in list(cfg.select) or list(cfg.models):

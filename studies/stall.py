@@ -48,6 +48,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.pipelines.training import make_imagined_env
+from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.storage.buffers import transitions
 
 #: Every variant starts from the quickstart's LapMCEnt run as the authors' algorithm (moment-
@@ -121,21 +122,21 @@ def _zero_policy(action_spec):
     return policy
 
 
-class DiagnosedExploration(ExplorationRun):
-    """The exploration trainer, recording each fresh agent's model, imagined and deployed utility."""
+class DiagnosedSolver(ExplorationSolver):
+    """The exploration's solver, recording each fresh agent's model, imagined and deployed utility."""
 
-    def __init__(self, cfg, **kwargs):
-        super().__init__(cfg, **kwargs)
+    def __init__(self, cfg):
+        super().__init__(cfg)
         self.agents: list[dict] = []
 
-    def _train_agent(self, model, utility, observation, step, metrics):
+    def solve(self, model, utility, *, observation, action_spec, step, **kwargs):
         start = time.perf_counter()
-        agent = super()._train_agent(model, utility, observation, step, metrics)
+        agent, stats = super().solve(model, utility, observation=observation, action_spec=action_spec, step=step, **kwargs)
         plan_s = time.perf_counter() - start
         policy_cfg = self.cfg.exploration.policy
         with torch.no_grad():
             env = make_imagined_env(
-                model, observation.reshape(1, -1), self.env.action_spec, policy_cfg, utility=utility,
+                model, observation.reshape(1, -1), action_spec, policy_cfg, utility=utility,
                 observation_transform=agent.observation_transform, device=self.device, seed=step + 7,
             )
             returns = {}
@@ -149,7 +150,7 @@ class DiagnosedExploration(ExplorationRun):
                     entropy = (0.5 * torch.log(torch.tensor(2 * torch.pi * torch.e)) + log_std).sum(-1).mean().item()
         with torch.no_grad():
             # The imagined reward of actions that ignore the state: uniform random, and zero.
-            for name, policy in (("random", None), ("zero", _zero_policy(self.env.action_spec))):
+            for name, policy in (("random", None), ("zero", _zero_policy(action_spec))):
                 rollout = env.rollout(policy_cfg.horizon, policy)
                 returns[name] = rollout["next", "reward"].float().mean().item()
         self.agents.append({
@@ -158,7 +159,7 @@ class DiagnosedExploration(ExplorationRun):
             "imagined_utility": returns["imagined"], "deployed_utility": returns["deployed"], "plan_s": plan_s,
             "policy_entropy": entropy, "alpha_entropy": agent.config.alpha * entropy,
         })
-        return agent
+        return agent, stats
 
 
 def _segment_diagnostics(model, utility, data, warmup) -> dict:
@@ -194,8 +195,8 @@ def run_one(run_dir: pathlib.Path, seed: int, overrides: list[str]) -> None:
     ])
     torch.set_num_threads(1)
     start = time.perf_counter()
-    trainer = DiagnosedExploration(cfg)
-    buffer = trainer.run()
+    trainer = DiagnosedSolver(cfg)
+    buffer = ExplorationRun(cfg, solver=trainer).run()
     data = transitions(buffer)
     rows = []
     if cfg.exploration.mode == "active":

@@ -23,6 +23,7 @@ from torchrl_bmbrl.pipelines import training as training_module
 from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, evaluation_model_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.pipelines.training import make_agent, relabel
+from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, format_table, read_rows, summarize
 
@@ -64,17 +65,17 @@ def plans(monkeypatch, imagined_resets):
     """Records, per fresh exploration agent: the step, the real state it plans for, the imagined
     start states of its training and the agent."""
     record = []
-    original = ExplorationRun._train_agent
+    original = ExplorationSolver.solve
 
-    def recording(self, model, utility, observation, step, metrics):
+    def recording(self, model, utility, *, observation, data, step, **kwargs):
         before = len(imagined_resets)
-        agent = original(self, model, utility, observation, step, metrics)
-        utility_of_real = relabel(model, utility, transitions(self.buffer))["next", "reward"]
+        agent, stats = original(self, model, utility, observation=observation, data=data, step=step, **kwargs)
+        utility_of_real = relabel(model, utility, data)["next", "reward"]
         record.append({"step": step, "observation": observation.clone(), "resets": imagined_resets[before:],
                        "agent": agent, "utility": utility_of_real})
-        return agent
+        return agent, stats
 
-    monkeypatch.setattr(ExplorationRun, "_train_agent", recording)
+    monkeypatch.setattr(ExplorationSolver, "solve", recording)
     return record
 
 
@@ -128,14 +129,14 @@ def test_evaluation_actors_start_from_the_real_episode_reset_state(tmp_path, mon
 # 2. Fresh agents ---------------------------------------------------------------------------
 def test_a_fresh_agent_after_every_refit_and_every_real_episode_end(tmp_path, plans, monkeypatch):
     refits = []
-    original = ExplorationRun._refit
+    original = ExplorationSolver.fit
 
-    def recording(self, model, data, step, metrics=None):
+    def recording(self, model, data, step):
         refits.append(step)
         assert len(data) == step  # on all real data
-        return original(self, model, data, step, metrics)
+        return original(self, model, data, step)
 
-    monkeypatch.setattr(ExplorationRun, "_refit", recording)
+    monkeypatch.setattr(ExplorationSolver, "fit", recording)
     # Warm-up 20, refits every 10; real episodes of 15 steps end after steps 15, 30 and 45.
     ExplorationRun(tiny(tmp_path, steps=50, episode_length=15)).run()
     assert refits == [20, 30, 40]
@@ -623,15 +624,15 @@ def test_an_entropy_methods_task_policies_imagine_with_the_moment_matched_predic
 
 def test_refits_at_the_warmup_end_then_at_every_multiple_of_replan_every(tmp_path, monkeypatch):
     refits = []
-    original = ExplorationRun._refit
 
-    def recording(self, model, data, step, metrics=None):
-        refits.append(step)
-        return original(self, model, data, step, metrics)
+    class Recording(ExplorationSolver):  # a study's way in: a solver that watches its refits
+        def fit(self, model, data, step):
+            refits.append(step)
+            return super().fit(model, data, step)
 
-    monkeypatch.setattr(ExplorationRun, "_refit", recording)
+    cfg = tiny(tmp_path, "exploration.warmup_steps=25", steps=45, episode_length=100)
     # The authors' 256 / 25 gives 256, 275, 300: here warm-up 25, every 10 gives 25, 30, 40.
-    ExplorationRun(tiny(tmp_path, "exploration.warmup_steps=25", steps=45, episode_length=100)).run()
+    ExplorationRun(cfg, solver=Recording(cfg)).run()
     assert refits == [25, 30, 40]
 
 

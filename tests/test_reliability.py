@@ -35,7 +35,7 @@ from torchrl_bmbrl.storage.results import read_rows
 from torchrl_bmbrl.storage.run_files import RunWriteError
 from torchrl_bmbrl.storage.run_lock import LOCK_FILE, RunDirLockedError, locked_run_dir
 from torchrl_bmbrl.storage.snapshot import UnsafeSnapshotError
-from torchrl_bmbrl.storage.transition_log import DATA, CorruptLogError, TransitionLog
+from torchrl_bmbrl.storage.transition_log import DATA, HEADER, CorruptLogError, TransitionLog
 
 TESTS = pathlib.Path(__file__).resolve().parent
 
@@ -107,11 +107,11 @@ def test_nan_in_model_weights_is_recovered_by_a_fresh_fit(tmp_path, caplog):
     from torchrl_bmbrl.configs.factories import make_model
 
     model = make_model(trainer.cfg.exploration.model, 1, 1)
-    trainer._refit(model, data, step=60)
+    trainer.solver.fit(model, data, step=60)
     with torch.no_grad():
         model.net.layers[0].weight[0, 0, 0] = float("nan")
     with caplog.at_level(logging.WARNING):
-        losses = trainer._refit(model, data, step=75)
+        losses = trainer.solver.fit(model, data, step=75)
     assert "retrying from fresh weights" in caplog.text
     assert losses and all(np.isfinite(losses))
     assert torch.isfinite(model.net.layers[0].weight).all()
@@ -124,7 +124,7 @@ def test_a_fit_that_keeps_failing_keeps_the_last_good_model(tmp_path, caplog, mo
     from torchrl_bmbrl.configs.factories import make_model
 
     model = make_model(trainer.cfg.exploration.model, 1, 1)
-    trainer._refit(model, data, step=60)
+    trainer.solver.fit(model, data, step=60)
     good = {k: v.clone() for k, v in model.state_dict().items()}
 
     def broken_fit(*args, **kwargs):
@@ -134,7 +134,7 @@ def test_a_fit_that_keeps_failing_keeps_the_last_good_model(tmp_path, caplog, mo
 
     monkeypatch.setattr(model, "fit", broken_fit)
     with caplog.at_level(logging.WARNING):
-        assert trainer._refit(model, data, step=75) == []
+        assert trainer.solver.fit(model, data, step=75) == []
     assert "keeping the last good model" in caplog.text
     for key, value in model.state_dict().items():
         assert torch.equal(value, good[key])
@@ -311,7 +311,8 @@ def test_a_second_process_on_the_run_dir_exits_2_naming_the_holder(tmp_path):
     try:
         deadline = time.time() + 120
         while time.time() < deadline and first.poll() is None:
-            if (run_dir / DATA).exists() and len(TransitionLog.open(run_dir, repair=False)) >= 9:
+            # The log exists once its header does (written after the data file is created).
+            if (run_dir / HEADER).exists() and len(TransitionLog.open(run_dir, repair=False)) >= 9:
                 break
             time.sleep(0.05)
         assert first.poll() is None, first.stderr.read().decode()[-2000:]

@@ -158,6 +158,12 @@ def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> Ten
     return rewarded_transitions(td, reward)
 
 
+def start_states(policy: PolicyConfig, current: torch.Tensor, data: TensorDictBase) -> torch.Tensor:
+    """Where a policy's imagined actors start (``policy.start_states``): the real state
+    ``current`` (``"current"``, the authors'), or every real state of ``data`` (``"buffer"``)."""
+    return current.reshape(1, -1) if policy.start_states == "current" else data["observation"]
+
+
 def train_in_model(
     model: BayesianWorldModel,
     start_states: torch.Tensor,

@@ -5,14 +5,19 @@
   optionally pessimistic (MOPO's uncertainty penalty);
 - :class:`MPCSolver` and :class:`MPCPolicy` (``mpc.py``): model-predictive control, CEM or
   MPPI over PETS propagation, re-planning at every real step;
-- :func:`make_solver`: the solver of an ``evaluation.solver`` config section.
+- :func:`make_solver`: the solver of an ``evaluation.solver`` config section;
+- :class:`ExplorationSolver` (``exploration.py``): the exploration's own, from the real data to
+  the next exploring agent (fit, relabel with the utility, solve), which the exploration trainer
+  calls at each re-plan.
 """
 
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.solvers.mpc import MPCPolicy, MPCSolver, epistemic_std, imagined_returns, torchrl_planner
 from torchrl_bmbrl.solvers.sac import SACSolver
 
 __all__ = [
+    "ExplorationSolver",
     "MPCPolicy",
     "MPCSolver",
     "SACSolver",

@@ -4,14 +4,17 @@
 :mod:`torchrl_bmbrl.trainers.hooks` around it. The hooks share one :class:`PlanningState`
 (the world model, its utility, whether it is fitted, the real data relabelled for the next
 plan), a module of the trainer, so its state goes through TorchRL's checkpointing
-(:meth:`Trainer.state_dict`). The run dir it writes to (log, snapshots, checkpoints) is its
-run's: :class:`~torchrl_bmbrl.pipelines.exploration.ExplorationRun` builds it once the run dir
-is prepared.
+(:meth:`Trainer.state_dict`). It takes what a re-plan does from a solver
+(:class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver`) and writes through a recorder
+(:class:`ExplorationRecorder`); :class:`~torchrl_bmbrl.pipelines.exploration.ExplorationRun`
+builds it with both once the run dir is prepared.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
+import time
 from typing import Any, Protocol
 
 import torch
@@ -29,6 +32,8 @@ from torchrl_bmbrl.trainers.hooks import (
     RenewAgent,
     SaveSnapshots,
 )
+
+logger = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -76,17 +81,30 @@ class PlanningState:
         self.timings.update(state["timings"])
 
 
-class ExplorationRunHooks(Protocol):
-    """What an :class:`ExplorationTrainer` calls back into its run (the run dir's owner)."""
+class ExplorationRecorder(Protocol):
+    """Where an :class:`ExplorationTrainer` keeps its run (the run dir's writer, e.g.
+    :class:`~torchrl_bmbrl.pipelines.exploration.RunDirRecorder`)."""
 
-    def record(self, transition: TensorDictBase) -> None: ...
-    def check_transition(self, transition: TensorDictBase, step: int) -> None: ...
-    def refit(self, step: int) -> None: ...
-    def relabel(self, step: int) -> TensorDictBase: ...
-    def plan(self, observation: torch.Tensor, step: int, fallback): ...
-    def save(self, step: int) -> None: ...
-    def before_step(self) -> None: ...
-    def after_step(self, batch: TensorDictBase) -> None: ...
+    def check(self, transition: TensorDictBase, step: int) -> None:
+        """Raises before anything of a bad transition is written."""
+
+    def record(self, transition: TensorDictBase) -> None:
+        """Keeps one real transition (durably, before the next step)."""
+
+    def transitions(self, step: int | None = None) -> TensorDictBase:
+        """The first ``step`` real transitions (all of them with ``None``)."""
+
+    def fitted(self, model, step: int, losses: list[float], size: int) -> None:
+        """Notes a refit of ``model`` on ``size`` transitions."""
+
+    def planned(self, step: int, relabelled: TensorDictBase, stats: dict) -> None:
+        """Notes a fresh agent, the real data's utility it trained on and its statistics."""
+
+    def checkpoint(self, step: int, state: dict) -> None:
+        """Keeps the trainer's state after a re-plan (:meth:`ExplorationTrainer.checkpoint_state`)."""
+
+    def save(self, step: int, timings: dict) -> None:
+        """Saves what the run has at ``step`` (snapshots, metrics)."""
 
 
 class ExplorationTrainer(Trainer):
@@ -95,38 +113,48 @@ class ExplorationTrainer(Trainer):
     The loop (the authors' ``main.py``): ``warmup_steps`` uniformly random actions
     (:class:`~torchrl_bmbrl.trainers.hooks.RandomActions`); then every ``replan_every`` steps
     the world model is refitted on all real data and the policy discarded; whenever there is
-    no policy (after a refit, and after a real episode ends) the run plans a fresh agent from
-    the current real state (:class:`~torchrl_bmbrl.trainers.hooks.ExplorationPolicy`). A random
-    run (``state=None``) has no model hooks. Every transition goes to ``run.record`` (the
-    durable log) before the next step; ``run.save`` snapshots every ``save_every`` steps.
+    no policy (after a refit, and after a real episode ends) a fresh agent is planned from the
+    current real state (:class:`~torchrl_bmbrl.trainers.hooks.ExplorationPolicy`). What a
+    re-plan does is the ``solver``'s (fit, relabel, solve: an
+    :class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver`); what the run keeps is the
+    ``recorder``'s: every transition before the next step, a checkpoint after each plan, a
+    save every ``save_every`` steps. A random run (``state=None``) has no model hooks.
 
     Args:
-        run: the run dir's owner (:class:`ExplorationRunHooks`, e.g.
-            :class:`~torchrl_bmbrl.pipelines.exploration.ExplorationRun`).
         env: the real env.
         state: the :class:`PlanningState` of a model-based run; ``None`` for a random one.
 
     Keyword Args:
+        solver: fits, relabels and solves (unused by a random run).
+        recorder: the run's :class:`ExplorationRecorder`.
         start_step: real steps logged before this trainer (a resumed run).
         total_steps, warmup_steps, replan_every, save_every: the schedule.
         seed: the run's seed (its random streams, :mod:`torchrl_bmbrl.seeding`).
         deterministic: act with the agent's deterministic policy (the authors') or sample it.
         device: where the policy runs.
         progress: show TorchRL's progress bar.
+
+    Attributes:
+        phase: where the loop is, ``"env"`` (stepping the real env), ``"plan"`` or ``"hooks"``:
+            a run tells an env failure from a planning one by it.
+        timings: seconds spent fitting (``fit_s``), planning (``plan_s``) and acting (``act_s``).
     """
 
-    def __init__(self, run: ExplorationRunHooks, env, state: PlanningState | None, *, start_step: int, total_steps: int,
-                 warmup_steps: int, replan_every: int, save_every: int, seed: int, deterministic: bool = True,
-                 device: str | torch.device = "cpu", progress: bool = False):
+    def __init__(self, env, state: PlanningState | None, *, solver, recorder: ExplorationRecorder, start_step: int,
+                 total_steps: int, warmup_steps: int, replan_every: int, save_every: int, seed: int,
+                 deterministic: bool = True, device: str | torch.device = "cpu", progress: bool = False):
         device = torch.device(device)
         remaining = total_steps - start_step
+        self.solver, self.recorder, self.action_spec = solver, recorder, env.action_spec
+        self.phase, self._step_started, self._planned_in_step = "hooks", 0.0, 0.0
+        self.timings = state.timings if state is not None else {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
         space = env.action_spec.space
         low, high = (b.reshape(-1, env.action_spec.shape[-1])[0].to(device) for b in (space.low, space.high))
         policy = RandomActions(low, high, seed=seed, start_step=start_step)
         if state is not None:
             policy = ExplorationPolicy(
-                lambda observation, fallback: run.plan(observation, self.step, fallback), device=device,
-                deterministic=deterministic, random_actions=policy, warmup_steps=warmup_steps, seed=seed, start_step=start_step,
+                self._plan, device=device, deterministic=deterministic, random_actions=policy, warmup_steps=warmup_steps,
+                seed=seed, start_step=start_step,
             )
         self.start_step, self.planning_state, self.policy = start_step, state, policy
         collector = Collector(
@@ -135,21 +163,21 @@ class ExplorationTrainer(Trainer):
             # Without preallocated buffers the collector takes the policy's out_keys as they are,
             # instead of calling it once at construction (which would plan an agent).
             use_buffers=False,
-            # Tell an env failure from a planning one, and time the acting.
-            pre_collect_hook=run.before_step, post_collect_hook=run.after_step,
+            pre_collect_hook=self._before_step, post_collect_hook=self._after_step,
         )
         super().__init__(
             collector=collector, total_frames=remaining, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
             progress_bar=progress, auto_log_optim_steps=False,
         )
-        AppendTransitions(run.record, TRANSITION_KEYS, check=run.check_transition, start_step=start_step).register(self)
+        AppendTransitions(recorder.record, TRANSITION_KEYS, check=recorder.check, start_step=start_step).register(self)
         if state is not None:
             self.register_module("planning_state", state)
-            refit = RefitWorldModel(run.refit, state, warmup_steps=warmup_steps, every=replan_every, start_step=start_step)
+            refit = RefitWorldModel(self._refit, state, warmup_steps=warmup_steps, every=replan_every, start_step=start_step)
             refit.register(self)
             RenewAgent(policy, refit).register(self)
-            RelabelWithUtility(run.relabel, policy, refit, start_step=start_step).register(self)
-        SaveSnapshots(run.save, every=save_every, total_steps=total_steps, start_step=start_step).register(self)
+            RelabelWithUtility(self._relabel, policy, refit, start_step=start_step).register(self)
+        SaveSnapshots(lambda step: recorder.save(step, self.timings), every=save_every, total_steps=total_steps,
+                      start_step=start_step).register(self)
 
     @property
     def step(self) -> int:
@@ -166,3 +194,49 @@ class ExplorationTrainer(Trainer):
         """Restores what :meth:`checkpoint_state` returned (unknown modules are an error)."""
         for name, module_state in state.items():
             self._modules[name].load_state_dict(module_state)
+
+    # --- the hooks' callbacks: the solver's work, timed, and the recorder's notes ---------------
+    def _refit(self, step: int) -> None:
+        model, data = self.planning_state.model, self.recorder.transitions(step)
+        start = time.perf_counter()
+        losses = self.solver.fit(model, data, step)
+        self.timings["fit_s"] += time.perf_counter() - start
+        self.recorder.fitted(model, step, losses, len(data))
+
+    def _relabel(self, step: int) -> TensorDictBase:
+        state, start = self.planning_state, time.perf_counter()
+        relabelled = self.solver.relabel(state.model, state.utility, self.recorder.transitions(step), step)
+        self.timings["plan_s"] += time.perf_counter() - start
+        return relabelled
+
+    def _plan(self, observation: torch.Tensor, fallback):
+        # A fresh agent for the real state the policy is about to act in; if it diverges
+        # (non-finite parameters), the previous agent acts instead.
+        self.phase, started, step, state = "plan", time.perf_counter(), self.step, self.planning_state
+        data = self.recorder.transitions()
+        # The RelabelWithUtility hook rewarded the real data under this model just before.
+        relabelled = state.take_relabelled()
+        if relabelled is None or len(relabelled) != len(data):
+            raise RuntimeError(f"step {step}: planning without the real data relabelled at this step.")
+        try:
+            agent, stats = self.solver.solve(state.model, state.utility, observation=observation, data=data,
+                                             relabelled=relabelled, action_spec=self.action_spec, step=step)
+            self.timings["plan_s"] += time.perf_counter() - started
+            self.recorder.planned(step, relabelled, stats)
+        except FloatingPointError as err:
+            if fallback is None:
+                raise
+            logger.warning("step %d: re-planning failed (%s); acting with the previous policy.", step, err)
+            agent = fallback
+        self.recorder.checkpoint(step, self.checkpoint_state())
+        self._planned_in_step += time.perf_counter() - started
+        self.phase = "env"
+        return agent
+
+    def _before_step(self) -> None:
+        self.phase, self._step_started, self._planned_in_step = "env", time.perf_counter(), 0.0
+
+    def _after_step(self, batch: TensorDictBase) -> None:
+        # Acting time: the policy and the env step, without a re-plan that happened inside.
+        self.timings["act_s"] += time.perf_counter() - self._step_started - self._planned_in_step
+        self.phase = "hooks"

@@ -144,11 +144,27 @@ def test_reactive_and_random_modes(tmp_path):
     def scalars(run):
         return {p.stem for p in (run / "logs").rglob("*.csv")}
 
+    from torchrl_bmbrl.solvers.exploration import ExplorationSolver
+
+    class Recording(ExplorationSolver):  # each fresh agent's training statistics
+        def solve(self, *args, **kwargs):
+            agent, stats = super().solve(*args, **kwargs)
+            self.stats.append(stats)
+            return agent, stats
+
     perx, active = tmp_path / "perx", tmp_path / "active"
-    ExplorationRun(tiny(perx, "exploration.mode=reactive", "exploration.utility.name=prediction_error", "logger=csv",
-                        steps=30)).run()
-    ExplorationRun(tiny(active, "logger=csv", steps=30)).run()
-    # Reactive: agents trained on the relabelled real data only, with no imagined episode.
+    runs = {}
+    for name, cfg in (("perx", tiny(perx, "exploration.mode=reactive", "exploration.utility.name=prediction_error",
+                                    "logger=csv", steps=30)),
+                      ("active", tiny(active, "logger=csv", steps=30))):
+        solver = runs[name] = Recording(cfg)
+        solver.stats = []
+        ExplorationRun(cfg, solver=solver).run()
+    # Reactive: each agent trains on the relabelled real data only: its SAC updates, and not
+    # one imagined step. The active agents of the same schedule step the model.
+    reactive = cfg.exploration.policy.reactive_updates
+    assert runs["perx"].stats and all(s["env_steps"] == 0 and s["updates"] == reactive for s in runs["perx"].stats)
+    assert runs["active"].stats and all(s["env_steps"] > 0 and s["updates"] > reactive for s in runs["active"].stats)
     assert "utility_real_mean" in scalars(perx) and "utility_real_mean" in scalars(active)
     assert "imagined_return" in scalars(active) and "imagined_return" not in scalars(perx)
     ExplorationRun(tiny(tmp_path / "random", "exploration.mode=random", steps=30)).run()

@@ -158,7 +158,7 @@ def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> Ten
     return rewarded_transitions(td, reward)
 
 
-def start_states(policy: PolicyConfig, current: torch.Tensor, data: TensorDictBase) -> torch.Tensor:
+def imagined_start_states(policy: PolicyConfig, current: torch.Tensor, data: TensorDictBase) -> torch.Tensor:
     """Where a policy's imagined actors start (``policy.start_states``): the real state
     ``current`` (``"current"``, the authors'), or every real state of ``data`` (``"buffer"``)."""
     return current.reshape(1, -1) if policy.start_states == "current" else data["observation"]

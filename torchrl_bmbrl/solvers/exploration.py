@@ -21,7 +21,7 @@ from torchrl.data import TensorSpec
 from torchrl_bmbrl.configs.factories import fit_model
 from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.models.base import BayesianWorldModel
-from torchrl_bmbrl.pipelines.training import relabel, start_states, train_in_model, train_reactive
+from torchrl_bmbrl.pipelines.training import imagined_start_states, relabel, train_in_model, train_reactive
 from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
 from torchrl_bmbrl.solvers.base import action_bounds
 from torchrl_bmbrl.solvers.mpc import MPCPolicy
@@ -109,7 +109,7 @@ class ExplorationSolver:
                 return PlannerAgent(self.mpc_policy(model, utility, action_spec, step)), {}
             if ex.mode == "active":
                 return train_in_model(
-                    model, start_states(ex.policy, observation, data), action_spec, ex.policy, utility=utility,
+                    model, imagined_start_states(ex.policy, observation, data), action_spec, ex.policy, utility=utility,
                     prefill=relabelled, device=self.device, seed=stream_seed(seed, "imagination", step),
                 )
             return train_reactive(model, action_spec, ex.policy, relabelled, device=self.device)

@@ -39,14 +39,14 @@ class SACSolver(TaskSolver):
 
     def solve(self, model: BayesianWorldModel, task: Task, *, start_state: torch.Tensor, data: TensorDictBase,
               action_spec: TensorSpec, seed: int, device: torch.device | str = "cpu") -> TensorDictModuleBase:
-        from torchrl_bmbrl.pipelines.training import start_states, task_relabel, train_in_model
+        from torchrl_bmbrl.pipelines.training import imagined_start_states, task_relabel, train_in_model
 
         device = torch.device(device)
         prefill = task_relabel(data, task.reward, device=device)
         # TorchRL's SAC draws from torch's default generator: here, from this solve's stream.
         with drawing_from(generator_of(seed, device=device)):
             agent, self.last_stats = train_in_model(
-                model, start_states(self.policy, start_state, data), action_spec, self.policy, reward_fn=task.reward, prefill=prefill,
+                model, imagined_start_states(self.policy, start_state, data), action_spec, self.policy, reward_fn=task.reward, prefill=prefill,
                 device=device, seed=seed, progress=False, penalty=self.penalty,
             )
         return agent.policy(deterministic=True)

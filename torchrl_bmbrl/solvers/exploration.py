@@ -49,7 +49,8 @@ class ExplorationSolver:
         >>> from torchrl_bmbrl.configs.recipes import load_config
         >>> from torchrl_bmbrl.configs.factories import make_model
         >>> from tensordict import TensorDict
-        >>> cfg = load_config("quickstart", ["exploration.model.epochs=1", "exploration.model.hidden_sizes=[8]"])
+        >>> cfg = load_config("quickstart", ["exploration.model.kind=ensemble", "exploration.model.epochs=1",
+        ...                                  "exploration.model.hidden_sizes=[8]"])
         >>> data = TensorDict({"observation": torch.randn(32, 3), "action": torch.randn(32, 2),
         ...                    ("next", "observation"): torch.randn(32, 3)}, [32])
         >>> solver = ExplorationSolver(cfg)

@@ -1,7 +1,7 @@
 """Cost of one exploration cycle (refit + re-plan), with a breakdown, and imagination speed.
 
 Run: ``python benchmarks/pipeline.py [recipe] [key=value ...]`` (default: the quickstart's
-sizes; ``LapMCEnt device=cuda`` for paper sizes on a GPU).
+sizes; ``LapMCEnt device=cuda`` for paper sizes on a GPU; ``threads=1`` beside other jobs).
 
 Prints, for the recipe's exploration settings on a buffer of random HalfCheetah transitions:
 the model fit time, the imagination time (imagined env steps incl. utility), the SAC update
@@ -25,6 +25,10 @@ from torchrl_bmbrl.pipelines.training import relabel, train_in_model
 def main(argv: list[str]) -> None:
     recipe, overrides = (argv[0], argv[1:]) if argv and "=" not in argv[0] else ("quickstart", argv)
     cfg = load_config(recipe, ["logger=none", "progress=false", *overrides])
+    if cfg.threads is not None:
+        # On a machine whose cores are busy, torch's default threads oversubscribe them: on 2
+        # cores beside two study jobs a cycle swung between 5.5 and 57 s with 2 threads.
+        torch.set_num_threads(cfg.threads)
     ex = cfg.exploration
     torch.manual_seed(0)
     env = make_env(cfg.env, seed=0, max_episode_steps=ex.episode_length)

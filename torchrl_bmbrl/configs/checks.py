@@ -25,7 +25,7 @@ from typing import Any, NoReturn, Union
 
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 
-__all__ = ["Checked", "bad", "check_choice", "check_non_negative", "check_positive"]
+__all__ = ["Checked", "bad", "check_choice", "check_device", "check_non_negative", "check_positive"]
 
 
 def bad(name: str, value, expected: str) -> NoReturn:
@@ -51,6 +51,13 @@ def check_choice(obj, name: str, choices) -> None:
     """Raises :func:`bad` if field ``name`` is not one of ``choices``."""
     if getattr(obj, name) not in choices:
         bad(name, getattr(obj, name), f"one of {tuple(choices)}")
+
+
+def check_device(obj, name: str = "device") -> None:
+    """Raises :func:`bad` unless field ``name`` names a torch device this library runs on."""
+    device = getattr(obj, name)
+    if not (device == "cpu" or device.startswith("cuda")):
+        bad(name, device, "'cpu' or 'cuda[:i]'")
 
 
 class Checked:

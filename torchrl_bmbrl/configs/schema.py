@@ -23,7 +23,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from torchrl_bmbrl.agents.sac import SACConfig
-from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_non_negative, check_positive
+from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_device, check_non_negative, check_positive
 
 MODES = ("active", "reactive", "random", "model_free")
 START_STATES = ("current", "buffer")
@@ -555,8 +555,7 @@ class RunConfig(Checked):
         check_choice(self, "logger", ("csv", "tensorboard", "wandb", "none"))
         if self.threads is not None and self.threads < 1:
             bad("threads", self.threads, "a positive number of CPU threads or null")
-        if not (self.device == "cpu" or self.device.startswith("cuda")):
-            bad("device", self.device, "'cpu' or 'cuda[:i]'")
+        check_device(self)
         for prefix, policy in (("exploration", ex.policy), ("evaluation", ev.policy)):
             if policy.cudagraphs and not self.device.startswith("cuda"):
                 bad(f"{prefix}.policy.cudagraphs", policy.cudagraphs, f"false on device {self.device!r} (CUDA graphs need device=cuda)")

@@ -12,6 +12,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
+from torchrl_bmbrl.configs.checks import check_device
 from torchrl_bmbrl.configs.recipes import ConfigError, check_sections, compose_recipe, fail
 from torchrl_bmbrl.configs.schema import AnyModelConfig, Checked, UtilityConfig, bad, check_choice, check_positive
 
@@ -108,8 +109,7 @@ class CalibrationConfig(Checked):
         check_positive(self, "inference_batch", "inference_repeats")
         if self.num_threads is not None and self.num_threads < 1:
             bad("num_threads", self.num_threads, "a positive number of threads or null")
-        if not (self.device == "cpu" or self.device.startswith("cuda")):
-            bad("device", self.device, "'cpu' or 'cuda[:i]'")
+        check_device(self)
         for name in self.select:
             if name not in self.models:
                 bad("select", list(self.select), f"names among models {sorted(self.models)}")

@@ -21,6 +21,10 @@ Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transit
   seconds, the wall seconds of its cell in the study script's log and its total compute;
 - ``outside_seed.csv``: each cell re-run at a seed outside the study (``--extra-seeds``): its
   task scores and coverage cells against the study's seeds of that cell (range, z);
+- ``successes.csv``: per method, task and step of the Panda's tasks (:data:`SUCCESS_SCORE`), the
+  real episodes that succeeded;
+- ``verdicts.csv`` (``--verdicts``): Evidence III's claims (:data:`CLAIMS`) decided per task,
+  step and coverage by its pre-written rule (:func:`verdict_rows`);
 - ``tables.md``: the tables at the last step, in Markdown, with the learnability check
   (``learnability.csv`` in ``--out``, written by ``studies/learnability.py``) when present.
 
@@ -34,7 +38,7 @@ Usage::
     python studies/report.py runs/study_20k --out docs/results/20k --partial   # a study still running
     python studies/report.py runs/evidence3 --archive docs/results/evidence3/cells  # keep finished cells
     python studies/report.py - --out docs/results/20k --replot   # the figures again, from the CSVs
-    python studies/report.py docs/results/evidence3/cells --out docs/results/evidence3
+    python studies/report.py docs/results/evidence3/cells --out docs/results/evidence3 --verdicts
 """
 
 from __future__ import annotations
@@ -144,14 +148,19 @@ def seed_cells(all_runs: list[dict]) -> dict[tuple, float]:
     return out
 
 
-def seed_scores(all_runs: list[dict]) -> dict[tuple, float]:
-    """(method, task, step, seed) -> that seed's score: the mean over its real episodes.
-    Cells run at seeds outside the study's (``--extra-seeds``) are left to :func:`extra_rows`."""
+def seed_episodes(all_runs: list[dict]) -> dict[tuple, list[float]]:
+    """(method, task, step, seed) -> the returns of that seed's real episodes, in order."""
     per_seed = defaultdict(list)
     for run in all_runs:
         for r in read_rows(run["dir"] / "evaluation.csv"):
             per_seed[r["method"], r["task"], int(r["step"]), run["seed"]].append(float(r["return"]))
-    return {key: statistics.fmean(values) for key, values in sorted(per_seed.items())}
+    return dict(sorted(per_seed.items()))
+
+
+def seed_scores(all_runs: list[dict]) -> dict[tuple, float]:
+    """(method, task, step, seed) -> that seed's score: the mean over its real episodes.
+    Cells run at seeds outside the study's (``--extra-seeds``) are left to :func:`extra_rows`."""
+    return {key: statistics.fmean(values) for key, values in seed_episodes(all_runs).items()}
 
 
 def return_rows(scores: dict[tuple, float]) -> list[dict]:
@@ -188,6 +197,58 @@ def paired_rows(scores: dict[tuple, float]) -> list[dict]:
             out.append({"task": task, "step": step, "method": method, "versus": versus, "seeds": len(seeds),
                         "diff_mean": mean_std(diffs)[0], "diff_std": mean_std(diffs)[1], "ahead": sum(d > 0 for d in diffs),
                         "per_seed": " ".join(f"{k}:{d:+.1f}" for k, d in zip(seeds, diffs))})
+    return out
+
+
+#: Evidence III's claims (docs/results.md, "How a verdict is decided"), as (claim, method, versus):
+#: (1) active exploration beats Random, (2) LapMCEnt >= MAX, (3) the explorers beat model-free SAC
+#: at equal real steps, (4) the utility beats its no-utility control (also on coverage).
+CLAIMS = [(1, "LapMCEnt", "Random"), (1, "MAX", "Random"), (2, "LapMCEnt", "MAX"),
+          (3, "LapMCEnt", "SAC"), (3, "MAX", "SAC"), (4, "LapMCEnt_q", "NoUtility")]
+
+
+def verdict(signs: list[int], seeds: int) -> str:
+    """The rule's verdict from each seed's sign (+1 ahead beyond the spread, -1 behind, 0 neither)."""
+    if len(signs) < seeds:
+        return f"waiting ({len(signs)} of {seeds} seeds)"
+    return "supported" if all(s > 0 for s in signs) else "contradicted" if all(s < 0 for s in signs) else "cannot tell"
+
+
+def verdict_rows(episodes: dict[tuple, list[float]], cells: dict[tuple, float], *, seeds: int = 3) -> list[dict]:
+    """Each claim of :data:`CLAIMS` per task and step, decided seed by seed by the pre-written rule:
+    a seed counts as ahead (behind) when ``method − versus`` of its mean scores exceeds (is below
+    minus) the larger of the two means' standard errors over the seed's episodes; the verdict is
+    *supported* when ahead in all ``seeds`` seeds, *contradicted* when behind in all, and *cannot
+    tell* otherwise. Claim 4 is decided on coverage too (cells at the last step, no spread)."""
+    def sem(values):
+        return statistics.stdev(values) / len(values) ** 0.5 if len(values) > 1 else 0.0
+
+    out = []
+    for task, step in sorted({(t, s) for _, t, s, _ in episodes}):
+        for claim, method, versus in CLAIMS:
+            paired = sorted(k for m, t, s, k in episodes if (m, t, s) == (method, task, step) and (versus, task, step, k) in episodes)
+            if not paired:
+                continue
+            diffs, spreads = [], []
+            for k in paired:
+                a, b = episodes[method, task, step, k], episodes[versus, task, step, k]
+                diffs.append(statistics.fmean(a) - statistics.fmean(b))
+                spreads.append(max(sem(a), sem(b)))
+            signs = [(d > e) - (d < -e) for d, e in zip(diffs, spreads)]
+            out.append({"claim": claim, "measure": task, "step": step, "method": method, "versus": versus,
+                        "seeds": len(paired), "ahead": signs.count(1), "behind": signs.count(-1),
+                        "verdict": verdict(signs, seeds),
+                        "per_seed": " ".join(f"{k}:{d:+.1f}±{e:.1f}" for k, d, e in zip(paired, diffs, spreads))})
+    for claim, method, versus in CLAIMS:
+        for step in sorted({s for m, _, s, _ in cells if m == method}):
+            paired = sorted(k for m, _, s, k in cells if (m, s) == (method, step) and (versus, "cells", step, k) in cells)
+            if claim != 4 or not paired:
+                continue
+            diffs = [cells[method, "cells", step, k] - cells[versus, "cells", step, k] for k in paired]
+            signs = [(d > 0) - (d < 0) for d in diffs]
+            out.append({"claim": claim, "measure": "coverage cells", "step": step, "method": method, "versus": versus,
+                        "seeds": len(paired), "ahead": signs.count(1), "behind": signs.count(-1),
+                        "verdict": verdict(signs, seeds), "per_seed": " ".join(f"{k}:{d:+.0f}" for k, d in zip(paired, diffs))})
     return out
 
 
@@ -316,7 +377,7 @@ def cost_rows(study: pathlib.Path, all_runs: list[dict]) -> list[dict]:
             core = wall
         else:
             core = round(sum(timings.get(k, 0.0) for k in ("fit_s", "plan_s", "act_s")) + eval_s, 1) if timings else ""
-        out.append({"method": run["method"], "seed": run["seed"], "fit_s": timings.get("fit_s", ""),
+        out.append({"cell": cell[0], "method": run["method"], "seed": run["seed"], "fit_s": timings.get("fit_s", ""),
                     "plan_s": timings.get("plan_s", ""), "act_s": timings.get("act_s", ""),
                     "eval_s": eval_s, "run_wall_s": wall, "core_s": core})
     return out
@@ -335,6 +396,46 @@ def extra_rows(extra: dict[tuple, float], scores: dict[tuple, float]) -> list[di
                     "study_mean": mean, "study_std": sd, "study_min": min(study), "study_max": max(study),
                     "within_range": min(study) <= value <= max(study), "z": (value - mean) / sd if sd > 0 else float("nan")})
     return out
+
+
+#: Tasks whose score is the best reward of an episode, which is exactly this on success (the Panda's).
+SUCCESS_SCORE = {"panda-push-button": 100.0, "panda-move-block": 100.0}
+
+
+def success_rows(episodes: dict[tuple, list[float]]) -> list[dict]:
+    """Per method, task and step of a task with a success score: the real episodes that succeeded,
+    over all seeds, and each seed's count."""
+    grouped = defaultdict(dict)
+    for (method, task, step, seed), values in episodes.items():
+        if task in SUCCESS_SCORE:
+            grouped[method, task, step][seed] = (sum(v >= SUCCESS_SCORE[task] for v in values), len(values))
+    return [{"method": m, "task": t, "step": s, "successes": sum(n for n, _ in by.values()),
+             "episodes": sum(e for _, e in by.values()),
+             "per_seed": " ".join(f"{k}:{n}/{e}" for k, (n, e) in sorted(by.items()))}
+            for (m, t, s), by in sorted(grouped.items())]
+
+
+def success_table(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    lines = ["**Successes** (real episodes whose score reached the task's success value, over the seeds)", "",
+             "| task | step | method | successes | per seed |", "|---|---|---|---|---|"]
+    lines += [f"| {r['task']} | {r['step']} | {r['method']} | {r['successes']}/{r['episodes']} | {r['per_seed']} |"
+              for r in rows]
+    return "\n".join(lines + ["", ""])
+
+
+def verdict_table(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    lines = ["**Verdicts** (the pre-written rule: per seed `method − versus` ± the larger standard error of the "
+             "two seeds' episodes; supported when ahead beyond it in every seed, contradicted when behind in every "
+             "seed)", "", "| claim | measure | step | method − versus | ahead | behind | verdict | per seed |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['claim']} | {r['measure']} | {r['step']} | {r['method']} − {r['versus']} | {r['ahead']}/{r['seeds']} "
+                     f"| {r['behind']}/{r['seeds']} | {r['verdict']} | {r['per_seed']} |")
+    return "\n".join(lines + ["", ""])
 
 
 def outside_seed_table(rows: list[dict]) -> str:
@@ -611,6 +712,8 @@ def main(argv=None) -> None:
     parser.add_argument("--replot", action="store_true",
                         help="only redraw the figures of --out from its coverage.csv and returns_per_seed.csv")
     parser.add_argument("--archive", type=pathlib.Path, help="only keep the study's complete runs in this folder (see archive())")
+    parser.add_argument("--verdicts", action="store_true",
+                        help="decide Evidence III's claims by its pre-written rule (verdicts.csv and a table)")
     parser.add_argument("--extra-seeds", type=int, nargs="*", default=[3],
                         help="seeds of the outside-seed re-runs: tabled against the study's spread, not pooled with it")
     args = parser.parse_args(argv)
@@ -624,7 +727,8 @@ def main(argv=None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     every_run = runs(args.study, partial=args.partial)
     all_runs = [r for r in every_run if r["seed"] not in args.extra_seeds]
-    cov, scores = coverage_rows(all_runs), seed_scores(all_runs)
+    cov, episodes = coverage_rows(all_runs), seed_episodes(all_runs)
+    scores = {key: statistics.fmean(values) for key, values in episodes.items()}
     ret, paired = return_rows(scores), paired_rows(scores)
     outside, cells = [r for r in every_run if r["seed"] in args.extra_seeds], seed_cells(all_runs)
     extra = extra_rows(seed_scores(outside), scores) + extra_rows(seed_cells(outside), cells)
@@ -635,12 +739,17 @@ def main(argv=None) -> None:
         write_csv(paired, args.out / "paired.csv")
     if extra:
         write_csv(extra, args.out / "outside_seed.csv")
+    if successes := success_rows(episodes):
+        write_csv(successes, args.out / "successes.csv")
+    verdicts = verdict_rows(episodes, cells) if args.verdicts else []
+    if verdicts:
+        write_csv(verdicts, args.out / "verdicts.csv")
     write_csv(cost_rows(args.study, every_run), args.out / "cost.csv")
     heldout = heldout_error_rows(all_runs, fit_missing=not args.partial)
     write_csv(heldout, args.out / "heldout_error.csv")
     tables = markdown_tables(cov, ret, heldout, scores=scores, paired=paired, cells=cells,
                              learnability=learnability_table(args.out / "learnability.csv"))
-    (args.out / "tables.md").write_text(tables + outside_seed_table(extra))
+    (args.out / "tables.md").write_text(tables + success_table(successes) + verdict_table(verdicts) + outside_seed_table(extra))
     # The resolved config of each method's runs (the seeds differ only in `seed` and `run_dir`).
     (args.out / "configs").mkdir(exist_ok=True)
     for run in sorted(all_runs, key=lambda r: -r["seed"]):

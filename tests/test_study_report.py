@@ -191,3 +191,49 @@ def test_a_study_archived_without_its_buffers_reports_the_same(report, tmp_path)
     coverage = {(r["method"], int(r["step"])): r for r in read(tmp_path / "from_cells" / "coverage.csv")}
     # LapMCEnt's 4 velocities fall in 3 cells at step 4 in both seeds; Random's in 2.
     assert coverage["LapMCEnt", 4]["cells_mean"] == "3" and coverage["Random", 4]["cells_mean"] == "2"
+
+
+def test_verdicts_follow_the_pre_written_rule(report):
+    # Three episodes a seed: the standard error of [m, m+1, m+2] is 1/sqrt(3) ~ 0.577.
+    def eps(mean, width=1.0):
+        return [mean - width, mean, mean + width]
+
+    task, step = "halfcheetah-running", 20000
+    episodes = {}
+    for seed in (0, 1, 2):
+        episodes["Random", task, step, seed] = eps(0.0)
+        episodes["LapMCEnt", task, step, seed] = eps(10.0)  # ahead by 10 >> 0.577: every seed
+        # MAX is ahead by 0.5 in seeds 0 and 1, within the spread; by 15 at seed 2.
+        episodes["MAX", task, step, seed] = eps(15.0 if seed == 2 else 0.5)
+        episodes["SAC", task, step, seed] = eps(100.0, width=30.0)  # far ahead, with a wide spread
+    for seed in (0, 1):  # the control has two seeds only
+        episodes["LapMCEnt_q", task, step, seed] = eps(3.0)
+        episodes["NoUtility", task, step, seed] = eps(1.0)
+    # The larger of the two errors decides: 3 ahead of a wide-spread (width 6: 3.46) method is not ahead.
+    episodes["LapMCEnt", "halfcheetah-flipping", step, 0] = eps(3.0)
+    episodes["Random", "halfcheetah-flipping", step, 0] = eps(0.0, width=6.0)
+    cells = {("LapMCEnt_q", "cells", step, k): c for k, c in enumerate((200.0, 190.0, 150.0))}
+    cells |= {("NoUtility", "cells", step, k): c for k, c in enumerate((210.0, 230.0, 160.0))}
+    rows = {(r["measure"], r["method"], r["versus"]): r for r in report.verdict_rows(episodes, cells)}
+
+    assert rows[task, "LapMCEnt", "Random"]["verdict"] == "supported"
+    assert rows[task, "LapMCEnt", "Random"]["per_seed"] == "0:+10.0±0.6 1:+10.0±0.6 2:+10.0±0.6"
+    assert rows[task, "MAX", "Random"]["verdict"] == "cannot tell" and rows[task, "MAX", "Random"]["ahead"] == 1
+    assert rows[task, "LapMCEnt", "MAX"]["verdict"] == "cannot tell"  # behind beyond the spread at seed 2 only
+    assert rows[task, "LapMCEnt", "MAX"]["behind"] == 1 and rows[task, "LapMCEnt", "MAX"]["ahead"] == 2
+    assert rows[task, "LapMCEnt", "SAC"]["verdict"] == "contradicted"
+    assert rows[task, "LapMCEnt_q", "NoUtility"]["verdict"] == "waiting (2 of 3 seeds)"
+    flip = rows["halfcheetah-flipping", "LapMCEnt", "Random"]
+    assert (flip["ahead"], flip["behind"], flip["seeds"]) == (0, 0, 1)
+    coverage = rows["coverage cells", "LapMCEnt_q", "NoUtility"]
+    assert coverage["verdict"] == "contradicted" and coverage["per_seed"] == "0:-10 1:-40 2:-10"
+    assert report.verdict([1, 1, 0], 3) == "cannot tell" and report.verdict([-1, -1, -1], 3) == "contradicted"
+
+
+def test_successes_count_the_episodes_at_the_success_score(report):
+    episodes = {("Random", "panda-push-button", 2000, 0): [100.0, 100.0, 47.7],
+                ("Random", "panda-push-button", 2000, 1): [12.0, 100.0, 99.9],
+                ("Random", "halfcheetah-running", 2000, 0): [150.0, 200.0, 300.0]}  # no success score: no row
+    rows = report.success_rows(episodes)
+    assert rows == [{"method": "Random", "task": "panda-push-button", "step": 2000, "successes": 3, "episodes": 6,
+                     "per_seed": "0:2/3 1:1/3"}]

@@ -503,7 +503,8 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
     import matplotlib.pyplot as plt
 
     panels = [(env, field) for env in sorted({r["env"] for r in rows}) for field in ("cells", "beyond")]
-    fig, axes = panel_grid(plt, len(panels), width=6.0, height=4.2)
+    colours = method_colours({r["method"] for r in rows})
+    fig, axes = panel_grid(plt, len(panels))
     for ax, (env, field) in zip(axes, panels):
         lines = defaultdict(list)
         for r in rows:
@@ -511,16 +512,24 @@ def plot_coverage(rows: list[dict], path: pathlib.Path) -> None:
                 lines[r["method"]].append((r["step"], r[f"{field}_mean"], r[f"{field}_std"]))
         for method, points in sorted(lines.items()):
             x, y, s = zip(*sorted(points))
-            (line,) = ax.plot(x, y, marker="o", markersize=3, label=method)
-            ax.fill_between(x, [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)], color=line.get_color(), alpha=0.15)
-        label_axes(ax, f"{env}: {'occupied cells' if field == 'cells' else 'cells no Random run reached'}",
+            ax.plot(x, y, marker="o", markersize=3, color=colours[method], label=method)
+            ax.fill_between(x, [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)], color=colours[method], alpha=0.15)
+        label_axes(ax, f"{env.split('/')[-1]}: {'occupied cells' if field == 'cells' else 'cells no Random run reached'}",
                    "real steps", "cells (mean ± std over seeds)")
     save_figure(fig, path)
 
 
-def panel_grid(plt, n: int, *, width: float, height: float):
-    """A figure of ``n`` panels, two to a row: a page shows it at a readable size. Returns the
-    figure and its ``n`` axes (a spare cell of an odd count is hidden)."""
+def method_colours(methods) -> dict[str, str]:
+    """One colour per method for every panel of a figure (the methods sorted, tab10's order), so
+    that one legend serves them all."""
+    palette = [f"C{i}" for i in range(10)]
+    return {m: palette[i % len(palette)] for i, m in enumerate(sorted(methods))}
+
+
+def panel_grid(plt, n: int, *, width: float = 4.2, height: float = 3.2):
+    """A figure of ``n`` panels, two to a row, sized so that the docs' 736-px column shows its
+    text at about the size of the page's own (8.4 inches at 110 dpi: 924 px, scaled by 0.8).
+    Returns the figure and its ``n`` axes (a spare cell of an odd count is hidden)."""
     cols = min(2, n)
     rows = -(-n // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False)
@@ -530,17 +539,27 @@ def panel_grid(plt, n: int, *, width: float, height: float):
 
 
 def label_axes(ax, title: str, xlabel: str, ylabel: str) -> None:
-    ax.set_title(title, fontsize=9)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(xlabel, fontsize=9)
+    ax.set_ylabel(ylabel, fontsize=9)
+    ax.tick_params(labelsize=8)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
 
 
 def save_figure(fig, path: pathlib.Path) -> None:
+    """Saves ``fig`` with one legend below its panels, of every label they draw (each once)."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    handles = {}
+    for ax in fig.axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, handle)
+    columns = min(4, len(handles)) or 1
+    legend_rows = -(-len(handles) // columns)
+    bottom = 0.28 * legend_rows / fig.get_figheight()  # inches per legend row, as a fraction
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=columns, fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -567,13 +586,15 @@ def draw_returns(lines: dict, path: pathlib.Path) -> None:
     import matplotlib.pyplot as plt
 
     tasks = sorted(lines)
-    fig, axes = panel_grid(plt, len(tasks), width=6.0, height=4.5)
+    colours = method_colours({m for by_method in lines.values() for m in by_method})
+    fig, axes = panel_grid(plt, len(tasks), height=3.4)
     for ax, task in zip(axes, tasks):
         for method, (steps, y, sd, seeds) in sorted(lines[task].items()):
-            (line,) = ax.plot(steps, y, marker="o", markersize=3, lw=1.8, label=method)
-            ax.fill_between(steps, [a - b for a, b in zip(y, sd)], [a + b for a, b in zip(y, sd)], color=line.get_color(), alpha=0.12)
+            colour = colours[method]
+            ax.plot(steps, y, marker="o", markersize=3, lw=1.8, color=colour, label=method)
+            ax.fill_between(steps, [a - b for a, b in zip(y, sd)], [a + b for a, b in zip(y, sd)], color=colour, alpha=0.12)
             for points in seeds:
-                ax.plot(*zip(*points), color=line.get_color(), lw=0.7, alpha=0.45)
+                ax.plot(*zip(*points), color=colour, lw=0.7, alpha=0.45)
         # The authors' points and the zero line only where the study's own data reach: a 2k
         # study's panels are not stretched to 20k, a Panda score's to 0.
         last = max(s for steps, *_ in lines[task].values() for s in steps)
@@ -584,7 +605,8 @@ def draw_returns(lines: dict, path: pathlib.Path) -> None:
         low, high = ax.get_ylim()
         if low < 0 < high:
             ax.axhline(0.0, color="grey", lw=0.6)
-        label_axes(ax, f"{task}: task score vs real steps", "real steps (SAC: on this task)", "sum of the 100-step episode's rewards")
+        measure = "best reward of the episode" if task in SUCCESS_SCORE else "sum of the 100-step episode's rewards"
+        label_axes(ax, f"{task}: task score", "real steps (SAC: on this task)", measure)
     save_figure(fig, path)
 
 

@@ -16,6 +16,7 @@ Usage::
 
     python studies/budget.py --seeds 0 1 2 --out runs/budget [--budgets b40 b100]
     python studies/budget.py --report --out runs/budget --report-dir docs/results
+    python studies/budget.py --replot --report-dir docs/results   # the figure again, from budget.csv
 """
 
 from __future__ import annotations
@@ -69,14 +70,9 @@ def cells_at(run_dir: pathlib.Path) -> dict[int, int]:
         return {int(r["step"]): int(r["cells"]) for r in csv.DictReader(f)}
 
 
-def report(out: pathlib.Path, report_dir: pathlib.Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def budget_rows(out: pathlib.Path) -> list[dict]:
+    """Per method, budget and step: the updates per fresh agent and the cells, mean ± std over seeds."""
     rows = []
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for method in METHODS:
         for budget in BUDGETS if method != "Random" else ["b100"]:
             dirs = [p.parent for p in sorted((out / method / budget).glob("seed*/agents.csv"))]
@@ -87,28 +83,49 @@ def report(out: pathlib.Path, report_dir: pathlib.Path) -> None:
                                  "step": step, "cells_mean": round(statistics.fmean(values), 2),
                                  "cells_std": round(statistics.pstdev(values), 2), "seeds": len(values),
                                  "per_seed": " ".join(map(str, values))})
+    return rows
+
+
+def plot(rows: list[dict], path: pathlib.Path) -> None:
+    """Coverage against the updates per fresh agent, a panel per step, one legend below both
+    (sized like ``studies/report.py``'s figures for the docs' column)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.6), sharey=True)
     for ax, step in zip(axes, (1000, 2000)):
-        for method in METHODS:
-            points = [r for r in rows if r["method"] == method and r["step"] == step]
+        for colour, method in zip(("C0", "C1", "C2", "k"), METHODS):  # Random: black, the line to beat
+            points = [r for r in rows if r["method"] == method and int(r["step"]) == step]
             if not points:
                 continue
+            seeds = ", ".join(str(r["seeds"]) for r in points)
             if method == "Random":
-                r = points[0]
-                ax.axhline(r["cells_mean"], color="k", ls="--", label=f"Random ({r['seeds']} seeds)")
-                ax.axhspan(r["cells_mean"] - r["cells_std"], r["cells_mean"] + r["cells_std"], color="k", alpha=0.08)
+                mean, std = float(points[0]["cells_mean"]), float(points[0]["cells_std"])
+                ax.axhline(mean, color=colour, ls="--", label=f"Random ({seeds} seeds)")
+                ax.axhspan(mean - std, mean + std, color=colour, alpha=0.08)
                 continue
-            x = [r["updates_per_agent"] for r in points]
-            ax.errorbar(x, [r["cells_mean"] for r in points], yerr=[r["cells_std"] for r in points], marker="o", capsize=3,
-                        label=f"{method} (seeds: {', '.join(str(r['seeds']) for r in points)})")
+            ax.errorbar([int(r["updates_per_agent"]) for r in points], [float(r["cells_mean"]) for r in points],
+                        yerr=[float(r["cells_std"]) for r in points], marker="o", capsize=3, color=colour,
+                        label=f"{method} (seeds: {seeds})")
         ax.set_xscale("log")
-        ax.set_xlabel("SAC updates per fresh agent (log)")
-        ax.set_title(f"coverage after {step} real steps")
+        ax.set_xlabel("SAC updates per fresh agent (log)", fontsize=9)
+        ax.set_title(f"coverage after {step} real steps", fontsize=10)
+        ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    axes[0].set_ylabel("occupied coverage cells")
-    fig.tight_layout()
+    axes[0].set_ylabel("occupied coverage cells", fontsize=9)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report(out: pathlib.Path, report_dir: pathlib.Path) -> None:
+    rows = budget_rows(out)
     report_dir.mkdir(parents=True, exist_ok=True)
-    fig.savefig(report_dir / "budget.png", dpi=120)
+    plot(rows, report_dir / "budget.png")
     with (report_dir / "budget.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["method"])
         writer.writeheader()
@@ -123,7 +140,12 @@ def main() -> None:
     parser.add_argument("--budgets", nargs="+", default=list(BUDGETS), choices=list(BUDGETS))
     parser.add_argument("--report", action="store_true")
     parser.add_argument("--report-dir", type=pathlib.Path, default=pathlib.Path("docs/results"))
+    parser.add_argument("--replot", action="store_true", help="only redraw <report-dir>/budget.png from its budget.csv")
     args = parser.parse_args()
+    if args.replot:
+        with (args.report_dir / "budget.csv").open(newline="") as f:
+            plot(list(csv.DictReader(f)), args.report_dir / "budget.png")
+        return
     if args.report:
         report(args.out, args.report_dir)
         return

@@ -239,14 +239,14 @@ def verdict_rows(episodes: dict[tuple, list[float]], cells: dict[tuple, float], 
                         "seeds": len(paired), "ahead": signs.count(1), "behind": signs.count(-1),
                         "verdict": verdict(signs, seeds),
                         "per_seed": " ".join(f"{k}:{d:+.1f}±{e:.1f}" for k, d, e in zip(paired, diffs, spreads))})
-    for claim, method, versus in CLAIMS:
+    for method, versus in [(m, v) for claim, m, v in CLAIMS if claim == 4]:
         for step in sorted({s for m, _, s, _ in cells if m == method}):
             paired = sorted(k for m, _, s, k in cells if (m, s) == (method, step) and (versus, "cells", step, k) in cells)
-            if claim != 4 or not paired:
+            if not paired:
                 continue
             diffs = [cells[method, "cells", step, k] - cells[versus, "cells", step, k] for k in paired]
             signs = [(d > 0) - (d < 0) for d in diffs]
-            out.append({"claim": claim, "measure": "coverage cells", "step": step, "method": method, "versus": versus,
+            out.append({"claim": 4, "measure": "coverage cells", "step": step, "method": method, "versus": versus,
                         "seeds": len(paired), "ahead": signs.count(1), "behind": signs.count(-1),
                         "verdict": verdict(signs, seeds), "per_seed": " ".join(f"{k}:{d:+.0f}" for k, d in zip(paired, diffs))})
     return out

@@ -19,7 +19,7 @@ from torchrl_bmbrl.experiments.calibration import schema as calibration
 OUT_OF_RANGE = {
     schema.TrainingNoise: {"state": -1.0, "action": -1.0, "target": -1.0},
     schema.ModelConfig: {"kind": "gp", "num_samples": 1, "hidden_sizes": [], "activation": "swish2", "init": "xavier",
-                         "objective": "mle", "epochs": -1, "max_updates": 0, "batch_size": 0, "lr": 0.0,
+                         "objective": "mle", "epochs": -1, "max_updates": 0, "min_updates": 0, "batch_size": 0, "lr": 0.0,
                          "weight_decay": -1.0},
     schema.DropoutConfig: {"dropout": 1.0, "dropout_after": 9},
     schema.LaplaceConfig: {"subnet_size": 0, "subnet_selection": "random", "prior_precision": "high",
@@ -39,7 +39,7 @@ OUT_OF_RANGE = {
                              "elites": 1, "init_std": 0.0, "min_std": -1.0, "momentum": 1.0, "noise_beta": -1.0,
                              "keep_elites": 2.0, "temperature": 0.0, "propagation": "ts2", "particles": 0,
                              "penalty": -1.0, "uncertainty": "spread"},
-    schema.EvaluationConfig: {"steps": [0], "tasks": [], "episodes": 0, "model": "best", "epochs": -1, "score": "max",
+    schema.EvaluationConfig: {"steps": [0], "tasks": [], "episodes": 0, "model": "best", "epochs": -1, "min_updates": 0, "score": "max",
                               "observation_noise": -1.0, "video_episodes": 0},
     schema.RunConfig: {"logger": "stdout", "threads": 0, "device": "tpu"},
     SACConfig: {"hidden_sizes": [0], "activation": "swish2", "lr": 0.0, "alpha": 0.0, "target_entropy": "high",

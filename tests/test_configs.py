@@ -49,6 +49,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
         ("LapMCEnt", ["scale=gpu"], "scale"),
         ("MAX", ["scale=cpu20k", "exploration.model.max_updates=0"], "exploration.model.max_updates"),
         ("MAX", ["scale=cpu20k", "exploration.model.max_updates=some"], "exploration.model.max_updates"),
+        ("quickstart", ["evaluation.min_updates=0"], "evaluation.min_updates"),
     ],
 )
 def test_each_group_rejects_unknown_keys_wrong_types_and_bad_values_naming_the_key(recipe, overrides, key):

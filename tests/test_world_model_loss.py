@@ -197,6 +197,48 @@ def test_max_updates_caps_a_fit_at_whole_epochs(n, max_updates, epochs_run, monk
         assert torch.equal(a, b), name
 
 
+@pytest.mark.parametrize(
+    "n, min_updates, max_updates, epochs_run",
+    # 40 rows in minibatches of 16: 2 updates per epoch; 5 epochs asked for.
+    [(40, None, None, 5), (40, 10, None, 5), (40, 11, None, 6), (40, 30, None, 15), (40, 1, None, 5),
+     (160, 101, None, 11), (40, 30, 20, 10)],
+)
+def test_min_updates_raises_a_fit_to_the_fewest_whole_epochs_that_hold_them(n, min_updates, max_updates, epochs_run):
+    """The floor runs whole epochs until at least ``min_updates`` updates (never fewer than
+    ``epochs``), ``max_updates`` still caps it, and the raised fit is the plain fit of that many
+    epochs, step for step."""
+    data = transitions(n=n)
+    torch.manual_seed(0)
+    raised = DeepEnsemble(3, 2, num_members=2, **SMALL)
+    reference = DeepEnsemble(3, 2, num_members=2, **SMALL)
+    reference.load_state_dict(raised.state_dict())
+    losses = raised.fit(data, epochs=5, batch_size=16, seed=3, min_updates=min_updates, max_updates=max_updates)
+    assert len(losses) == epochs_run
+    assert reference.fit(data, epochs=epochs_run, batch_size=16, seed=3) == losses
+    for (name, a), b in zip(raised.state_dict().items(), reference.state_dict().values()):
+        assert torch.equal(a, b), name
+
+
+def test_the_evaluation_model_is_fitted_with_evaluation_min_updates():
+    """``evaluation.min_updates`` reaches the evaluation model's fit; the exploration's refits keep none."""
+    from torchrl_bmbrl.configs.factories import fit_model, make_model
+    from torchrl_bmbrl.configs.recipes import load_config
+    from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config
+
+    cfg = load_config("quickstart", ["evaluation.epochs=2", "evaluation.min_updates=7", "evaluation.ensemble.batch_size=16",
+                                     "evaluation.ensemble.hidden_sizes=[8]"])
+    section = evaluation_model_config(cfg)
+    model = make_model(section, 3, 2)
+    assert len(fit_model(model, transitions(n=40), section, seed=0)) == 4  # 2 updates an epoch: 4 epochs hold 7
+    assert cfg.exploration.model.min_updates is None
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5])
+def test_min_updates_must_be_positive(bad):
+    with pytest.raises(ValueError, match=rf"min_updates={bad!r}: expected a positive integer"):
+        DeepEnsemble(3, 2, num_members=2, **SMALL).fit(transitions(n=8), epochs=1, min_updates=bad)
+
+
 @pytest.mark.parametrize("bad", [0, -3, 2.5])
 def test_max_updates_must_be_positive(bad):
     with pytest.raises(ValueError, match=rf"max_updates={bad!r}: expected a positive integer"):

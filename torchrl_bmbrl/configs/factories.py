@@ -58,7 +58,7 @@ def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, r
         data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
         reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,
         train_noise=(cfg.train_noise.state, cfg.train_noise.action, cfg.train_noise.target),
-        max_updates=cfg.max_updates,
+        max_updates=cfg.max_updates, min_updates=cfg.min_updates,
     )
 
 

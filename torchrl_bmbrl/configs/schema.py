@@ -81,6 +81,9 @@ class ModelConfig(Checked):
     # epoch); null: no cap. A size, not a schedule: it keeps a refit's cost flat as the buffer
     # grows (scale=cpu20k: 20 epochs up to ~5k transitions, 5 at 20k).
     max_updates: Optional[int] = None
+    # Raises a fit to the fewest whole epochs that hold this many minibatch updates; null: none.
+    # The evaluation sets it (evaluation.min_updates), so a small buffer's model is not underfitted.
+    min_updates: Optional[int] = None
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 0.0
@@ -104,6 +107,8 @@ class ModelConfig(Checked):
         check_non_negative(self, "epochs")
         if self.max_updates is not None and self.max_updates < 1:
             bad("max_updates", self.max_updates, "a positive integer or null")
+        if self.min_updates is not None and self.min_updates < 1:
+            bad("min_updates", self.min_updates, "a positive integer or null")
         check_positive(self, "batch_size")
         check_positive(self, "lr", what="a positive learning rate")
         check_non_negative(self, "weight_decay", what="a non-negative coefficient")
@@ -487,6 +492,9 @@ class EvaluationConfig(Checked):
     model: str = "method"
     ensemble: ModelConfig = dataclasses.field(default_factory=lambda: AnyModelConfig(kind="ensemble"))
     epochs: int = 200  # the evaluation model's epochs, whichever model it is
+    # At least this many minibatch updates (more epochs on a small buffer); null: `epochs` only,
+    # the authors' fit. 60 epochs are 4680 updates on 20k transitions but 420 on 2000.
+    min_updates: Optional[int] = None
     # The evaluation model's training noise: none in the authors' code (their Panda's 0.002 is
     # exploration's only).
     train_noise: TrainingNoise = dataclasses.field(default_factory=TrainingNoise)
@@ -517,6 +525,8 @@ class EvaluationConfig(Checked):
         check_positive(self, "episodes")
         check_choice(self, "model", EVALUATION_MODELS)
         check_non_negative(self, "epochs")
+        if self.min_updates is not None and self.min_updates < 1:
+            bad("min_updates", self.min_updates, "a positive number of minibatch updates, or null for none")
         check_choice(self, "score", SCORES)
         check_non_negative(self, "observation_noise", what="a non-negative std")
         if self.video_episodes is not None and self.video_episodes < 1:

@@ -308,6 +308,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         seed: int | None = None,
         train_noise: Sequence[float] = (0.0, 0.0, 0.0),
         max_updates: int | None = None,
+        min_updates: int | None = None,
     ) -> list[float]:
         """Fits the normaliser and the model on transitions: one
         :class:`~torchrl_bmbrl.models.fitting.WorldModelFitter` run (see its
@@ -320,7 +321,8 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         from torchrl_bmbrl.models.fitting import WorldModelFitter
 
         trainer = WorldModelFitter(self, lr=lr, weight_decay=weight_decay, grad_clip=grad_clip, train_noise=train_noise)
-        return trainer.fit(data, epochs=epochs, batch_size=batch_size, reinitialize=reinitialize, seed=seed, max_updates=max_updates)
+        return trainer.fit(data, epochs=epochs, batch_size=batch_size, reinitialize=reinitialize, seed=seed,
+                           max_updates=max_updates, min_updates=min_updates)
 
     def training_tensors(self, data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         td = _as_tensordict(data)

@@ -75,7 +75,7 @@ class WorldModelFitter:
         return loss.item()
 
     def fit(self, data, *, epochs: int, batch_size: int = 256, reinitialize: bool = False, seed: int | None = None,
-            max_updates: int | None = None) -> list[float]:
+            max_updates: int | None = None, min_updates: int | None = None) -> list[float]:
         """Fits the model's normaliser, then the model, on ``data``.
 
         Args:
@@ -88,6 +88,9 @@ class WorldModelFitter:
             max_updates: caps the passes at the whole epochs that fit in this many minibatch
                 updates, at least one (``None``: ``epochs`` passes); the epochs run are
                 ``len(returned losses)``.
+            min_updates: raises the passes to the fewest whole epochs that hold at least this
+                many minibatch updates (``None``: no floor), so that a small buffer is fitted
+                as long as a large one; ``max_updates`` then caps the result.
             reinitialize: start from fresh weights (the authors' choice at every refit)
                 instead of warm-starting from the current ones.
             seed: seeds every draw of the fit: the minibatch order, the re-initialisation,
@@ -107,6 +110,8 @@ class WorldModelFitter:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer.")
         if max_updates is not None and (not isinstance(max_updates, int) or max_updates < 1):
             raise ValueError(f"max_updates={max_updates!r}: expected a positive integer or None.")
+        if min_updates is not None and (not isinstance(min_updates, int) or min_updates < 1):
+            raise ValueError(f"min_updates={min_updates!r}: expected a positive integer or None.")
         model = self.model
         obs, act, next_obs = model.training_tensors(data)
         generator = torch.Generator()
@@ -122,9 +127,12 @@ class WorldModelFitter:
         model.train()
         plan = model._before_fit(x, t, generator=generator)
         x_train, t_train = (x, t) if plan.train_index is None else (x[plan.train_index], t[plan.train_index])
+        # An epoch's updates as models.base.minibatches counts them (full batches, at least one).
+        per_epoch = max(len(x_train) // batch_size, 1)
+        if min_updates is not None:
+            epochs = max(epochs, -(-min_updates // per_epoch))
         if max_updates is not None:
-            # An epoch's updates as models.base.minibatches counts them (full batches, at least one).
-            epochs = min(epochs, max(1, max_updates // max(len(x_train) // batch_size, 1)))
+            epochs = min(epochs, max(1, max_updates // per_epoch))
         self.loss_module = WorldModelLoss(model, train_noise=self.train_noise, generator=generator)
         # The fit's forward draws (dropout masks) come from the fit's stream too.
         previous, model.sample_generator = model.sample_generator, torch.Generator(device=model.device)

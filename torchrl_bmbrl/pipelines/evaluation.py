@@ -54,14 +54,15 @@ def run_real_episode(env, policy, task: Task, *, device, tensordict=None) -> flo
 
 def evaluation_model_config(cfg: RunConfig):
     """The evaluation model's config: the method's own model or the ensemble, with
-    ``evaluation.epochs`` and ``evaluation.train_noise`` (none by default: the authors train
+    ``evaluation.epochs``, ``evaluation.min_updates`` and ``evaluation.train_noise`` (none by default: the authors train
     their evaluation models without it; see
     :class:`~torchrl_bmbrl.configs.schema.EvaluationConfig`). The exploration's
     ``max_updates`` cap does not carry over: the evaluation model is fitted a few times per run,
     for its full ``evaluation.epochs``."""
     ev = cfg.evaluation
     section = cfg.exploration.model if evaluation_model_key(cfg) == "exploration.model" else ev.ensemble
-    return OmegaConf.merge(section, {"epochs": ev.epochs, "train_noise": ev.train_noise, "max_updates": None})
+    return OmegaConf.merge(section, {"epochs": ev.epochs, "min_updates": ev.min_updates, "train_noise": ev.train_noise,
+                                     "max_updates": None})
 
 
 def fit_evaluation_model(cfg: RunConfig, data, *, step: int, run_dir: pathlib.Path, device) -> BayesianWorldModel:

@@ -88,6 +88,13 @@ SOLVERS = {
     "mpc_p8_c500_i3_spread1": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles"],
     "mpc_p8_c500_i3_spread3": [*PRESET, "evaluation.solver.penalty=3.0", "evaluation.solver.uncertainty=particles"],
     # ... the std of each step's reward over the particles instead (a lower confidence bound per step).
+    # The same fitted for 240 epochs: ~4700 minibatch updates on 5000 transitions, what 60 epochs
+    # give on the 20k learnability data (60 epochs of 5000 are ~1200).
+    "mpc_p8_c500_i3_spread1_e240": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                    "evaluation.epochs=240"],
+    # The same with evaluation.min_updates=4680 (60 epochs of 20k transitions), the CPU presets' since.
+    "mpc_p8_c500_i3_spread1_u4680": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                     "evaluation.min_updates=4680"],
     "mpc_p8_c500_i3_rstd1": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=reward"],
     "mpc_p8_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
@@ -107,7 +114,7 @@ SOLVERS = {
     "mpc_pen1_e200": [*MPC, "evaluation.solver.penalty=1.0", "evaluation.epochs=200"],
 }
 #: Overrides that change the evaluation model (a solver with some fits its own).
-MODEL_KEYS = ("evaluation.ensemble", "evaluation.epochs", "evaluation.model")
+MODEL_KEYS = ("evaluation.ensemble", "evaluation.epochs", "evaluation.min_updates", "evaluation.model")
 FIELDS = ["data", "solver", "seed", "task", "episode", "return", "imagined_per_100", "seconds"]
 
 logger = logging.getLogger("solvers")
@@ -232,9 +239,10 @@ def data_label(name: str, env: str, seed: int | None) -> str:
 
 def study_config(seed: int, model_dir: pathlib.Path, n: int, env: str, overrides: list[str]):
     """``scale=cpu20k``'s config at ``seed`` for ``n`` transitions, its evaluation model kept in ``model_dir``."""
+    # No fit floor unless a solver asks: the rows were measured before scale=cpu20k took min_updates.
     return load_config("Random", [f"scale={SCALE}", f"seed={seed}", "progress=false", "logger=none",
                                   f"run_dir={model_dir}", f"evaluation.steps=[{n}]", f"exploration.steps={n}",
-                                  f"env={env}", *overrides])
+                                  f"env={env}", "evaluation.min_updates=null", *overrides])
 
 
 def load_or_fit(cfg, data, n):

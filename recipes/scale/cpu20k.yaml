@@ -36,6 +36,11 @@ evaluation:
   steps: [2000, 10000, 20000]
   episodes: 1
   epochs: 60
+  # At least the 4680 minibatch updates that 60 epochs give on 20k transitions: on a smaller
+  # buffer 60 epochs underfit (5000 transitions: 1140 updates). On a Random buffer of 5000 (seed
+  # 92) the planner ran 99.2 instead of 32.0 and flipped 14.6 instead of 20.0 (240 epochs,
+  # docs/results.md); on 20k it changes nothing.
+  min_updates: 4680
   ensemble: {num_samples: 8, hidden_sizes: [128, 128]}
   # The task solver (docs/solving.md): MPC in an ensemble fitted on the buffer, for every method
   # (the paper's text; the authors' code evaluates each method with its own model, and an MPC

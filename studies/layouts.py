@@ -38,6 +38,11 @@ CPU_SEEDS = (0, 1, 2)
 CPU_METHODS = ("LapMCEnt", "MAX", "Random")
 CPU_CHECKPOINTS = (200, 1000, 2000)
 
+#: The quickstart as this study ran it (issue 32): 1000 steps, each method's own model, the in-model SAC.
+QUICKSTART_BEFORE_ISSUE_31 = ["exploration.steps=1000", "evaluation.steps=[1000]", "evaluation.model=method",
+                              "evaluation.epochs=60", "evaluation.min_updates=null", "evaluation.solver.kind=sac",
+                              "evaluation.solver.penalty=0.0"]
+
 logger = logging.getLogger("layouts")
 
 
@@ -45,7 +50,8 @@ def run(env: str, out: pathlib.Path) -> None:
     """Runs (or resumes) every run of ``env`` under ``out``."""
     common = ["progress=false", "threads=1", f"env={env}"]
     for seed in QUICKSTART_SEEDS:
-        cfg = load_config("quickstart", [*common, f"seed={seed}", f"run_dir={out}/quickstart/${{method}}/seed${{seed}}"])
+        cfg = load_config("quickstart", [*common, *QUICKSTART_BEFORE_ISSUE_31, f"seed={seed}",
+                                         f"run_dir={out}/quickstart/${{method}}/seed${{seed}}"])
         commands.start(cfg)
         print(commands.run(cfg), flush=True)
     for seed in CPU_SEEDS:

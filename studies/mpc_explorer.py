@@ -59,7 +59,9 @@ def main() -> None:
     seconds = {}
     for seed in args.seeds:
         for variant in args.variants:
+            # 1000 steps: the quickstart's length when the table was measured (2000 since issue 31's end).
             cfg = load_config("quickstart", [f"seed={seed}", "progress=false", "logger=none", "threads=1", f"env={args.env}",
+                                             "exploration.steps=1000", "evaluation.steps=[1000]",
                                              f"run_dir={args.out / variant / f'seed{seed}'}", *VARIANTS[variant]])
             start_run(cfg)
             timing = pathlib.Path(cfg.run_dir) / "explore_seconds.txt"

@@ -191,7 +191,9 @@ def run_one(run_dir: pathlib.Path, seed: int, overrides: list[str]) -> None:
     cfg = load_config("quickstart", [
         f"seed={seed}", f"run_dir={run_dir}", "progress=false", "logger=none", "threads=1",
         # The documented study ran gymnasium's 17-D layout; an `env=halfcheetah` override runs the authors'.
-        "exploration.save_every=100", "compare={}", "env=halfcheetah_v5", *overrides,
+        "exploration.save_every=100", "compare={}", "env=halfcheetah_v5",
+        # The quickstart's length when the study ran (2000 since issue 31's end).
+        "exploration.steps=1000", "evaluation.steps=[1000]", *overrides,
     ])
     torch.set_num_threads(1)
     start = time.perf_counter()

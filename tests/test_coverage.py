@@ -112,7 +112,8 @@ def test_quickstart_runs_active_and_random_side_by_side_at_a_tiny_size(tmp_path,
     overrides = [
         f"run_dir={tmp_path}/LapMCEnt/seed0", "progress=false", "logger=none", "exploration.steps=30",
         "exploration.warmup_steps=20", "exploration.replan_every=10", "exploration.save_every=10",
-        "evaluation.steps=[30]", "evaluation.episodes=1", "evaluation.epochs=3",
+        "evaluation.steps=[30]", "evaluation.episodes=1", "evaluation.epochs=3", "evaluation.min_updates=null",
+        *(f"evaluation.solver.{o}" for o in ("candidates=8", "elites=2", "horizon=3", "iterations=1", "particles=2")),
         *(f"exploration.model.{o}" for o in model), *(f"evaluation.ensemble.{o}" for o in model),
         *(f"exploration.policy.{o}" for o in policy), *(f"evaluation.policy.{o}" for o in policy),
     ]

@@ -39,6 +39,9 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40, episode_length=25):
         f"exploration.episode_length={episode_length}", f"exploration.model.kind={kind}",
         f"evaluation.steps=[{steps}]", "evaluation.episodes=2", "evaluation.epochs=3",
         "evaluation.tasks=[halfcheetah-running]",
+        # The authors' evaluation, which these tests pin: each method's own model, the in-model SAC.
+        "evaluation.model=method", "evaluation.solver.kind=sac", "evaluation.solver.penalty=0.0",
+        "evaluation.min_updates=null",
         *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.ensemble.{o}" for o in TINY_MODEL),
         *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),
         *extra,

@@ -22,6 +22,8 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40):
         "exploration.warmup_steps=20", "exploration.replan_every=10", "exploration.save_every=10",
         "exploration.episode_length=25", f"exploration.model.kind={kind}", "exploration.model.subnet_size=20",
         f"evaluation.steps=[{steps}]", "evaluation.episodes=2", "evaluation.model=ensemble", "evaluation.epochs=5",
+        # The evaluation these tests were written for: the in-model SAC, fitted for `epochs` only.
+        "evaluation.min_updates=null", "evaluation.solver.kind=sac", "evaluation.solver.penalty=0.0",
         "evaluation.tasks=[halfcheetah-running,halfcheetah-flipping]",
         *(f"exploration.model.{o}" for o in TINY_MODEL), *(f"evaluation.ensemble.{o}" for o in TINY_MODEL),
         *(f"exploration.policy.{o}" for o in TINY_POLICY), *(f"evaluation.policy.{o}" for o in TINY_POLICY),

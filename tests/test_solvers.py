@@ -341,15 +341,25 @@ def test_ts_inf_on_a_model_that_cannot_hold_its_samples_is_refused_at_load():
 
 
 @pytest.mark.parametrize("env", ["halfcheetah", "panda"])
-def test_the_cpu_presets_plan_with_mpc_in_an_ensemble_and_the_paper_keeps_the_authors_sac(env):
+def test_the_cpu_presets_and_the_quickstart_plan_with_mpc_and_the_paper_keeps_the_authors_sac(env):
     for scale in ("cpu", "cpu20k"):
         cfg = load_config("LapMCEnt", [f"env={env}", f"scale={scale}"])
         solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
-        assert isinstance(solver, MPCSolver) and cfg.evaluation.model == "ensemble"
+        assert isinstance(solver, MPCSolver) and cfg.evaluation.model == "ensemble" and cfg.evaluation.min_updates == 4680
         keys = ("candidates", "particles", "elites", "horizon", "iterations", "propagation", "penalty", "uncertainty")
         assert {k: solver.options[k] for k in keys} == {
             "candidates": 500, "particles": 8, "elites": 50, "horizon": 20, "iterations": 3, "propagation": "ts_inf",
             "penalty": 1.0, "uncertainty": "particles"}
-    for recipe, overrides in (("LapMCEnt", []), ("LapMCEnt", ["scale=paper"]), ("quickstart", [])):
+    # The HalfCheetah quickstart plans too, at a quarter of the model evaluations; the Panda's keeps its SAC.
+    quickstart = load_config("quickstart", [f"env={env}"])
+    if env == "halfcheetah":
+        solver = make_solver(quickstart.evaluation.solver, quickstart.evaluation.policy)
+        assert isinstance(solver, MPCSolver) and quickstart.evaluation.model == "ensemble"
+        assert {k: solver.options[k] for k in keys} == {
+            "candidates": 200, "particles": 5, "elites": 20, "horizon": 20, "iterations": 3, "propagation": "ts_inf",
+            "penalty": 1.0, "uncertainty": "particles"}
+        assert solver.options["particles"] <= quickstart.evaluation.ensemble.num_samples
+    for recipe, overrides in (("LapMCEnt", []), ("LapMCEnt", ["scale=paper"]), *((("quickstart", []),) if env == "panda" else ())):
         cfg = load_config(recipe, [f"env={env}", *overrides])
         assert cfg.evaluation.solver.kind == "sac" and cfg.evaluation.model == "method"
+        assert cfg.evaluation.min_updates is None  # the authors' fit: `epochs` only

@@ -11,7 +11,7 @@ EXPLORATION = [
 
 # With EXPLORATION, a whole HalfCheetah run (explore, then evaluate) in a few seconds.
 EVALUATION = [
-    "evaluation.tasks=[halfcheetah-running]", "evaluation.episodes=1", "evaluation.epochs=2",
+    "evaluation.tasks=[halfcheetah-running]", "evaluation.episodes=1", "evaluation.epochs=2", "evaluation.min_updates=null",
     "evaluation.ensemble.num_samples=2", "evaluation.ensemble.hidden_sizes=[16]", "evaluation.policy.episodes=1",
     "evaluation.policy.horizon=5", "evaluation.policy.num_actors=8", "evaluation.policy.reactive_updates=2",
     "evaluation.policy.sac.hidden_sizes=[16]", "evaluation.policy.sac.batch_size=32",

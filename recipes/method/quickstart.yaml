@@ -1,8 +1,8 @@
 # @package _global_
-# CPU-sized end-to-end run on HalfCheetah (about a minute on 2 idle cores) that shows what the
-# library is for: explore 1000 real steps with subnetwork Laplace + entropy (the authors'
+# CPU-sized end-to-end run on HalfCheetah (about 3 minutes on 2 idle cores) that shows what the
+# library is for: explore 2000 real steps with subnetwork Laplace + entropy (the authors'
 # algorithm at a small size, docs/fidelity.md: their SAC, a fresh agent per refit and per real
-# episode, imagined actors starting from the current real state), and, side by side, 1000 steps
+# episode, imagined actors starting from the current real state), and, side by side, 2000 steps
 # of random actions. Two settings depart from the authors' (docs/results.md, "Why the small
 # explorer stalled"): at this size the model's aleatoric noise is ~95% of its predictive
 # variance, so moment-sampled imagined states diffuse whatever the policy does and the imagined
@@ -17,10 +17,10 @@
 # 10 it spans ~0.33, and the policy then seeks uncertain states (on 9 untuned seeds the real
 # transitions it collects score 1.90 under the model against the warm-up's 1.49, where σ(H/100)
 # gave 1.75 against 1.72); `exploration.utility.squash_temperature=100` restores the authors'.
-# Then print the state-space coverage of both, fit each method's evaluation model on its buffer
-# (Random: a small ensemble), train running and flipping policies inside it from each real
-# episode's reset state, and score 2 real episodes per task. At this size the
-# exploration policy trains for under 10 s in all: see docs/results.md for the study.
+# Then print the state-space coverage of both, fit an evaluation ensemble on each buffer, solve
+# running and flipping in it by model-predictive control (the CPU presets' pessimistic CEM at a
+# smaller size), and score 2 real episodes per task. At this size the exploration policy trains
+# for under 20 s in all: see docs/results.md for the study.
 # Paper-scale settings: the method recipes (e.g. LapMCEnt.yaml); CPU study sizes: scale=cpu;
 # the Panda scene: env=panda (method_env/quickstart_panda.yaml).
 defaults:
@@ -36,7 +36,9 @@ compare:
   Random: {exploration: {mode: random}, evaluation: {model: ensemble, policy: {sampling: ts1}}}
 exploration:
   mode: active
-  steps: 1000
+  # 2000 steps since issue 31: from 1000 transitions no solver tried scored positive on both tasks
+  # for both methods (docs/results.md, "The quickstart, before and after").
+  steps: 2000
   warmup_steps: 200
   replan_every: 100
   save_every: 200
@@ -71,9 +73,15 @@ exploration:
       hidden_sizes: [64, 64]
       batch_size: 256
 evaluation:
-  steps: [1000]
+  steps: [2000]
   episodes: 2
+  # At least 3500 minibatch updates: 500 epochs of the 2000 transitions (7 full batches each),
+  # near the 4680 of scale=cpu20k's 60 epochs of 20k. 60 epochs here would be 420. On a
+  # 1000-step tuning buffer the planner scored negative on both tasks after 60 epochs (180
+  # updates) and positive after 1000 (3000).
   epochs: 60
+  min_updates: 3500
+  model: ensemble
   ensemble:
     num_samples: 5
     hidden_sizes: [128, 128]
@@ -81,13 +89,16 @@ evaluation:
   # none). Rendering adds about 10 s per recorded episode here.
   video: true
   video_episodes: 1
-  # The tasks are solved by the authors' in-model SAC (evaluation.solver.kind: sac), not by the
-  # CPU presets' MPC solver: from 1000 transitions every planner tried exploits the model. On
-  # the 17-D layout pessimistic CEM (100 x 15 x 3, penalty 1, one ensemble for both methods)
-  # scored -33 running and -11 flipping on LapMCEnt's buffer (this SAC: -13 and -17); on the
-  # 19-D layout CEM 100 x 15 x 3 with 5 particles per candidate in the 5-member ensemble scored
-  # -35.3 / -41.9 running and -37.5 / -28.2 flipping at seed 51 (this SAC: -3.4, -20.5)
-  # (docs/results.md, "Task solving").
+  # The CPU presets' solver (scale=cpu: CEM, TS-inf particles one per member, each step's reward
+  # minus 1 x the particles' spread) at a quarter of its model evaluations: 200 candidates x 20
+  # steps x 3 iterations x 5 particles, about 10 s per episode. Tuned on quickstart buffers of
+  # seeds 51-54 only (docs/results.md). `exploration.steps=1000 evaluation.steps=[1000]
+  # evaluation.solver.kind=sac evaluation.solver.penalty=0 evaluation.model=method
+  # evaluation.min_updates=null` restores the quickstart before issue 31: the authors' in-model
+  # SAC below, which scored negative on both tasks.
+  solver: {kind: mpc, particles: 5, candidates: 200, elites: 20, iterations: 3, horizon: 20, penalty: 1.0,
+           uncertainty: particles}
+  # The in-model SAC of `evaluation.solver.kind=sac`.
   policy:
     episodes: 12
     horizon: 40

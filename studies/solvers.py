@@ -32,13 +32,12 @@ import pathlib
 import time
 
 import torch
-from torchrl.record import VideoRecorder
 
 from torchrl_bmbrl.configs.factories import make_model
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
-from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config, fit_evaluation_model, make_episode_env, run_real_episode
+from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config, fit_evaluation_model, make_episode_env, record_clip, run_real_episode
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
 from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import MPCPolicy, SACSolver, make_solver
@@ -197,10 +196,9 @@ def main() -> None:
                 env = make_episode_env(task, seed=seeds["env"], observation_noise=cfg.evaluation.observation_noise,
                                        video=args.video is not None)
                 recorder = None
-                if args.video is not None:  # as the evaluation records its clips: every second frame, real speed
+                if args.video is not None:  # as the evaluation records its clips
                     clips = ReportingLogger(None, args.video, csv=True, video_dir=args.video)
-                    recorder = VideoRecorder(clips, f"{task.name}_{name}_seed{seed}_episode{episode}", in_keys=["pixels"], skip=2, fps=10)
-                    env.append_transform(recorder)
+                    recorder = record_clip(env, clips, f"{task.name}_{name}_seed{seed}_episode{episode}")
                 start = time.perf_counter()
                 reset = env.reset()
                 policy = solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec,

@@ -297,7 +297,7 @@ def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     from PIL import Image
 
     from torchrl_bmbrl.envs.tasks import get_task
-    from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, make_episode_env
+    from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, make_episode_env, record_clip
     from torchrl_bmbrl.storage.loggers import make_logger
 
     cfg = load_config("quickstart", [f"run_dir={tmp_path}", "evaluation.video=true", "evaluation.solver.kind=mpc",
@@ -316,7 +316,38 @@ def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     assert isinstance(score, float)
     # An env that cannot render is evaluated without a clip.
     toy = Task("toy-corridor-clip", env_id="toy-corridor", reward_fn=lambda s, a, s2: s2[..., 0], episode_length=5)
-    assert "pixels" not in make_episode_env(toy, seed=0, observation_noise=0.0, video=True).observation_spec.keys()
+    assert record_clip(make_episode_env(toy, seed=0, observation_noise=0.0, video=True), None, "toy") is None
+
+
+def test_the_clip_recorder_keeps_the_frames_of_torchrls_pixel_recorder_rendering_only_those():
+    """``record_clip`` renders every second frame itself; TorchRL's ``from_pixels`` env renders
+    every frame and ``VideoRecorder(skip=2)`` keeps every second: the same clip, the same episode."""
+    from torchrl.record import VideoRecorder
+
+    from torchrl_bmbrl.envs.tasks import get_task
+    from torchrl_bmbrl.pipelines.evaluation import make_episode_env, record_clip, rendering
+
+    task = get_task("halfcheetah-running")
+    reference = make_env(task.env_id, seed=3, max_episode_steps=100, from_pixels=True, pixels_only=False, **rendering(task.env_id))
+    pixels = VideoRecorder(None, "pixels", in_keys=["pixels"], skip=2)
+    reference.append_transform(pixels)
+    env = make_episode_env(task, seed=3, observation_noise=0.0, video=True)
+    clip = record_clip(env, None, "clip")
+    calls = []
+    render = clip.render
+    clip.render = lambda: calls.append(1) or render()
+    actions = torch.rand(7, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    for e in (reference, env):
+        td = e.reset()
+        for a in actions:
+            td["action"] = a
+            td = e.step(td)["next"]
+    assert len(clip.obs) == len(pixels.obs) == 4 and len(calls) == 4  # the reset and 7 steps: frames 2, 4, 6, 8
+    for a, b in zip(clip.obs, pixels.obs):
+        assert a.shape == (3, 200, 200) and torch.equal(a, b)
+    assert "pixels" not in env.observation_spec.keys()
+    clip.dump()
+    assert clip.calls == 0 and clip.obs == []
 
 
 def test_ts_inf_on_a_model_that_cannot_hold_its_samples_is_refused_at_load():

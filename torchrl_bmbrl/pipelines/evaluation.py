@@ -10,11 +10,11 @@ import time
 import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
-from torchrl.record import VideoRecorder
 
 from torchrl_bmbrl.configs.factories import fit_model, make_model
 from torchrl_bmbrl.configs.schema import RunConfig, evaluation_model_key
 from torchrl_bmbrl.envs.real import make_env
+from torchrl_bmbrl.envs.recording import RenderingVideoRecorder, renderer
 from torchrl_bmbrl.envs.tasks import Task, get_task
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
@@ -160,12 +160,7 @@ class EvaluationRun:
         seeds = evaluation_seeds(self.cfg.seed, step, task.name, episode)
         env = make_episode_env(task, seed=seeds["env"], observation_noise=ev.observation_noise,
                                video=ev.video and self.cfg.logger != "none" and (ev.video_episodes is None or episode < ev.video_episodes))
-        recorder = None
-        if "pixels" in env.observation_spec.keys():
-            # Every second frame at half the control rate: the clip plays at the real speed.
-            recorder = VideoRecorder(self.metrics, f"{task.name}_step{step}_episode{episode}",
-                                     in_keys=["pixels"], skip=2, fps=10)
-            env.append_transform(recorder)
+        recorder = record_clip(env, self.metrics, f"{task.name}_step{step}_episode{episode}")
         try:
             reset = env.reset()
             policy = self.solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec,
@@ -184,22 +179,43 @@ VIDEO_SIZE = 200
 
 
 def make_episode_env(task: Task, *, seed: int, observation_noise: float, video: bool = False):
-    """The real env of one evaluation episode; with ``video``, its observations carry
-    ``"pixels"`` (:func:`rendering`). An env that cannot render (no EGL, no ``rgb_array``
-    mode) is made without them, with a warning: a clip is never worth an evaluation."""
+    """The real env of one evaluation episode; with ``video``, made to render
+    (:func:`rendering`) for :func:`record_clip`. An env that cannot render (no EGL, no
+    ``rgb_array`` mode) is made without it, with a warning: a clip is never worth an evaluation."""
     kwargs = dict(seed=seed, observation_noise_std=observation_noise, max_episode_steps=task.episode_length, **task.env_kwargs)
     if video:
+        env = None
         try:
-            return make_env(task.env_id, **kwargs, **rendering(task.env_id))
+            env = make_env(task.env_id, **kwargs, **rendering(task.env_id))
+            render = renderer(env)
+            if render is None:
+                raise RuntimeError("the env has no rgb_array render mode")
+            render()  # a renderer fails here (EGL starts at its first frame), not in the episode
+            return env
         except Exception as err:  # any renderer failure: evaluate without the clip
+            if env is not None:
+                env.close()
             logger.warning("evaluation.video: %s cannot render (%s: %s); evaluating without a clip.", task.env_id, type(err).__name__, err)
     return make_env(task.env_id, **kwargs)
 
 
+def record_clip(env, metrics, tag: str) -> RenderingVideoRecorder | None:
+    """Appends to ``env`` a recorder of its episode as the clip ``tag`` of the logger
+    ``metrics``, if ``env`` renders (:func:`make_episode_env` with ``video``); call its
+    ``dump()`` after the episode. Every second frame at half the control rate: the clip plays
+    at the real speed."""
+    render = renderer(env)
+    if render is None:
+        return None
+    recorder = RenderingVideoRecorder(metrics, tag, render=render, skip=2, fps=10)
+    env.append_transform(recorder)
+    return recorder
+
+
 def rendering(env_id: str) -> dict:
-    """The :func:`~torchrl_bmbrl.envs.make_env` keywords that add ``"pixels"`` to a real env's
-    observations, for the clips of ``evaluation.video``: MuJoCo renders headless through EGL
-    (``MUJOCO_GL=egl`` unless set), the Panda scene with PyBullet's CPU renderer."""
+    """The :func:`~torchrl_bmbrl.envs.make_env` keywords that make a real env render
+    ``VIDEO_SIZE``-pixel frames, for the clips of ``evaluation.video``: MuJoCo renders headless
+    through EGL (``MUJOCO_GL=egl`` unless set), the Panda scene with PyBullet's CPU renderer."""
     if env_id.startswith("torchrl_bmbrl/Panda"):
         view = {"render_size": (VIDEO_SIZE, VIDEO_SIZE)}
     else:
@@ -207,4 +223,4 @@ def rendering(env_id: str) -> dict:
         if "HalfCheetah" in env_id:
             view["camera_name"] = "track"  # the asset's camera that follows the torso; the default one stays put
     os.environ.setdefault("MUJOCO_GL", "egl")
-    return {"from_pixels": True, "pixels_only": False, "render_mode": "rgb_array", **view}
+    return {"render_mode": "rgb_array", **view}

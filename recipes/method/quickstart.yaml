@@ -86,7 +86,8 @@ evaluation:
     num_samples: 5
     hidden_sizes: [128, 128]
   # One clip per method and task, of its first episode: <run_dir>/videos/*.gif (logger=none:
-  # none). Rendering adds about 10 s per recorded episode here.
+  # none). Rendering its 50 frames adds about 1.5 s per recorded episode on 2026-12-24's
+  # machine (software EGL, no GPU; 2.7 s when the env rendered all 100).
   video: true
   video_episodes: 1
   # The CPU presets' solver (scale=cpu: CEM, TS-inf particles one per member, each step's reward

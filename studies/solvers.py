@@ -12,7 +12,10 @@ solve, run). The data sets:
 - ``random5k``: a fresh Random exploration of 5000 steps at seed 77 (``--env halfcheetah``:
   seed 91; seed 77's actions were tuned on in the 17-D probes, and Random acts alike on both
   layouts), used nowhere before; ``--data-seed`` makes another, once those have been tuned on
-  (seed 92 checks the uncertainty penalty tuned on seed 91).
+  (seed 92 checks the uncertainty penalty tuned on seed 91);
+- ``reference``: the 5000 random transitions that ``../shared/bench/cem_reference.py`` draws run
+  alone (``studies/reference_seeds.py``; ``--data-seed k`` its draw at data seed ``k``), where
+  its one episode flipped 68.7 on the 17-D layout.
 
 Rows (data, solver, seed, task, episode, return, imagined return per 100 steps, seconds) go
 to the CSV as they come; rows already there are skipped, so the study resumes.
@@ -32,6 +35,7 @@ import pathlib
 import time
 
 import torch
+from reference_seeds import reference_rollout  # studies/reference_seeds.py: the reference's own random data
 
 from torchrl_bmbrl.configs.factories import make_model
 from torchrl_bmbrl.configs.recipes import load_config
@@ -152,7 +156,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/solvers"))
     parser.add_argument("--csv", type=pathlib.Path, default=pathlib.Path("docs/results/solvers/solvers.csv"))
-    parser.add_argument("--data", default="learnability", choices=["learnability", "random5k"])
+    parser.add_argument("--data", default="learnability", choices=["learnability", "random5k", "reference"])
     parser.add_argument("--solvers", nargs="+", default=["mpc"], choices=list(SOLVERS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[10, 11, 12])
     parser.add_argument("--episodes", type=int, default=3)
@@ -166,9 +170,12 @@ def main() -> None:
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     args.tasks = args.tasks or list(load_config("Random", [f"env={args.env}"]).evaluation.tasks)
-    source = data_dir(args.data, args.out, env=args.env, seed=args.data_seed)
     label = data_label(args.data, args.env, args.data_seed)
-    data = transitions(load_buffer(source))
+    if args.data == "reference":
+        env_id = get_task(args.tasks[0]).env_id
+        data = reference_rollout(env_id, args.data_seed or 0)[1]
+    else:
+        data = transitions(load_buffer(data_dir(args.data, args.out, env=args.env, seed=args.data_seed)))
     n = len(data)
     done = set()
     if args.csv.exists():
@@ -232,7 +239,8 @@ def data_label(name: str, env: str, seed: int | None) -> str:
     """The rows' ``data`` and the folder name of a data set: the authors' layout is kept apart
     from the 17-D one, and a random5k buffer at another seed than the default from both."""
     label = name if env == "halfcheetah_v5" else f"{name}_{env}"
-    return label if seed is None or name != "random5k" or seed == RANDOM5K_SEEDS[env] else f"{label}_seed{seed}"
+    default = {"random5k": RANDOM5K_SEEDS[env], "reference": 0}.get(name)
+    return label if seed is None or default is None or seed == default else f"{label}_seed{seed}"
 
 
 def study_config(seed: int, model_dir: pathlib.Path, n: int, env: str, overrides: list[str]):

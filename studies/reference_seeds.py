@@ -20,7 +20,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import csv
 import logging
 import pathlib
 import runpy
@@ -32,6 +31,7 @@ from torchrl.envs.utils import step_mdp
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.models import DeepEnsemble
+from torchrl_bmbrl.storage.results import append_rows, read_rows
 
 REFERENCE = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench" / "cem_reference.py"
 FIELDS = ["task", "data_seed", "return", "best_data_episode", "upside_down_steps", "seconds"]
@@ -90,21 +90,13 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     torch.set_num_threads(1)  # as the reference measures
     reference = runpy.run_path(str(REFERENCE))
-    done = set()
-    if args.csv.exists():
-        with open(args.csv) as f:
-            done = {(r["task"], int(r["data_seed"])) for r in csv.DictReader(f)}
+    done = {(r["task"], int(r["data_seed"])) for r in read_rows(args.csv)}
     for task_name in args.tasks:
         for seed in args.seeds:
             if (task_name, seed) in done:
                 continue
             row = replay(reference, task_name, seed)
-            new = not args.csv.exists()
-            with open(args.csv, "a", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=FIELDS)
-                if new:
-                    writer.writeheader()
-                writer.writerow(row)
+            append_rows(args.csv, [row], fields=FIELDS)
             logger.info("%s", row)
 
 

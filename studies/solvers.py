@@ -29,7 +29,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import csv
 import logging
 import pathlib
 import time
@@ -47,6 +46,7 @@ from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import MPCPolicy, SACSolver, make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.loggers import ReportingLogger
+from torchrl_bmbrl.storage.results import append_rows, read_rows
 
 SCALE = "cpu20k"
 #: Where `studies/learnability.py --env <env>` leaves its data, beside --out.
@@ -177,10 +177,7 @@ def main() -> None:
     else:
         data = transitions(load_buffer(data_dir(args.data, args.out, env=args.env, seed=args.data_seed)))
     n = len(data)
-    done = set()
-    if args.csv.exists():
-        with open(args.csv) as f:
-            done = {(r["data"], r["solver"], int(r["seed"]), r["task"], int(r["episode"])) for r in csv.DictReader(f)}
+    done = {(r["data"], r["solver"], int(r["seed"]), r["task"], int(r["episode"])) for r in read_rows(args.csv)}
     args.csv.parent.mkdir(parents=True, exist_ok=True)
     for seed in args.seeds:
         models = {}
@@ -226,12 +223,7 @@ def main() -> None:
                     imagined = float("nan")
                 row = {"data": label, "solver": name, "seed": seed, "task": task.name, "episode": episode,
                        "return": round(score, 3), "imagined_per_100": round(imagined, 2), "seconds": round(seconds, 1)}
-                new = not args.csv.exists()
-                with open(args.csv, "a", newline="") as f:
-                    writer = csv.DictWriter(f, fieldnames=FIELDS)
-                    if new:
-                        writer.writeheader()
-                    writer.writerow(row)
+                append_rows(args.csv, [row], fields=FIELDS)
                 logger.info("%s", row)
 
 

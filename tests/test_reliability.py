@@ -811,3 +811,17 @@ def _try(fn):
         fn()
     except Exception as err:  # noqa: BLE001  (the test inspects what was raised)
         return err
+
+
+def test_append_rows_writes_other_columns_as_one_whole_row_per_call(tmp_path):
+    """The studies' CSVs go through the same appender as the evaluation's, with their own columns."""
+    from torchrl_bmbrl.storage.results import append_rows
+
+    path = tmp_path / "study.csv"
+    append_rows(path, [{"task": "a", "seed": 0}], fields=["task", "seed"])
+    append_rows(path, [{"task": "b", "seed": 1}, {"task": "c", "seed": 2}], fields=["task", "seed"])
+    assert path.read_text().splitlines() == ["task,seed", "a,0", "b,1", "c,2"]
+    assert [r["task"] for r in read_rows(path)] == ["a", "b", "c"]
+    with pytest.raises(ValueError, match="other"):  # a column the header does not name
+        append_rows(path, [{"task": "d", "other": 3}], fields=["task", "seed"])
+    assert len(path.read_text().splitlines()) == 4  # nothing of the refused row was written

@@ -19,6 +19,7 @@ import csv
 import io
 import logging
 import pathlib
+from typing import Sequence
 
 import torch
 
@@ -36,11 +37,12 @@ CSV_FIELDS = ("step", "method", "task", "episode", "return")
 HYPERPARAMETERS_CSV = "model_hyperparameters.csv"
 
 
-def append_rows(path: pathlib.Path, rows: list[dict]) -> None:
-    """Appends evaluation rows to the CSV at ``path`` (with a header if it is new), in one write:
-    a failed append (a full disk) is cut back off, so the file always ends on a whole row."""
+def append_rows(path: pathlib.Path, rows: list[dict], *, fields: Sequence[str] = CSV_FIELDS) -> None:
+    """Appends rows to the CSV at ``path`` (with a header if it is new), in one write: a failed
+    append (a full disk) is cut back off, so the file always ends on a whole row. ``fields``: the
+    columns (default: the evaluation's)."""
     out = io.StringIO(newline="")
-    writer = csv.DictWriter(out, fieldnames=CSV_FIELDS)
+    writer = csv.DictWriter(out, fieldnames=fields)
     if not path.exists() or path.stat().st_size == 0:
         writer.writeheader()
     writer.writerows(rows)

@@ -7,7 +7,7 @@ the 17-D layout, is issue 31's target for random data. This study replays exactl
 with its ``plan`` and ``shift``, at data seed ``k`` (``torch.manual_seed(k)``, env seed
 ``10 + k``; ``k = 0`` is the reference's own draw and must print its figures), and writes
 beside each return what the data held: the best 100-step random episode under the task's
-reward and the steps spent upside down (``cos(body angle) < 0``).
+reward and the steps spent upside down (the env's exploration probe, as the runs count them).
 
 Rows (layout, task, data_seed, return, best_data_episode, upside_down_steps, seconds) go to
 the CSV as they come; rows already there are skipped, so the study resumes.
@@ -30,21 +30,14 @@ from torchrl.envs.utils import step_mdp
 
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import get_task
+from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.storage.results import append_rows, read_rows
 
 REFERENCE = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench" / "cem_reference.py"
 FIELDS = ["task", "data_seed", "return", "best_data_episode", "upside_down_steps", "seconds"]
-#: Where each layout's observation holds the body angle: (index, as what).
-BODY_ANGLE = {17: (1, "angle"), 19: (3, "cosine")}
 
 logger = logging.getLogger("reference_seeds")
-
-
-def upside_down(observation: torch.Tensor) -> int:
-    index, kind = BODY_ANGLE[observation.shape[-1]]
-    cosine = observation[..., index] if kind == "cosine" else torch.cos(observation[..., index])
-    return int((cosine < 0).sum())
 
 
 def best_episode(data, task) -> float:
@@ -78,7 +71,7 @@ def replay(reference: dict, task_name: str, seed: int, *, n: int = 5000, horizon
         td = step_mdp(td)
         mean = reference["shift"](mean)
     return {"task": task_name, "data_seed": seed, "return": round(total, 2), "best_data_episode": round(best_episode(data, task), 2),
-            "upside_down_steps": upside_down(data["observation"]), "seconds": round(time.perf_counter() - start, 1)}
+            "upside_down_steps": exploration_metrics(task.env_id, data)["upside_down_steps"], "seconds": round(time.perf_counter() - start, 1)}
 
 
 def main() -> None:

@@ -119,10 +119,11 @@ def test_quickstart_runs_active_and_random_side_by_side_at_a_tiny_size(tmp_path,
     ]
     assert main(["run", "quickstart", *overrides]) == 0
     out = capsys.readouterr().out
-    for method in ("LapMCEnt", "Random"):
-        assert sum(line.startswith(method) for line in out.splitlines()) == 1 + 2  # coverage + 2 tasks
+    for method, health in (("LapMCEnt", 1), ("Random", 0)):
+        # Coverage, 2 tasks and, for the model-based run, its health figures at the last refit.
+        assert sum(line.startswith(method) for line in out.splitlines()) == 1 + 2 + health
         assert (tmp_path / method / "seed0" / "evaluation.csv").exists()
-    assert "beyond others" in out and "upside_down_steps" in out
+    assert "beyond others" in out and "upside_down_steps" in out and "model health at the last refit" in out
     assert (tmp_path / "LapMCEnt" / "seed0" / "returns.png").read_bytes()[:4] == b"\x89PNG"
     random = transitions_of(tmp_path / "Random" / "seed0")
     assert len(random) == 30 and random["action"].std() > 0.3

@@ -2,7 +2,8 @@
 
 A run draws from named streams (:data:`STREAMS`): the real env's resets and noise, its warm-up actions, the world
 model's initial weights, its fits (minibatch order, training noise, re-initialisation), its
-posterior and dropout samples, the imagined env, and SAC's own draws. Each stream at a real
+posterior and dropout samples, the imagined env, SAC's own draws, and the draws of a refit's
+health figures (:mod:`torchrl_bmbrl.metrics.health`). Each stream at a real
 step is its own generator, derived from ``(seed, stream, step)`` alone
 (:func:`stream_generator`), so nothing one method draws (a model's initial weights) shifts what
 another draws (the random warm-up actions), and a run resumed at step ``k`` draws what the
@@ -39,7 +40,7 @@ import torch
 
 #: The named streams of a run.
 STREAMS = ("warmup", "model_init", "model_fit", "posterior", "imagination", "sac", "act", "evaluation", "evaluation_env",
-           "evaluation_fit", "real_env")
+           "evaluation_fit", "real_env", "health")
 
 
 def stream_seed(seed: int, stream: str, step: int = 0, index: int = 0) -> int:

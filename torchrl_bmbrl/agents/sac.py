@@ -297,6 +297,34 @@ class SACAgent:
         kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         return _FixedExplorationPolicy(self.actor, kind, self.observation_transform)
 
+    @torch.no_grad()
+    def entropy_bonus(self, observation: torch.Tensor) -> float:
+        """SAC's entropy bonus per step at these states: ``α · E[−log π(a|s)]``, ``a ~ π(·|s)``
+        drawn from torch's default generator (one action per state), averaged over the states.
+
+        It is what the soft value adds to each reward: a reward whose spread across states is
+        far below its size leaves the agent a maximum-entropy policy. It is negative for a
+        narrow policy (a log-density above 0: the authors' ``log_std="tanh_range"`` starts
+        with ``std ≈ e⁻⁹``). Stds far below ``1e-6`` are finer than a float32 action
+        resolves: their log-density, and so the bonus, reads a little high.
+
+        Args:
+            observation: ``[B, obs_dim]`` states as the env emits them (the observation
+                transform, if any, is applied here).
+
+        Example:
+            >>> agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(8,)))
+            >>> bonus = agent.entropy_bonus(torch.randn(256, 3))  # α = 0.02 times the entropy
+            >>> -1 < bonus < 0  # std ≈ 1e-4 at the start: a log-density ≈ 15 for 2 action dims
+            True
+        """
+        td = TensorDict({"observation": observation.to(self.device)}, batch_size=observation.shape[:-1], device=self.device)
+        if self.observation_transform is not None:
+            td = self.observation_transform(td)
+        dist = self.actor.get_dist(td)
+        log_prob = dist.log_prob(dist.sample())
+        return (self.loss.log_alpha.detach().exp() * -log_prob).mean().item()
+
     def optimize(self, batch: TensorDictBase) -> TensorDictBase:
         """One gradient step of actor, critics (and α when tuned), without the target update;
         gradients clipped by value at ``config.grad_clip`` first.

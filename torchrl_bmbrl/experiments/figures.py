@@ -125,6 +125,35 @@ def format_coverage(configs) -> str:
     return f"exploration coverage ({grid.grid if grid else 'no grid'}):\n" + "\n".join(lines)
 
 
+def format_health(configs) -> str:
+    """A plain-text table of each model-based run's health figures at its last refit
+    (:mod:`torchrl_bmbrl.metrics.health`, from ``exploration_metrics.csv``); empty when no run
+    has refitted."""
+    from torchrl_bmbrl.metrics.health import HEALTH_LABELS as columns
+    from torchrl_bmbrl.storage.results import METRICS_CSV, read_rows
+
+    lines = []
+    for cfg in configs:
+        rows = [r for r in read_rows(pathlib.Path(cfg.run_dir) / METRICS_CSV) if r.get("epistemic_share")]
+        if not rows:
+            continue
+        last = max(rows, key=lambda r: int(r["step"]))
+        cells = "".join(f"{_number(last.get(k, '')):>20}" for k in columns)
+        lines.append(f"{cfg.method:<14}{last['step']:>12}{cells}")
+    if not lines:
+        return ""
+    header = f"{'method':<14}{'refit step':>12}" + "".join(f"{name:>20}" for name in columns.values())
+    return "model health at the last refit (exploration_metrics.csv):\n" + "\n".join([header, *lines])
+
+
+def _number(text: str) -> str:
+    try:
+        value = float(text)
+    except ValueError:
+        return "-"
+    return "-" if value != value else f"{value:.3g}"
+
+
 def plot_coverage(configs, out: str | pathlib.Path) -> pathlib.Path | None:
     """Where each run's real states fall: one panel per run (side by side, shared axes), the
     next states of its transition log on the first two axes of its env's coverage grid (for

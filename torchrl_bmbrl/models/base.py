@@ -486,6 +486,12 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         """
         return None
 
+    def posterior_shrinkage(self) -> float | None:
+        """Posterior over prior variance of the Bayesian weights, averaged over them: near 1 when
+        the data leave the prior as it was, near 0 when they pin the weights down. ``None`` for a
+        model without an explicit weight prior (ensembles, MC dropout)."""
+        return None
+
     def can_hold_draws(self) -> bool:
         """Whether :meth:`held_draw` can hold this model's samples for a rollout."""
         return self.independent_members == self.num_samples or self.draw_pool(1) is not None

@@ -100,7 +100,7 @@ def report(cfg) -> str:
 def run(cfg) -> str:
     """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside), holding the lock
     of every run dir throughout; returns the printed report."""
-    from torchrl_bmbrl.experiments.figures import collect_rows, format_coverage, plot_coverage, plot_returns
+    from torchrl_bmbrl.experiments.figures import collect_rows, format_coverage, format_health, plot_coverage, plot_returns
 
     begin = time.perf_counter()
     configs = [cfg, *comparison_configs(cfg)]
@@ -116,8 +116,9 @@ def run(cfg) -> str:
         figure = plot_returns(collect_rows(run_dirs), run_dirs[0] / "returns.png")
         states = plot_coverage(configs, run_dirs[0] / "coverage.png")
     dirs = "\n".join(f"run dir: {d}  (evaluation.csv, summary.csv, exploration_metrics.csv, logs/)" for d in run_dirs)
+    health = format_health(configs)
     return (
         f"{format_table(summarize(rows), score=cfg.evaluation.score)}\n\n"
-        f"{format_coverage(configs)}\n\n"
+        f"{format_coverage(configs)}\n\n" + (f"{health}\n\n" if health else "") +
         f"{dirs}\nfigures: {figure}" + (f", {states}" if states else "") + f"\nwall time: {time.perf_counter() - begin:.0f} s"
     )

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import pathlib
 
 import torch
@@ -24,12 +25,13 @@ from torchrl_bmbrl.configs.recipes import ConfigError, typed_config
 from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
+from torchrl_bmbrl.metrics.health import PRIOR_LIKE, utility_health
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.seeding import stream_generator, stream_seed
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.storage.loggers import make_logger
-from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, rename_legacy_tasks, write_metrics_row
+from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, METRICS_CSV, rename_legacy_tasks, write_metrics_row
 from torchrl_bmbrl.storage.run_files import save_tensors, write_text
 from torchrl_bmbrl.storage.run_lock import locked_run_dir
 from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
@@ -243,6 +245,8 @@ class RunDirRecorder:
         self.buffer = new_buffer(cfg.exploration.steps)
         self.log: TransitionLog | None = None
         self.metrics = None
+        self.refitted_at: int | None = None
+        self.warned_prior_like = False
 
     def open(self, metrics) -> int:
         """Reads the run dir's log into the buffer; returns the number of real steps it holds."""
@@ -287,20 +291,44 @@ class RunDirRecorder:
         """The first ``step`` real transitions (all with ``None``)."""
         return transitions(self.buffer, step)
 
-    def fitted(self, model, step: int, losses: list[float], size: int) -> None:
-        """Logs a refit; a Laplace model's carried (λ, σ) go to ``hyperparameters.csv``."""
+    def fitted(self, model, step: int, losses: list[float], size: int, *, health: dict[str, float]) -> None:
+        """Logs a refit; a Laplace model's carried (λ, σ) go to ``hyperparameters.csv``, the
+        model's health figures to the step's row of ``exploration_metrics.csv``; warns once per
+        run when the posterior is the prior."""
         if isinstance(model, SubnetLaplace):
             # What the authors' buffer carries into the next fit and into the evaluation model.
             prior, noise = model.hyperparameters
             write_metrics_row(self.run_dir / HYPERPARAMETERS_CSV, {"step": step, "prior_precision": prior, "noise_std": noise})
+        write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **health}, merge=True)
+        self.refitted_at = step
+        shrinkage = health.get("posterior_shrinkage", math.nan)
+        if shrinkage >= PRIOR_LIKE and not self.warned_prior_like:
+            self.warned_prior_like = True
+            logger.warning(
+                "step %d: the posterior variance of the Bayesian weights is %.1f%% of the prior's on average: the "
+                "data barely constrain them, so sampled (MC) predictions show mostly the prior. Options that change "
+                "it: exploration.model.prior_precision (a larger float, or 'validation'), "
+                "exploration.model.predictive=linearized, exploration.model.subnet_size, "
+                "exploration.model.noise_multiplier (docs/laplace.md).", step, 100 * shrinkage,
+            )
         loss = losses[-1] if losses else float("nan")
         self.metrics.log_scalar("explore/model_loss", loss, step)
-        logger.info("step %d: refit on %d transitions (loss %.3f)", step, size, loss)
+        for name, value in health.items():
+            self.metrics.log_scalar(f"explore/{name}", value, step)
+        logger.info("step %d: refit on %d transitions (loss %.3f; %s)", step, size, loss,
+                    ", ".join(f"{k} {v:.4g}" for k, v in health.items()))
 
     def planned(self, step: int, relabelled: TensorDictBase, stats: dict) -> None:
-        """Logs a fresh agent: the mean utility of the real data, and its last imagined return."""
+        """Logs a fresh agent: the mean utility of the real data, and its last imagined return;
+        the first after a refit adds the utility's spread against SAC's entropy bonus to the
+        step's row of ``exploration_metrics.csv``."""
         utility_mean = relabelled["next", "reward"].mean().item()
         self.metrics.log_scalar("explore/utility_real_mean", utility_mean, step)
+        if step == self.refitted_at:
+            figures = utility_health(relabelled, stats.get("entropy_bonus"))
+            write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **figures}, merge=True)
+            for name, value in figures.items():
+                self.metrics.log_scalar(f"explore/{name}", value, step)
         if stats.get("episode_returns"):
             self.metrics.log_scalar("explore/imagined_return", stats["episode_returns"][-1], step)
         logger.info("step %d: fresh %s agent, mean utility of real data %.4f", step, self.cfg.exploration.mode, utility_mean)
@@ -350,7 +378,7 @@ class RunDirRecorder:
         """Saves the buffer's snapshot, the exploration metrics and ``exploration.json``."""
         save_buffer(self.buffer, self.snapshot_path)
         quality = exploration_metrics(self.cfg.env, transitions(self.buffer, step))
-        write_metrics_row(self.run_dir / "exploration_metrics.csv", {"step": step, **quality})
+        write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **quality}, merge=True)
         # Last: a save is complete once exploration.json has its step.
         write_text(self.state_path, json.dumps({"step": step, "timings": timings}))
         if self.metrics is not None:

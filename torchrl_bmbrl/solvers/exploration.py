@@ -20,6 +20,7 @@ from torchrl.data import TensorSpec
 
 from torchrl_bmbrl.configs.factories import fit_model
 from torchrl_bmbrl.configs.schema import RunConfig
+from torchrl_bmbrl.metrics.health import HEALTH_INPUTS, model_health
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.pipelines.training import imagined_start_states, relabel, train_in_model, train_reactive
 from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
@@ -85,6 +86,18 @@ class ExplorationSolver:
         logger.warning("step %d: keeping the last good model (skipping this refit).", step)
         return []
 
+    def health(self, model: BayesianWorldModel, data: TensorDictBase, step: int) -> dict[str, float]:
+        """The fitted model's :func:`~torchrl_bmbrl.metrics.health.model_health` on ``data``,
+        every draw (the subset, posterior or dropout samples) from the ``"health"`` stream at
+        ``step``, so that no other stream moves."""
+        generator = stream_generator(self.cfg.seed, "health", step=step, device=self.device)
+        model.sample_generator = generator
+        try:
+            with drawing_from(generator):
+                return model_health(model, data, generator=stream_generator(self.cfg.seed, "health", step=step))
+        finally:
+            model.sample_generator = None
+
     def relabel(self, model: BayesianWorldModel, utility, data: TensorDictBase, step: int) -> TensorDictBase:
         """``data`` rewarded by ``utility`` under ``model``, its posterior or dropout samples
         drawn from the ``"posterior"`` stream at ``step``."""
@@ -101,7 +114,9 @@ class ExplorationSolver:
 
         Returns:
             ``(agent, stats)``: an object whose ``policy(deterministic)`` acts, and the
-            statistics of its training (``episode_returns``: the imagined returns).
+            statistics of its training (``episode_returns``: the imagined returns;
+            ``entropy_bonus``: a SAC agent's at the last real states, see
+            :meth:`~torchrl_bmbrl.agents.sac.SACAgent.entropy_bonus`).
         """
         ex, seed = self.cfg.exploration, self.cfg.seed
         # TorchRL's SAC draws from torch's default generator: in a re-plan, from its own stream.
@@ -109,11 +124,17 @@ class ExplorationSolver:
             if ex.planner == "mpc":
                 return PlannerAgent(self.mpc_policy(model, utility, action_spec, step)), {}
             if ex.mode == "active":
-                return train_in_model(
+                agent, stats = train_in_model(
                     model, imagined_start_states(ex.policy, observation, data), action_spec, ex.policy, utility=utility,
                     prefill=relabelled, device=self.device, seed=stream_seed(seed, "imagination", step),
                 )
-            return train_reactive(model, action_spec, ex.policy, relabelled, device=self.device)
+            else:
+                agent, stats = train_reactive(model, action_spec, ex.policy, relabelled, device=self.device)
+        # SAC's entropy bonus at the real states, which the utility's spread competes with.
+        states = data["observation"][-HEALTH_INPUTS:]
+        with drawing_from(stream_generator(seed, "health", step=step, index=1, device=self.device)):
+            stats["entropy_bonus"] = agent.entropy_bonus(states)
+        return agent, stats
 
     def mpc_policy(self, model: BayesianWorldModel, utility, action_spec: TensorSpec, step: int) -> MPCPolicy:
         """``exploration.planner: mpc``: plans that maximise the utility, drawn from the run's

@@ -3,7 +3,8 @@
 ``evaluation.csv`` has one row per scored real episode (``step, method, task, episode,
 return``), appended as episodes finish, so an interrupted evaluation resumes;
 ``summary.csv`` aggregates it per (method, task, step); ``exploration_metrics.csv`` has one row
-per exploration snapshot; ``model_hyperparameters.csv`` one row per refit of a Laplace model
+per exploration snapshot and per refit (coverage, and the model's health figures,
+:mod:`torchrl_bmbrl.metrics.health`); ``model_hyperparameters.csv`` one row per refit of a Laplace model
 (the ``prior_precision`` and ``noise_std`` it carries on, :func:`carried_hyperparameters`).
 
 Example:
@@ -28,13 +29,15 @@ from torchrl_bmbrl.storage.run_files import append_text, write_csv, write_text
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "CSV_FIELDS", "HYPERPARAMETERS_CSV", "append_rows", "carried_hyperparameters", "format_table", "read_rows",
+    "CSV_FIELDS", "HYPERPARAMETERS_CSV", "METRICS_CSV", "append_rows", "carried_hyperparameters", "format_table", "read_rows",
     "rename_legacy_tasks", "summarize", "write_metrics_row", "write_summary",
 ]
 
 CSV_FIELDS = ("step", "method", "task", "episode", "return")
 #: Per refit, the Laplace hyperparameters the exploration carries on (its fitted λ and 5·σ).
 HYPERPARAMETERS_CSV = "model_hyperparameters.csv"
+#: Per snapshot and per refit of an exploration: coverage and the model's health figures.
+METRICS_CSV = "exploration_metrics.csv"
 
 
 def append_rows(path: pathlib.Path, rows: list[dict], *, fields: Sequence[str] = CSV_FIELDS) -> None:
@@ -108,11 +111,26 @@ def rename_legacy_tasks(run_dir: str | pathlib.Path) -> int:
     return renamed
 
 
-def write_metrics_row(path: pathlib.Path, row: dict) -> None:
+def write_metrics_row(path: pathlib.Path, row: dict, *, merge: bool = False) -> None:
     """Writes ``row`` into the CSV at ``path``, replacing the rows of its step and later ones
-    (a resumed run recomputes them)."""
-    rows = [r for r in read_rows(path) if int(r["step"]) < row["step"]]
-    rows.append(row)
+    (a resumed run recomputes them).
+
+    Keyword Args:
+        merge: keep the other columns of the row of the same step: several writers (a refit's
+            health figures, a snapshot's coverage) fill one row per step.
+
+    Example:
+        >>> import tempfile
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "metrics.csv"
+        >>> write_metrics_row(path, {"step": 100, "cells": 7})
+        >>> write_metrics_row(path, {"step": 100, "shrinkage": 0.5}, merge=True)
+        >>> read_rows(path)
+        [{'step': '100', 'cells': '7', 'shrinkage': '0.5'}]
+    """
+    kept = read_rows(path)
+    same = [r for r in kept if int(r["step"]) == row["step"]] if merge else []
+    rows = [r for r in kept if int(r["step"]) < row["step"]]
+    rows.append({**same[-1], **row} if same else row)
     write_csv(path, rows, fields=dict.fromkeys(k for r in rows for k in r))
 
 

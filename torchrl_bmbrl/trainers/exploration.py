@@ -94,8 +94,9 @@ class ExplorationRecorder(Protocol):
     def transitions(self, step: int | None = None) -> TensorDictBase:
         """The first ``step`` real transitions (all of them with ``None``)."""
 
-    def fitted(self, model, step: int, losses: list[float], size: int) -> None:
-        """Notes a refit of ``model`` on ``size`` transitions."""
+    def fitted(self, model, step: int, losses: list[float], size: int, *, health: dict[str, float]) -> None:
+        """Notes a refit of ``model`` on ``size`` transitions and its health figures
+        (:func:`~torchrl_bmbrl.metrics.health.model_health`)."""
 
     def planned(self, step: int, relabelled: TensorDictBase, stats: dict) -> None:
         """Notes a fresh agent, the real data's utility it trained on and its statistics."""
@@ -200,8 +201,9 @@ class ExplorationTrainer(Trainer):
         model, data = self.planning_state.model, self.recorder.transitions(step)
         start = time.perf_counter()
         losses = self.solver.fit(model, data, step)
+        health = self.solver.health(model, data, step)
         self.timings["fit_s"] += time.perf_counter() - start
-        self.recorder.fitted(model, step, losses, len(data))
+        self.recorder.fitted(model, step, losses, len(data), health=health)
 
     def _relabel(self, step: int) -> TensorDictBase:
         state, start = self.planning_state, time.perf_counter()

@@ -585,6 +585,26 @@ class SubnetLaplace(BayesianWorldModel):
         self._require_posterior()
         return covariance_from_scale_tril(self.posterior_scale_tril)
 
+    def posterior_shrinkage(self) -> float:
+        """``mean_k λ · (H⁻¹)_kk``: the posterior variance of each subnet weight over the prior's
+        ``1/λ``, averaged over the subnet (NaN for ``λ = 0``, an improper prior).
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> model = SubnetLaplace(2, 1, hidden_sizes=(8,), subnet_size=10, prior_precision=1.0)
+            >>> losses = model.fit(TensorDict({"observation": torch.randn(32, 2), "action": torch.randn(32, 1),
+            ...     ("next", "observation"): torch.randn(32, 2)}, [32]), epochs=1)
+            >>> 0 < model.posterior_shrinkage() < 1
+            True
+        """
+        self._require_posterior()
+        prior = self.fitted_prior_precision.item()
+        if not prior > 0:
+            return math.nan
+        # diag(H⁻¹) = row norms² of L⁻ᵀ, the factor the samples are drawn with.
+        variance = self._covariance_factor().double().pow(2).sum(1)
+        return (prior * variance).mean().item()
+
     def _posterior_offsets(self, num_samples: int) -> torch.Tensor:
         """``θ_sub^(n) − θ_current`` for ``n`` fresh posterior samples, ``[S, n]`` in the model dtype."""
         return posterior_offsets(self._covariance_factor(), self._mean_offset(), num_samples, generator=self.sample_generator)

@@ -19,12 +19,14 @@ from torchrl_bmbrl.utilities import (
     Disagreement,
     GaussianEntropy,
     JensenRenyiDivergence,
+    MutualInformation,
     PredictionError,
     UtilityReward,
     disagreement,
     gaussian_entropy,
     jensen_renyi_divergence,
     make_utility,
+    mutual_information,
     prediction_error,
     squash,
     utility_names,
@@ -454,8 +456,9 @@ def test_modules_match_functions(name, kwargs, reference, batch):
 
 
 def test_module_classes_keys_and_errors():
-    assert set(utility_names()) == {"jrd", "entropy", "disagreement", "prediction_error"}
+    assert set(utility_names()) == {"jrd", "entropy", "mutual_information", "disagreement", "prediction_error"}
     assert isinstance(make_utility("jrd"), JensenRenyiDivergence)
+    assert isinstance(make_utility("mutual_information"), MutualInformation)
     assert isinstance(make_utility("entropy"), GaussianEntropy)
     assert isinstance(make_utility("disagreement"), Disagreement)
     assert PredictionError().in_keys == [DELTA_LOC_KEY, DELTA_TARGET_KEY]
@@ -583,3 +586,79 @@ def test_utilities_on_cuda():
         out = make_utility(name)(td.clone())["utility"]
         assert out.device.type == "cuda"
         torch.testing.assert_close(out.cpu(), make_utility(name)(td.cpu().clone())["utility"])
+
+
+# --- mutual information (BALD) -------------------------------------------------------------------
+def test_mutual_information_is_half_log_one_plus_epistemic_over_noise_with_equal_variances():
+    loc, _ = _random_predictions(5, 4, 3, seed=3)
+    noise = torch.tensor([0.5, 2.0, 0.1], dtype=DTYPE)
+    var = noise.expand_as(loc)
+    epistemic = loc.var(-2)  # unbiased over the 4 members
+    expected = 0.5 * torch.log1p(epistemic / noise).sum(-1)
+    torch.testing.assert_close(mutual_information(loc, var), expected)
+    assert (mutual_information(loc, var) > 0).all()
+    same = loc[:, :1].expand_as(loc)
+    torch.testing.assert_close(mutual_information(same, var), torch.zeros(5, dtype=DTYPE))
+
+
+def test_mutual_information_with_unequal_variances_by_hand():
+    loc = torch.tensor([[0.0, 1.0], [2.0, -1.0], [1.0, 0.0]], dtype=DTYPE)  # N = 3, D = 2
+    var = torch.tensor([[0.5, 1.0], [1.5, 2.0], [1.0, 3.0]], dtype=DTYPE)
+    epistemic = ((loc - loc.mean(0)) ** 2).sum(0) / 2
+    predictive = 0.5 * torch.log(epistemic + var.mean(0)).sum()
+    conditional = 0.5 * torch.log(var).sum(-1).mean()
+    assert mutual_information(loc, var).item() == pytest.approx((predictive - conditional).item(), rel=1e-12)
+    biased = ((loc - loc.mean(0)) ** 2).sum(0) / 3
+    expected = 0.5 * torch.log(biased + var.mean(0)).sum() - conditional
+    assert mutual_information(loc, var, unbiased=False).item() == pytest.approx(expected.item(), rel=1e-12)
+
+
+def test_mutual_information_full_covariance_against_logdet():
+    loc, var = _random_predictions(6, 8, 3, seed=4)
+    dev = loc - loc.mean(-2, keepdim=True)
+    cov = dev.mT @ dev / 7
+    total = torch.logdet(cov + torch.diag_embed(var.mean(-2)))
+    expected = 0.5 * (total - var.log().sum(-1).mean(-1))
+    torch.testing.assert_close(mutual_information(loc, var, covariance="full"), expected)
+    # The closed-form covariance route gives the same from the same matrix.
+    torch.testing.assert_close(mutual_information(var=var, cov=cov, covariance="full"), expected)
+    # Members that differ along one axis only: diagonal and full agree.
+    along = torch.zeros_like(loc)
+    along[..., 0] = loc[..., 0]
+    torch.testing.assert_close(mutual_information(along, var, covariance="full"), mutual_information(along, var))
+
+
+def test_mutual_information_refuses_bad_inputs():
+    loc, var = _random_predictions(2, 3, 2)
+    with pytest.raises(ValueError, match="var=None"):
+        mutual_information(loc)
+    with pytest.raises(ValueError, match="var must be > 0"):
+        mutual_information(loc, torch.zeros_like(var))
+    with pytest.raises(ValueError, match="exactly one of loc"):
+        mutual_information(loc, var, cov=torch.eye(2).expand(2, 2, 2))
+    with pytest.raises(ValueError, match="covariance='dense'"):
+        MutualInformation(covariance="dense")
+
+
+def test_mutual_information_module_reads_the_linearised_covariance():
+    from torchrl_bmbrl.configs.factories import make_model, make_utility_module
+    from torchrl_bmbrl.configs.recipes import load_config
+
+    cfg = load_config("LapMCEnt", ["exploration.utility.name=mutual_information", "exploration.model.predictive=linearized",
+                                   "exploration.model.hidden_sizes=[8]", "exploration.model.subnet_size=10"])
+    model = make_model(cfg.exploration.model, 2, 1)
+    data = TensorDict({"observation": torch.randn(40, 2), "action": torch.randn(40, 1),
+                       ("next", "observation"): torch.randn(40, 2)}, [40])
+    model.fit(data, epochs=1, seed=0)
+    utility = make_utility_module(cfg.exploration.utility, model)
+    assert utility.in_keys == [DELTA_EPISTEMIC_COV_KEY, DELTA_VAR_KEY] and utility.squash
+    td = model(data[:5].select("observation", "action"))
+    raw = mutual_information(var=td[DELTA_VAR_KEY], cov=td[DELTA_EPISTEMIC_COV_KEY])
+    torch.testing.assert_close(utility(td)["utility"].squeeze(-1), squash(raw, scale=3.5, temperature=100.0))
+
+
+def test_a_misspelt_utility_is_named_at_load():
+    from torchrl_bmbrl.configs.recipes import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="mutual_info.*mutual_information"):
+        load_config("LapMCEnt", ["exploration.utility.name=mutual_info"])

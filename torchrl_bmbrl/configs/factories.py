@@ -20,6 +20,7 @@ from torchrl_bmbrl.utilities import (
     Disagreement,
     GaussianEntropy,
     JensenRenyiDivergence,
+    MutualInformation,
     PredictionError,
     UtilityModule,
 )
@@ -121,8 +122,18 @@ def entropy_utility(model: BayesianWorldModel, *, squash: bool, covariance: str,
                     squash_temperature: float = 100.0, **unused) -> GaussianEntropy:
     """Gaussian entropy; of the closed-form epistemic covariance when the model predicts one
     (linearised Laplace)."""
-    source = {"source": "covariance"} if "delta_epistemic_cov" in {k[-1] for k in model.out_keys} else {}
-    return GaussianEntropy(covariance=covariance, **_squash(squash, squash_scale, squash_temperature), **source)
+    return GaussianEntropy(covariance=covariance, **_squash(squash, squash_scale, squash_temperature), **_source(model))
+
+
+def mutual_information_utility(model: BayesianWorldModel, *, squash: bool, covariance: str, squash_scale: float = 3.5,
+                               squash_temperature: float = 100.0, **unused) -> MutualInformation:
+    """BALD; of the closed-form epistemic covariance when the model predicts one (linearised Laplace)."""
+    return MutualInformation(covariance=covariance, **_squash(squash, squash_scale, squash_temperature), **_source(model))
+
+
+def _source(model: BayesianWorldModel) -> dict:
+    # A model that writes a closed-form epistemic covariance (linearised Laplace) is read from it.
+    return {"source": "covariance"} if "delta_epistemic_cov" in {k[-1] for k in model.out_keys} else {}
 
 
 def jrd_utility(model: BayesianWorldModel, *, squash: bool, decay: float | None, squash_scale: float = 3.5,

@@ -594,7 +594,7 @@ MODEL_CONFIGS: Dict[str, ModelConfig] = {kind: cls() for kind, cls in MODEL_KIND
 #: ``utility/`` group: name -> its node.
 UTILITY_CONFIGS: Dict[str, UtilityConfig] = {
     name: UtilityConfig(_target_=f"{_BUILDERS}.{name}_utility", name=name)
-    for name in ("entropy", "jrd", "disagreement", "prediction_error")
+    for name in ("entropy", "jrd", "mutual_information", "disagreement", "prediction_error")
 }
 
 

@@ -29,6 +29,7 @@ __all__ = [
     "disagreement",
     "gaussian_entropy",
     "jensen_renyi_divergence",
+    "mutual_information",
     "prediction_error",
     "squash",
 ]
@@ -358,6 +359,95 @@ def gaussian_entropy(
     if form == "logdet":
         return log_det
     return 0.5 * (dim * math.log(2 * math.pi * math.e) + log_det)
+
+
+def mutual_information(
+    loc: torch.Tensor | None = None,
+    var: torch.Tensor | None = None,
+    *,
+    cov: torch.Tensor | None = None,
+    covariance: Literal["diagonal", "full"] = "diagonal",
+    unbiased: bool = True,
+) -> torch.Tensor:
+    r"""BALD: the information the next state carries about the model, ``H[p(Δs)] − E_θ H[p(Δs | θ)]``.
+
+    The predictive entropy is that of the moment-matched Gaussian (epistemic plus mean
+    aleatoric covariance), the expected conditional entropy the mean entropy of the members'
+    own Gaussians, so that noise the model predicts does not count as novelty:
+
+    .. math::
+
+        I = 	frac12 \logig|\Sigma_{epi} + \operatorname{diag}(ar\sigma^2)ig|
+            - 	frac1N \sum_i 	frac12 \sum_d \log \sigma^2_{i,d}
+
+    With equal member variances and ``covariance="diagonal"`` it is
+    ``½ Σ_d log(1 + Σ_epi,dd / σ²_d)``: the epistemic variance relative to the noise, where
+    :func:`gaussian_entropy` (epistemic only) takes it in absolute units. It is ``≥ 0`` and ``0``
+    for members that agree. The moment match bounds the mixture's entropy from above, so this is
+    an upper bound of the mixture's mutual information.
+
+    Args:
+        loc: member/sample means ``[*batch, N, D]``, N >= 2. Not with ``cov``.
+        var: the members' (aleatoric) variances ``[*batch, N, D]``; with ``cov``, ``[*batch, D]``
+            or ``[*batch, N, D]`` (any N >= 1). Required, > 0.
+
+    Keyword Args:
+        cov: a closed-form epistemic covariance ``[*batch, D, D]`` (linearised Laplace),
+            instead of ``loc``.
+        covariance: ``"diagonal"`` (default) or ``"full"`` (the log-det of the whole matrix).
+        unbiased: the samples' epistemic (co)variance over ``N − 1`` (default) or ``N``.
+
+    Returns:
+        Shape ``[*batch]``, in nats.
+
+    Raises:
+        ValueError: for missing inputs, both ``loc`` and ``cov``, N < 2, mismatched shapes,
+            non-finite values or non-positive variances.
+
+    Example:
+        >>> loc = torch.tensor([[0.0], [2.0]])  # two members, 1-D: epistemic variance 2 (unbiased)
+        >>> mutual_information(loc, torch.ones_like(loc))  # ½ log(1 + 2 / 1)
+        tensor(0.5493)
+    """
+    if covariance not in ("diagonal", "full"):
+        raise ValueError(f"covariance={covariance!r}, expected 'diagonal' or 'full'.")
+    if (loc is None) == (cov is None):
+        raise ValueError(
+            "mutual_information needs exactly one of loc (samples) and cov (a covariance), got "
+            f"loc={'None' if loc is None else 'a tensor'}, cov={'None' if cov is None else 'a tensor'}."
+        )
+    if var is None:
+        raise ValueError("mutual_information needs the members' variances var, got var=None.")
+    var = _check_tensor("var", var)
+    _check_finite("var", var)
+    _check_positive("var", var, strict=True)
+    if cov is not None:
+        cov = _check_tensor("cov", cov)
+        if cov.ndim < 2 or cov.shape[-1] != cov.shape[-2]:
+            raise ValueError(f"cov must have shape [*batch, D, D], got {tuple(cov.shape)}.")
+        _check_finite("cov", cov)
+        batch_shape, dim = cov.shape[:-2], cov.shape[-1]
+        if var.shape == (*batch_shape, dim):
+            var = var.unsqueeze(-2)
+        elif not (var.ndim == len(batch_shape) + 2 and var.shape[:-2] == batch_shape and var.shape[-1] == dim):
+            raise ValueError(
+                f"var has shape {tuple(var.shape)}, expected [*batch, D] = {(*batch_shape, dim)} or "
+                f"[*batch, N, D] to go with cov of shape {tuple(cov.shape)}."
+            )
+        epistemic = cov if covariance == "full" else cov.diagonal(0, -2, -1)
+    else:
+        loc = _check_members("loc", loc, min_members=2)
+        _check_same_shape("var", var, "loc", loc)
+        dev = loc - loc.mean(-2, keepdim=True)
+        count = loc.shape[-2] - 1 if unbiased else loc.shape[-2]
+        epistemic = dev.transpose(-1, -2) @ dev / count if covariance == "full" else dev.square().sum(-2) / count
+    aleatoric = var.mean(-2)
+    conditional = var.double().log().sum(-1).mean(-1)
+    if covariance == "full":
+        total = _log_det(epistemic + torch.diag_embed(aleatoric), 0.0).double()
+    else:
+        total = torch.log(epistemic.double().clamp_min(0) + aleatoric.double()).sum(-1)
+    return (0.5 * (total - conditional)).to(var.dtype)
 
 
 def disagreement(loc: torch.Tensor) -> torch.Tensor:

@@ -43,6 +43,7 @@ __all__ = [
     "Disagreement",
     "GaussianEntropy",
     "JensenRenyiDivergence",
+    "MutualInformation",
     "PredictionError",
     "UtilityModule",
     "make_utility",
@@ -238,6 +239,54 @@ class GaussianEntropy(UtilityModule):
         return F.gaussian_entropy(cov=first, **options)
 
 
+class MutualInformation(UtilityModule):
+    """BALD, the mutual information between the next state and the model, as a module: the
+    epistemic variance relative to the noise each member predicts.
+
+    See :func:`~torchrl_bmbrl.utilities.functional.mutual_information`.
+
+    Keyword Args:
+        source: ``"samples"`` (default) from the members/samples at ``loc_key``;
+            ``"covariance"`` from the closed-form covariance at ``cov_key`` (linearised Laplace).
+        covariance: ``"diagonal"`` (default) or ``"full"``.
+        unbiased: the samples' epistemic variance over ``N − 1`` (default) or ``N``.
+        loc_key, var_key, cov_key: where to read the inputs.
+        **kwargs: ``out_key`` and the squash options of :class:`UtilityModule`.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({("prediction", "delta_loc"): torch.tensor([[[0.0], [2.0]]]),
+        ...                  ("prediction", "delta_var"): torch.ones(1, 2, 1)}, batch_size=[1])
+        >>> MutualInformation(squash=False)(td)["utility"]  # ½ log(1 + 2)
+        tensor([[0.5493]])
+    """
+
+    def __init__(
+        self,
+        *,
+        source: Literal["samples", "covariance"] = "samples",
+        covariance: Literal["diagonal", "full"] = "diagonal",
+        unbiased: bool = True,
+        loc_key: NestedKey = DELTA_LOC_KEY,
+        var_key: NestedKey = DELTA_VAR_KEY,
+        cov_key: NestedKey = DELTA_EPISTEMIC_COV_KEY,
+        **kwargs,
+    ) -> None:
+        if source not in ("samples", "covariance"):
+            raise ValueError(f"source={source!r}, expected 'samples' or 'covariance'.")
+        if covariance not in ("diagonal", "full"):
+            raise ValueError(f"covariance={covariance!r}, expected 'diagonal' or 'full'.")
+        super().__init__([loc_key if source == "samples" else cov_key, var_key], **kwargs)
+        self.source = source
+        self.covariance = covariance
+        self.unbiased = bool(unbiased)
+
+    def compute(self, first: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+        if self.source == "samples":
+            return F.mutual_information(first, var, covariance=self.covariance, unbiased=self.unbiased)
+        return F.mutual_information(var=var, cov=first, covariance=self.covariance)
+
+
 class Disagreement(UtilityModule):
     """Ensemble disagreement ``mean_d Var_i μ_{i,d}`` (Pathak et al. 2019), as a module.
 
@@ -283,6 +332,7 @@ class PredictionError(UtilityModule):
 _UTILITIES: dict[str, type[UtilityModule]] = {
     "jrd": JensenRenyiDivergence,
     "entropy": GaussianEntropy,
+    "mutual_information": MutualInformation,
     "disagreement": Disagreement,
     "prediction_error": PredictionError,
 }
@@ -298,7 +348,8 @@ def make_utility(name: str, **kwargs) -> UtilityModule:
 
     Args:
         name: ``"jrd"`` (:class:`JensenRenyiDivergence`), ``"entropy"``
-            (:class:`GaussianEntropy`), ``"disagreement"`` (:class:`Disagreement`) or
+            (:class:`GaussianEntropy`), ``"mutual_information"`` (:class:`MutualInformation`),
+            ``"disagreement"`` (:class:`Disagreement`) or
             ``"prediction_error"`` (:class:`PredictionError`).
         **kwargs: keyword options of that class (keys, ``squash``, ...).
 

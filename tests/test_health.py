@@ -16,7 +16,7 @@ from tests.tiny import EXPLORATION
 from torchrl_bmbrl.agents.sac import SACConfig, make_sac
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.experiments.figures import format_health
-from torchrl_bmbrl.metrics.health import epistemic_share, model_health, utility_health
+from torchrl_bmbrl.metrics.health import HEALTH_FIELDS, epistemic_share, model_health, utility_health
 from torchrl_bmbrl.models import DeepEnsemble, SubnetLaplace
 from torchrl_bmbrl.storage.results import read_rows
 
@@ -123,6 +123,8 @@ def test_every_refit_writes_health_figures_and_a_prior_like_posterior_warns_once
                                    "exploration.steps=40", "exploration.model.prior_precision=1e8"])
     with caplog.at_level(logging.WARNING, logger="torchrl_bmbrl.pipelines.exploration"):
         ExplorationRun(cfg).run()
+    header = (tmp_path / "exploration_metrics.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["step", "transitions", "cells"] and header[-5:] == list(HEALTH_FIELDS)
     rows = {int(r["step"]): r for r in read_rows(tmp_path / "exploration_metrics.csv")}
     assert sorted(rows) == [10, 20, 30, 40]  # snapshots every 10; refits at 20 and 30
     for step in (20, 30):

@@ -25,7 +25,7 @@ from torchrl_bmbrl.configs.recipes import ConfigError, typed_config
 from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
-from torchrl_bmbrl.metrics.health import PRIOR_LIKE, utility_health
+from torchrl_bmbrl.metrics.health import HEALTH_FIELDS, PRIOR_LIKE, utility_health
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.seeding import stream_generator, stream_seed
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
@@ -299,7 +299,7 @@ class RunDirRecorder:
             # What the authors' buffer carries into the next fit and into the evaluation model.
             prior, noise = model.hyperparameters
             write_metrics_row(self.run_dir / HYPERPARAMETERS_CSV, {"step": step, "prior_precision": prior, "noise_std": noise})
-        write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **health}, merge=True)
+        write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **health}, merge=True, trailing=HEALTH_FIELDS)
         self.refitted_at = step
         shrinkage = health.get("posterior_shrinkage", math.nan)
         if shrinkage >= PRIOR_LIKE and not self.warned_prior_like:
@@ -326,7 +326,7 @@ class RunDirRecorder:
         self.metrics.log_scalar("explore/utility_real_mean", utility_mean, step)
         if step == self.refitted_at:
             figures = utility_health(relabelled, stats.get("entropy_bonus"))
-            write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **figures}, merge=True)
+            write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **figures}, merge=True, trailing=HEALTH_FIELDS)
             for name, value in figures.items():
                 self.metrics.log_scalar(f"explore/{name}", value, step)
         if stats.get("episode_returns"):
@@ -378,7 +378,7 @@ class RunDirRecorder:
         """Saves the buffer's snapshot, the exploration metrics and ``exploration.json``."""
         save_buffer(self.buffer, self.snapshot_path)
         quality = exploration_metrics(self.cfg.env, transitions(self.buffer, step))
-        write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **quality}, merge=True)
+        write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **quality}, merge=True, trailing=HEALTH_FIELDS)
         # Last: a save is complete once exploration.json has its step.
         write_text(self.state_path, json.dumps({"step": step, "timings": timings}))
         if self.metrics is not None:

@@ -111,13 +111,14 @@ def rename_legacy_tasks(run_dir: str | pathlib.Path) -> int:
     return renamed
 
 
-def write_metrics_row(path: pathlib.Path, row: dict, *, merge: bool = False) -> None:
+def write_metrics_row(path: pathlib.Path, row: dict, *, merge: bool = False, trailing: Sequence[str] = ()) -> None:
     """Writes ``row`` into the CSV at ``path``, replacing the rows of its step and later ones
     (a resumed run recomputes them).
 
     Keyword Args:
         merge: keep the other columns of the row of the same step: several writers (a refit's
             health figures, a snapshot's coverage) fill one row per step.
+        trailing: columns that go after every other, whichever writer came first.
 
     Example:
         >>> import tempfile
@@ -131,7 +132,8 @@ def write_metrics_row(path: pathlib.Path, row: dict, *, merge: bool = False) -> 
     same = [r for r in kept if int(r["step"]) == row["step"]] if merge else []
     rows = [r for r in kept if int(r["step"]) < row["step"]]
     rows.append({**same[-1], **row} if same else row)
-    write_csv(path, rows, fields=dict.fromkeys(k for r in rows for k in r))
+    fields = dict.fromkeys(k for r in rows for k in r)
+    write_csv(path, rows, fields=[*(k for k in fields if k not in trailing), *(k for k in trailing if k in fields)])
 
 
 def carried_hyperparameters(run_dir: pathlib.Path, step: int) -> dict[str, float] | None:

@@ -590,3 +590,65 @@ def test_posterior_caches_follow_the_tensor_objects_not_their_addresses():
     model.posterior_scale_tril = model.posterior_scale_tril.view(model.posterior_scale_tril.shape)
     assert model._covariance_factor() is not factor
     torch.testing.assert_close(model._covariance_factor(), factor)
+
+
+# --- the saliency subnet: Optimal Brain Damage's θ² · diag(GGN) ---------------------------------------
+@pytest.mark.parametrize("include_biases, hidden", [(True, (6, 5)), (False, (7,)), (True, (4, 3, 5))])
+def test_mean_path_ggn_diagonal_matches_autograd(include_biases, hidden):
+    from torchrl_bmbrl.models.laplace.jacobian import mean_path_ggn_diagonal
+    from torchrl_bmbrl.models.laplace.selection import mean_path_blocks
+
+    model = _model(hidden_sizes=hidden, include_biases=include_biases, subnet_size=3)
+    data = _data(37, dtype=F64)
+    model.fit(data, epochs=2, batch_size=16, seed=0)
+    x = _normalized_inputs(model, data)
+    params = dict(model.net.named_parameters())
+    names = list(params)
+
+    def mean(*values):
+        return functional_call(model.net, dict(zip(names, values)), (x,))[0]
+
+    full = torch.autograd.functional.jacobian(mean, tuple(p.detach() for p in params.values()))
+    diag = {n: j.pow(2).sum((0, 1)) for n, j in zip(names, full)}  # Σ_b Σ_d (∂μ_d/∂θ)², per parameter
+    d = model.observation_dim
+    expected = []
+    for l, kind, values in mean_path_blocks(model.net.layers, d, include_biases=include_biases):
+        expected.append(diag[f"layers.{l}.{kind}"][: values.shape[0]].reshape(-1))
+    got = mean_path_ggn_diagonal(model.net, x, include_biases=include_biases, chunk_size=10)
+    torch.testing.assert_close(got, torch.cat(expected), rtol=1e-10, atol=1e-12)
+
+
+def test_saliency_subnet_leaves_out_weights_without_curvature():
+    """A huge weight out of a dead input feature has no curvature: magnitude picks it first,
+    saliency never; on a live network saliency picks the top θ² · diag(Σ JᵀJ)."""
+    from torchrl_bmbrl.models.laplace.jacobian import mean_path_ggn_diagonal
+
+    data = _data(50, dtype=F64)
+    data["action"] = torch.zeros_like(data["action"])  # the action input carries nothing
+    picks = {}
+    for selection in ("magnitude", "saliency"):
+        model = _model(subnet_selection=selection, subnet_size=5, prior_precision=1.0)
+        model.fit(data, epochs=2, batch_size=16, seed=0)
+        with torch.no_grad():
+            model.net.layers[0].weight[:, 2] = 50.0  # from the (normalised, constant) action input
+        model.fit_posterior(data)
+        picks[selection] = {(name, int(i)) for name, idx in model.subnet_coordinates() for i in idx}
+        if selection == "saliency":
+            x = _normalized_inputs(model, data)
+            curvature = mean_path_ggn_diagonal(model.net, x, include_biases=True)
+            flat = torch.cat([v.detach().reshape(-1) for _, _, v in model._blocks()]).double()
+            scores = flat.pow(2) * curvature
+            assert torch.equal(model.subnet_index, torch.topk(scores, 5).indices.sort().values)
+    dead = {("net.layers.0.weight", row * 3 + 2) for row in range(6)}  # column 2 of the 6 × 3 first layer
+    assert picks["magnitude"] <= dead  # all five from the dead column
+    assert not picks["saliency"] & dead
+
+
+def test_saliency_needs_the_curvature():
+    from torchrl_bmbrl.models.laplace.selection import select_subnet
+
+    model = _model(subnet_selection="saliency")
+    with pytest.raises(ValueError, match="saliency.*GGN diagonal"):
+        select_subnet(model._blocks(), 3, "saliency")
+    with pytest.raises(ValueError, match="subnet_selection='salience'"):
+        _model(subnet_selection="salience")

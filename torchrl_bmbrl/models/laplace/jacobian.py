@@ -84,3 +84,49 @@ def subnet_jacobian_t(
         if ls.bias_rows.numel():
             torch.index_select(grad, 0, b_idx, out=jac[ls.bias_slice])
     return jac, mean, logvar
+
+
+@torch.no_grad()
+def mean_path_ggn_diagonal(net: GaussianMLP, x: torch.Tensor, *, include_biases: bool, chunk_size: int = 1024) -> torch.Tensor:
+    """``Σ_i Σ_d (∂μ_d(x_i)/∂θ_k)²`` for every mean-path weight ``θ_k``: the diagonal of the GGN
+    ``Σ JᵀJ`` over the whole mean network, float64, in the order of the flat subnet vector
+    (:func:`~torchrl_bmbrl.models.laplace.selection.mean_path_blocks`).
+
+    Per layer it is one matmul, ``(Σ_d G_l²) (x_l²)ᵀ`` for the weights (``G_l = ∂μ/∂z_l``), and
+    ``Σ_d G_l²`` summed over the inputs for the biases; no Jacobian is formed.
+
+    Args:
+        net: the MAP network.
+        x: normalised inputs ``[B, in]``.
+
+    Keyword Args:
+        include_biases: whether the vector holds the biases (as the subnet vector does).
+        chunk_size: inputs per pass.
+    """
+    layers = net.layers
+    last = len(layers) - 1
+    d = net.out_features
+    weights = [torch.zeros(layer.weight[:d].shape if l == last else layer.weight.shape, dtype=torch.float64, device=x.device)
+               for l, layer in enumerate(layers)]
+    biases = [torch.zeros(w.shape[0], dtype=torch.float64, device=x.device) for w in weights]
+    for start in range(0, x.shape[0], chunk_size):
+        h, inputs, derivs = x[start : start + chunk_size], [], []
+        for layer in layers[:-1]:
+            inputs.append(h)
+            h, deriv = activation_and_derivative(net.activation, layer(h))
+            derivs.append(deriv)
+        inputs.append(h)
+        # Output layer: ∂μ_k/∂W_kj = h_j, ∂μ_k/∂b_k = 1, for the mean rows k < D.
+        weights[last] += inputs[last].double().pow(2).sum(0).expand(d, -1)
+        biases[last] += inputs[last].shape[0]
+        grad = layers[last].weight[:d].T.unsqueeze(0) * derivs[-1].unsqueeze(-1) if last else None  # [B, h, D]
+        for l in range(last - 1, -1, -1):
+            if l < last - 1:
+                grad = torch.einsum("bjd,ji->bid", grad, layers[l + 1].weight) * derivs[l].unsqueeze(-1)
+            energy = grad.double().pow(2).sum(-1)  # Σ_d G², [B, h_l]
+            weights[l] += energy.T @ inputs[l].double().pow(2)
+            biases[l] += energy.sum(0)
+    parts = []
+    for w, b in zip(weights, biases):
+        parts += [w.reshape(-1), b] if include_biases else [w.reshape(-1)]
+    return torch.cat(parts)

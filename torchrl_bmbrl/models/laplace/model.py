@@ -35,7 +35,7 @@ from torchrl_bmbrl.models.laplace.hyperparameters import (
     select_prior_by_validation,
     validation_split,
 )
-from torchrl_bmbrl.models.laplace.jacobian import subnet_jacobian_t
+from torchrl_bmbrl.models.laplace.jacobian import mean_path_ggn_diagonal, subnet_jacobian_t
 from torchrl_bmbrl.models.laplace.predictive import (
     PREDICTIVES,
     PosteriorDrawPool,
@@ -102,7 +102,9 @@ class SubnetLaplace(BayesianWorldModel):
     Subnet choice: the ``subnet_size`` largest ``|θ_MAP|`` over the mean network
     (``"magnitude"``, the authors' choice), or the largest ``|θ| / rms(θ_tensor)``, each weight
     and bias tensor normalised by the root mean square of its own mean-path entries
-    (``"layer_normalized_magnitude"``). Global magnitude tends to put most of the subnet in
+    (``"layer_normalized_magnitude"``), or the largest ``θ² · diag(Σ JᵀJ)`` over the training
+    data (``"saliency"``, Optimal Brain Damage's), which leaves out the weights the data do not
+    constrain. Global magnitude tends to put most of the subnet in
     the first layer, whose fan-in is small and weights large; normalising spreads it over the
     layers roughly in proportion to their size.
 
@@ -170,7 +172,7 @@ class SubnetLaplace(BayesianWorldModel):
         activation: hidden activation, applied elementwise (default SiLU).
         min_logvar, max_logvar: soft bounds of the log-variance in normalised space.
         subnet_size: ``S``, the number of Bayesian weights (default 1000).
-        subnet_selection: ``"magnitude"`` or ``"layer_normalized_magnitude"``.
+        subnet_selection: ``"magnitude"``, ``"layer_normalized_magnitude"`` or ``"saliency"``.
         include_biases: whether biases may enter the subnet.
         prior_precision: a non-negative float, ``"marglik"`` (default) or ``"validation"``.
         predictive: ``"mc"`` or ``"linearized"``.
@@ -507,7 +509,10 @@ class SubnetLaplace(BayesianWorldModel):
 
     @torch.no_grad()
     def _fit_posterior_unguarded(self, x: torch.Tensor, t: torch.Tensor, *, split) -> None:
-        self.subnet_index = select_subnet(self._blocks(), self.subnet_size, self.subnet_selection)
+        curvature = None
+        if self.subnet_selection == "saliency":
+            curvature = mean_path_ggn_diagonal(self.net, x, include_biases=self.include_biases, chunk_size=self.chunk_size)
+        self.subnet_index = select_subnet(self._blocks(), self.subnet_size, self.subnet_selection, curvature=curvature)
         theta = self._current_subnet()
         sq_norm = theta.pow(2).sum()
         diagnostics: dict = {}

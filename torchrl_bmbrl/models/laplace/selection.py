@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 #: Subnet selection rules, see :func:`select_subnet`.
-SELECTIONS = ("magnitude", "layer_normalized_magnitude")
+SELECTIONS = ("magnitude", "layer_normalized_magnitude", "saliency")
 
 #: One mean-path parameter tensor: ``(layer, "weight" | "bias", values)``.
 Block = tuple[int, str, torch.Tensor]
@@ -74,12 +74,26 @@ def mean_path_blocks(layers: Sequence[nn.Linear], output_dim: int, *, include_bi
 
 
 @torch.no_grad()
-def select_subnet(blocks: Sequence[Block], size: int, selection: str) -> torch.Tensor:
+def select_subnet(blocks: Sequence[Block], size: int, selection: str, *, curvature: torch.Tensor | None = None) -> torch.Tensor:
     """Sorted flat indices of the ``size`` highest-scoring mean-path entries.
 
     ``"magnitude"`` scores ``|θ|``; ``"layer_normalized_magnitude"`` scores ``|θ| / rms(θ_tensor)``,
-    each tensor normalised by the root mean square of its own mean-path entries.
+    each tensor normalised by the root mean square of its own mean-path entries;
+    ``"saliency"`` scores ``θ² · curvature``, Optimal Brain Damage's saliency with the GGN's
+    diagonal (``curvature``, :func:`~torchrl_bmbrl.models.laplace.jacobian.mean_path_ggn_diagonal`):
+    a weight the data do not constrain (no curvature) scores 0, however large.
+
+    Raises:
+        ValueError: ``"saliency"`` without ``curvature``, or with one of another size.
     """
+    if selection == "saliency":
+        values = torch.cat([v.detach().reshape(-1) for _, _, v in blocks]).double()
+        if curvature is None or curvature.shape != values.shape:
+            raise ValueError(
+                f"subnet_selection='saliency' needs the GGN diagonal of all {values.numel()} mean-path weights; "
+                f"got {None if curvature is None else tuple(curvature.shape)}."
+            )
+        return torch.topk(values.pow(2) * curvature.to(values.device), size).indices.sort().values
     scores = []
     for _, _, values in blocks:
         score = values.detach().abs().reshape(-1)

@@ -223,7 +223,7 @@ def random_return(task, episodes=4):
     return sum(scores) / len(scores)
 
 
-@pytest.mark.parametrize("kind", ["sac", "sac_pessimistic", "mpc", "mpc_torchrl"])
+@pytest.mark.parametrize("kind", ["sac", "sac_pessimistic", "mpc", "mpc_torchrl", "mpc_sac_value"])
 def test_every_solver_beats_random_actions_on_a_toy_task(kind):
     torch.manual_seed(0)
     task = corridor_task()
@@ -238,10 +238,15 @@ def test_every_solver_beats_random_actions_on_a_toy_task(kind):
         "sac_pessimistic": lambda: SACSolver(policy_cfg, penalty=1.0),
         "mpc": lambda: MPCSolver(horizon=8, candidates=64, iterations=3, elites=8),
         "mpc_torchrl": lambda: MPCSolver(backend="torchrl", horizon=8, candidates=64, iterations=3, elites=8),
+        # A short horizon and the in-model SAC's critic beyond it, its actor's rollouts among the candidates.
+        "mpc_sac_value": lambda: MPCSolver(terminal_value="sac_in_model", policy=policy_cfg, horizon=3, candidates=64,
+                                           iterations=3, elites=8, prior_candidates=8, discount=0.99),
     }[kind]()
     env = make_env("toy-corridor", seed=7, max_episode_steps=task.episode_length)
     reset = env.reset()
     policy = solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec, seed=0)
+    if kind == "mpc_sac_value":
+        assert policy.value_fn is not None and policy.actor is not None and solver.last_stats is not None
     score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
     # Random actions stay near x = 5 (≈ 75 over 15 steps); pushing right all along earns ≈ 105.
     assert score > random_return(task) + 10

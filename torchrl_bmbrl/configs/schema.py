@@ -322,6 +322,9 @@ class ExplorationConfig(Checked):
         if self.planner == "mpc" and self.mode == "reactive":
             bad("planner", self.planner,
                 "'sac' with exploration.mode='reactive' (the planner imagines; a reactive utility needs the true next state)")
+        if self.mpc.terminal_value != "none":
+            # The exploring planner maximises the utility; a task critic's value does not belong to it.
+            bad("mpc.terminal_value", self.mpc.terminal_value, "'none' for the exploring planner (a task solver's option)")
         if self.planner == "mpc":
             check_plan_model(self.mpc, self.model, "mpc", "exploration.model")
             if self.mpc.penalty and self.mpc.uncertainty != "members":
@@ -335,10 +338,14 @@ PLANNERS = ("cem", "mppi")
 PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
 #: What an MPC penalty measures (:func:`torchrl_bmbrl.solvers.mpc.imagined_returns`).
 UNCERTAINTIES = ("members", "particles", "reward")
+#: Where an MPC task solver's terminal value (and its policy prior's actor) comes from
+#: (:class:`~torchrl_bmbrl.solvers.MPCSolver`): none, or the in-model SAC agent of ``evaluation.policy``.
+TERMINAL_VALUES = ("none", "sac_in_model")
 
 
 def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
-                      keep_elites, temperature, propagation, particles, penalty, uncertainty) -> None:
+                      keep_elites, temperature, propagation, particles, penalty, uncertainty, discount=1.0,
+                      prior_candidates=0) -> None:
     """Raises ``ValueError`` naming the first bad MPC option."""
     if planner not in PLANNERS:
         bad("planner", planner, f"one of {PLANNERS}")
@@ -369,6 +376,13 @@ def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_
     if uncertainty != "members" and (propagation != "ts_inf" or particles < 2):
         bad("uncertainty", uncertainty, f"'members' with propagation={propagation!r} and particles={particles} "
             f"({uncertainty!r} measures the spread of a candidate's TS-inf particles: propagation='ts_inf', particles >= 2)")
+    if isinstance(discount, bool) or not (isinstance(discount, (int, float)) and 0 < discount <= 1):
+        bad("discount", discount, "a discount factor in (0, 1]")
+    # The kept elites take the population's first places, the prior candidates its last.
+    kept = max(1, int(keep_elites * elites)) if keep_elites else 0
+    if isinstance(prior_candidates, bool) or not isinstance(prior_candidates, int) or not 0 <= prior_candidates <= candidates - kept - 1:
+        bad("prior_candidates", prior_candidates,
+            f"an integer in [0, {candidates - kept - 1}] (candidates={candidates}, less {kept} kept elites and one sampled)")
 
 
 def check_mpc_backend(backend: str, options) -> None:
@@ -378,9 +392,10 @@ def check_mpc_backend(backend: str, options) -> None:
     if backend == "torchrl":
         # TorchRL's planners roll out one particle per candidate and take a penalty from every
         # member (UncertaintyPenalty); the iCEM refinements are the fast loop's alone.
-        fast_only = {"particles": 1, "uncertainty": "members", "momentum": 0.0, "noise_beta": 0.0, "keep_elites": 0.0}
+        fast_only = {"particles": 1, "uncertainty": "members", "momentum": 0.0, "noise_beta": 0.0, "keep_elites": 0.0,
+                     "discount": 1.0, "prior_candidates": 0, "terminal_value": "none"}
         for name, value in fast_only.items():
-            if options[name] != value:
+            if options.get(name, value) != value:
                 raise ValueError(f"{name}={options[name]!r} with backend='torchrl': expected {value!r} "
                                  "(TorchRL's planners have no such option; backend='fast' has).")
 
@@ -460,12 +475,24 @@ class MPCSolverConfig(SolverConfig):
     # or "reward" (the spread of their rewards, in reward units; no extra prediction).
     uncertainty: str = "members"
     warm_start: bool = True
+    # Opt-in, printed only when set (OPT_IN_DEFAULTS). The score of a candidate gains
+    # discount^H x V(s_H): "none", or "sac_in_model", the Q(s, pi(s)) of an in-model SAC agent
+    # trained per real episode as `kind: sac` trains it (`evaluation.policy`), kept for its critic.
+    terminal_value: str = "none"
+    discount: float = 1.0  # gamma of the imagined return (1: the plain sum)
+    # Candidates that are the terminal value's actor's own imagined trajectories (TD-MPC2: 24 of 512).
+    prior_candidates: int = 0
 
     def check(self) -> None:
         super().check()
         options = {f.name: getattr(self, f.name) for f in dataclasses.fields(MPCSolverConfig)}
         check_mpc_backend(self.backend, options)
-        check_mpc_options(**{k: v for k, v in options.items() if k not in ("kind", "backend", "warm_start")})
+        check_choice(self, "terminal_value", TERMINAL_VALUES)
+        check_mpc_options(**{k: v for k, v in options.items() if k not in ("kind", "backend", "warm_start", "terminal_value")})
+        if self.prior_candidates and self.terminal_value == "none":
+            bad("prior_candidates", self.prior_candidates,
+                "0 with terminal_value='none' (the prior candidates are the rollouts of the terminal value's actor: "
+                "terminal_value='sac_in_model' has one)")
 
 
 @dataclasses.dataclass
@@ -478,6 +505,9 @@ class AnySolverConfig(MPCSolverConfig, SACSolverConfig):
 
 #: kind -> its solver config class.
 SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig}
+#: The opt-in fields of an MPC section and their defaults, which leave the planner as it was:
+#: :func:`~torchrl_bmbrl.configs.recipes.to_yaml` prints them only where they are set.
+OPT_IN_DEFAULTS: Dict[str, Any] = {"terminal_value": "none", "discount": 1.0, "prior_candidates": 0}
 
 
 @dataclasses.dataclass

@@ -2,9 +2,11 @@
 
 - :class:`TaskSolver` (``base.py``): the interface, ``solve(model, task, ...) -> policy``;
 - :class:`SACSolver` (``sac.py``): a SAC agent trained inside the model, the authors' protocol,
-  optionally pessimistic (MOPO's uncertainty penalty);
+  optionally pessimistic (MOPO's uncertainty penalty); :func:`sac_value` and :func:`sac_actor`
+  turn its agent into an MPC plan's terminal value and policy prior;
 - :class:`MPCSolver` and :class:`MPCPolicy` (``mpc.py``): model-predictive control, CEM or
-  MPPI over PETS propagation, re-planning at every real step;
+  MPPI over PETS propagation, re-planning at every real step, optionally with a value at the
+  horizon and the actor's own trajectories among the candidates (``terminal_value``);
 - :func:`make_solver`: the solver of an ``evaluation.solver`` config section;
 - :class:`ExplorationSolver` (``exploration.py``): the exploration's own, from the real data to
   the next exploring agent (fit, relabel with the utility, solve), which the exploration trainer
@@ -14,7 +16,7 @@
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.solvers.mpc import MPCPolicy, MPCSolver, epistemic_std, imagined_returns, torchrl_planner
-from torchrl_bmbrl.solvers.sac import SACSolver
+from torchrl_bmbrl.solvers.sac import SACSolver, sac_actor, sac_value
 
 __all__ = [
     "ExplorationSolver",
@@ -26,13 +28,16 @@ __all__ = [
     "epistemic_std",
     "imagined_returns",
     "make_solver",
+    "sac_actor",
+    "sac_value",
     "torchrl_planner",
 ]
 
 
 def make_solver(solver, policy) -> TaskSolver:
     """The solver of an ``evaluation.solver`` section (``kind: sac`` trains ``policy``, the
-    ``evaluation.policy`` section; ``kind: mpc`` plans).
+    ``evaluation.policy`` section; ``kind: mpc`` plans, and with ``terminal_value:
+    sac_in_model`` trains ``policy``'s agent first for its critic and actor).
 
     Example:
         >>> from torchrl_bmbrl.configs.recipes import load_config
@@ -48,5 +53,5 @@ def make_solver(solver, policy) -> TaskSolver:
     if kind == "sac":
         return SACSolver(policy, penalty=fields["penalty"])
     if kind == "mpc":
-        return MPCSolver(**fields)
+        return MPCSolver(**fields, policy=policy)
     raise ValueError(f"solver kind={kind!r}: expected 'sac' or 'mpc'.")

@@ -33,13 +33,27 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_bmbrl.configs.schema import PLANNERS, PROPAGATIONS, UNCERTAINTIES, check_mpc_backend, check_mpc_options
+from torchrl_bmbrl.configs.checks import bad
+from torchrl_bmbrl.configs.schema import (
+    PLANNERS,
+    PROPAGATIONS,
+    TERMINAL_VALUES,
+    UNCERTAINTIES,
+    PolicyConfig,
+    check_mpc_backend,
+    check_mpc_options,
+)
 from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
 from torchrl_bmbrl.seeding import generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+from torchrl_bmbrl.solvers.sac import SACSolver, sac_actor, sac_value
 from torchrl_bmbrl.utilities.functional import without_finite_checks
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+#: ``V(s) -> [R]``: a terminal value of imagined states ``[R, D]``.
+ValueFn = Callable[[torch.Tensor], torch.Tensor]
+#: ``π(s) -> [R, A]``: an actor's actions at imagined states ``[R, D]``.
+ActorFn = Callable[[torch.Tensor], torch.Tensor]
 
 
 
@@ -101,6 +115,9 @@ def imagined_returns(
     particles: int = 1,
     utility: TensorDictModuleBase | None = None,
     generator: torch.Generator | None = None,
+    discount: float = 1.0,
+    value_fn: ValueFn | None = None,
+    actor: ActorFn | None = None,
 ) -> torch.Tensor:
     """The imagined return of each row's action sequence from its start state.
 
@@ -126,9 +143,26 @@ def imagined_returns(
             of each step's predictions is the reward instead of ``reward_fn``'s: the planner
             then explores.
         generator: the source of every draw (members, posterior samples, noise).
+        discount: ``γ``: step ``t``'s (penalised) reward weighs ``γ^t`` (1: the plain sum).
+        value_fn: a terminal value ``V(s_H) -> [R]`` of each row's last imagined state, added
+            as ``γ^H·V(s_H)`` (e.g. a critic's ``Q(s_H, π(s_H))``, :func:`~torchrl_bmbrl.solvers.sac.sac_value`).
+        actor: a closed-loop policy ``actor(s) -> [R, A]``: step ``t``'s action is then
+            ``actor(s_t)``, written into ``actions[:, t]`` (which must be on the model's
+            device and dtype); its given values are ignored. MPC's policy prior
+            (:class:`MPCPolicy`, ``prior_candidates``) rolls out its actor so.
 
     Returns:
-        ``[R]``: the sum over the horizon of the (penalised) rewards.
+        ``[R]``: the (discounted) sum over the horizon of the (penalised) rewards, plus the
+        discounted terminal value with ``value_fn``.
+
+    Example:
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(2, 1, num_members=2, hidden_sizes=(4,))
+        >>> reward = lambda s, a, s2: torch.ones(s.shape[0])
+        >>> obs, actions = torch.zeros(3, 2), torch.zeros(3, 4, 1)
+        >>> imagined_returns(model, obs, actions, reward, propagation="mean", discount=0.5,
+        ...                  value_fn=lambda s: torch.full((s.shape[0],), 16.0))  # 1 + .5 + .25 + .125 + .5^4 · 16
+        tensor([2.8750, 2.8750, 2.8750])
     """
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation={propagation!r}: expected one of {PROPAGATIONS}.")
@@ -139,10 +173,15 @@ def imagined_returns(
         raise ValueError(f"uncertainty={uncertainty!r} with propagation={propagation!r}, particles={particles}, "
                          f"{actions.shape[0]} rows{', a utility' if utility is not None else ''}: expected 'ts_inf', "
                          "particles >= 2 dividing the rows, and a task reward.")
+    if not 0 < discount <= 1:
+        raise ValueError(f"discount={discount!r}: expected a discount factor in (0, 1].")
     rows, horizon = actions.shape[0], actions.shape[1]
     device = model.device
     state = observation.to(device, model.dtype)
-    actions = actions.to(device, model.dtype)
+    given, actions = actions, actions.to(device, model.dtype)
+    if actor is not None and actions is not given:
+        raise ValueError(f"actions on {given.device} ({given.dtype}) with an actor: expected the model's "
+                         f"{device} ({model.dtype}), where the actor's actions are written.")
     total = torch.zeros(rows, device=device, dtype=model.dtype)
     index = torch.arange(rows, device=device)
     member = None
@@ -156,18 +195,21 @@ def imagined_returns(
     closed_form = model.closed_form_moments and propagation in ("mean", "moments") and utility is None
     with model.drawing_from(pool):
         for t in range(horizon):
+            if actor is not None:
+                actions[:, t] = actor(state)
             action = actions[:, t]
+            weight = discount**t  # exactly 1.0 without a discount: the plain sum, bit for bit
             if propagation == "ts_inf" and (not penalty or spread) and utility is None:
                 # Each member predicts for its own particles only (MOPO's penalty needs them all).
                 grouped = model.predict_members(state[groups], action[groups]).loc  # [N, k, D]
                 next_state = torch.empty_like(state)
                 next_state[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
                 reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
-                total += reward
+                total += reward if weight == 1.0 else weight * reward
                 if spread:
                     u = (particle_spread(model, next_state, particles) if uncertainty == "particles"
                          else reward.view(-1, particles).std(1, unbiased=False).repeat_interleave(particles))
-                    total -= penalty * u
+                    total -= penalty * u if weight == 1.0 else weight * penalty * u
                 state = next_state
                 continue
             if closed_form:
@@ -201,8 +243,10 @@ def imagined_returns(
             if penalty:
                 uncertainty = epistemic_std(model, moments=moments) if closed_form else epistemic_std(model, loc)
                 reward = reward - penalty * uncertainty
-            total += reward
+            total += reward if weight == 1.0 else weight * reward
             state = next_state
+    if value_fn is not None:
+        total += discount**horizon * torch.as_tensor(value_fn(state), device=device, dtype=total.dtype).reshape(rows)
     return total
 
 
@@ -297,8 +341,28 @@ class MPCPolicy(TensorDictModuleBase):
         uncertainty: ``u``: ``"members"`` (:func:`epistemic_std`) or ``"particles"``
             (:func:`particle_spread`: free, for TS∞ with ``particles >= 2``).
         warm_start: shift the last plan into the next call (else every call starts from zero mean).
+        discount: ``γ`` of the imagined return: step ``t``'s reward weighs ``γ^t`` and the
+            terminal value ``γ^H`` (1: the plain sum, the default).
+        value_fn: a terminal value ``V(s_H) -> [R]`` of each particle's last imagined state:
+            a candidate's score is its imagined return plus ``γ^H·V(s_H)``, averaged over its
+            particles as the rewards are (``None``: rewards only, the default). E.g. an
+            in-model SAC's ``Q(s_H, π(s_H))`` (:func:`~torchrl_bmbrl.solvers.sac.sac_value`).
+        actor: ``π(s) -> [R, A]``, the policy whose own imagined trajectories are the prior
+            candidates (:func:`~torchrl_bmbrl.solvers.sac.sac_actor`); needed when
+            ``prior_candidates > 0``.
+        prior_candidates: how many of the ``candidates`` are the actor's imagined trajectories
+            (LOOP's ARC; TD-MPC2 mixes 24 of 512). Rolled out once per planning call from the
+            observation, closed loop, through the model as ``propagation`` says (one particle
+            each: with ``"ts_inf"`` their members are spread evenly), and clamped to the
+            action bounds, they take the last ``prior_candidates`` places of the population
+            at every iteration. :attr:`last_prior_elites` counts how many made the elites.
         generator: the source of every draw (default: torch's global generator).
         observation_key, action_key: where the policy reads and writes.
+
+    Attributes:
+        last_imagined_return: ``[B]``, the best candidate's score at the last iteration.
+        last_prior_elites: ``[B]``, how many of the last iteration's elites were prior
+            candidates (``None`` without a prior).
 
     Example:
         >>> from tensordict import TensorDict
@@ -333,6 +397,10 @@ class MPCPolicy(TensorDictModuleBase):
         penalty: float = 0.0,
         uncertainty: str = "members",
         warm_start: bool = True,
+        discount: float = 1.0,
+        value_fn: ValueFn | None = None,
+        actor: ActorFn | None = None,
+        prior_candidates: int = 0,
         generator: torch.Generator | None = None,
         observation_key="observation",
         action_key="action",
@@ -341,12 +409,17 @@ class MPCPolicy(TensorDictModuleBase):
         check_mpc_options(planner=planner, horizon=horizon, candidates=candidates, iterations=iterations, elites=elites,
                           init_std=init_std, min_std=min_std, momentum=momentum, noise_beta=noise_beta,
                           keep_elites=keep_elites, temperature=temperature, propagation=propagation,
-                          particles=particles, penalty=penalty, uncertainty=uncertainty)
+                          particles=particles, penalty=penalty, uncertainty=uncertainty, discount=discount,
+                          prior_candidates=prior_candidates)
         if propagation == "ts_inf" and not model.can_hold_draws():
             model.held_draw()  # raises, naming the model
         if (reward_fn is None) == (utility is None):
             raise ValueError("MPCPolicy: expected a reward_fn (a task) or a utility (exploration), exactly one.")
+        if prior_candidates and actor is None:
+            raise ValueError(f"MPCPolicy: prior_candidates={prior_candidates} without an actor: expected an actor "
+                             "whose imagined trajectories they are, or prior_candidates=0.")
         self.model, self.reward_fn, self.utility = model, reward_fn, utility
+        self.discount, self.value_fn, self.actor, self.prior_candidates = discount, value_fn, actor, prior_candidates
         act_dim = model.action_dim
         self.low = torch.as_tensor(action_low, dtype=model.dtype, device=model.device).expand(act_dim).clone()
         self.high = torch.as_tensor(action_high, dtype=model.dtype, device=model.device).expand(act_dim).clone()
@@ -360,6 +433,7 @@ class MPCPolicy(TensorDictModuleBase):
         self.in_keys, self.out_keys = [observation_key], [action_key]
         self._mean: torch.Tensor | None = None
         self.last_imagined_return: torch.Tensor | None = None
+        self.last_prior_elites: torch.Tensor | None = None
 
     def reset(self) -> None:
         """Forgets the warm start (the next call plans from a zero mean)."""
@@ -388,17 +462,24 @@ class MPCPolicy(TensorDictModuleBase):
         mean = centre.expand(b, h, a).clone() if mean is None else mean.to(model.device, model.dtype)
         std = (self.init_std * half).expand(b, h, a).clone()
         start = observation.to(model.device, model.dtype).repeat_interleave(c * p, 0)
+        n = self.prior_candidates
+        prior = self.prior_plans(observation) if n else None
         kept = None
         for _ in range(self.iterations):
             noise = colored_noise((b, c, h, a), self.noise_beta, generator=self.generator, device=model.device, dtype=model.dtype)
             actions = torch.maximum(torch.minimum(mean.unsqueeze(1) + std.unsqueeze(1) * noise, self.high), self.low)
             if kept is not None:
                 actions[:, : kept.shape[1]] = kept
+            if prior is not None:
+                actions[:, c - n :] = prior
             rows = actions.repeat_interleave(p, 1).reshape(b * c * p, h, a)
             returns = imagined_returns(model, start, rows, self.reward_fn, propagation=self.propagation, penalty=self.penalty,
                                        uncertainty=self.uncertainty, particles=p, utility=self.utility,
-                                       generator=self.generator).view(b, c, p).mean(-1)
+                                       generator=self.generator, discount=self.discount,
+                                       value_fn=self.value_fn).view(b, c, p).mean(-1)
             top, index = returns.topk(self.elites, dim=1)
+            if prior is not None:
+                self.last_prior_elites = (index >= c - n).sum(1)
             best = actions.gather(1, index[..., None, None].expand(b, self.elites, h, a))
             if self.planner == "mppi":
                 weights = torch.softmax(self.temperature * top, dim=1)[..., None, None]
@@ -412,6 +493,24 @@ class MPCPolicy(TensorDictModuleBase):
                 kept = best[:, : max(1, int(self.keep_elites * self.elites))]
             self.last_imagined_return = top[:, 0]
         return mean
+
+    @torch.no_grad()
+    def prior_plans(self, observation: torch.Tensor) -> torch.Tensor:
+        """The actor's own imagined trajectories from ``observation [B, D]``: ``prior_candidates``
+        closed-loop rollouts each, ``[B, prior_candidates, H, A]``, their actions clamped to
+        the action bounds (:func:`imagined_returns` with ``actor``)."""
+        model, n = self.model, self.prior_candidates
+        b, h, a = observation.shape[0], self.horizon, model.action_dim
+        plans = torch.empty(b * n, h, a, device=model.device, dtype=model.dtype)
+        start = observation.to(model.device, model.dtype).repeat_interleave(n, 0)
+
+        def actor(state):
+            action = torch.as_tensor(self.actor(state), device=model.device, dtype=model.dtype)
+            return torch.maximum(torch.minimum(action.reshape(-1, a), self.high), self.low)
+
+        imagined_returns(model, start, plans, self.reward_fn, propagation=self.propagation, utility=self.utility,
+                         generator=self.generator, actor=actor)
+        return plans.view(b, n, h, a)
 
 
 def shift(mean: torch.Tensor, fill: torch.Tensor | float = 0.0) -> torch.Tensor:
@@ -480,22 +579,61 @@ def torchrl_planner(
 
 class MPCSolver(TaskSolver):
     """Solves a task by model-predictive control in the fitted model (:class:`MPCPolicy`, or
-    TorchRL's planner with ``backend="torchrl"``); nothing is trained.
+    TorchRL's planner with ``backend="torchrl"``); nothing is trained, unless a terminal value is.
+
+    With ``terminal_value="sac_in_model"`` each solve first trains the ``sac`` solver's agent
+    (:class:`~torchrl_bmbrl.solvers.SACSolver` with ``policy``, no penalty: the authors'), keeps
+    it, and plans with its critic as the value at the horizon (:func:`~torchrl_bmbrl.solvers.sac.sac_value`)
+    and its sampled actor as the policy prior (:func:`~torchrl_bmbrl.solvers.sac.sac_actor`,
+    ``prior_candidates`` of the candidates). SAC's critic values discounted returns at its
+    ``gamma``: set ``discount`` to it for one discount throughout (1, the default, sums the
+    horizon's rewards plainly and adds the value undiscounted).
 
     Keyword Args:
         backend: ``"fast"`` (:class:`MPCPolicy`) or ``"torchrl"`` (:func:`torchrl_planner`:
             TorchRL's CEM/MPPI, no warm start, draws from torch's global generator).
-        **options: :class:`MPCPolicy`'s keyword options (``planner``, ``horizon``, ...).
+        terminal_value: ``"none"`` or ``"sac_in_model"`` (:data:`~torchrl_bmbrl.configs.schema.TERMINAL_VALUES`).
+        policy: the in-model agent's section (``evaluation.policy``), for ``"sac_in_model"``.
+        **options: :class:`MPCPolicy`'s keyword options (``planner``, ``horizon``, ...), but
+            the callables it is given here (``value_fn``, ``actor``, ``utility``, ...).
+
+    Attributes:
+        last_stats: the in-model agent's training statistics of the last solve (``None``
+            without one).
+
+    Example:
+        >>> MPCSolver(horizon=10).options["horizon"]
+        10
+        >>> MPCSolver(terminal_value="critic")
+        Traceback (most recent call last):
+        ...
+        ValueError: terminal_value='critic': expected one of ('none', 'sac_in_model').
     """
 
-    def __init__(self, *, backend: str = "fast", **options):
-        defaults = {k: v.default for k, v in inspect.signature(MPCPolicy).parameters.items() if v.kind is v.KEYWORD_ONLY}
+    #: :class:`MPCPolicy`'s options that :meth:`solve` builds: not the solver's to set.
+    RUNTIME = ("action_low", "action_high", "generator", "utility", "value_fn", "actor")
+
+    def __init__(self, *, backend: str = "fast", terminal_value: str = "none", policy: PolicyConfig | None = None,
+                 **options):
+        defaults = {k: v.default for k, v in inspect.signature(MPCPolicy).parameters.items()
+                    if v.kind is v.KEYWORD_ONLY and k not in self.RUNTIME}
         unknown = sorted(set(options) - set(defaults))
         if unknown:
             raise ValueError(f"MPCSolver: unknown options {unknown}; expected some of {sorted(defaults)}.")
         self.backend, self.options = backend, {**defaults, **options}
-        check_mpc_backend(backend, self.options)
+        check_mpc_backend(backend, {**self.options, "terminal_value": terminal_value})
         check_mpc_options(**{k: self.options[k] for k in inspect.signature(check_mpc_options).parameters})
+        if terminal_value not in TERMINAL_VALUES:
+            bad("terminal_value", terminal_value, f"one of {TERMINAL_VALUES}")
+        if self.options["prior_candidates"] and terminal_value == "none":
+            bad("prior_candidates", self.options["prior_candidates"],
+                "0 with terminal_value='none' (the prior candidates are the rollouts of the terminal value's actor: "
+                "terminal_value='sac_in_model' has one)")
+        if terminal_value == "sac_in_model" and policy is None:
+            raise ValueError("terminal_value='sac_in_model': expected the in-model agent's policy section (policy=...).")
+        self.terminal_value = terminal_value
+        self.value_solver = SACSolver(policy) if terminal_value == "sac_in_model" else None
+        self.last_stats: dict | None = None
 
     def solve(self, model, task, *, start_state, data, action_spec, seed: int, device="cpu"):
         low, high = action_bounds(action_spec)
@@ -506,5 +644,10 @@ class MPCSolver(TaskSolver):
                                    elites=o["elites"], temperature=o["temperature"], propagation=o["propagation"],
                                    penalty=o["penalty"], seed=seed)
         generator = generator_of(seed, device=model.device)
-        options = {k: v for k, v in o.items() if k not in ("action_low", "action_high", "generator", "utility")}
-        return MPCPolicy(model, task.reward, action_low=low, action_high=high, generator=generator, **options)
+        heads = {}
+        if self.value_solver is not None:
+            agent = self.value_solver.train(model, task, start_state=start_state, data=data, action_spec=action_spec,
+                                            seed=seed, device=device)
+            self.last_stats = self.value_solver.last_stats
+            heads = {"value_fn": sac_value(agent), "actor": sac_actor(agent, generator=generator)}
+        return MPCPolicy(model, task.reward, action_low=low, action_high=high, generator=generator, **heads, **o)

@@ -99,6 +99,14 @@ SOLVERS = {
     "mpc_p8_c500_i3_spread1_u4680": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
                                      "evaluation.min_updates=4680"],
     "mpc_p8_c500_i3_rstd1": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=reward"],
+    # The presets' planner plus a value at the horizon (issue 44): gamma^20 x min Q(s_20, pi(s_20)) of the
+    # in-model SAC of evaluation.policy, trained per real episode, the planner discounting at its gamma.
+    "mpc_p8_c500_i3_spread1_sacv": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                    "evaluation.solver.terminal_value=sac_in_model", "evaluation.solver.discount=0.99"],
+    # ... and 24 of the 500 candidates the SAC actor's own imagined trajectories (TD-MPC2's share is 24 of 512).
+    "mpc_p8_c500_i3_spread1_sacv_prior24": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                            "evaluation.solver.terminal_value=sac_in_model", "evaluation.solver.discount=0.99",
+                                            "evaluation.solver.prior_candidates=24"],
     "mpc_p8_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],

@@ -5,6 +5,7 @@ the plain planner unchanged, and the config options named at load."""
 import pytest
 import torch
 import yaml
+from tensordict import TensorDict
 
 import torchrl_bmbrl.solvers.mpc as mpc
 from torchrl_bmbrl.configs.recipes import ConfigError, load_config, to_yaml
@@ -203,3 +204,32 @@ def test_the_opt_in_fields_print_only_when_set_and_read_back_the_same(recipe):
         assert not set(OPT_IN_DEFAULTS) & set(yaml.safe_load(text)["exploration"]["mpc"])
     set_ = load_config(recipe, ["scale=cpu", "evaluation.solver.terminal_value=sac_in_model"])
     assert yaml.safe_load(to_yaml(set_))["evaluation"]["solver"]["terminal_value"] == "sac_in_model"
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(),
+                                                                                         reason="needs CUDA"))])
+def test_a_sac_agents_critic_and_actor_plan_where_the_model_is(device):
+    from torchrl.data import Bounded
+
+    from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+    from torchrl_bmbrl.solvers import sac_actor, sac_value
+
+    torch.manual_seed(0)
+    model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,), device=device)
+    agent = make_sac(3, Bounded(-1.0, 1.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)), device=device)
+    generator = torch.Generator(device=device).manual_seed(0)
+    value = sac_value(agent)
+    states = torch.randn(5, 3, device=device)
+    # The minimum of the two critics at the deterministic action.
+    td = agent.policy(deterministic=True)(TensorDict({"observation": states}, [5]))
+    qs = []
+    for i in range(2):
+        with agent.loss.qvalue_network_params[i].to_module(agent.loss.qvalue_network):
+            qs.append(agent.loss.qvalue_network(td.clone())["state_action_value"].squeeze(-1))
+    assert not torch.equal(qs[0], qs[1])
+    torch.testing.assert_close(value(states), torch.minimum(*qs))
+    policy = MPCPolicy(model, lambda s, a, s2: s2[..., 0], value_fn=value, actor=sac_actor(agent, generator=generator),
+                       prior_candidates=4, horizon=3, candidates=16, iterations=2, elites=4, particles=2, generator=generator)
+    plan = policy.plan(torch.zeros(1, 3, device=device))
+    assert plan.shape == (1, 3, 1) and plan.device.type == device and torch.isfinite(plan).all()
+    assert policy.last_prior_elites.device.type == device and 0 <= int(policy.last_prior_elites) <= 4

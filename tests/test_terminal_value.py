@@ -9,7 +9,6 @@ from tensordict import TensorDict
 
 import torchrl_bmbrl.solvers.mpc as mpc
 from torchrl_bmbrl.configs.recipes import ConfigError, load_config, to_yaml
-from torchrl_bmbrl.configs.schema import OPT_IN_DEFAULTS, MPCSolverConfig
 from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.solvers import MPCPolicy, MPCSolver, imagined_returns, make_solver
@@ -194,16 +193,14 @@ def test_bad_terminal_value_settings_are_named_at_load():
     assert (solver.options["prior_candidates"], solver.options["discount"]) == (10, 0.99)
 
 
-@pytest.mark.parametrize("recipe", ["quickstart", "LapMCEnt"])
-def test_the_opt_in_fields_print_only_when_set_and_read_back_the_same(recipe):
-    assert OPT_IN_DEFAULTS == {k: MPCSolverConfig.__dataclass_fields__[k].default for k in OPT_IN_DEFAULTS}
-    for overrides in ([], ["scale=cpu"]):
-        cfg = load_config(recipe, overrides)
-        text = to_yaml(cfg)
-        assert not set(OPT_IN_DEFAULTS) & set(yaml.safe_load(text)["evaluation"]["solver"])
-        assert not set(OPT_IN_DEFAULTS) & set(yaml.safe_load(text)["exploration"]["mpc"])
-    set_ = load_config(recipe, ["scale=cpu", "evaluation.solver.terminal_value=sac_in_model"])
-    assert yaml.safe_load(to_yaml(set_))["evaluation"]["solver"]["terminal_value"] == "sac_in_model"
+def test_the_new_fields_leave_every_other_value_as_it_was():
+    """A recipe resolves to the values it had before the three fields existed, plus those
+    fields at their defaults."""
+    for recipe, overrides in (("quickstart", []), ("LapMCEnt", ["scale=cpu"]), ("SAC", ["scale=paper"])):
+        data = yaml.safe_load(to_yaml(load_config(recipe, overrides)))
+        for section in (data["evaluation"]["solver"], data["exploration"]["mpc"]):
+            if section["kind"] == "mpc":
+                assert (section["terminal_value"], section["discount"], section["prior_candidates"]) == ("none", 1.0, 0)
 
 
 @pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(),

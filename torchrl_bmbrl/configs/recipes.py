@@ -32,13 +32,11 @@ from torchrl_bmbrl.configs.options import RECIPES_PACKAGE, list_options, list_re
 from torchrl_bmbrl.configs.schema import (
     MODEL_CONFIGS,
     MODEL_KINDS,
-    OPT_IN_DEFAULTS,
     SOLVER_KINDS,
     UTILITY_CONFIGS,
     AnyModelConfig,
     AnySolverConfig,
     ModelConfig,
-    MPCSolverConfig,
     RunConfig,
     UtilityConfig,
 )
@@ -321,37 +319,5 @@ def fail(key: str, value, expected: str):
 
 
 def to_yaml(cfg) -> str:
-    """``cfg`` as YAML (what ``bmbrl config`` prints).
-
-    An MPC section's opt-in fields (:data:`~torchrl_bmbrl.configs.schema.OPT_IN_DEFAULTS`: the
-    terminal value, the discount, the policy prior) are printed only where they differ from
-    their defaults, so the resolved config of a recipe that does not use them reads as it did
-    before they existed. Reading it back gives the same config: a missing field takes its default.
-
-    Example:
-        >>> "terminal_value" in to_yaml(load_config("quickstart"))
-        False
-        >>> "terminal_value: sac_in_model" in to_yaml(load_config("quickstart", ["evaluation.solver.terminal_value=sac_in_model"]))
-        True
-    """
-    node = cfg if OmegaConf.is_config(cfg) else OmegaConf.structured(cfg)
-    data = OmegaConf.to_container(node)
-    for path in _mpc_sections(node):
-        section = functools.reduce(lambda d, k: d[k], path, data)
-        for key, default in OPT_IN_DEFAULTS.items():
-            if key in section and section[key] == default and type(section[key]) is type(default):
-                del section[key]
-    return OmegaConf.to_yaml(data)
-
-
-def _mpc_sections(node, path=()):
-    """The paths of the MPC planner sections (:class:`MPCSolverConfig`) under ``node``."""
-    if isinstance(node, DictConfig):
-        node_type = OmegaConf.get_type(node)
-        if isinstance(node_type, type) and issubclass(node_type, MPCSolverConfig):
-            yield path
-    items = enumerate(node) if isinstance(node, ListConfig) else ((key, None) for key in node)
-    for key, _ in items:
-        child = node._get_node(key)
-        if isinstance(child, (DictConfig, ListConfig)) and not child._is_none() and not child._is_missing():
-            yield from _mpc_sections(child, (*path, key))
+    """``cfg`` as YAML (what ``bmbrl config`` prints and runs save as ``config.yaml``)."""
+    return OmegaConf.to_yaml(cfg)

@@ -475,7 +475,7 @@ class MPCSolverConfig(SolverConfig):
     # or "reward" (the spread of their rewards, in reward units; no extra prediction).
     uncertainty: str = "members"
     warm_start: bool = True
-    # Opt-in, printed only when set (OPT_IN_DEFAULTS). The score of a candidate gains
+    # Opt-in (the defaults leave the planner as it was). The score of a candidate gains
     # discount^H x V(s_H): "none", or "sac_in_model", the Q(s, pi(s)) of an in-model SAC agent
     # trained per real episode as `kind: sac` trains it (`evaluation.policy`), kept for its critic.
     terminal_value: str = "none"
@@ -505,9 +505,6 @@ class AnySolverConfig(MPCSolverConfig, SACSolverConfig):
 
 #: kind -> its solver config class.
 SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig}
-#: The opt-in fields of an MPC section and their defaults, which leave the planner as it was:
-#: :func:`~torchrl_bmbrl.configs.recipes.to_yaml` prints them only where they are set.
-OPT_IN_DEFAULTS: Dict[str, Any] = {"terminal_value": "none", "discount": 1.0, "prior_candidates": 0}
 
 
 @dataclasses.dataclass

@@ -13,7 +13,7 @@ Needs laplace-torch: ``pip install --no-deps -r tests/requirements-laplace-refer
 
 Usage::
 
-    python studies/laplace_toy.py --out docs/results/laplace_toy.csv
+    python studies/laplace_toy.py --out docs/results/evidence4/laplace_toy.csv
 """
 
 from __future__ import annotations
@@ -129,6 +129,28 @@ def main() -> None:
         mean, _ = mc_forward(model.net, model._layout(), x, scaled)
         scaling.append({"c": c, "mc_over_c2_linearized": (mean.var(-2).mean().item() / (c * c * linear))})
 
+    # The explorer's candidates on the same toy (this library alone: the two agree above): the
+    # subnet rule and the prior, each model fitted afresh from the same initial weights.
+    candidates = []
+    for selection, prior_mode in (("magnitude", "marglik"), ("saliency", "marglik"), ("magnitude", "validation"),
+                                  ("saliency", "validation")):
+        variant = SubnetLaplace(1, 1, hidden_sizes=(64, 64), subnet_size=200, num_samples=args.samples, dtype=F64,
+                                subnet_selection=selection, prior_precision=prior_mode,
+                                generator=torch.Generator().manual_seed(args.seed))
+        variant.fit(data, epochs=150, batch_size=32, lr=1e-2, seed=0)
+        row = {"selection": selection, "prior": prior_mode, "prior_precision": variant.fitted_prior_precision.item(),
+               "shrinkage": variant.posterior_shrinkage()}
+        for predictive in ("mc", "linearized"):
+            variant.predictive, variant.sample_generator = predictive, torch.Generator().manual_seed(0)
+            var = {}
+            for region, points in REGIONS.items():
+                raw, _ = inputs(points)
+                var[region] = variant.predict_moments(raw, torch.zeros_like(raw), normalized=True).epistemic_cov.mean().item()
+            row[f"{predictive}_data"] = var["data"]
+            row[f"{predictive}_gap_ratio"] = var["gap"] / var["data"]
+            row[f"{predictive}_outside_ratio"] = var["outside"] / var["data"]
+        candidates.append(row)
+
     keys = ["prior_precision", "shrinkage", "effective_parameters", "posterior_std_median", "prior_std", "at_prior"]
     print("| λ | shrinkage | effective params | median posterior std | prior std | share at the prior |")
     print("|---|---|---|---|---|---|")
@@ -142,9 +164,16 @@ def main() -> None:
     print("\n| c | MC variance on the data / (c² · linearised) |\n|---|---|")
     for s in scaling:
         print(f"| {s['c']:g} | {s['mc_over_c2_linearized']:.3g} |")
+    print("\n| subnet | prior | λ | shrinkage | MC on data | MC gap / data | MC outside / data | lin. on data | lin. gap / data | lin. outside / data |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in candidates:
+        cells = [r[k] for k in ("prior_precision", "shrinkage", "mc_data", "mc_gap_ratio", "mc_outside_ratio",
+                                "linearized_data", "linearized_gap_ratio", "linearized_outside_ratio")]
+        print(f"| {r['selection']} | {r['prior']} | " + " | ".join(f"{v:.3g}" for v in cells) + " |")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        flat = [{"table": "posterior", **r} for r in rows] + [{"table": "scaling", **s} for s in scaling]
+        flat = ([{"table": "posterior", **r} for r in rows] + [{"table": "scaling", **s} for s in scaling]
+                + [{"table": "candidates", **r} for r in candidates])
         fields = list(dict.fromkeys(k for r in flat for k in r))
         with args.out.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=fields)

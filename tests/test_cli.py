@@ -16,6 +16,25 @@ def test_bad_override_exits_2_naming_the_key(capsys):
     assert main(["evaluate", "LapMCEnd"]) == 2
 
 
+def test_a_misspelt_key_names_the_recipe_typed_and_the_closest_valid_keys(capsys):
+    assert main(["config", "quickstart", "exploration.stepz=3"]) == 2
+    err = capsys.readouterr().err
+    assert "Recipe 'quickstart', key 'exploration.stepz'" in err
+    listed = err.split("(closest first): ")[1].strip().split(", ")
+    assert listed[0] == "steps" and len(listed) == 10 and "warmup_steps" in listed
+    assert main(["config", "LapMCEnt", "exploration.model.subnet_sise=3"]) == 2
+    assert "(closest first): subnet_size, " in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, hint", [(["--seed", "1"], "write seed=1"), (["--exploration.steps=50"], "write exploration.steps=50")])
+def test_dashed_overrides_get_the_key_value_spelling(capsys, argv, hint):
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "quickstart", *argv])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "unrecognized arguments" in err and "overrides are key=value" in err and hint in err
+
+
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="a machine with CUDA runs device=cuda")
 def test_cuda_without_cuda_exits_2_naming_the_key_before_any_work(tmp_path, capsys):

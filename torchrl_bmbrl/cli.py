@@ -65,6 +65,17 @@ def _sweep(args) -> int:
     return 1 if result.failed else 0
 
 
+def _override_hint(extra: list[str]) -> str:
+    """For ``--seed 1`` (or ``--seed=1``), the ``key=value`` spelling that was meant."""
+    for i, item in enumerate(extra):
+        if item.startswith("--") and len(item) > 2:
+            key, _, value = item[2:].partition("=")
+            if not value and i + 1 < len(extra) and not extra[i + 1].startswith("-"):
+                value = extra[i + 1]
+            return f" (overrides are key=value, without dashes: write {key.replace('-', '_')}={value or '...'})"
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bmbrl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -101,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     # does not take for a positional list, so the sweep collects the leftovers itself.
     args, extra = parser.parse_known_args(argv)
     if extra and (args.command != "sweep" or any(item.startswith("-") for item in extra)):
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        parser.error(f"unrecognized arguments: {' '.join(extra)}{_override_hint(extra)}")
     if extra:
         args.items += extra
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(name)s: %(message)s")

@@ -22,11 +22,12 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import pathlib
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from torchrl_bmbrl.configs.options import RECIPES_PACKAGE, list_options, list_recipes, list_scales
 from torchrl_bmbrl.configs.schema import (
@@ -107,10 +108,11 @@ def compose_recipe(recipe: str | pathlib.Path, overrides: list[str] | None, sche
         with init():
             composed = compose(config_name=name, overrides=hydra_overrides)
     except (HydraException, OmegaConfBaseException) as err:
-        raise ConfigError(f"Recipe {name!r}: {err}") from None
+        raise ConfigError(f"Recipe {path.stem if path.suffix in ('.yaml', '.yml') else str(recipe)!r}: {err}") from None
     finally:
         GlobalHydra.instance().clear()
-    return typed_config(composed, values, schema, name=name)
+    # Errors name the recipe the user typed (a run recipe composes as Hydra's "config").
+    return typed_config(composed, values, schema, name=path.stem if path.suffix in (".yaml", ".yml") else str(recipe))
 
 
 def typed_config(composed: DictConfig, overrides: list[str], schema, *, name: str = "config") -> DictConfig:
@@ -137,8 +139,26 @@ def typed_config(composed: DictConfig, overrides: list[str], schema, *, name: st
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
-        raise ConfigError(f"Recipe {name!r}, key {key!r}: {str(err).splitlines()[0]}") from None
+        hint = _valid_keys_hint(schema, key) if isinstance(err, ConfigKeyError) else ""
+        raise ConfigError(f"Recipe {name!r}, key {key!r}: {str(err).splitlines()[0]}{hint}") from None
     return cfg
+
+
+def _valid_keys_hint(schema, key: str | None, *, limit: int = 10) -> str:
+    """Up to ``limit`` keys of the bad key's section, the closest spellings first."""
+    if not key:
+        return ""
+    parent, _, leaf = key.rpartition(".")
+    try:
+        section = OmegaConf.select(OmegaConf.structured(schema), parent) if parent else OmegaConf.structured(schema)
+    except OmegaConfBaseException:
+        return ""
+    if not isinstance(section, DictConfig):
+        return ""
+    keys = [str(k) for k in section.keys()]
+    close = difflib.get_close_matches(leaf, keys, n=limit, cutoff=0.0)
+    where = f"'{parent}'" if parent else "the config"
+    return f". Valid keys of {where} (closest first): {', '.join(close)}"
 
 
 def narrow_models(cfg: DictConfig | ListConfig) -> None:

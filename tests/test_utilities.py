@@ -662,3 +662,11 @@ def test_a_misspelt_utility_is_named_at_load():
 
     with pytest.raises(ConfigError, match="mutual_info.*mutual_information"):
         load_config("LapMCEnt", ["exploration.utility.name=mutual_info"])
+
+
+def test_a_utility_modules_repr_shows_its_options_and_its_squash():
+    assert "squash(scale=3.5, temperature=100.0)" in repr(make_utility("jrd"))
+    assert "decay=0.1" in repr(make_utility("jrd", decay=0.1))
+    text = repr(make_utility("entropy", squash=False, covariance="full"))
+    assert "squash=False" in text and "covariance='full'" in text and "source='samples'" in text
+    assert repr(MutualInformation(squash_temperature=10.0)).endswith("unbiased=True, squash(scale=3.5, temperature=10.0))")

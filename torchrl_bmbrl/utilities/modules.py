@@ -115,13 +115,19 @@ class UtilityModule(TensorDictModuleBase):
         tensordict.set(self.out_keys[0], utility.unsqueeze(-1))
         return tensordict
 
+    #: The attributes :meth:`extra_repr` shows beside the keys and the squash.
+    repr_options: tuple[str, ...] = ()
+
     def extra_repr(self) -> str:
+        options = "".join(f", {name}={getattr(self, name)!r}" for name in self.repr_options)
         squash = (
-            f", squash(scale={self.squash_scale}, temperature={self.squash_temperature})"
-            if self.squash
-            else ""
+            f"squash(scale={self.squash_scale}, temperature={self.squash_temperature})" if self.squash else "squash=False"
         )
-        return f"in_keys={self.in_keys}, out_keys={self.out_keys}{squash}"
+        return f"in_keys={self.in_keys}, out_keys={self.out_keys}{options}, {squash}"
+
+    def __repr__(self) -> str:
+        # nn.Module's repr, which shows extra_repr: every option, the squash included.
+        return f"{type(self).__name__}({self.extra_repr()})"
 
 
 class JensenRenyiDivergence(UtilityModule):
@@ -143,6 +149,8 @@ class JensenRenyiDivergence(UtilityModule):
         >>> JensenRenyiDivergence(decay=0.1)(td)["utility"].shape
         torch.Size([3, 1])
     """
+
+    repr_options = ("decay", "max_logvar")
 
     def __init__(
         self,
@@ -192,6 +200,8 @@ class GaussianEntropy(UtilityModule):
         >>> mod(td)["utility"].squeeze(-1)
         tensor([0., 0., 0.])
     """
+
+    repr_options = ("source", "covariance", "include_aleatoric", "jitter", "form", "unbiased")
 
     def __init__(
         self,
@@ -260,6 +270,8 @@ class MutualInformation(UtilityModule):
         >>> MutualInformation(squash=False)(td)["utility"]  # ½ log(1 + 2)
         tensor([[0.5493]])
     """
+
+    repr_options = ("source", "covariance", "unbiased")
 
     def __init__(
         self,

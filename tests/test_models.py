@@ -1,6 +1,7 @@
 """World models: DeepEnsemble, MCDropout and the shared base API (SubnetLaplace: test_laplace.py)."""
 
 import math
+import warnings
 
 import pytest
 import torch
@@ -348,3 +349,12 @@ def test_normalizer_std_follows_updates_resets_and_loads():
     other.fit(a, a[:, :1])
     norm.load_state_dict(other.state_dict())
     torch.testing.assert_close(norm.inputs.std, brute(a))
+
+
+def test_deep_ensemble_takes_the_config_keys_num_samples_with_a_warning_naming_num_members():
+    with pytest.warns(FutureWarning, match="pass num_members=5"):
+        model = DeepEnsemble(3, 1, num_samples=5, hidden_sizes=(4,))
+    assert model.num_members == model.num_samples == 5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert DeepEnsemble(3, 1, num_members=2, hidden_sizes=(4,)).num_members == 2

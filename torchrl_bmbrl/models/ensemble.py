@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import torch
@@ -27,6 +28,8 @@ class DeepEnsemble(BayesianWorldModel):
         hidden_sizes: hidden widths (default 4 × 512).
         activation: hidden activation (default SiLU).
         min_logvar, max_logvar: soft bounds of the log-variance in normalised space.
+        num_samples: a deprecated spelling of ``num_members`` (the config key's), with a
+            ``FutureWarning``.
         **kwargs: keys, device and dtype, see :class:`BayesianWorldModel`.
 
     Example:
@@ -49,8 +52,14 @@ class DeepEnsemble(BayesianWorldModel):
         activation: str = "silu",
         min_logvar: float = -5.0,
         max_logvar: float = -1.0,
+        num_samples: int | None = None,
         **kwargs,
     ):
+        if num_samples is not None:
+            # The config key of every model kind is `num_samples`; an ensemble's samples are its members.
+            warnings.warn(f"DeepEnsemble(num_samples={num_samples!r}) is deprecated: pass num_members={num_samples!r}.",
+                          FutureWarning, stacklevel=2)
+            num_members = num_samples
         check_num_samples(num_members)
         super().__init__(observation_dim, action_dim, num_samples=num_members, **kwargs)
         self.net = self._gaussian_mlp(hidden_sizes, activation, min_logvar, max_logvar, num_members=num_members)

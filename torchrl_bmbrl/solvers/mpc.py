@@ -635,7 +635,39 @@ class MPCSolver(TaskSolver):
         self.value_solver = SACSolver(policy) if terminal_value == "sac_in_model" else None
         self.last_stats: dict | None = None
 
-    def solve(self, model, task, *, start_state, data, action_spec, seed: int, device="cpu"):
+    def solve(self, model, task, *, action_spec, seed: int, start_state=None, data=None, device="cpu"):
+        """An :class:`MPCPolicy` that plans ``task`` in ``model`` at every real step.
+
+        Args:
+            model: the fitted world model the candidates are imagined in.
+            task: its ``reward(s, a, s')`` scores them.
+
+        Keyword Args:
+            action_spec: the real env's action spec (the plans' bounds).
+            seed: the seed of every draw of the planner (and of the terminal value's agent).
+            start_state: ``[obs_dim]``, the real episode's reset state; only the terminal
+                value's in-model SAC (``terminal_value="sac_in_model"``) starts there.
+            data: the real transitions the model was fitted on; only that agent reads them.
+            device: where the terminal value's agent trains.
+
+        Raises:
+            ValueError: ``terminal_value="sac_in_model"`` without ``start_state`` or ``data``.
+
+        Example:
+            >>> from torchrl.data import Bounded
+            >>> from torchrl_bmbrl.envs.tasks import Task
+            >>> from torchrl_bmbrl.models import DeepEnsemble
+            >>> task = Task("toy-up", env_id="toy", reward_fn=lambda s, a, s2: s2[..., 0])
+            >>> model = DeepEnsemble(2, 1, num_members=2, hidden_sizes=(8,))
+            >>> policy = MPCSolver(horizon=3, candidates=16, elites=4, iterations=1).solve(
+            ...     model, task, action_spec=Bounded(-1.0, 1.0, shape=(1,)), seed=0)
+            >>> from tensordict import TensorDict
+            >>> policy(TensorDict({"observation": torch.zeros(2)}, []))["action"].shape
+            torch.Size([1])
+        """
+        if self.value_solver is not None and (start_state is None or data is None):
+            raise ValueError("MPCSolver(terminal_value='sac_in_model').solve needs start_state and data: "
+                             "its in-model SAC agent trains from them.")
         low, high = action_bounds(action_spec)
         o = self.options
         if self.backend == "torchrl":

@@ -301,3 +301,38 @@ def test_a_non_finite_action_never_reaches_the_simulator(bad):
     with pytest.raises(ValueError, match=r"HalfCheetah-v5: non-finite action at step 3: \[0.0, 0.0, (nan|inf), 0.0"):
         env.step(td.set("action", action))
     assert (env.base_env._env.unwrapped.data.qpos == qpos).all()  # the simulator never stepped
+
+
+_ROLLOUT = """
+import hashlib, sys, torch
+from torchrl_bmbrl.envs.real import make_env
+
+def digest(t):
+    return hashlib.sha256(t.numpy().tobytes()).hexdigest()
+
+# The same actions, whatever torch's generator holds.
+torch.manual_seed(int(sys.argv[1]))
+env = make_env("HalfCheetah-v5", seed=3, observation_noise_std=0.02, max_episode_steps=100)
+td, steps = env.reset(), []
+for a in torch.linspace(-1, 1, 50 * 6).reshape(50, 6).sin():
+    td["action"] = a
+    td = env.step(td)
+    steps.append(td["next", "observation"].clone())
+    td = td["next"]
+print(digest(torch.stack(steps)))
+# A random rollout: make_env's seed leaves the action spec's draws to torch's generator.
+env = make_env("HalfCheetah-v5", seed=3, observation_noise_std=0.02, max_episode_steps=100)
+torch.manual_seed(3)
+td = env.rollout(50)
+print(digest(torch.cat([td["action"], td["next", "observation"]], -1)))
+"""
+
+
+def test_make_env_seed_covers_the_episode_and_torch_seed_the_random_actions():
+    """Two processes: ``make_env(seed=3)`` with fixed actions gives the same observations
+    whatever torch's generator holds; with ``torch.manual_seed(3)`` a random rollout repeats too."""
+    def run(torch_seed):
+        out = subprocess.run([sys.executable, "-c", _ROLLOUT, str(torch_seed)], capture_output=True, text=True, check=True)
+        return out.stdout.strip().splitlines()[-2:]
+
+    assert run(0) == run(1)

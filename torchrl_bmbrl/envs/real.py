@@ -96,7 +96,10 @@ def make_env(
             with ``torchrl_bmbrl/`` are registered by :mod:`torchrl_bmbrl.envs.halfcheetah` and
             :mod:`torchrl_bmbrl.envs.panda`, which are imported on demand).
         device: device of the env's tensors.
-        seed: seeds the env and the observation noise (reproducible episodes).
+        seed: seeds the simulator's resets and the observation noise: the same actions then
+            give the same episode. Random actions (``env.rollout(n)`` without a policy,
+            ``env.rand_step``) are drawn by the action spec from torch's default generator,
+            which this does not touch: ``torch.manual_seed(seed)`` seeds them too.
         observation_noise_std: std of the Gaussian noise added to every observation the agent
             sees (0: none; MAX and the authors use 0.02 on HalfCheetah while exploring).
         max_episode_steps: episodes are truncated after this many steps (``("next",

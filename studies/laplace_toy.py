@@ -164,7 +164,8 @@ def main() -> None:
     print("\n| c | MC variance on the data / (c² · linearised) |\n|---|---|")
     for s in scaling:
         print(f"| {s['c']:g} | {s['mc_over_c2_linearized']:.3g} |")
-    print("\n| subnet | prior | λ | shrinkage | MC on data | MC gap / data | MC outside / data | lin. on data | lin. gap / data | lin. outside / data |")
+    print("\n| subnet | prior | λ | shrinkage | MC on data | MC gap / data | MC outside / data | "
+          "lin. on data | lin. gap / data | lin. outside / data |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in candidates:
         cells = [r[k] for k in ("prior_precision", "shrinkage", "mc_data", "mc_gap_ratio", "mc_outside_ratio",

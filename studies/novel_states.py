@@ -120,7 +120,8 @@ def main() -> None:
             row["share"] = epistemic_share(model, seen["observation"], seen["action"])
             variance = {}
             for label, td in (("novel", novel), ("train", seen)):
-                variance[label] = model.predict_moments(td["observation"], td["action"], normalized=True).epistemic_cov.diagonal(dim1=-2, dim2=-1).sum(-1)
+                moments = model.predict_moments(td["observation"], td["action"], normalized=True)
+                variance[label] = moments.epistemic_cov.diagonal(dim1=-2, dim2=-1).sum(-1)
             row["novel_over_train"] = (variance["novel"].mean() / variance["train"].mean()).item()
             closed = "delta_epistemic_cov" in {k[-1] for k in model.out_keys}
             for utility, options in UTILITIES.items():

@@ -1,4 +1,4 @@
-"""Command line: ``bmbrl explore|evaluate|run|sweep|config|plot|calibrate|recipes``.
+"""Command line: ``bmbrl explore|evaluate|run|sweep|config|plot|calibrate|recipes|repair``.
 
 ``explore``, ``evaluate``, ``run`` and ``calibrate`` call the commands the recipe scripts call
 (:mod:`torchrl_bmbrl.pipelines.commands`, :mod:`torchrl_bmbrl.experiments.calibration.command`); a recipe is a
@@ -14,6 +14,7 @@ Examples::
     bmbrl sweep LapMCEnt MAX Random --seeds 0-2 scale=cpu --jobs 2   # a grid on Ray (pip install -e .[ray])
     bmbrl plot runs/ --out runs/returns.png
     bmbrl calibrate calibration_quick
+    bmbrl repair runs/MAX/seed1 --apply        # keep the whole records of a damaged run dir
 """
 
 from __future__ import annotations
@@ -65,6 +66,23 @@ def _sweep(args) -> int:
     return 1 if result.failed else 0
 
 
+def _repair(args) -> int:
+    """``bmbrl repair``: the findings file by file; 1 when a file is refused (or, without
+    ``--apply``, damaged), 0 when the run dir is healthy or was repaired."""
+    from torchrl_bmbrl.storage.repair import check_run_dir, repair_run_dir
+
+    findings = (repair_run_dir if args.apply else check_run_dir)(args.run_dir, salvage=args.salvage)
+    for finding in findings:
+        print(finding)
+    statuses = {f.status for f in findings}
+    if statuses <= {"ok"}:
+        print(f"{args.run_dir}: healthy, nothing to repair")
+        return 0
+    if "damaged" in statuses:
+        print(f"run `bmbrl repair {args.run_dir} --apply` to repair it (docs/reliability.md)")
+    return 1 if statuses & {"damaged", "refused"} else 0
+
+
 def _override_hint(extra: list[str]) -> str:
     """For ``--seed 1`` (or ``--seed=1``), the ``key=value`` spelling that was meant."""
     for i, item in enumerate(extra):
@@ -108,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("recipe")
     p.add_argument("overrides", nargs="*")
     sub.add_parser("recipes", help="list the shipped recipes")
+    p = sub.add_parser("repair", help="check every file of a run dir; with --apply, keep what is whole (docs/reliability.md)")
+    p.add_argument("run_dir")
+    p.add_argument("--apply", action="store_true", help="repair: quarantine the damaged records, rebuild or set aside the rest")
+    p.add_argument("--salvage", action="store_true", help="offer back the whole records after a damaged one, renumbered")
     # `bmbrl sweep A B --seeds 0-4 key=value`: overrides may follow the options, which argparse
     # does not take for a positional list, so the sweep collects the leftovers itself.
     args, extra = parser.parse_known_args(argv)
@@ -139,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"figure: {plot_returns(collect_rows(args.paths), args.out)}")
         elif args.command == "sweep":
             return _sweep(args)
+        elif args.command == "repair":
+            return _repair(args)
         elif args.command == "config":
             from torchrl_bmbrl.configs.recipes import to_yaml
 

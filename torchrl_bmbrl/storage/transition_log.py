@@ -108,7 +108,21 @@ class TransitionLog:
             FileNotFoundError: if there is no log in ``path``.
             CorruptLogError: unreadable header, or a record whose checksum or step index is wrong.
         """
-        path = pathlib.Path(path)
+        log = cls._from_header(pathlib.Path(path), fsync=fsync)
+        data_path = log.path / DATA
+        size = data_path.stat().st_size if data_path.exists() else 0
+        whole, torn = divmod(size, log._record.itemsize)
+        if torn and repair:
+            logger.warning("%s: dropping a torn last record (%d stray bytes, a kill mid-write).", data_path, torn)
+            with open(data_path, "r+b") as f:
+                f.truncate(whole * log._record.itemsize)
+        log._count = whole
+        log._verify(log._records())
+        return log
+
+    @classmethod
+    def _from_header(cls, path: pathlib.Path, *, fsync: bool = False) -> "TransitionLog":
+        """The log of ``path`` with no records counted yet, from its header."""
         header_path = path / HEADER
         if not header_path.exists():
             raise FileNotFoundError(f"{header_path} does not exist: no transition log in {path}.")
@@ -125,17 +139,7 @@ class TransitionLog:
             if np.dtype(dtype).kind not in "biuf" or any(k < 0 for k in shape):
                 raise CorruptLogError(f"{header_path}: field {name!r} has dtype {dtype!r} and shape {shape}; "
                                       "a transition log holds booleans and numbers only.")
-        log = cls(path, fields, meta, fsync=fsync, count=0)
-        data_path = path / DATA
-        size = data_path.stat().st_size if data_path.exists() else 0
-        whole, torn = divmod(size, log._record.itemsize)
-        if torn and repair:
-            logger.warning("%s: dropping a torn last record (%d stray bytes, a kill mid-write).", data_path, torn)
-            with open(data_path, "r+b") as f:
-                f.truncate(whole * log._record.itemsize)
-        log._count = whole
-        log._verify(log._records())
-        return log
+        return cls(path, fields, meta, fsync=fsync, count=0)
 
     # --- writing ---------------------------------------------------------------------
     def append(self, transition: TensorDictBase) -> None:
@@ -180,14 +184,58 @@ class TransitionLog:
         return np.fromfile(self.path / DATA, dtype=self._record, count=self._count)
 
     def _verify(self, records: np.ndarray) -> None:
+        found = self.first_bad(records)
+        if found is not None:
+            raise CorruptLogError(f"{self.path / DATA}: {found[1]}. `bmbrl repair {self.path}` says what is damaged, "
+                                  "and `bmbrl repair --apply` keeps every record before it (docs/reliability.md).")
+
+    @staticmethod
+    def first_bad(records: np.ndarray, *, start: int = 0) -> tuple[int, str] | None:
+        """``(index, why)`` of the first record (at position ``start + i``) whose checksum fails
+        or whose step index is not its position; ``None`` when all hold."""
         steps = records["step"]
-        expected = np.arange(len(records))
-        if not np.array_equal(steps, expected):
-            bad = int(np.nonzero(steps != expected)[0][0])
-            raise CorruptLogError(f"{self.path / DATA}: record {bad} has step index {int(steps[bad])}, expected {bad}.")
         for i, rec in enumerate(records):
             if zlib.crc32(rec["payload"].tobytes() + rec["step"].tobytes()) != rec["crc"]:
-                raise CorruptLogError(f"{self.path / DATA}: record {i} fails its checksum (corrupted on disk).")
+                return start + i, f"record {start + i} fails its checksum (corrupted on disk)"
+            if int(steps[i]) != start + i:
+                return start + i, f"record {start + i} has step index {int(steps[i])}, expected {start + i}"
+        return None
+
+    @property
+    def record_size(self) -> int:
+        """Bytes per record."""
+        return self._record.itemsize
+
+    @classmethod
+    def inspect(cls, path) -> tuple["TransitionLog", int, tuple[int, str] | None]:
+        """Opens a log read-only without raising on damaged records, for a repair.
+
+        Returns:
+            ``(log, torn_bytes, first_bad)``: the log over its whole records, the stray bytes
+            of a torn tail, and :meth:`first_bad` of its records.
+
+        Raises:
+            FileNotFoundError, CorruptLogError: no log, or an unreadable header (the records'
+                layout is in it).
+        """
+        path = pathlib.Path(path)
+        log = cls._from_header(path)
+        size = (path / DATA).stat().st_size if (path / DATA).exists() else 0
+        whole, torn = divmod(size, log.record_size)
+        log._count = whole
+        return log, torn, cls.first_bad(log._records())
+
+    def raw_records(self, start: int = 0) -> np.ndarray:
+        """The whole records from position ``start`` on, as read (checksum, step and payload)."""
+        return self._records()[start:]
+
+    def restamp(self, records: np.ndarray, start: int) -> np.ndarray:
+        """A copy of ``records`` numbered from ``start``, with their checksums recomputed."""
+        out = records.copy()
+        out["step"] = np.arange(start, start + len(out))
+        for rec in out:
+            rec["crc"] = zlib.crc32(rec["payload"].tobytes() + rec["step"].tobytes())
+        return out
 
     def read(self, upto: int | None = None) -> TensorDict:
         """The first ``upto`` (default: all) transitions as a TensorDict ``[n]``, with ``step``."""

@@ -49,3 +49,25 @@ def test_panda_scene_example_renders(monkeypatch):
     image = plt.gcf().axes[0].get_images()[0].get_array()
     assert image.shape == (240, 320, 3) and image.std() > 0
     plt.close("all")
+
+
+def test_the_library_first_example_runs_from_data_to_an_exploring_loop(monkeypatch):
+    """docs/library.md's code (the gallery's ``plot_library_first.py``) on an env the library
+    does not ship: the model is more uncertain off the data, MPC beats random actions, and the
+    hooks collect the exploration's 300 real steps."""
+    import runpy
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchrl_bmbrl.envs import get_task
+
+    monkeypatch.setattr(plt, "show", lambda: None)
+    out = runpy.run_path(str(EXAMPLE.parent / "plot_library_first.py"), run_name="__main__")
+    plt.close("all")
+    assert out["epistemic"](out["off_data"]).mean() > 3 * out["epistemic"](out["on_data"]).mean()
+    assert out["score"]["MPC in the model"] > out["score"]["random actions"]
+    assert len(out["explored"]) == 300 and len(out["shares"]) == 4  # refits at 100, 150, 200, 250
+    assert get_task("pendulum-upright").env_id == "Pendulum-v1"

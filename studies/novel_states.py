@@ -27,7 +27,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import csv
 import pathlib
 import time
 
@@ -38,6 +37,7 @@ from torchrl_bmbrl.configs.factories import fit_model, make_model
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.health import epistemic_share
+from torchrl_bmbrl.storage.run_files import write_csv
 from torchrl_bmbrl.utilities import make_utility
 
 #: name -> overrides of the quickstart's exploration model.
@@ -137,10 +137,7 @@ def main() -> None:
             print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        with args.out.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
+        write_csv(args.out, rows, fields=list(rows[0]))
     names = list(dict.fromkeys(r["variant"] for r in rows))
     keys = ["shrinkage", "share", "novel_over_train", *(f"auroc_{u}" for u in UTILITIES), *(f"rank_{u}" for u in UTILITIES), "fit_s"]
     print("\n| variant | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys))

@@ -217,10 +217,7 @@ class GaussianEntropy(UtilityModule):
         cov_key: NestedKey = DELTA_EPISTEMIC_COV_KEY,
         **kwargs,
     ) -> None:
-        if source not in ("samples", "covariance"):
-            raise ValueError(f"source={source!r}, expected 'samples' or 'covariance'.")
-        if covariance not in ("diagonal", "full"):
-            raise ValueError(f"covariance={covariance!r}, expected 'diagonal' or 'full'.")
+        _check_source(source, covariance)
         if form not in ("entropy", "logdet"):
             raise ValueError(f"form={form!r}, expected 'entropy' or 'logdet'.")
         if not jitter >= 0:
@@ -284,10 +281,7 @@ class MutualInformation(UtilityModule):
         cov_key: NestedKey = DELTA_EPISTEMIC_COV_KEY,
         **kwargs,
     ) -> None:
-        if source not in ("samples", "covariance"):
-            raise ValueError(f"source={source!r}, expected 'samples' or 'covariance'.")
-        if covariance not in ("diagonal", "full"):
-            raise ValueError(f"covariance={covariance!r}, expected 'diagonal' or 'full'.")
+        _check_source(source, covariance)
         super().__init__([loc_key if source == "samples" else cov_key, var_key], **kwargs)
         self.source = source
         self.covariance = covariance
@@ -339,6 +333,14 @@ class PredictionError(UtilityModule):
 
     def compute(self, loc: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         return F.prediction_error(loc, target)
+
+
+def _check_source(source: str, covariance: str) -> None:
+    """The options of the utilities that read samples or a closed-form covariance."""
+    if source not in ("samples", "covariance"):
+        raise ValueError(f"source={source!r}, expected 'samples' or 'covariance'.")
+    if covariance not in ("diagonal", "full"):
+        raise ValueError(f"covariance={covariance!r}, expected 'diagonal' or 'full'.")
 
 
 _UTILITIES: dict[str, type[UtilityModule]] = {

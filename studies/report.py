@@ -453,7 +453,7 @@ def outside_seed_table(rows: list[dict]) -> str:
 
 
 #: The small files of a run dir that the report reads (besides its transitions).
-ARCHIVED = ("config.yaml", "evaluation.csv", "summary.csv", "exploration.json")
+ARCHIVED = ("config.yaml", "evaluation.csv", "summary.csv", "exploration.json", "exploration_metrics.csv", "model_hyperparameters.csv")
 
 
 def archive(study: pathlib.Path, dest: pathlib.Path) -> list[pathlib.Path]:

@@ -25,6 +25,34 @@ sys.path.insert(0, str(ROOT))
 
 import torchrl_bmbrl  # noqa: E402
 
+
+def _write_cli_pages() -> None:
+    """``bmbrl --help`` and ``bmbrl recipes`` as the CLI prints them, for docs/api/cli.md: the
+    page shows the real command line, so it cannot go stale."""
+    import contextlib
+    import io
+    import logging
+
+    from torchrl_bmbrl.cli import main
+
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level  # main() configures logging: put it back after
+
+    out = ROOT / "docs" / "api" / "_generated"
+    out.mkdir(exist_ok=True)
+    for name, argv in (("bmbrl_help.txt", ["--help"]), ("bmbrl_recipes.txt", ["recipes"])):
+        text = io.StringIO()
+        with contextlib.redirect_stdout(text):
+            try:
+                main(argv)
+            except SystemExit:  # --help exits 0 after printing
+                pass
+        (out / name).write_text(text.getvalue())
+    root.handlers[:], root.level = handlers, level
+
+
+_write_cli_pages()
+
 project = "torchrl_bmbrl"
 author = "torchrl_bmbrl contributors"
 copyright = "2026, torchrl_bmbrl contributors"

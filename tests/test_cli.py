@@ -92,3 +92,19 @@ def test_every_subpackage_is_listed_for_installation():
         if "__pycache__" not in init.parts
     }
     assert found <= listed, sorted(found - listed)
+
+
+def test_an_env_without_tasks_refuses_the_inherited_ones_at_load_and_explores_with_none(tmp_path, capsys):
+    # MountainCarContinuous has no registered task (Pendulum gets one from the gallery's test).
+    run_dir = tmp_path / "run"
+    for command in ("config", "run"):
+        assert main([command, "quickstart", "env=MountainCarContinuous-v0", f"run_dir={run_dir}"]) == 2
+        err = capsys.readouterr().err
+        assert "evaluation.tasks='halfcheetah-running'" in err and "which has none registered" in err
+        assert "evaluation.tasks=[]" in err and "Traceback" not in err
+    assert not run_dir.exists()  # refused before a step
+    assert main(["run", "Random", "env=MountainCarContinuous-v0", "evaluation.tasks=[]", "scale=cpu", "exploration.steps=12",
+                 "exploration.warmup_steps=12", "evaluation.steps=[12]", f"run_dir={run_dir}", "progress=false"]) == 0
+    out = capsys.readouterr().out
+    assert "evaluation.tasks=[]: explored only." in out and "returns.png" not in out
+    assert (run_dir / "transitions.bin").exists() and not (run_dir / "evaluation.csv").exists()

@@ -547,8 +547,6 @@ class EvaluationConfig(Checked):
     def check(self) -> None:
         if not all(step > 0 for step in self.steps):
             bad("steps", list(self.steps), "positive real steps")
-        if not self.tasks:
-            bad("tasks", list(self.tasks), "at least one task")
         check_positive(self, "episodes")
         check_choice(self, "model", EVALUATION_MODELS)
         check_non_negative(self, "epochs")
@@ -604,14 +602,19 @@ class RunConfig(Checked):
             if task not in list_tasks():
                 bad("evaluation.tasks", task, f"registered task names {list_tasks()}")
             own = [name for name in list_tasks() if get_task(name).env_id == self.env]
-            # A task scores episodes of its own env with a model of env's states. An env without
-            # registered tasks may still explore; its evaluation refuses the task (EvaluationRun).
-            if own and get_task(task).env_id != self.env:
+            if get_task(task).env_id == self.env:
+                continue
+            # A task scores episodes of its own env with a model of env's states: one inherited
+            # from the recipe's env is refused here, before a step is explored.
+            if own:
                 from torchrl_bmbrl.configs.options import env_options
 
                 option = env_options().get(self.env)
                 hint = f" (env={option} selects them)" if option else ""
                 bad("evaluation.tasks", task, f"tasks of env={self.env!r}, {own}{hint}; {task!r} runs in {get_task(task).env_id!r}")
+            bad("evaluation.tasks", task, f"tasks of env={self.env!r}, which has none registered: evaluation.tasks=[] "
+                f"explores without evaluating (register a Task with torchrl_bmbrl.envs.register_task to score one); "
+                f"{task!r} runs in {get_task(task).env_id!r}")
         if any(not 0 < step <= ex.steps for step in ev.steps):
             bad("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
 

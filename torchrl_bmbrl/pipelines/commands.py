@@ -99,7 +99,8 @@ def report(cfg) -> str:
 
 def run(cfg) -> str:
     """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside), holding the lock
-    of every run dir throughout; returns the printed report."""
+    of every run dir throughout; returns the printed report. With ``evaluation.tasks=[]`` (an env
+    without registered tasks) it explores only, and reports coverage and health."""
     from torchrl_bmbrl.experiments.figures import collect_rows, format_coverage, format_health, plot_coverage, plot_returns
 
     begin = time.perf_counter()
@@ -110,15 +111,20 @@ def run(cfg) -> str:
         for run_dir in run_dirs:
             locks.enter_context(locked_run_dir(run_dir, command="run"))
         rows = []
+        scored = bool(cfg.evaluation.tasks)
         for c in configs:
             explore(c)
-            rows += evaluate(c)
-        figure = plot_returns(collect_rows(run_dirs), run_dirs[0] / "returns.png")
+            if scored:
+                rows += evaluate(c)
+        figures = [plot_returns(collect_rows(run_dirs), run_dirs[0] / "returns.png")] if scored else []
         states = plot_coverage(configs, run_dirs[0] / "coverage.png")
-    dirs = "\n".join(f"run dir: {d}  (evaluation.csv, summary.csv, exploration_metrics.csv, logs/)" for d in run_dirs)
+    figures += [states] if states else []
+    files = "evaluation.csv, summary.csv, exploration_metrics.csv, logs/" if scored else "exploration_metrics.csv, logs/"
+    dirs = "\n".join(f"run dir: {d}  ({files})" for d in run_dirs)
     health = format_health(configs)
+    table = format_table(summarize(rows), score=cfg.evaluation.score) if scored else "evaluation.tasks=[]: explored only."
     return (
-        f"{format_table(summarize(rows), score=cfg.evaluation.score)}\n\n"
-        f"{format_coverage(configs)}\n\n" + (f"{health}\n\n" if health else "") +
-        f"{dirs}\nfigures: {figure}" + (f", {states}" if states else "") + f"\nwall time: {time.perf_counter() - begin:.0f} s"
+        f"{table}\n\n{format_coverage(configs)}\n\n" + (f"{health}\n\n" if health else "") +
+        f"{dirs}\n" + (f"figures: {', '.join(map(str, figures))}\n" if figures else "") +
+        f"wall time: {time.perf_counter() - begin:.0f} s"
     )

@@ -358,3 +358,29 @@ def test_deep_ensemble_takes_the_config_keys_num_samples_with_a_warning_naming_n
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert DeepEnsemble(3, 1, num_members=2, hidden_sizes=(4,)).num_members == 2
+
+
+def test_subnet_laplace_takes_the_config_keys_and_warns_on_the_tuple_spellings():
+    import dataclasses
+
+    from torchrl_bmbrl.configs.schema import LaplaceConfig
+
+    small = dict(hidden_sizes=(4,), subnet_size=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model = SubnetLaplace(3, 1, marglik_prior_init=2.0, marglik_noise_init=3.0, prior_precision_init=4.0,
+                              noise_std_init=0.5, **small)
+    assert model.marglik_init == (2.0, 3.0) and model.hyperparameters == (4.0, 0.5)
+    with pytest.warns(FutureWarning, match="pass marglik_prior_init= and marglik_noise_init="):
+        old = SubnetLaplace(3, 1, marglik_init=(2.0, 3.0), **small)
+    with pytest.warns(FutureWarning, match="pass prior_precision_init= and noise_std_init="):
+        old_carried = SubnetLaplace(3, 1, hyperparameters_init=(4.0, 0.5), **small)
+    assert old.marglik_init == (2.0, 3.0) and old_carried.hyperparameters == (4.0, 0.5)
+    with pytest.raises(ValueError, match="noise_std_init=0.0: expected a finite float > 0"):
+        SubnetLaplace(3, 1, noise_std_init=0.0, **small)
+    # Every key of the laplace config section is a keyword of the constructor or of fit().
+    import inspect
+
+    keywords = set(inspect.signature(SubnetLaplace).parameters) | set(inspect.signature(SubnetLaplace.fit).parameters)
+    section = {f.name for f in dataclasses.fields(LaplaceConfig)} - {"_target_", "kind", "init"}
+    assert section - keywords == set()

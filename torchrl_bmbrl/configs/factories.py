@@ -92,8 +92,8 @@ def laplace_model(observation_dim: int, action_dim: int, *, num_samples: int, hi
     return SubnetLaplace(
         observation_dim, action_dim, num_samples=num_samples, subnet_size=subnet_size,
         subnet_selection=subnet_selection, prior_precision=prior, predictive=predictive,
-        noise_multiplier=noise_multiplier, marglik_init=(marglik_prior_init, marglik_noise_init),
-        marglik_carry_over=marglik_carry_over, hyperparameters_init=(prior_precision_init, noise_std_init),
+        noise_multiplier=noise_multiplier, marglik_prior_init=marglik_prior_init, marglik_noise_init=marglik_noise_init,
+        marglik_carry_over=marglik_carry_over, prior_precision_init=prior_precision_init, noise_std_init=noise_std_init,
         carry_hyperparameters=carry_hyperparameters, variance_offset=variance_offset,
         objective=objective, hidden_sizes=tuple(hidden_sizes),
         activation=activation, init=init, device=device, generator=generator,

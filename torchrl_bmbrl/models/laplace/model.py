@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from typing import Sequence
 
 import torch
@@ -126,7 +127,7 @@ class SubnetLaplace(BayesianWorldModel):
 
     Prior precision ``λ``: a float (fixed), ``"marglik"`` (Adam on ``log λ``, ``log σ`` for
     ``marglik_steps`` steps at ``marglik_lr``, each step ``O(S)`` given the GGN eigenvalues,
-    starting from ``marglik_init = (λ₀, σ₀)``, the authors' ``(e, e)`` at every fit, their
+    starting from ``(marglik_prior_init, marglik_noise_init) = (λ₀, σ₀)``, the authors' ``(e, e)`` at every fit, their
     laplace-torch idiom ``log λ = log σ = 1``; the values kept are those of the last evaluated
     step, one Adam step behind the optimiser, as laplace-torch's ``log_marginal_likelihood``
     stores them; with ``marglik_carry_over`` every later fit starts from the values the
@@ -181,10 +182,14 @@ class SubnetLaplace(BayesianWorldModel):
         jitter: relative diagonal jitter tried when the Cholesky of ``H`` fails, grown ×10
             per attempt; 0 disables the retries.
         marglik_steps, marglik_lr: the Adam schedule of the marginal-likelihood fit.
-        marglik_init: ``(λ₀, σ₀)``, where the marginal-likelihood fit starts (default ``(e, e)``).
+        marglik_prior_init, marglik_noise_init: ``λ₀`` and ``σ₀``, where the marginal-likelihood
+            fit starts (default ``e`` and ``e``, the authors').
         marglik_carry_over: start each later marginal-likelihood fit from the last fitted
-            ``(λ, σ)`` instead of ``marglik_init`` (default False, the authors').
-        hyperparameters_init: the carried ``(λ, σ)`` before any fit (default ``(5, 1)``).
+            ``(λ, σ)`` instead of ``(λ₀, σ₀)`` (default False, the authors').
+        prior_precision_init, noise_std_init: the carried ``λ`` and ``σ`` before any fit
+            (default 5 and 1).
+        marglik_init, hyperparameters_init: deprecated spellings of the pairs above, as
+            ``(λ, σ)`` tuples; they warn and name the new keywords (the config keys').
         carry_hyperparameters: after each fit, set :attr:`hyperparameters` to the fitted ``λ``
             and ``noise_multiplier · σ`` (default True, the authors').
         variance_offset: shift the variance head by ``log σ²`` of the carried ``σ`` (default
@@ -230,17 +235,30 @@ class SubnetLaplace(BayesianWorldModel):
         jitter: float = 1e-10,
         marglik_steps: int = 50,
         marglik_lr: float = 0.1,
-        marglik_init: Sequence[float] = (math.e, math.e),
+        marglik_prior_init: float = math.e,
+        marglik_noise_init: float = math.e,
         marglik_carry_over: bool = False,
-        hyperparameters_init: Sequence[float] = (5.0, 1.0),
+        prior_precision_init: float = 5.0,
+        noise_std_init: float = 1.0,
         carry_hyperparameters: bool = True,
         variance_offset: bool = True,
         objective: str = "nll",
         prior_precision_grid: Sequence[float] = tuple(10.0 ** (k / 2) for k in range(-6, 11)),
         validation_fraction: float = 0.1,
         chunk_size: int = 1024,
+        marglik_init: Sequence[float] | None = None,
+        hyperparameters_init: Sequence[float] | None = None,
         **kwargs,
     ):
+        for old, pair, new in (("marglik_init", marglik_init, ("marglik_prior_init", "marglik_noise_init")),
+                               ("hyperparameters_init", hyperparameters_init, ("prior_precision_init", "noise_std_init"))):
+            if pair is not None:
+                warnings.warn(f"SubnetLaplace({old}={tuple(pair)!r}) is deprecated: pass {new[0]}= and {new[1]}=.",
+                              FutureWarning, stacklevel=2)
+        if marglik_init is not None:
+            marglik_prior_init, marglik_noise_init = tuple(marglik_init)
+        if hyperparameters_init is not None:
+            prior_precision_init, noise_std_init = tuple(hyperparameters_init)
         check_num_samples(num_samples)
         hidden_sizes = check_hidden_sizes(hidden_sizes)
         if not isinstance(subnet_size, int) or isinstance(subnet_size, bool) or subnet_size < 1:
@@ -269,14 +287,13 @@ class SubnetLaplace(BayesianWorldModel):
             raise ValueError(f"marglik_steps={marglik_steps!r}: expected a non-negative integer.")
         if not marglik_lr > 0:
             raise ValueError(f"marglik_lr={marglik_lr!r}: expected a positive learning rate.")
-        init = tuple(float(v) for v in marglik_init)
-        if len(init) != 2 or not all(math.isfinite(v) and v > 0 for v in init):
-            raise ValueError(f"marglik_init={tuple(marglik_init)!r}: expected (prior precision, noise std), both finite and > 0.")
-        carried = tuple(float(v) for v in hyperparameters_init)
-        if len(carried) != 2 or not all(math.isfinite(v) and v > 0 for v in carried):
-            raise ValueError(
-                f"hyperparameters_init={tuple(hyperparameters_init)!r}: expected (prior precision, noise std), both finite and > 0."
-            )
+        starts = {"marglik_prior_init": marglik_prior_init, "marglik_noise_init": marglik_noise_init,
+                  "prior_precision_init": prior_precision_init, "noise_std_init": noise_std_init}
+        for name, value in starts.items():
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r}: expected a finite float > 0.")
+        init = (float(marglik_prior_init), float(marglik_noise_init))
+        carried = (float(prior_precision_init), float(noise_std_init))
         if objective not in OBJECTIVES:
             raise ValueError(f"objective={objective!r}: expected one of {OBJECTIVES}.")
         grid = tuple(float(v) for v in prior_precision_grid)

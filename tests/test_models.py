@@ -384,3 +384,13 @@ def test_subnet_laplace_takes_the_config_keys_and_warns_on_the_tuple_spellings()
     keywords = set(inspect.signature(SubnetLaplace).parameters) | set(inspect.signature(SubnetLaplace.fit).parameters)
     section = {f.name for f in dataclasses.fields(LaplaceConfig)} - {"_target_", "kind", "init"}
     assert section - keywords == set()
+
+
+def test_a_models_repr_shows_the_options_that_decide_what_it_predicts():
+    laplace = SubnetLaplace(3, 1, hidden_sizes=(4,), subnet_size=5, predictive="linearized", noise_multiplier=5.0)
+    shown = repr(laplace).splitlines()[1]
+    assert "subnet_size=5" in shown and "predictive='linearized'" in shown and "noise_multiplier=5.0" in shown
+    laplace.predictive = "mc"
+    assert "predictive='mc'" in repr(laplace)  # what it is now, not what it was built with
+    assert repr(DeepEnsemble(3, 1, num_members=2, hidden_sizes=(4,))).splitlines()[1].strip() == "num_members=2,"
+    assert "in_keys=['observation', 'action']" in repr(laplace)  # TensorDictModuleBase's entries stay

@@ -165,6 +165,15 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     #: The training objectives the model supports (see :class:`~torchrl_bmbrl.objectives.WorldModelLoss`).
     objectives: tuple[str, ...] = ("nll",)
 
+    #: The options the repr shows before the networks and keys.
+    repr_options: tuple[str, ...] = ("num_samples",)
+
+    def __repr__(self) -> str:
+        # TensorDictModuleBase's repr shows the networks and keys only; the options (how many
+        # samples, which predictive, ...) decide what the model predicts, so they come first.
+        options = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.repr_options)
+        return super().__repr__().replace("(\n", f"(\n    {options},\n", 1)
+
     def __init__(
         self,
         observation_dim: int,

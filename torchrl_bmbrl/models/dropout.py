@@ -42,6 +42,8 @@ class MCDropout(BayesianWorldModel):
         (torch.Size([5, 8, 3]), True)
     """
 
+    repr_options = ("num_samples", "dropout_after")
+
     def __init__(
         self,
         observation_dim: int,

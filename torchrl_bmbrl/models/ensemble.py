@@ -42,6 +42,8 @@ class DeepEnsemble(BayesianWorldModel):
         torch.Size([5, 4, 3])
     """
 
+    repr_options = ("num_members",)
+
     def __init__(
         self,
         observation_dim: int,

@@ -214,6 +214,8 @@ class SubnetLaplace(BayesianWorldModel):
     """
 
     objectives = OBJECTIVES
+    repr_options = ("num_samples", "subnet_size", "subnet_selection", "prior_precision", "predictive", "noise",
+                    "noise_multiplier", "objective")
 
     def __init__(
         self,

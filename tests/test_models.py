@@ -394,3 +394,15 @@ def test_a_models_repr_shows_the_options_that_decide_what_it_predicts():
     assert "predictive='mc'" in repr(laplace)  # what it is now, not what it was built with
     assert repr(DeepEnsemble(3, 1, num_members=2, hidden_sizes=(4,))).splitlines()[1].strip() == "num_members=2,"
     assert "in_keys=['observation', 'action']" in repr(laplace)  # TensorDictModuleBase's entries stay
+
+
+def test_the_planner_and_the_imagined_env_show_their_settings():
+    from torchrl_bmbrl.envs import BayesianModelEnv
+    from torchrl_bmbrl.solvers import MPCPolicy
+
+    model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(4,))
+    policy = MPCPolicy(model, lambda s, a, s2: s2.sum(-1), horizon=5, candidates=8, elites=2, iterations=1, particles=2)
+    assert "horizon=5, candidates=8, iterations=1, elites=2, propagation='ts_inf', particles=2" in repr(policy).splitlines()[1]
+    env = BayesianModelEnv(model, torch.zeros(4, 3), batch_size=4, sampling="mean")
+    assert repr(env).splitlines()[1].strip() == "sampling='mean', batch_size=(4,), keep_predictions=True, precision='fp32'"
+    assert "batch_size=None" in repr(BayesianModelEnv(model, torch.zeros(4, 3), batch_size=None))

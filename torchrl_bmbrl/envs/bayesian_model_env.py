@@ -184,6 +184,11 @@ class BayesianModelEnv(ModelBasedEnvBase):
             device=self.device,
         )
 
+    def extra_repr(self) -> str:
+        """The settings nn.Module's repr shows beside the world model."""
+        return (f"sampling={self.sampling!r}, batch_size={tuple(self.batch_size) if self._batch_locked else None}, "
+                f"keep_predictions={self.keep_predictions}, precision={self.precision!r}")
+
     def set_start_states(self, start_states: torch.Tensor) -> None:
         """Replaces the pool of start states (e.g. after new real transitions arrived)."""
         obs_dim = self.world_model.observation_dim

@@ -439,6 +439,15 @@ class MPCPolicy(TensorDictModuleBase):
         """Forgets the warm start (the next call plans from a zero mean)."""
         self._mean = None
 
+    #: The settings the repr shows before the model.
+    repr_options = ("planner", "horizon", "candidates", "iterations", "elites", "propagation", "particles", "penalty",
+                    "uncertainty", "warm_start", "discount", "prior_candidates")
+
+    def __repr__(self) -> str:
+        # TensorDictModuleBase's repr shows the model and keys only; the settings decide the plans.
+        options = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.repr_options)
+        return super().__repr__().replace("(\n", f"(\n    {options},\n", 1)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         observation = tensordict.get(self.in_keys[0])
         batch = observation.shape[:-1]

@@ -1,7 +1,9 @@
 """Environments: the imagined MDP, real-env factory (with its non-finite action guard), tasks
-and their reward transform (real or imagined envs), observation noise, clips of real episodes."""
+and their reward transform (real or imagined envs), observation noise, simulator faults on
+demand, clips of real episodes."""
 
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
+from torchrl_bmbrl.envs.faults import InjectNonFinite
 from torchrl_bmbrl.envs.noise import ObservationNoise
 from torchrl_bmbrl.envs.real import FiniteActionGuard, list_envs, make_env, register_env
 from torchrl_bmbrl.envs.recording import RenderingVideoRecorder
@@ -10,6 +12,7 @@ from torchrl_bmbrl.envs.tasks import Task, TaskReward, get_task, list_tasks, reg
 __all__ = [
     "BayesianModelEnv",
     "FiniteActionGuard",
+    "InjectNonFinite",
     "ObservationNoise",
     "RenderingVideoRecorder",
     "Task",

@@ -31,7 +31,7 @@ OUT_OF_RANGE = {
                           "reactive_updates": -1, "update_schedule": "batch", "start_states": "random",
                           "sampling": "ts2", "moments_covariance": "low", "precision": "fp8"},
     schema.ExplorationConfig: {"mode": "passive", "steps": 0, "warmup_steps": -1, "replan_every": 0, "save_every": 0,
-                               "episode_length": 0, "observation_noise": -0.1, "deploy": "greedy",
+                               "episode_length": 0, "observation_noise": -0.1, "max_env_faults": -1, "deploy": "greedy",
                                "planner": "random"},
     schema.SolverConfig: {"kind": "dp"},
     schema.SACSolverConfig: {"penalty": -1.0},

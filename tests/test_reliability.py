@@ -27,7 +27,7 @@ from tiny import EVALUATION, EXPLORATION
 from torchrl_bmbrl.cli import main
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env, register_env
-from torchrl_bmbrl.pipelines.exploration import EnvironmentStepError, ExplorationRun
+from torchrl_bmbrl.pipelines.exploration import EnvironmentFaultLimitError, EnvironmentStepError, ExplorationRun
 from torchrl_bmbrl.seeding import stream_generator
 from torchrl_bmbrl.storage import run_files, run_lock, snapshot, transition_log
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, load_buffer, new_buffer, save_buffer, transitions
@@ -228,10 +228,9 @@ class FaultyCorridor(corridor.Corridor):
         return super().step(action)
 
 
-@pytest.mark.parametrize("mode, match", [("raise", "raised at step 12: RuntimeError"), ("nan", "non-finite .*observation.* at step 12")])
-def test_env_failure_mid_run_keeps_the_data(tmp_path, mode, match):
-    register_env("toy-faulty", lambda **kw: FaultyCorridor(13, mode), overwrite=True)
-    with pytest.raises(EnvironmentStepError, match=match):
+def test_env_failure_mid_run_keeps_the_data(tmp_path):
+    register_env("toy-faulty", lambda **kw: FaultyCorridor(13, "raise"), overwrite=True)
+    with pytest.raises(EnvironmentStepError, match="raised at step 12: RuntimeError"):
         ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
     log = TransitionLog.open(tmp_path)
     assert len(log) == 12 and torch.isfinite(log.read()["next", "observation"]).all()
@@ -239,6 +238,19 @@ def test_env_failure_mid_run_keeps_the_data(tmp_path, mode, match):
     with pytest.raises(EnvironmentStepError, match="at step 24"):
         ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
     assert len(TransitionLog.open(tmp_path)) == 24
+
+
+def test_a_nan_from_the_env_is_refused_and_max_env_faults_0_stops_at_the_first(tmp_path):
+    # (tests/test_repair.py runs the whole recovery; here the strictest maximum, on a gymnasium env.)
+    register_env("toy-faulty", lambda **kw: FaultyCorridor(13, "nan"), overwrite=True)
+    with pytest.raises(EnvironmentFaultLimitError, match=r"at 1 real step \(the last at step 12\), more than exploration.max_env_faults=0"):
+        ExplorationRun(config(tmp_path, 40, "env=toy-faulty", "exploration.max_env_faults=0")).run()
+    log = TransitionLog.open(tmp_path)
+    assert len(log) == 12 and torch.isfinite(log.read()["next", "observation"]).all()
+    # With the default maximum the same env's fault is refused and the run completes.
+    ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
+    assert torch.equal(TransitionLog.open(tmp_path).read()["step"], torch.arange(40))
+    assert read_rows(tmp_path / "exploration_metrics.csv")[-1]["env_faults"] == "2"  # 12, then 12 + 12 = 24
 
 
 

@@ -3,8 +3,11 @@
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
+import logging
+import math
 import pathlib
 import shutil
 
@@ -14,15 +17,17 @@ import torch
 from tests.tiny import EXPLORATION
 from torchrl_bmbrl.cli import main
 from torchrl_bmbrl.configs.recipes import load_config
+from torchrl_bmbrl.envs.faults import InjectNonFinite
 from torchrl_bmbrl.storage.repair import check_run_dir, repair_run_dir
+from torchrl_bmbrl.storage.results import read_rows
 from torchrl_bmbrl.storage.snapshot import read_snapshot
 from torchrl_bmbrl.storage.transition_log import DATA, HEADER, CorruptLogError, TransitionLog
 
 STEPS = 40
 
 
-def _config(run_dir: pathlib.Path):
-    return load_config("MAX", [f"run_dir={run_dir}", "progress=false", *EXPLORATION, f"exploration.steps={STEPS}"])
+def _config(run_dir: pathlib.Path, *extra: str):
+    return load_config("MAX", [f"run_dir={run_dir}", "progress=false", *EXPLORATION, f"exploration.steps={STEPS}", *extra])
 
 
 def _explore(run_dir: pathlib.Path):
@@ -174,3 +179,147 @@ def test_a_damaged_header_is_refused_naming_why(run):
     finding = next(f for f in repair_run_dir(run) if f.path == HEADER)
     assert finding.status == "refused" and "not a transition-log header" in finding.detail
     assert _hashes(run) == before
+
+
+# --- faults from the simulator -------------------------------------------------------------
+
+def _exploration_with_faults(run_dir: pathlib.Path, at_steps, *extra: str):
+    """The clean run's exploration, its real env returning a NaN observation at its ``at_steps``-th steps."""
+    from torchrl_bmbrl.pipelines.exploration import ExplorationRun
+
+    run = ExplorationRun(_config(run_dir, *extra))
+    run.env.append_transform(InjectNonFinite(at_steps))
+    return run
+
+
+def _numbers(value):
+    if isinstance(value, dict):
+        for v in value.values():
+            yield from _numbers(v)
+    elif isinstance(value, list):
+        for v in value:
+            yield from _numbers(v)
+    elif isinstance(value, float):
+        yield value
+
+
+def _non_finite_in(run_dir: pathlib.Path) -> set[str]:
+    """Every file of a run dir read as the library reads it; the files (a CSV's columns) that hold
+    a non-finite number.
+
+    A file of a kind it does not know fails the test: a new file must be checked too.
+    """
+    import yaml
+
+    def tensors_bad(data) -> bool:
+        return any(v.is_floating_point() and not torch.isfinite(v).all() for v in data.values(True, True))
+
+    found = set()
+    for path in sorted(p for p in run_dir.rglob("*") if p.is_file()):
+        name = str(path.relative_to(run_dir))
+        if name == DATA:
+            bad = tensors_bad(TransitionLog.open(run_dir, repair=False).read())
+        elif name.startswith("buffer/"):
+            continue  # read whole below
+        elif name == "checkpoint.pt":
+            saved = torch.load(path, weights_only=True)
+            stack, bad = [saved], False
+            while stack:
+                item = stack.pop()
+                if isinstance(item, dict):
+                    stack.extend(item.values())
+                elif isinstance(item, torch.Tensor):
+                    bad |= item.is_floating_point() and not bool(torch.isfinite(item).all())
+        elif name.endswith(".csv"):
+            for row in csv.DictReader(path.open(newline="")):
+                for column, cell in row.items():
+                    try:
+                        number = float(cell)
+                    except (TypeError, ValueError):
+                        continue  # text: a name, or the fault's description ("next.observation[0]=nan")
+                    if not math.isfinite(number):
+                        found.add(f"{name}:{column}")
+            bad = False
+        elif name.endswith(".json") or name == "run.lock":
+            text = path.read_text()
+            bad = bool(text) and not all(math.isfinite(x) for x in _numbers(json.loads(text)))
+        elif name == "config.yaml":
+            bad = not all(math.isfinite(x) for x in _numbers(yaml.safe_load(path.read_text())))
+        else:
+            raise AssertionError(f"{name}: a file this check does not read")
+        if bad:
+            found.add(name)
+    if (run_dir / "buffer").exists() and tensors_bad(read_snapshot(run_dir / "buffer")):
+        found.add("buffer")
+    return found
+
+
+#: What the clean run writes as NaN itself: the shrinkage of a Laplace posterior, which an ensemble has not.
+CLEAN_NAN = {"exploration_metrics.csv:posterior_shrinkage"}
+
+
+def test_the_non_finite_check_reads_every_file(clean, run):
+    assert _non_finite_in(run) == CLEAN_NAN
+    path = run / "exploration_metrics.csv"
+    path.write_text(path.read_text() + "50,50,inf\n")
+    torch.save({"step": 30, "trainer": {"planning": {"model": {"w": torch.tensor([0.0, float("nan")])}}}}, run / "checkpoint.pt")
+    assert _non_finite_in(run) == CLEAN_NAN | {"exploration_metrics.csv:cells", "checkpoint.pt"}
+
+
+FAULT = 25  # past the warm-up (refits at 20 and 30), between two snapshots
+
+
+def test_an_env_that_returns_nan_loses_nothing_the_step_is_refused_and_the_run_completes(clean, tmp_path, caplog):
+    run_dir = tmp_path / "nan"
+    run = _exploration_with_faults(run_dir, [FAULT])
+    with caplog.at_level(logging.WARNING, logger="torchrl_bmbrl.pipelines.exploration"):
+        run.run()
+    assert run.env.transform[-1].injected == [FAULT]
+    log = TransitionLog.open(run_dir).read()
+    # The full step count, with no gap and nothing of the refused step.
+    assert torch.equal(log["step"], torch.arange(STEPS))
+    assert torch.equal(log["observation"][:FAULT], _observations(clean)[:FAULT])
+    # The refused step ended the episode: the next transition starts from a reset, not where the last one ended.
+    continues = (log["observation"][1:] == log["next", "observation"][:-1]).all(-1)
+    assert continues.tolist() == [k + 1 != FAULT for k in range(STEPS - 1)]
+    assert not torch.equal(log["observation"][FAULT], _observations(clean)[FAULT])
+    assert _non_finite_in(run_dir) == CLEAN_NAN  # the env's NaN is in no file
+    # Counted where the run's health is read: each snapshot counts the faults before it.
+    rows = {int(r["step"]): r["env_faults"] for r in read_rows(run_dir / "exploration_metrics.csv")}
+    assert rows == {10: "0", 20: "0", 30: "1", 40: "1"}
+    faults = read_rows(run_dir / "env_faults.csv")
+    assert [(r["step"], r["fault"]) for r in faults] == [(str(FAULT), "1")]
+    assert faults[0]["entries"].startswith("next.observation[0]=nan")
+    warnings = [r.getMessage() for r in caplog.records if "refused" in r.getMessage()]
+    assert len(warnings) == 1
+    assert f"step {FAULT}: " in warnings[0] and "next.observation[0]=nan" in warnings[0]
+    assert "fault 1 of at most 10" in warnings[0]
+    assert {f.status for f in check_run_dir(run_dir)} == {"ok"}
+
+
+def test_more_env_faults_than_the_maximum_stop_the_run_and_a_larger_maximum_resumes(clean, tmp_path, capsys):
+    from torchrl_bmbrl.pipelines.exploration import EnvironmentFaultLimitError
+
+    run_dir = tmp_path / "faults"
+    with pytest.raises(ValueError, match=r"exploration.max_env_faults=-1: expected a non-negative number"):
+        _config(run_dir, "exploration.max_env_faults=-1")
+    # The env's steps 5 and 8 fail: log steps 5 and 7 (its step 5 was refused, so its 8th is the log's 7th).
+    with pytest.raises(EnvironmentFaultLimitError, match=r"at 2 real steps \(the last at step 7\), more than "
+                       r"exploration.max_env_faults=1.*7 good transitions.*max_env_faults=2 or more to resume"):
+        _exploration_with_faults(run_dir, [5, 8], "exploration.max_env_faults=1").run()
+    kept = (run_dir / DATA).read_bytes()
+    assert len(TransitionLog.open(run_dir)) == 7
+    assert torch.equal(_observations(run_dir)[:5], _observations(clean)[:5])
+    # The same command stops again at once (exit 1, the data intact), changing nothing.
+    command = ["explore", "MAX", f"run_dir={run_dir}", "progress=false", *EXPLORATION, f"exploration.steps={STEPS}"]
+    assert main([*command, "exploration.max_env_faults=1"]) == 1
+    assert "more than exploration.max_env_faults=1" in capsys.readouterr().err
+    assert (run_dir / DATA).read_bytes() == kept
+    # A larger maximum resumes from the last good transition and completes the run.
+    assert main([*command, "exploration.max_env_faults=2"]) == 0
+    log = TransitionLog.open(run_dir)
+    assert torch.equal(log.read()["step"], torch.arange(STEPS))
+    assert (run_dir / DATA).read_bytes()[: len(kept)] == kept
+    assert [r["step"] for r in read_rows(run_dir / "env_faults.csv")] == ["5", "7"]
+    assert read_rows(run_dir / "exploration_metrics.csv")[-1]["env_faults"] == "2"
+    assert _non_finite_in(run_dir) == CLEAN_NAN  # the env's NaN is in no file

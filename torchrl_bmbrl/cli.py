@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
 
         logging.getLogger("torchrl").setLevel(logging.WARNING)
 
-    from torchrl_bmbrl.pipelines.exploration import EnvironmentStepError
+    from torchrl_bmbrl.pipelines.exploration import EnvironmentFaultLimitError, EnvironmentStepError
     from torchrl_bmbrl.storage.run_files import RunWriteError
     from torchrl_bmbrl.storage.run_lock import RunDirLockedError
 
@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, RunDirLockedError) as err:  # bad config, data or run dir, or a dir in use
         print(f"bmbrl: error: {err}", file=sys.stderr)
         return 2
-    except (EnvironmentStepError, RunWriteError) as err:  # the data so far is intact: rerun to resume
+    except (EnvironmentStepError, EnvironmentFaultLimitError, RunWriteError) as err:  # the data so far is intact: rerun to resume
         print(f"bmbrl: error: {err}", file=sys.stderr)
         return 1
     return 0

@@ -295,6 +295,10 @@ class ExplorationConfig(Checked):
     episode_length: int = 100
     observation_noise: float = 0.02
     fsync: bool = False  # also survive a power cut (each real step waits for the disk)
+    # Real steps that may return a non-finite observation or reward (a simulator that blew up):
+    # each is refused before it is logged, and the episode starts again from a reset. One more
+    # stops the run with EnvironmentFaultLimitError (docs/reliability.md).
+    max_env_faults: int = 10
     # The real env's actions: the policy's deterministic mean (the authors') or samples of it.
     deploy: str = "deterministic"
     model: ModelConfig = dataclasses.field(default_factory=AnyModelConfig)
@@ -316,6 +320,7 @@ class ExplorationConfig(Checked):
         check_positive(self, "replan_every", "save_every", "episode_length")
         check_choice(self, "deploy", ("deterministic", "stochastic"))
         check_non_negative(self, "observation_noise", what="a non-negative std")
+        check_non_negative(self, "max_env_faults", what="a non-negative number of refused real steps (0: the first one stops the run)")
         if self.utility.name == "prediction_error" and self.mode == "active":
             bad("mode", self.mode, "'reactive' for the prediction_error utility (it needs the true next state)")
         check_choice(self, "planner", ("sac", "mpc"))

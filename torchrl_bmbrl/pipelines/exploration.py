@@ -31,8 +31,16 @@ from torchrl_bmbrl.seeding import stream_generator, stream_seed
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
 from torchrl_bmbrl.storage.loggers import make_logger
-from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, METRICS_CSV, rename_legacy_tasks, write_metrics_row
-from torchrl_bmbrl.storage.run_files import save_tensors, write_text
+from torchrl_bmbrl.storage.results import (
+    FAULT_FIELDS,
+    FAULTS_CSV,
+    HYPERPARAMETERS_CSV,
+    METRICS_CSV,
+    read_rows,
+    rename_legacy_tasks,
+    write_metrics_row,
+)
+from torchrl_bmbrl.storage.run_files import save_tensors, write_csv, write_text
 from torchrl_bmbrl.storage.run_lock import locked_run_dir
 from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
 from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, PlanningState
@@ -42,6 +50,40 @@ logger = logging.getLogger(__name__)
 
 class EnvironmentStepError(RuntimeError):
     """The real environment failed during a step; the collected data is intact."""
+
+
+class NonFiniteStepError(EnvironmentStepError):
+    """The real env returned a non-finite observation or reward; nothing of the step was written.
+
+    :class:`ExplorationRun` refuses such a step and goes on from a reset
+    (``exploration.max_env_faults``); a trainer of your own that uses :class:`RunDirRecorder`
+    gets it from :meth:`RunDirRecorder.check`.
+
+    Args:
+        message: what happened, where the data is.
+
+    Keyword Args:
+        step: the log index the transition would have had.
+        entries: the offending entries and values, e.g. ``["next.observation[3]=nan"]``.
+
+    Example:
+        >>> err = NonFiniteStepError("...", step=300, entries=["next.reward=nan"])
+        >>> err.step, err.entries
+        (300, ['next.reward=nan'])
+    """
+
+    def __init__(self, message: str, *, step: int, entries: list[str]):
+        super().__init__(message)
+        self.step, self.entries = int(step), list(entries)
+
+
+class EnvironmentFaultLimitError(RuntimeError):
+    """More real steps returned non-finite values than ``exploration.max_env_faults`` allows.
+
+    Every good transition is in the log and each refused step in ``env_faults.csv``; the same
+    command with a larger ``exploration.max_env_faults`` resumes the run. (Not an
+    :class:`EnvironmentStepError`: a sweep retries those, and a retry would stop the same way.)
+    """
 
 
 def _resumable_part(cfg) -> dict:
@@ -60,6 +102,8 @@ def _resumable_part(cfg) -> dict:
     part["model"] = {k: v for k, v in part["model"].items() if k in kind_fields(part["model"]["kind"])}
     part.pop("steps")
     part.pop("save_every")
+    # How many faulty steps a run tolerates is not part of what it explores: raising it resumes.
+    part.pop("max_env_faults", None)
     return part
 
 
@@ -97,6 +141,14 @@ class ExplorationRun:
     snapshot is saved to ``<run_dir>/buffer`` every ``save_every`` steps and at the end
     (:class:`RunDirRecorder`). A run restarted on the same ``run_dir`` (after a kill, or with a
     larger ``exploration.steps``) resumes from the log's last transition.
+
+    A real step that returns a non-finite observation or reward (a simulator that blew up) is
+    refused before it reaches the log, the model or the policy: a warning names its step and
+    entries, ``env_faults.csv`` keeps a row of it, the episode ends and the run goes on from a
+    reset of the env, as a resumed run would from that step (re-seeded from ``(seed, step,
+    faults so far)``, so that a retry does not replay the same fault). The
+    ``exploration_metrics.csv`` rows count the faults (``env_faults``). One fault more than
+    ``exploration.max_env_faults`` stops the run with :class:`EnvironmentFaultLimitError`.
 
     Args:
         cfg: a validated :class:`~torchrl_bmbrl.configs.schema.RunConfig`.
@@ -153,8 +205,11 @@ class ExplorationRun:
             The buffer of real transitions.
 
         Raises:
-            EnvironmentStepError: the real env raised or returned non-finite values; every
-                transition before it is in the log, nothing of the failed step is.
+            EnvironmentStepError: the real env raised; every transition before it is in the
+                log, nothing of the failed step is.
+            EnvironmentFaultLimitError: more real steps returned non-finite values than
+                ``exploration.max_env_faults`` allows (each was refused; the log holds every
+                good transition; the same command with a larger maximum resumes).
             RunDirLockedError: another process or thread runs in this run dir (the lock is
                 re-entrant: a recipe holding it already may call this).
         """
@@ -167,19 +222,61 @@ class ExplorationRun:
         cfg, ex = self.cfg, self.cfg.exploration
         self._check_config()
         step = self.recorder.open(make_logger(cfg, self.run_dir, "explore"))
-        self.env.set_seed(stream_seed(cfg.seed, "real_env", step))  # a resumed run reseeds where it stopped
         try:
-            if step < ex.steps:
+            self._check_fault_limit(step)
+            self.env.set_seed(self._env_seed(step))  # a resumed run reseeds where it stopped
+            if step >= ex.steps:
+                if self.recorder.saved_step() < step:
+                    # Every step is logged, but the last save was cut short (a kill, a full disk).
+                    self.recorder.save(step, self.recorder.saved_timings())
+            while step < ex.steps:
+                timings = dict(self.trainer.timings) if self.trainer is not None else None
                 self.trainer = self.make_trainer(step)
-                self._train(self.trainer, step)
-                step = ex.steps
-            elif self.recorder.saved_step() < step:
-                # Every step is logged, but the last save was cut short (a kill, a full disk).
-                self.recorder.save(step, self.recorder.saved_timings())
+                if timings is not None:  # the same run goes on: its time so far, not the checkpoint's
+                    self.trainer.timings.update(timings)
+                try:
+                    self._train(self.trainer, step)
+                    step = ex.steps
+                except NonFiniteStepError as fault:
+                    step = self._refuse(fault)
         finally:
             self.recorder.close()
+            self.env.close(raise_if_closed=False)
         self.recorder.metrics.log_scalar("explore/steps", step, step)
         return self.buffer
+
+    def _env_seed(self, step: int) -> int:
+        # After a refused step the env restarts where a resumed run would, but not from the
+        # reset that led to the fault (a fault right after it would recur forever): the count
+        # of faults so far picks another. A run without faults draws what it always drew.
+        return stream_seed(self.cfg.seed, "real_env", step, len(self.recorder.fault_steps))
+
+    def _refuse(self, fault: NonFiniteStepError) -> int:
+        """Counts a refused step, stops past the maximum, and resets the env: the next trainer
+        starts a new episode at the step the log has reached (the refused one's)."""
+        step = len(self.recorder.buffer)  # what the log holds: the refused step added nothing
+        count = self.recorder.refuse(step, fault.entries)
+        limit = self.cfg.exploration.max_env_faults
+        logger.warning(
+            "step %d: the real env %r returned non-finite values (%s); the step was refused (nothing of it is in "
+            "the log), the episode ends and the run goes on from a reset. Env fault %d of at most %d "
+            "(exploration.max_env_faults; %s).", step, self.cfg.env, ", ".join(fault.entries), count, limit,
+            self.run_dir / FAULTS_CSV,
+        )
+        self._check_fault_limit(step)
+        self.env.set_seed(self._env_seed(step))
+        return step
+
+    def _check_fault_limit(self, step: int) -> None:
+        count, limit = len(self.recorder.fault_steps), self.cfg.exploration.max_env_faults
+        if count > limit:
+            raise EnvironmentFaultLimitError(
+                f"The real env {self.cfg.env!r} returned non-finite values at {count} real step{'s' * (count != 1)} (the last at step "
+                f"{self.recorder.fault_steps[-1]}), more than exploration.max_env_faults={limit}. Each was refused "
+                f"({self.run_dir / FAULTS_CSV}); the {step} good transitions are in {self.run_dir / 'transitions.bin'}. "
+                f"Check the simulator, then rerun the same command with exploration.max_env_faults={count} or more "
+                "to resume."
+            )
 
     @property
     def timings(self) -> dict[str, float]:
@@ -199,6 +296,7 @@ class ExplorationRun:
             self.env, self.state, solver=self.solver, recorder=self.recorder, start_step=start_step, total_steps=ex.steps,
             warmup_steps=ex.warmup_steps, replan_every=ex.replan_every, save_every=ex.save_every, seed=cfg.seed,
             deterministic=ex.deploy == "deterministic", device=self.device, progress=cfg.progress,
+            close_env=False,  # the run closes it: after a refused step the next trainer resets it
         )
         if self.state is not None and start_step >= ex.warmup_steps:
             self.recorder.restore(trainer, self.state, device=self.device)
@@ -227,6 +325,8 @@ class RunDirRecorder:
     a kill) and then to a replay buffer; :meth:`save` writes the buffer's snapshot
     (``buffer``), a row of ``exploration_metrics.csv`` and, last, ``exploration.json``;
     :meth:`checkpoint` writes ``checkpoint.pt`` (tensors only), which :meth:`restore` reads.
+    :meth:`check` refuses a transition with a non-finite value before any of it is written,
+    and :meth:`refuse` keeps a row of it in ``env_faults.csv``.
 
     Args:
         run_dir: the run dir.
@@ -247,6 +347,9 @@ class RunDirRecorder:
         self.metrics = None
         self.refitted_at: int | None = None
         self.warned_prior_like = False
+        self.faults_path = self.run_dir / FAULTS_CSV
+        #: The log index of each refused step so far (``env_faults.csv``), in order.
+        self.fault_steps: list[int] = []
 
     def open(self, metrics) -> int:
         """Reads the run dir's log into the buffer; returns the number of real steps it holds."""
@@ -265,20 +368,38 @@ class RunDirRecorder:
             logger.info("Resuming exploration from %s at step %d", self.run_dir / "transitions.bin", len(self.log))
         else:
             self.log = None  # created from the first transition, which fixes the layout
+        self.fault_steps = [s for s in (_step_of(r) for r in self._fault_rows()) if s is not None]
         return len(self.buffer)
+
+    def _fault_rows(self) -> list[dict]:
+        # Rows of steps the log does not reach (a log cut back by hand) are not this run's.
+        return [r for r in read_rows(self.faults_path) if (s := _step_of(r)) is not None and s <= len(self.buffer)]
 
     def close(self) -> None:
         if self.log is not None:
             self.log.close()
 
     def check(self, transition: TensorDictBase, step: int) -> None:
-        """Raises :class:`EnvironmentStepError` on non-finite values, before anything is written."""
-        bad = [k for k in TRANSITION_KEYS if not torch.isfinite(transition.get(k).float()).all()]
+        """Raises :class:`NonFiniteStepError` on non-finite values (named as
+        :func:`non_finite_entries` names them), before anything is written."""
+        bad = non_finite_entries(transition)
         if bad:
-            raise EnvironmentStepError(
-                f"The real env {self.cfg.env!r} returned non-finite {bad} at step {step}; nothing of that step "
-                f"was written. The {step} transitions before it are in {self.run_dir / 'transitions.bin'}."
+            raise NonFiniteStepError(
+                f"The real env {self.cfg.env!r} returned non-finite values at step {step} ({', '.join(bad)}); nothing "
+                f"of that step was written. The {step} transitions before it are in {self.run_dir / 'transitions.bin'}.",
+                step=step, entries=bad,
             )
+
+    def refuse(self, step: int, entries: list[str]) -> int:
+        """Keeps a row of a refused step (the log index it would have had, its offending
+        entries) in ``env_faults.csv``; returns the run's count of refused steps."""
+        self.fault_steps.append(int(step))
+        rows = [*self._fault_rows(), {"step": step, "fault": len(self.fault_steps), "entries": "; ".join(entries)}]
+        # Rewritten whole (a handful of rows), so that a row of a step past the log never stays.
+        write_csv(self.faults_path, rows, fields=FAULT_FIELDS)
+        if self.metrics is not None:
+            self.metrics.log_scalar("explore/env_faults", len(self.fault_steps), step)
+        return len(self.fault_steps)
 
     def record(self, transition: TensorDictBase) -> None:
         """Appends one real transition: to the log first (it then survives a kill), then to the buffer."""
@@ -378,6 +499,8 @@ class RunDirRecorder:
         """Saves the buffer's snapshot, the exploration metrics and ``exploration.json``."""
         save_buffer(self.buffer, self.snapshot_path)
         quality = exploration_metrics(self.cfg.env, transitions(self.buffer, step))
+        # The steps refused before this one (a refused step happens before its log index is filled).
+        quality["env_faults"] = sum(s < step for s in self.fault_steps)
         write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **quality}, merge=True, trailing=HEALTH_FIELDS)
         # Last: a save is complete once exploration.json has its step.
         write_text(self.state_path, json.dumps({"step": step, "timings": timings}))
@@ -385,3 +508,37 @@ class RunDirRecorder:
             for name, value in quality.items():
                 self.metrics.log_scalar(f"explore/{name}", value, step)
         logger.info("Saved a snapshot of %d transitions to %s (%s)", step, self.snapshot_path, quality)
+
+
+def non_finite_entries(transition: TensorDictBase, *, limit: int = 8) -> list[str]:
+    """The non-finite values of a real transition's kept entries, as ``name[index]=value``.
+
+    Keyword Args:
+        limit: at most this many elements named per entry (then ``... (k in all)``).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> step = TensorDict({"observation": torch.zeros(3), ("next", "reward"): torch.tensor([float("inf")])}, [])
+        >>> non_finite_entries(step)
+        ['next.reward[0]=inf']
+    """
+    out = []
+    for key in TRANSITION_KEYS:
+        value = transition.get(key, None)
+        if value is None or not value.is_floating_point():
+            continue
+        bad = (~torch.isfinite(value)).reshape(-1).nonzero().reshape(-1).tolist()
+        if not bad:
+            continue
+        name = ".".join(key) if isinstance(key, tuple) else key
+        flat = value.reshape(-1)
+        named = ", ".join(f"{name}[{i}]={flat[i].item()}" for i in bad[:limit])
+        out.append(named + (f" ... ({len(bad)} in all)" if len(bad) > limit else ""))
+    return out
+
+
+def _step_of(row: dict) -> int | None:
+    try:
+        return int(row["step"])
+    except (KeyError, TypeError, ValueError):
+        return None

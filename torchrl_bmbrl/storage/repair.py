@@ -54,7 +54,7 @@ from torchrl_bmbrl.storage.transition_log import DATA, HEADER, CorruptLogError, 
 logger = logging.getLogger(__name__)
 
 #: The result CSVs whose rows belong to a step of the log.
-STEP_CSVS = ("evaluation.csv", "summary.csv", "exploration_metrics.csv", "model_hyperparameters.csv")
+STEP_CSVS = ("evaluation.csv", "summary.csv", "exploration_metrics.csv", "model_hyperparameters.csv", "env_faults.csv")
 
 
 @dataclasses.dataclass

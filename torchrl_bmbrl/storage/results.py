@@ -5,7 +5,9 @@ return``), appended as episodes finish, so an interrupted evaluation resumes;
 ``summary.csv`` aggregates it per (method, task, step); ``exploration_metrics.csv`` has one row
 per exploration snapshot and per refit (coverage, and the model's health figures,
 :mod:`torchrl_bmbrl.metrics.health`); ``model_hyperparameters.csv`` one row per refit of a Laplace model
-(the ``prior_precision`` and ``noise_std`` it carries on, :func:`carried_hyperparameters`).
+(the ``prior_precision`` and ``noise_std`` it carries on, :func:`carried_hyperparameters`);
+``env_faults.csv`` one row per real step the exploration refused because the env returned a
+non-finite value (``step, fault, entries``).
 
 Example:
     >>> rows = [{"method": "m", "task": "t", "step": 10, "episode": k, "return": r}
@@ -29,8 +31,8 @@ from torchrl_bmbrl.storage.run_files import append_text, write_csv, write_text
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "CSV_FIELDS", "HYPERPARAMETERS_CSV", "METRICS_CSV", "append_rows", "carried_hyperparameters", "format_table", "read_rows",
-    "rename_legacy_tasks", "summarize", "write_metrics_row", "write_summary",
+    "CSV_FIELDS", "FAULTS_CSV", "FAULT_FIELDS", "HYPERPARAMETERS_CSV", "METRICS_CSV", "append_rows", "carried_hyperparameters",
+    "format_table", "read_rows", "rename_legacy_tasks", "summarize", "write_metrics_row", "write_summary",
 ]
 
 CSV_FIELDS = ("step", "method", "task", "episode", "return")
@@ -38,6 +40,11 @@ CSV_FIELDS = ("step", "method", "task", "episode", "return")
 HYPERPARAMETERS_CSV = "model_hyperparameters.csv"
 #: Per snapshot and per refit of an exploration: coverage and the model's health figures.
 METRICS_CSV = "exploration_metrics.csv"
+#: Per real step an exploration refused (the env returned a non-finite observation or reward).
+FAULTS_CSV = "env_faults.csv"
+#: Its columns: the log index the step would have had, the run's count of faults with it, and
+#: the offending entries (``next.observation[3]=nan``).
+FAULT_FIELDS = ("step", "fault", "entries")
 
 
 def append_rows(path: pathlib.Path, rows: list[dict], *, fields: Sequence[str] = CSV_FIELDS) -> None:

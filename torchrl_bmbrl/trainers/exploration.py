@@ -86,7 +86,9 @@ class ExplorationRecorder(Protocol):
     :class:`~torchrl_bmbrl.pipelines.exploration.RunDirRecorder`)."""
 
     def check(self, transition: TensorDictBase, step: int) -> None:
-        """Raises before anything of a bad transition is written."""
+        """Raises before anything of a bad transition is written (a non-finite value:
+        :class:`~torchrl_bmbrl.pipelines.exploration.NonFiniteStepError`, which the run
+        refuses and goes on from a reset)."""
 
     def record(self, transition: TensorDictBase) -> None:
         """Keeps one real transition (durably, before the next step)."""
@@ -106,6 +108,14 @@ class ExplorationRecorder(Protocol):
 
     def save(self, step: int, timings: dict) -> None:
         """Saves what the run has at ``step`` (snapshots, metrics)."""
+
+
+class _EnvOwnedElsewhere(Collector):
+    """A collector that leaves its env open when it shuts down (``Trainer.train`` shuts its
+    collector down however it ends): the env's owner closes it."""
+
+    def shutdown(self, timeout: float | None = None, close_env: bool = False, raise_on_error: bool = True) -> None:
+        super().shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
 
 
 class ExplorationTrainer(Trainer):
@@ -134,6 +144,9 @@ class ExplorationTrainer(Trainer):
         deterministic: act with the agent's deterministic policy (the authors') or sample it.
         device: where the policy runs.
         progress: show TorchRL's progress bar.
+        close_env: close ``env`` when the training ends (TorchRL's collectors do). ``False``
+            leaves it open to its owner, which can go on with another trainer on it: a run that
+            refuses a faulty step resets the same env and goes on.
 
     Attributes:
         phase: where the loop is, ``"env"`` (stepping the real env), ``"plan"`` or ``"hooks"``:
@@ -143,7 +156,8 @@ class ExplorationTrainer(Trainer):
 
     def __init__(self, env, state: PlanningState | None, *, solver, recorder: ExplorationRecorder, start_step: int,
                  total_steps: int, warmup_steps: int, replan_every: int, save_every: int, seed: int,
-                 deterministic: bool = True, device: str | torch.device = "cpu", progress: bool = False):
+                 deterministic: bool = True, device: str | torch.device = "cpu", progress: bool = False,
+                 close_env: bool = True):
         device = torch.device(device)
         remaining = total_steps - start_step
         self.solver, self.recorder, self.action_spec = solver, recorder, env.action_spec
@@ -158,7 +172,7 @@ class ExplorationTrainer(Trainer):
                 seed=seed, start_step=start_step,
             )
         self.start_step, self.planning_state, self.policy = start_step, state, policy
-        collector = Collector(
+        collector = (Collector if close_env else _EnvOwnedElsewhere)(
             env, policy, frames_per_batch=1, total_frames=remaining, policy_device=device, env_device=env.device,
             storing_device="cpu", track_traj_ids=False, trust_policy=True, auto_register_policy_transforms=False,
             # Without preallocated buffers the collector takes the policy's out_keys as they are,

@@ -289,10 +289,10 @@ def test_an_env_that_returns_nan_loses_nothing_the_step_is_refused_and_the_run_c
     assert rows == {10: "0", 20: "0", 30: "1", 40: "1"}
     faults = read_rows(run_dir / "env_faults.csv")
     assert [(r["step"], r["fault"]) for r in faults] == [(str(FAULT), "1")]
-    assert faults[0]["entries"].startswith("next.observation[0]=nan")
+    assert faults[0]["entries"] == "next.observation[:]=nan"  # every element of the 19
     warnings = [r.getMessage() for r in caplog.records if "refused" in r.getMessage()]
     assert len(warnings) == 1
-    assert f"step {FAULT}: " in warnings[0] and "next.observation[0]=nan" in warnings[0]
+    assert f"step {FAULT}: " in warnings[0] and "next.observation[:]=nan" in warnings[0]
     assert "fault 1 of at most 10" in warnings[0]
     assert {f.status for f in check_run_dir(run_dir)} == {"ok"}
 

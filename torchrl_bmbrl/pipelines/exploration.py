@@ -368,7 +368,7 @@ class RunDirRecorder:
             logger.info("Resuming exploration from %s at step %d", self.run_dir / "transitions.bin", len(self.log))
         else:
             self.log = None  # created from the first transition, which fixes the layout
-        self.fault_steps = [s for s in (_step_of(r) for r in self._fault_rows()) if s is not None]
+        self.fault_steps = [int(r["step"]) for r in self._fault_rows()]
         return len(self.buffer)
 
     def _fault_rows(self) -> list[dict]:
@@ -511,16 +511,19 @@ class RunDirRecorder:
 
 
 def non_finite_entries(transition: TensorDictBase, *, limit: int = 8) -> list[str]:
-    """The non-finite values of a real transition's kept entries, as ``name[index]=value``.
+    """The non-finite values of a real transition's kept entries, as ``name[index]=value``
+    (``name[:]=value`` when every element of an entry is that value: a simulator that blew up).
 
     Keyword Args:
         limit: at most this many elements named per entry (then ``... (k in all)``).
 
     Example:
         >>> from tensordict import TensorDict
-        >>> step = TensorDict({"observation": torch.zeros(3), ("next", "reward"): torch.tensor([float("inf")])}, [])
+        >>> nan, inf = float("nan"), float("inf")
+        >>> step = TensorDict({"observation": torch.tensor([0.0, nan, inf]), ("next", "observation"): torch.full((3,), nan),
+        ...                    ("next", "reward"): torch.tensor([inf])}, [])
         >>> non_finite_entries(step)
-        ['next.reward[0]=inf']
+        ['observation[1]=nan, observation[2]=inf', 'next.observation[:]=nan', 'next.reward[0]=inf']
     """
     out = []
     for key in TRANSITION_KEYS:
@@ -532,6 +535,10 @@ def non_finite_entries(transition: TensorDictBase, *, limit: int = 8) -> list[st
             continue
         name = ".".join(key) if isinstance(key, tuple) else key
         flat = value.reshape(-1)
+        values = {str(flat[i].item()) for i in bad}
+        if len(bad) == len(flat) > 1 and len(values) == 1:
+            out.append(f"{name}[:]={values.pop()}")
+            continue
         named = ", ".join(f"{name}[{i}]={flat[i].item()}" for i in bad[:limit])
         out.append(named + (f" ... ({len(bad)} in all)" if len(bad) > limit else ""))
     return out

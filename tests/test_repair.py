@@ -172,12 +172,50 @@ def test_a_config_that_does_not_parse_or_names_another_env_is_refused(run, capsy
     assert finding.status == "refused" and "env='Pendulum-v1'" in finding.detail and "the keys that differ are env" in finding.action
 
 
-def test_a_damaged_header_is_refused_naming_why(run):
+@pytest.mark.parametrize("damage", ["flipped byte", "torn"])
+def test_a_damaged_header_is_rebuilt_from_the_snapshot_and_the_run_completes(clean, run, damage, capsys):
+    header = run / HEADER
+    original = header.read_text()
+    if damage == "torn":
+        header.write_text(original[:-5])
+    else:
+        _flip(header, original.index('"fields"') + 2)  # "fields" -> "vields": the layout is lost
+    with pytest.raises(CorruptLogError, match="not a transition-log header"):
+        _explore(run)
+    assert main(["repair", str(run), "--apply"]) == 0
+    assert "rebuilt it from the buffer snapshot's layout" in capsys.readouterr().out
+    assert header.read_text() == original  # the same layout and meta, byte for byte
+    assert (run / (HEADER + ".damaged")).exists()
+    assert len(TransitionLog.open(run)) == STEPS and torch.equal(_observations(run), _observations(clean))
+    assert {f.status for f in check_run_dir(run)} == {"ok"}
+
+
+def test_a_damaged_header_without_a_snapshot_to_match_is_refused_naming_why(run):
     header = run / HEADER
     header.write_text(header.read_text()[:-5])
+    shutil.rmtree(run / "buffer")
     before = _hashes(run)
     finding = next(f for f in repair_run_dir(run) if f.path == HEADER)
     assert finding.status == "refused" and "not a transition-log header" in finding.detail
+    assert "without a readable buffer snapshot" in finding.detail
+    assert _hashes(run) == before
+
+
+def test_a_snapshot_that_does_not_match_the_records_rebuilds_nothing(run):
+    # A snapshot of another run's transitions: the layout would fit, the records are not its.
+    header = run / HEADER
+    header.write_text(header.read_text()[:-5])
+    other = read_snapshot(run / "buffer")
+    other["observation"] += 1.0
+    from torchrl_bmbrl.storage.buffers import new_buffer, save_buffer
+
+    buffer = new_buffer(len(other))
+    buffer.extend(other.exclude("index"))
+    shutil.rmtree(run / "buffer")
+    save_buffer(buffer, run / "buffer")
+    before = _hashes(run)
+    finding = next(f for f in repair_run_dir(run) if f.path == HEADER)
+    assert finding.status == "refused" and "do not match the buffer snapshot" in finding.detail
     assert _hashes(run) == before
 
 

@@ -144,8 +144,10 @@ class _Plan:
         try:
             log, torn, bad = TransitionLog.inspect(self.run_dir)
         except CorruptLogError as err:
-            self.add(HEADER, "refused", f"{err}", "none: the header holds the records' layout; restore it from a copy")
-            return
+            rebuilt = self._rebuilt_header(err)
+            if rebuilt is None:
+                return
+            log, torn, bad = rebuilt
         self.meta = log.meta
         size, whole = log.record_size, len(log)
         if bad is None and not torn:
@@ -182,6 +184,49 @@ class _Plan:
                 os.fsync(f.fileno())
 
         self.add(DATA, "damaged", f"{whole} whole records; {why}", action, fix)
+
+    def _rebuilt_header(self, err: CorruptLogError):
+        """The log under a header rebuilt from the buffer snapshot (its transitions' keys, dtypes
+        and shapes) and ``config.yaml``'s env, if the records check out under it: their checksums
+        hold and the first ones are the snapshot's transitions, bit for bit. ``None`` (refused)
+        otherwise: a layout is never guessed."""
+        from omegaconf import OmegaConf
+
+        from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS
+        from torchrl_bmbrl.storage.snapshot import read_snapshot
+
+        refuse = "none: the header holds the records' layout; restore it from a copy"
+        try:
+            snapshot = read_snapshot(self.run_dir / "buffer").select(*TRANSITION_KEYS)
+            env = OmegaConf.load(self.run_dir / "config.yaml").get("env")
+        except Exception as why:  # no snapshot, or no config to rebuild from
+            self.add(HEADER, "refused", f"{err}; no header can be rebuilt without a readable buffer snapshot and "
+                     f"config.yaml ({type(why).__name__})", refuse)
+            return None
+        meta = {"env": env, "observation_dim": int(snapshot["observation"].shape[-1]),
+                "action_dim": int(snapshot["action"].shape[-1])}
+        fields = TransitionLog.layout(snapshot[0])
+        size = (self.run_dir / DATA).stat().st_size if (self.run_dir / DATA).exists() else 0
+        whole, torn = divmod(size, TransitionLog(self.run_dir, fields, meta, fsync=False, count=0).record_size)
+        log = TransitionLog(self.run_dir, fields, meta, fsync=False, count=whole)
+        records = log.raw_records()
+        bad = TransitionLog.first_bad(records)
+        agree = len(records) >= len(snapshot) and (bad is None or bad[0] >= len(snapshot))
+        if agree:
+            logged = log.read(upto=len(snapshot))
+            agree = all(torch.equal(logged.get(k), snapshot.get(k)) for k in TRANSITION_KEYS)
+        if not agree:
+            self.add(HEADER, "refused", f"{err}; the records do not match the buffer snapshot's layout", refuse)
+            return None
+        damaged = HEADER + ".damaged"
+
+        def fix():
+            os.replace(self.run_dir / HEADER, self.run_dir / damaged)
+            log.write_header()
+
+        self.add(HEADER, "damaged", f"{err}", f"rebuilt it from the buffer snapshot's layout ({len(snapshot)} records "
+                 f"match it bit for bit) and config.yaml's env={env!r}; the damaged header moved to {damaged}", fix)
+        return log, torn, bad
 
     # --- the other files ---------------------------------------------------------------------
     def _check_config(self) -> None:

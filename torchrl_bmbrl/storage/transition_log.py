@@ -81,15 +81,25 @@ class TransitionLog:
         path.mkdir(parents=True, exist_ok=True)
         if (path / HEADER).exists():
             raise FileExistsError(f"{path / HEADER} already exists: open it to resume instead.")
+        log = cls(path, cls.layout(example), meta or {}, fsync=fsync, count=0)
+        with writing(path / DATA):
+            (path / DATA).touch()
+        log.write_header()  # last: a log exists once it has a header
+        return log
+
+    @staticmethod
+    def layout(example: TensorDictBase) -> list[tuple[str, str, tuple[int, ...]]]:
+        """The records' fields for transitions like ``example``: ``(name, numpy dtype, shape)``, sorted by name."""
         fields = []
         for key in sorted(example.keys(include_nested=True, leaves_only=True), key=_field_name):
             value = example.get(key)
             fields.append((_field_name(key), np.dtype(_numpy_dtype(value.dtype)).str, tuple(value.shape)))
-        header = {"version": _VERSION, "fields": fields, "meta": meta or {}}
-        with writing(path / DATA):
-            (path / DATA).touch()
-        write_text(path / HEADER, json.dumps(header, indent=1))  # last: a log exists once it has a header
-        return cls(path, [(n, d, tuple(s)) for n, d, s in fields], meta or {}, fsync=fsync, count=0)
+        return fields
+
+    def write_header(self) -> None:
+        """Writes the header (the records' layout and ``meta``) atomically."""
+        header = {"version": _VERSION, "fields": [list(f) for f in self._fields], "meta": self.meta}
+        write_text(self.path / HEADER, json.dumps(header, indent=1))
 
     @classmethod
     def open(cls, path, *, fsync: bool = False, repair: bool = True) -> "TransitionLog":

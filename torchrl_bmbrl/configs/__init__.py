@@ -2,3 +2,26 @@
 :mod:`.checks`), the shipped recipe files (:mod:`.options`), composing and validating recipes
 (:mod:`.recipes`), and the factories that build and fit models and utilities from config
 sections (:mod:`.factories`)."""
+
+from torchrl_bmbrl._exports import lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "recipes": ["ConfigError", "compose_recipe", "load_config", "to_yaml", "validate"],
+        "options": ["env_options", "list_recipes", "list_scales"],
+        "schema": [
+            "DropoutConfig",
+            "EnsembleConfig",
+            "EvaluationConfig",
+            "ExplorationConfig",
+            "LaplaceConfig",
+            "MPCSolverConfig",
+            "PolicyConfig",
+            "RunConfig",
+            "SACSolverConfig",
+            "UtilityConfig",
+        ],
+        "factories": ["fit_model", "make_model", "make_utility_module"],
+    },
+)

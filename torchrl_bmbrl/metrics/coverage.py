@@ -152,6 +152,12 @@ def coverage(grid: StateGrid, states: torch.Tensor, *, reference: torch.Tensor |
     Returns:
         ``{"cells": n}``, plus ``"beyond": m`` (occupied cells not in ``reference``) when a
         reference is given.
+
+    Example:
+        >>> grid = StateGrid([GridAxis("x", 0, 0.0, 1.0, 4)])
+        >>> reference = grid.occupied(torch.tensor([[0.0]]))  # the first cell only
+        >>> coverage(grid, torch.tensor([[0.1], [0.2], [0.9]]), reference=reference)
+        {'cells': 2, 'beyond': 1}
     """
     occupied = grid.occupied(states)
     out = {"cells": int(occupied.numel())}
@@ -197,6 +203,16 @@ def exploration_metrics(env_id: str, transitions: TensorDictBase, *, reference: 
     Returns:
         ``{"cells", ["beyond",] <behaviour>: count, "transitions": n}``; only ``transitions``
         for an env without a probe.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> probe = register_probe("Line-v0", ExplorationProbe(
+        ...     StateGrid([GridAxis("x", 0, 0.0, 1.0, 4)]),
+        ...     {"moving_right": lambda obs, nxt: nxt[:, 0] > obs[:, 0]}))
+        >>> data = TensorDict({"observation": torch.tensor([[0.1], [0.3], [0.6]]),
+        ...                    ("next", "observation"): torch.tensor([[0.3], [0.6], [0.2]])}, [3])
+        >>> exploration_metrics("Line-v0", data)
+        {'transitions': 3, 'cells': 3, 'moving_right': 2}
     """
     n = transitions.numel()
     probe = get_probe(env_id)

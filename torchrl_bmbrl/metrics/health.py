@@ -55,6 +55,16 @@ def epistemic_share(model, observation: torch.Tensor, action: torch.Tensor) -> f
     Args:
         model: a fitted world model.
         observation, action: ``[B, obs_dim]``, ``[B, action_dim]``.
+
+    Example:
+        >>> from torchrl_bmbrl.models import PredictiveMoments
+        >>> class Fixed:  # epistemic variance 1 and noise variance 3 in each feature
+        ...     def predict_moments(self, observation, action, normalized):
+        ...         b = observation.shape[0]
+        ...         return PredictiveMoments(loc=torch.zeros(b, 2), epistemic_cov=torch.eye(2).expand(b, 2, 2),
+        ...                                  aleatoric_var=torch.full((b, 2), 3.0), batch_size=[b])
+        >>> epistemic_share(Fixed(), torch.zeros(4, 2), torch.zeros(4, 1))
+        0.25
     """
     moments = model.predict_moments(observation, action, normalized=True)
     epistemic = moments.epistemic_cov.diagonal(dim1=-2, dim2=-1).double().sum()
@@ -75,6 +85,17 @@ def model_health(model, data: TensorDictBase, *, generator: torch.Generator | No
 
     Returns:
         The shrinkage (NaN for a model without a weight prior) and the epistemic share.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> data = TensorDict({"observation": torch.randn(32, 3), "action": torch.randn(32, 1),
+        ...                    ("next", "observation"): torch.randn(32, 3)}, [32])
+        >>> model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,))
+        >>> losses = model.fit(data, epochs=1, batch_size=16)
+        >>> figures = model_health(model, data)
+        >>> math.isnan(figures["posterior_shrinkage"]), 0 <= figures["epistemic_share"] <= 1
+        (True, True)
     """
     n = len(data)
     if n > HEALTH_INPUTS:

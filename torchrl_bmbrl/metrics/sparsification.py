@@ -68,6 +68,12 @@ class SparsificationCurves:
             (normalised RMSE for ``"gustafsson"``, remaining error share for ``"authors"``).
         oracle: the same when removing by the true error, shape ``[K]``.
         variant: ``"gustafsson"`` or ``"authors"``.
+
+    Example:
+        >>> curves = SparsificationCurves(fractions=torch.tensor([0.0, 0.5]), model=torch.tensor([1.0, 0.5]),
+        ...                               oracle=torch.tensor([1.0, 0.25]), variant="gustafsson")
+        >>> curves.ause  # the area between the model's curve and the oracle's
+        0.0625
     """
 
     fractions: torch.Tensor

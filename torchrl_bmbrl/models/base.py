@@ -31,6 +31,11 @@ class GaussianPrediction:
     Attributes:
         loc: means, ``[*batch, N, D]``.
         var: variances (aleatoric), ``[*batch, N, D]``.
+
+    Example:
+        >>> p = GaussianPrediction(loc=torch.zeros(5, 4, 3), var=torch.ones(5, 4, 3), batch_size=[5, 4])
+        >>> p.shape, p[0].loc.shape
+        (torch.Size([5, 4]), torch.Size([4, 3]))
     """
 
     loc: torch.Tensor
@@ -45,6 +50,13 @@ class PredictiveMoments:
         loc: predictive mean, ``[*batch, D]``.
         epistemic_cov: covariance of the mean over the model posterior, ``[*batch, D, D]``.
         aleatoric_var: expected observation-noise variance, ``[*batch, D]``.
+
+    Example:
+        >>> m = PredictiveMoments(loc=torch.zeros(5, 2), epistemic_cov=torch.eye(2).expand(5, 2, 2),
+        ...                       aleatoric_var=torch.ones(5, 2), batch_size=[5])
+        >>> m.cov[0]
+        tensor([[2., 0.],
+                [0., 2.]])
     """
 
     loc: torch.Tensor
@@ -156,6 +168,16 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     Forward:
         ``forward(td)`` reads ``observation`` and ``action`` (``[*batch, D]``) and writes the
         keys above, shapes ``[*batch, N, D]``.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,))
+        >>> isinstance(model, BayesianWorldModel)
+        True
+        >>> td = model(TensorDict({"observation": torch.randn(5, 3), "action": torch.randn(5, 1)}, [5]))
+        >>> td["prediction", "loc"].shape, td["prediction", "delta_var"].shape
+        (torch.Size([5, 2, 3]), torch.Size([5, 2, 3]))
     """
 
     #: Whether :meth:`predict_moments` is a closed form rather than the moments of the ``N``
@@ -289,10 +311,12 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
 
     @property
     def device(self) -> torch.device:
+        """The device of the model's parameters and statistics."""
         return self.normalizer.inputs.mean.device
 
     @property
     def dtype(self) -> torch.dtype:
+        """The floating dtype of the model's parameters and statistics."""
         return self.normalizer.inputs.mean.dtype
 
     def fit(
@@ -325,6 +349,8 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
                            max_updates=max_updates, min_updates=min_updates)
 
     def training_tensors(self, data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The raw ``(observation, action, next observation)`` of ``data`` as flat ``[B, D]``
+        tensors on the model's device and dtype, checked for the keys, sizes and finite values."""
         td = _as_tensordict(data)
         keys = (self.observation_key, self.action_key, self.next_observation_key)
         missing = [k for k in keys if k not in td.keys(include_nested=True)]

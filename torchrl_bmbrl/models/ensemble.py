@@ -66,6 +66,7 @@ class DeepEnsemble(BayesianWorldModel):
 
     @property
     def num_members(self) -> int:
+        """``N``, the ensemble's members (its :attr:`num_samples`)."""
         return self.num_samples
 
     def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:

@@ -80,6 +80,8 @@ class EnsembleLinear(nn.Module):
 
     @torch.no_grad()
     def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:
+        """Draws fresh weights and biases for every member from ``generator`` (``None``:
+        torch's global generator)."""
         # Same distribution as nn.Linear's default init, drawn independently per member.
         bound = 1.0 / math.sqrt(self.in_features)
         self.weight.uniform_(-bound, bound, generator=generator)
@@ -167,6 +169,7 @@ class GaussianMLP(nn.Module):
 
     @property
     def num_hidden(self) -> int:
+        """The number of hidden layers."""
         return len(self.layers) - 1
 
     @torch.no_grad()

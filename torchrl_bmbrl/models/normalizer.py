@@ -89,6 +89,7 @@ class Normalizer(nn.Module):
 
     @property
     def fitted(self) -> bool:
+        """Whether any inputs have been seen (before that, every transform is the identity)."""
         return bool(self.inputs.count > 0)
 
     def fit(self, inputs: torch.Tensor, targets: torch.Tensor) -> None:
@@ -103,12 +104,15 @@ class Normalizer(nn.Module):
         self.targets.update(targets)
 
     def normalize_input(self, x: torch.Tensor) -> torch.Tensor:
+        """The standardised network input ``(x − mean) / std`` of raw ``concat(s, a)``."""
         return (x - self.inputs.mean) / self.inputs.std
 
     def normalize_target(self, t: torch.Tensor) -> torch.Tensor:
+        """The standardised target of a raw state change ``Δs``."""
         return (t - self.targets.mean) / self.targets.std
 
     def denormalize_target(self, t: torch.Tensor) -> torch.Tensor:
+        """The raw ``Δs`` of a standardised target (the inverse of :meth:`normalize_target`)."""
         return t * self.targets.std + self.targets.mean
 
     @property

@@ -73,6 +73,17 @@ class UtilityModule(TensorDictModuleBase):
             (:meth:`compute`).
         squash_scale: the squash's upper bound (default 3.5).
         squash_temperature: the squash's input scale (default 100).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> class Range(UtilityModule):  # the spread of the member means, summed over features
+        ...     def compute(self, loc):
+        ...         return (loc.amax(-2) - loc.amin(-2)).sum(-1)
+        >>> td = TensorDict({("prediction", "delta_loc"): torch.tensor([[[1.0, 0.0], [3.0, 0.0]]])}, [1])
+        >>> Range([DELTA_LOC_KEY], squash=False)(td)["utility"]
+        tensor([[2.]])
+        >>> Range([DELTA_LOC_KEY])
+        Range(in_keys=[('prediction', 'delta_loc')], out_keys=['utility'], squash(scale=3.5, temperature=100.0))
     """
 
     def __init__(
@@ -301,6 +312,12 @@ class Disagreement(UtilityModule):
     Keyword Args:
         loc_key: the member means ``[*batch, N, D]``.
         **kwargs: ``out_key`` and the squash options of :class:`UtilityModule`.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({("prediction", "delta_loc"): torch.tensor([[[1.0, 0.0], [3.0, 0.0]]])}, [1])
+        >>> Disagreement(squash=False)(td)["utility"]  # Var(1, 3) = 1 on the first feature, 0 on the second
+        tensor([[0.5000]])
     """
 
     def __init__(self, *, loc_key: NestedKey = DELTA_LOC_KEY, **kwargs) -> None:
@@ -320,6 +337,13 @@ class PredictionError(UtilityModule):
         loc_key: the member means ``[*batch, N, D]``.
         target_key: the normalised observed ``Δs`` ``[*batch, D]``.
         **kwargs: ``out_key`` and the squash options of :class:`UtilityModule`.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({("prediction", "delta_loc"): torch.tensor([[[1.0, 0.0], [3.0, 0.0]]]),
+        ...                  ("prediction", "delta_target"): torch.tensor([[0.0, 1.0]])}, [1])
+        >>> PredictionError(squash=False)(td)["utility"]  # mean (2, 0) against (0, 1)
+        tensor([[5.]])
     """
 
     def __init__(
@@ -353,7 +377,12 @@ _UTILITIES: dict[str, type[UtilityModule]] = {
 
 
 def utility_names() -> list[str]:
-    """The names :func:`make_utility` accepts."""
+    """The names :func:`make_utility` accepts.
+
+    Example:
+        >>> utility_names()
+        ['jrd', 'entropy', 'mutual_information', 'disagreement', 'prediction_error']
+    """
     return list(_UTILITIES)
 
 

@@ -359,6 +359,7 @@ class SubnetLaplace(BayesianWorldModel):
 
     @property
     def posterior_fitted(self) -> bool:
+        """Whether a posterior has been fitted (a subnet selected), so that predictions can sample it."""
         return self.subnet_index.numel() > 0
 
     def reset_parameters(self, *, generator: torch.Generator | None = None) -> None:

@@ -121,6 +121,15 @@ class SACConfig(Checked):
 
     Raises:
         ValueError: on an out-of-range value, naming the field.
+
+    Example:
+        >>> config = SACConfig(hidden_sizes=(64, 64), alpha=0.4)
+        >>> config.hidden_sizes, config.version, config.fixed_alpha
+        ([64, 64], 1, True)
+        >>> SACConfig(gamma=2.0)
+        Traceback (most recent call last):
+            ...
+        ValueError: gamma=2.0: expected in [0, 1].
     """
 
     hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [256, 256])
@@ -214,6 +223,19 @@ class SACAgent:
         update_time_s: their wall time, with the replay sampling of their batches when a
             trainer of :mod:`~torchrl_bmbrl.trainers.sac` draws them (on CUDA, launch time:
             kernels run asynchronously).
+
+    Example:
+        >>> agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(8,), batch_size=16))
+        >>> agent.transition_keys
+        ['observation', 'action', ('next', 'observation'), ('next', 'reward'), ('next', 'done'), ('next', 'terminated')]
+        >>> no = torch.zeros(16, 1, dtype=torch.bool)
+        >>> batch = TensorDict({"observation": torch.randn(16, 3), "action": torch.rand(16, 2) * 2 - 1,
+        ...                     ("next", "observation"): torch.randn(16, 3), ("next", "reward"): torch.randn(16, 1),
+        ...                     ("next", "done"): no, ("next", "terminated"): no}, [16])
+        >>> sorted(agent.update(batch)), agent.num_updates
+        (['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue', 'loss_value'], 1)
+        >>> agent.policy(deterministic=True)(TensorDict({"observation": torch.zeros(5, 3)}, [5]))["action"].shape
+        torch.Size([5, 2])
     """
 
     def __init__(

@@ -26,6 +26,16 @@ def episode_collector_unsupported(env: EnvBase, steps_per_episode: int | None) -
     :class:`~torchrl_bmbrl.envs.BayesianModelEnv` under a ``StepCounter(steps_per_episode)``
     followed by any of :data:`EPISODE_TRANSFORMS`: :class:`~torchrl_bmbrl.utilities.UtilityReward`,
     :class:`~torchrl_bmbrl.utilities.UncertaintyPenalty` and :class:`~torchrl.envs.ObservationNorm`.
+
+    Example:
+        >>> from torchrl.envs import StepCounter, TransformedEnv
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model_env = BayesianModelEnv(DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,)),
+        ...                              torch.randn(20, 3), batch_size=4)
+        >>> print(episode_collector_unsupported(TransformedEnv(model_env, StepCounter(5)), 5))
+        None
+        >>> episode_collector_unsupported(model_env, 5)
+        'BayesianModelEnv is not a TransformedEnv over a BayesianModelEnv'
     """
     if not isinstance(env, TransformedEnv) or not isinstance(env.base_env, BayesianModelEnv):
         return f"{type(env).__name__} is not a TransformedEnv over a BayesianModelEnv"
@@ -149,12 +159,15 @@ class ImaginedEpisodeCollector:
         """The policy is the trainer's own module: nothing to copy."""
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Seeds the env (its start states and the model's draws); returns the env's next seed."""
         return self.env.set_seed(seed, static_seed=static_seed)
 
     def state_dict(self) -> dict:
+        """The frames collected so far, for a resumed trainer."""
         return {"frames": self._frames}
 
     def load_state_dict(self, state_dict: dict) -> None:
+        """Restores what :meth:`state_dict` returned."""
         self._frames = state_dict["frames"]
 
     def shutdown(self) -> None:

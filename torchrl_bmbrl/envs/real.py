@@ -76,7 +76,14 @@ def register_env(name: str, factory: EnvFactory, *, overwrite: bool = False) -> 
 
 
 def list_envs() -> list[str]:
-    """Names registered with :func:`register_env` (gymnasium ids are not listed)."""
+    """Names registered with :func:`register_env` (gymnasium ids are not listed).
+
+    Example:
+        >>> from torchrl.envs import GymEnv
+        >>> _ = register_env("toy-pendulum", lambda **kw: GymEnv("Pendulum-v1", **kw))
+        >>> "toy-pendulum" in list_envs(), "Pendulum-v1" in list_envs()
+        (True, False)
+    """
     return sorted(_FACTORIES)
 
 

@@ -41,6 +41,16 @@ class Task:
         score: how an episode's rewards become its score: ``"sum"`` (HalfCheetah) or
             ``"max"``, the best reward of the episode (Panda).
         env_kwargs: keyword arguments for the environment constructor.
+
+    Example:
+        >>> import numpy as np
+        >>> task = Task("reach-origin", env_id="Pendulum-v1", reward_fn=lambda s, a, s2: -(s2**2).sum(-1))
+        >>> task.reward(torch.ones(2, 3), torch.zeros(2, 1), torch.ones(2, 3))  # a batch of imagined steps
+        tensor([-3., -3.])
+        >>> float(task.reward(np.ones(3), np.zeros(1), np.ones(3)))  # one real step
+        -3.0
+        >>> task.episode_length, task.score
+        (100, 'sum')
     """
 
     name: str
@@ -71,6 +81,16 @@ def register_task(task: Task, *, overwrite: bool = False) -> Task:
 
     Raises:
         ValueError: if a task of that name exists and ``overwrite`` is False.
+
+    Example:
+        >>> task = register_task(Task("pendulum-upright", env_id="Pendulum-v1", reward_fn=lambda s, a, s2: s2[..., 0]))
+        >>> get_task("pendulum-upright") is task
+        True
+        >>> register_task(task)
+        Traceback (most recent call last):
+            ...
+        ValueError: A task named 'pendulum-upright' is already registered.
+        >>> _ = register_task(task, overwrite=True)
     """
     if task.name in _TASKS and not overwrite:
         raise ValueError(f"A task named {task.name!r} is already registered.")
@@ -83,6 +103,11 @@ def get_task(name: str) -> Task:
 
     Raises:
         ValueError: for an unknown name, listing the registered ones.
+
+    Example:
+        >>> task = get_task("halfcheetah_v5-running")
+        >>> task.env_id, task.episode_length, task.score
+        ('HalfCheetah-v5', 100, 'sum')
     """
     _load_builtin_tasks()
     try:
@@ -92,7 +117,12 @@ def get_task(name: str) -> Task:
 
 
 def list_tasks() -> list[str]:
-    """Names of all registered tasks."""
+    """Names of all registered tasks, the built-in ones included.
+
+    Example:
+        >>> [name for name in list_tasks() if name.startswith("halfcheetah_v5")]
+        ['halfcheetah_v5-flipping', 'halfcheetah_v5-running']
+    """
     _load_builtin_tasks()
     return sorted(_TASKS)
 

@@ -78,6 +78,20 @@ class FusedSACv1Loss(nn.Module):
 
     Raises:
         ValueError: for a loss this module does not reproduce (v2, Q targets, other networks).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+        >>> agent = make_sac(3, Bounded(-1.0, 1.0, shape=(2,)), config=SACConfig(hidden_sizes=(8, 8)))
+        >>> o, a, r, o2 = torch.randn(4, 3), torch.rand(4, 2) * 2 - 1, torch.randn(4, 1), torch.randn(4, 3)
+        >>> no = torch.zeros(4, 1, dtype=torch.bool)
+        >>> batch = TensorDict({"observation": o, "action": a, ("next", "observation"): o2, ("next", "reward"): r,
+        ...                     ("next", "terminated"): no, ("next", "done"): no}, [4])
+        >>> _ = torch.manual_seed(0); reference = agent.loss(batch)  # TorchRL's SACLoss
+        >>> _ = torch.manual_seed(0); fused = FusedSACv1Loss(agent.loss)(o, a, r, o2, no)
+        >>> all(torch.allclose(fused[key], reference[key]) for key in ("loss_actor", "loss_qvalue", "loss_value"))
+        True
     """
 
     def __init__(self, loss):

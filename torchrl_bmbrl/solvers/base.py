@@ -22,6 +22,19 @@ class TaskSolver(abc.ABC):
     solvers: :class:`~torchrl_bmbrl.solvers.SACSolver` (a SAC agent trained inside the model,
     the authors' protocol) and :class:`~torchrl_bmbrl.solvers.MPCSolver` (model-predictive
     control, planning at every real step).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.data import Bounded
+        >>> class ZeroAction(TaskSolver):  # a do-nothing baseline: the model and task are ignored
+        ...     def solve(self, model, task, *, action_spec, seed, device="cpu", **unused):
+        ...         size = action_spec.shape[-1]
+        ...         return TensorDictModule(lambda obs: torch.zeros(*obs.shape[:-1], size), ["observation"], ["action"])
+        >>> policy = ZeroAction().solve(None, None, start_state=torch.zeros(4), data=None,
+        ...                             action_spec=Bounded(-1.0, 1.0, shape=(2,)), seed=0)
+        >>> policy(TensorDict({"observation": torch.zeros(3, 4)}, [3]))["action"].shape
+        torch.Size([3, 2])
     """
 
     @abc.abstractmethod
@@ -54,6 +67,12 @@ class TaskSolver(abc.ABC):
 
 
 def action_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(low, high)`` of one action, ``[A]`` each, from a (possibly batched) bounded spec."""
+    """``(low, high)`` of one action, ``[A]`` each, from a (possibly batched) bounded spec.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> action_bounds(Bounded(-torch.ones(4, 2), 2 * torch.ones(4, 2), shape=(4, 2)))  # 4 envs' spec
+        (tensor([-1., -1.]), tensor([2., 2.]))
+    """
     dim = action_spec.shape[-1]
     return action_spec.space.low.reshape(-1, dim)[0], action_spec.space.high.reshape(-1, dim)[0]

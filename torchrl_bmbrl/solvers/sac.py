@@ -36,6 +36,13 @@ class SACSolver(TaskSolver):
 
     Keyword Args:
         penalty: ``λ`` of the uncertainty penalty on imagined rewards (0: none, the authors').
+
+    Example:
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> policy = load_config("quickstart").evaluation.policy
+        >>> solver = SACSolver(policy, penalty=1.0)  # MOPO-style pessimism
+        >>> solver.penalty, list(solver.policy.sac.hidden_sizes)
+        (1.0, [64, 64])
     """
 
     def __init__(self, policy: PolicyConfig, *, penalty: float = 0.0):

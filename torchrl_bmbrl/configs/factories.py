@@ -54,7 +54,21 @@ def _instantiate(node, **kwargs):
 
 
 def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, reinitialize: bool | None = None) -> list[float]:
-    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start, unless overridden)."""
+    """Fits ``model`` on ``data`` as ``cfg`` says (fresh weights or warm start, unless overridden).
+
+    Returns:
+        The mean training loss of each epoch (:meth:`~torchrl_bmbrl.models.base.BayesianWorldModel.fit`).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bmbrl.configs.schema import EnsembleConfig
+        >>> cfg = EnsembleConfig(num_samples=2, hidden_sizes=[8], epochs=3, batch_size=16)
+        >>> model = make_model(cfg, 3, 1)
+        >>> data = TensorDict({"observation": torch.randn(32, 3), "action": torch.randn(32, 1),
+        ...                    ("next", "observation"): torch.randn(32, 3)}, [32])
+        >>> len(fit_model(model, data, cfg, seed=0))  # one loss per epoch
+        3
+    """
     return model.fit(
         data, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
         reinitialize=cfg.reinitialize if reinitialize is None else reinitialize, seed=seed,

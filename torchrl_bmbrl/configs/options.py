@@ -31,7 +31,12 @@ def list_options(group: str) -> list[str]:
 
 def list_recipes(kind: str = "run") -> list[str]:
     """Names of the shipped recipes of ``kind``: ``"run"`` (the ``method/`` options, for
-    explore/evaluate/run) or ``"calibration"``."""
+    explore/evaluate/run) or ``"calibration"``.
+
+    Example:
+        >>> {"MAX", "Random", "quickstart"} <= set(list_recipes()), "calibration_quick" in list_recipes("calibration")
+        (True, True)
+    """
     if kind == "run":
         return list_options("method")
     return sorted(p.stem for p in recipes_dir().glob("calibration*.yaml"))
@@ -48,5 +53,10 @@ def env_options() -> dict[str, str]:
 
 
 def list_scales() -> list[str]:
-    """Names of the size presets accepted by the ``scale=`` override (``recipes/scale/``)."""
+    """Names of the size presets accepted by the ``scale=`` override (``recipes/scale/``).
+
+    Example:
+        >>> {"paper", "cpu"} <= set(list_scales())
+        True
+    """
     return list_options("scale")

@@ -281,6 +281,14 @@ def validate(cfg: DictConfig | RunConfig) -> None:
 
     Raises:
         ConfigError: naming the first offending key.
+
+    Example:
+        >>> cfg = load_config("LapMCEnt")
+        >>> cfg.exploration.utility.squash_scale = -1.0  # a float, as the schema's type says
+        >>> validate(cfg)
+        Traceback (most recent call last):
+            ...
+        torchrl_bmbrl.configs.recipes.ConfigError: exploration.utility.squash_scale=-1.0: expected a positive number.
     """
     node = cfg if isinstance(cfg, DictConfig) else OmegaConf.structured(cfg)
     if OmegaConf.is_missing(node, "method"):
@@ -339,5 +347,11 @@ def fail(key: str, value, expected: str):
 
 
 def to_yaml(cfg) -> str:
-    """``cfg`` as YAML (what ``bmbrl config`` prints and runs save as ``config.yaml``)."""
+    """``cfg`` as YAML (what ``bmbrl config`` prints and runs save as ``config.yaml``).
+
+    Example:
+        >>> text = to_yaml(load_config("LapMCEnt", ["exploration.replan_every=10"]))
+        >>> text.splitlines()[0], "  replan_every: 10" in text
+        ('method: LapMCEnt', True)
+    """
     return OmegaConf.to_yaml(cfg)

@@ -116,7 +116,14 @@ class ModelConfig(Checked):
 
 @dataclasses.dataclass
 class EnsembleConfig(ModelConfig):
-    """A :class:`~torchrl_bmbrl.models.DeepEnsemble` of ``num_samples`` members (``model=ensemble``)."""
+    """A :class:`~torchrl_bmbrl.models.DeepEnsemble` of ``num_samples`` members (``model=ensemble``).
+
+    Example:
+        >>> from hydra.utils import instantiate
+        >>> model = instantiate(EnsembleConfig(num_samples=4, hidden_sizes=[8]), observation_dim=3, action_dim=1)
+        >>> type(model).__name__, model.num_members
+        ('DeepEnsemble', 4)
+    """
 
     _target_: str = f"{_BUILDERS}.ensemble_model"
     kind: str = "ensemble"
@@ -124,7 +131,18 @@ class EnsembleConfig(ModelConfig):
 
 @dataclasses.dataclass
 class DropoutConfig(ModelConfig):
-    """An :class:`~torchrl_bmbrl.models.MCDropout` network (``model=dropout``)."""
+    """An :class:`~torchrl_bmbrl.models.MCDropout` network (``model=dropout``).
+
+    Example:
+        >>> from hydra.utils import instantiate
+        >>> model = instantiate(DropoutConfig(num_samples=4, hidden_sizes=[8]), observation_dim=3, action_dim=1)
+        >>> type(model).__name__, model.num_samples
+        ('MCDropout', 4)
+        >>> DropoutConfig(dropout=1.0)
+        Traceback (most recent call last):
+            ...
+        ValueError: dropout=1.0: expected a probability in [0, 1).
+    """
 
     _target_: str = f"{_BUILDERS}.dropout_model"
     kind: str = "dropout"
@@ -143,7 +161,15 @@ class DropoutConfig(ModelConfig):
 
 @dataclasses.dataclass
 class LaplaceConfig(ModelConfig):
-    """A :class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` (``model=laplace``)."""
+    """A :class:`~torchrl_bmbrl.models.laplace.SubnetLaplace` (``model=laplace``).
+
+    Example:
+        >>> from hydra.utils import instantiate
+        >>> config = LaplaceConfig(num_samples=4, hidden_sizes=[8], subnet_size=10)
+        >>> model = instantiate(config, observation_dim=3, action_dim=1)
+        >>> type(model).__name__, model.subnet_size, model.posterior_fitted  # the posterior comes with a fit
+        ('SubnetLaplace', 10, False)
+    """
 
     _target_: str = f"{_BUILDERS}.laplace_model"
     kind: str = "laplace"
@@ -204,6 +230,17 @@ class UtilityConfig(Checked):
 
     ``name`` names the ``utility/`` group option; ``_target_`` is its factory and follows
     ``name`` (:func:`bind_targets`).
+
+    Example:
+        >>> from hydra.utils import instantiate
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,))
+        >>> instantiate(UtilityConfig(squash=False), model=model)  # name="entropy", the default
+        GaussianEntropy(in_keys=[('prediction', 'delta_loc')], out_keys=['utility'], source='samples',
+                        covariance='diagonal', include_aleatoric=False, jitter=1e-06, form='entropy', unbiased=True,
+                        squash=False)
+        >>> type(instantiate(UTILITY_CONFIGS["jrd"], model=model)).__name__  # the utility/ group's node
+        'JensenRenyiDivergence'
     """
 
     _target_: str = f"{_BUILDERS}.entropy_utility"
@@ -235,7 +272,17 @@ class UtilityConfig(Checked):
 
 @dataclasses.dataclass
 class PolicyConfig(Checked):
-    """Training a policy inside the model (imagined env + SAC)."""
+    """Training a policy inside the model (imagined env + SAC).
+
+    Example:
+        >>> policy = PolicyConfig(horizon=10, num_actors=8)
+        >>> policy.sampling, policy.sac.alpha
+        ('ts1', 0.02)
+        >>> PolicyConfig(sampling="ts2")
+        Traceback (most recent call last):
+            ...
+        ValueError: sampling='ts2': expected one of ('ts1', 'ts_inf', 'moments', 'mean').
+    """
 
     episodes: int = 47  # + 3 random warm-up episodes: the authors' 50, the first 3 random
     horizon: int = 50
@@ -285,7 +332,17 @@ class PolicyConfig(Checked):
 
 @dataclasses.dataclass
 class ExplorationConfig(Checked):
-    """The exploration pipeline: warm-up, then refit / re-plan / act every ``replan_every`` steps."""
+    """The exploration pipeline: warm-up, then refit / re-plan / act every ``replan_every`` steps.
+
+    Example:
+        >>> exploration = ExplorationConfig(steps=500, warmup_steps=100)
+        >>> exploration.model.kind, exploration.utility.name, exploration.planner
+        ('laplace', 'entropy', 'sac')
+        >>> ExplorationConfig(steps=100, warmup_steps=200)
+        Traceback (most recent call last):
+            ...
+        ValueError: warmup_steps=200: expected between 0 and exploration.steps=100.
+    """
 
     mode: str = "active"
     steps: int = 20_000
@@ -436,7 +493,16 @@ class SolverConfig(Checked):
 @dataclasses.dataclass
 class SACSolverConfig(SolverConfig):
     """``kind: sac``: a fresh SAC task agent per real episode trained in the model, as
-    ``evaluation.policy`` says (:class:`~torchrl_bmbrl.solvers.SACSolver`)."""
+    ``evaluation.policy`` says (:class:`~torchrl_bmbrl.solvers.SACSolver`).
+
+    Example:
+        >>> SACSolverConfig(penalty=1.0)
+        SACSolverConfig(kind='sac', penalty=1.0)
+        >>> SACSolverConfig(penalty=-1.0)
+        Traceback (most recent call last):
+            ...
+        ValueError: penalty=-1.0: expected a non-negative coefficient.
+    """
 
     kind: str = "sac"
     # The imagined reward minus penalty x the model's epistemic std (MOPO); 0: the authors'.
@@ -450,7 +516,17 @@ class SACSolverConfig(SolverConfig):
 @dataclasses.dataclass
 class MPCSolverConfig(SolverConfig):
     """``kind: mpc``: model-predictive control in the fitted model, re-planning at every real
-    step (:class:`~torchrl_bmbrl.solvers.MPCPolicy`; its docstring says what each field does)."""
+    step (:class:`~torchrl_bmbrl.solvers.MPCPolicy`; its docstring says what each field does).
+
+    Example:
+        >>> solver = MPCSolverConfig(planner="mppi", horizon=10)
+        >>> solver.kind, solver.candidates, solver.propagation
+        ('mpc', 300, 'ts_inf')
+        >>> MPCSolverConfig(elites=400)
+        Traceback (most recent call last):
+            ...
+        ValueError: elites=400: expected between 2 and candidates=300.
+    """
 
     kind: str = "mpc"
     # "fast": the library's tensor loop; "torchrl": TorchRL's CEMPlanner / MPPIPlanner over the
@@ -509,7 +585,17 @@ SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig}
 
 @dataclasses.dataclass
 class EvaluationConfig(Checked):
-    """Offline evaluation of saved buffers: evaluation model, task policies, real episodes."""
+    """Offline evaluation of saved buffers: evaluation model, task policies, real episodes.
+
+    Example:
+        >>> evaluation = EvaluationConfig(steps=[500, 1000], episodes=1)
+        >>> evaluation.tasks, evaluation.solver.kind, evaluation.policy.episodes
+        (['halfcheetah-running', 'halfcheetah-flipping'], 'sac', 247)
+        >>> EvaluationConfig(tasks=[])
+        Traceback (most recent call last):
+            ...
+        ValueError: tasks=[]: expected at least one task.
+    """
 
     steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
     tasks: List[str] = dataclasses.field(default_factory=lambda: ["halfcheetah-running", "halfcheetah-flipping"])
@@ -562,7 +648,21 @@ class EvaluationConfig(Checked):
 
 @dataclasses.dataclass
 class RunConfig(Checked):
-    """One run: a method preset on an environment, exploration then evaluation."""
+    """One run: a method preset on an environment, exploration then evaluation.
+
+    A recipe (:func:`~torchrl_bmbrl.configs.recipes.load_config`) composes into this schema;
+    built in code, it checks the sections against each other (the steps, the tasks' env).
+
+    Example:
+        >>> run = RunConfig(method="mine", exploration=ExplorationConfig(steps=1000),
+        ...                 evaluation=EvaluationConfig(steps=[1000]))
+        >>> run.env, run.run_dir  # the run dir resolves when a recipe is composed
+        ('torchrl_bmbrl/MagellanHalfCheetah-v5', 'runs/${method}/seed${seed}')
+        >>> RunConfig(method="mine", evaluation=EvaluationConfig(steps=[40_000]))
+        Traceback (most recent call last):
+            ...
+        ValueError: evaluation.steps=[40000]: expected steps in (0, exploration.steps=20000].
+    """
 
     method: str = MISSING
     # The size preset composed over the recipe (``recipes/scale/<name>.yaml``): "paper" (the

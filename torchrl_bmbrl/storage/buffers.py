@@ -42,7 +42,13 @@ TRANSITION_KEYS = (
 
 
 def new_buffer(capacity: int) -> TensorDictReplayBuffer:
-    """An empty replay buffer of ``capacity`` transitions (at least 1), in collection order."""
+    """An empty replay buffer of ``capacity`` transitions (at least 1), in collection order.
+
+    Example:
+        >>> buffer = new_buffer(100)
+        >>> len(buffer), buffer.storage.max_size
+        (0, 100)
+    """
     return TensorDictReplayBuffer(storage=LazyTensorStorage(max(int(capacity), 1)))
 
 
@@ -60,6 +66,17 @@ def load_buffer(path: str | pathlib.Path, capacity: int | None = None) -> Tensor
         FileNotFoundError: if ``path`` holds neither a log nor a snapshot.
         UnsafeSnapshotError: a snapshot holding a pickle that would run code, or files that
             are not its layout's (the message names the file).
+
+    Example:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> run = pathlib.Path(tempfile.mkdtemp())
+        >>> log = TransitionLog.create(run, TensorDict({"observation": torch.zeros(2)}, []))
+        >>> for k in range(3):
+        ...     log.append(TensorDict({"observation": torch.full((2,), float(k))}, []))
+        >>> buffer = load_buffer(run, capacity=10)  # a run dir: its transition log
+        >>> len(buffer), buffer.storage.max_size, transitions(buffer)["observation"][:, 0]
+        (3, 10, tensor([0., 1., 2.]))
     """
     path = pathlib.Path(path)
     for folder in (path, path.parent):
@@ -84,6 +101,17 @@ def save_buffer(buffer: TensorDictReplayBuffer, path: pathlib.Path) -> None:
     Raises:
         RunWriteError: the snapshot could not be written (a full disk): its partial copy is
             removed, the previous snapshot is kept.
+
+    Example:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> buffer = new_buffer(10)
+        >>> _ = buffer.extend(TensorDict({"observation": torch.arange(4.0).unsqueeze(-1)}, [4]))
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "buffer"
+        >>> save_buffer(buffer, path)
+        >>> save_buffer(buffer, path)  # replaces the previous snapshot
+        >>> load_buffer(path).storage[:4]["observation"].squeeze(-1)
+        tensor([0., 1., 2., 3.])
     """
     path = pathlib.Path(path)
     tmp = path.with_name(path.name + ".tmp")

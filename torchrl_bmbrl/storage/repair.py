@@ -67,6 +67,10 @@ class Finding:
             the detail says what to do), or after :func:`repair_run_dir` ``"repaired"``.
         detail: what was found.
         action: what the repair does (did); empty when nothing.
+
+    Example:
+        >>> print(Finding("transitions.bin", "damaged", "record 7: bad checksum", "kept the first 7 records"))
+        transitions.bin: damaged, record 7: bad checksum -> kept the first 7 records
     """
 
     path: str
@@ -87,6 +91,15 @@ def check_run_dir(run_dir: str | pathlib.Path, *, salvage: bool = False) -> list
 
     Raises:
         FileNotFoundError: ``run_dir`` is no directory.
+
+    Example:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> run = pathlib.Path(tempfile.mkdtemp())
+        >>> log = TransitionLog.create(run, TensorDict({"observation": torch.zeros(2)}, []))
+        >>> log.append(TensorDict({"observation": torch.ones(2)}, []))
+        >>> [str(finding) for finding in check_run_dir(run)]
+        ['transitions.bin: ok, 1 records']
     """
     return _Plan(pathlib.Path(run_dir), salvage=salvage).findings
 
@@ -97,6 +110,18 @@ def repair_run_dir(run_dir: str | pathlib.Path, *, salvage: bool = False) -> lis
     A healthy run dir is left byte for byte as it was. A refused file (a ``config.yaml`` that
     does not parse or names another env, an unreadable log header) stops nothing else but is
     left as it is.
+
+    Example:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> run = pathlib.Path(tempfile.mkdtemp())
+        >>> log = TransitionLog.create(run, TensorDict({"observation": torch.zeros(2)}, []))
+        >>> log.append(TensorDict({"observation": torch.ones(2)}, []))
+        >>> _ = (run / "evaluation.csv").write_text("step,method,task,episode,return\\n500,m,t,0,1.0\\n")
+        >>> [(f.path, f.status) for f in repair_run_dir(run)]  # rows of a step the log does not hold
+        [('transitions.bin', 'ok'), ('evaluation.csv', 'repaired')]
+        >>> sorted(p.name for p in run.glob("*.csv"))
+        ['evaluation.csv', 'evaluation.stale.csv']
     """
     from torchrl_bmbrl.storage.run_lock import locked_run_dir
 

@@ -57,6 +57,13 @@ def read_rows(path: pathlib.Path) -> list[dict]:
 
     A last line without its newline was cut short (a kill or a full disk mid-write, before this
     library wrote each row in one write): it is left out, so it is computed again.
+
+    Example:
+        >>> import tempfile
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "evaluation.csv"
+        >>> _ = path.write_text("step,return\\n10,1.5\\n20,2.")  # the last row was cut short
+        >>> read_rows(path), read_rows(path.with_name("absent.csv"))
+        ([{'step': '10', 'return': '1.5'}], [])
     """
     if not path.exists():
         return []
@@ -161,6 +168,11 @@ def summarize(rows: list[dict]) -> list[dict]:
 
     The sum is the authors' Panda score (``sum_of_best``): each episode's score is its best
     reward there, summed over the episodes.
+
+    Example:
+        >>> rows = [{"method": "m", "task": "t", "step": "10", "episode": k, "return": r} for k, r in enumerate(["1", "3"])]
+        >>> summarize(rows)  # rows as read_rows gives them: strings
+        [{'method': 'm', 'task': 't', 'step': 10, 'mean': 2.0, 'std': 1.0, 'n': 2, 'sum_of_best': 4.0}]
     """
     groups: dict[tuple, list[float]] = {}
     for r in rows:
@@ -186,6 +198,12 @@ def format_table(summary: list[dict], *, score: str = "mean") -> str:
     Args:
         score: ``"mean"`` (mean ± std over episodes) or ``"sum_of_best"`` (the sum over
             episodes, the authors' Panda score), shown after the mean.
+
+    Example:
+        >>> summary = [{"method": "MAX", "task": "running", "step": 500, "mean": 2.0, "std": 1.0, "n": 2, "sum_of_best": 4.0}]
+        >>> print(format_table(summary))
+        method        task                       step      return     ± std   n
+        MAX           running                     500        2.00      1.00   2
     """
     extra = score == "sum_of_best"
     lines = [f"{'method':<14}{'task':<24}{'step':>7}{'return':>12}{'± std':>10}{'n':>4}" + (f"{'sum_of_best':>13}" if extra else "")]

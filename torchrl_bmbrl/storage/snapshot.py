@@ -85,6 +85,16 @@ def write_snapshot(data: TensorDictBase, path: str | pathlib.Path) -> None:
     Raises:
         FileExistsError: if ``path`` exists.
         ValueError: an entry that is not a tensor of numbers or booleans, or a batch that is not 1-D.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "buffer"
+        >>> write_snapshot(TensorDict({"observation": torch.arange(3.0).unsqueeze(-1)}, [3]), path)
+        >>> buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(3))
+        >>> buffer.loads(path)  # TorchRL reads the same layout
+        >>> len(buffer), buffer.storage[:3]["observation"].squeeze(-1)
+        (3, tensor([0., 1., 2.]))
     """
     path = pathlib.Path(path)
     if data.batch_dims != 1:

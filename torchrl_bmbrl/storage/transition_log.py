@@ -57,6 +57,17 @@ class TransitionLog:
     """Append-only log of transitions with one fixed layout (see the module docstring).
 
     Build one with :meth:`create` (new run) or :meth:`open` (resume / read).
+
+    Example:
+        >>> import tempfile
+        >>> path = tempfile.mkdtemp()
+        >>> log = TransitionLog.create(path, TensorDict({"observation": torch.zeros(2)}, []), meta={"env": "toy"})
+        >>> for k in range(3):
+        ...     log.append(TensorDict({"observation": torch.full((2,), float(k))}, []))
+        >>> log.close()
+        >>> log = TransitionLog.open(path)  # as a resumed run does
+        >>> len(log), log.meta, log.read(2)["observation"][:, 0]
+        (3, {'env': 'toy'}, tensor([0., 1.]))
     """
 
     def __init__(self, path: pathlib.Path, fields: list[tuple[str, str, tuple[int, ...]]], meta: dict, *, fsync: bool, count: int):
@@ -167,6 +178,7 @@ class TransitionLog:
         self._count += 1
 
     def close(self) -> None:
+        """Closes the file that appends write to (the next append reopens it)."""
         if self._file is not None:
             os.close(self._file)
             self._file = None

@@ -32,6 +32,14 @@ def plot_returns(rows: list[dict], out: str | pathlib.Path) -> pathlib.Path:
 
     Raises:
         ValueError: if there is nothing to plot.
+
+    Example:
+        >>> import tempfile
+        >>> rows = [{"method": m, "task": "reach", "step": s, "episode": 0, "return": r, "seed": "0"}
+        ...         for m, s, r in [("MAX", 500, 1.0), ("MAX", 1000, 2.0), ("Random", 500, 0.5), ("Random", 1000, 0.7)]]
+        >>> out = plot_returns(rows, pathlib.Path(tempfile.mkdtemp()) / "returns.png")
+        >>> out.name, out.stat().st_size > 0
+        ('returns.png', True)
     """
     if not rows:
         raise ValueError("No evaluation rows to plot: expected run dirs holding evaluation.csv.")
@@ -160,6 +168,27 @@ def plot_coverage(configs, out: str | pathlib.Path) -> pathlib.Path | None:
     HalfCheetah: body angle × x-velocity), coloured by real step, the grid's cells as lines and
     the occupied cells of the full grid in the title. Writes a PNG; ``None`` when no run has a
     log or the env has no coverage grid.
+
+    Args:
+        configs: the runs' configs (their ``method``, ``env`` and ``run_dir``).
+        out: the PNG to write.
+
+    Example:
+        >>> import tempfile, torch
+        >>> from types import SimpleNamespace
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bmbrl.metrics.coverage import ExplorationProbe, GridAxis, StateGrid, register_probe
+        >>> from torchrl_bmbrl.storage import TransitionLog
+        >>> _ = register_probe("Plane-v0", ExplorationProbe(StateGrid([GridAxis("y", 1, -1.0, 1.0, 4),
+        ...                                                            GridAxis("x", 0, -1.0, 1.0, 4)])))
+        >>> run = pathlib.Path(tempfile.mkdtemp())
+        >>> log = TransitionLog.create(run, TensorDict({("next", "observation"): torch.zeros(2)}, []))
+        >>> for k in range(5):
+        ...     log.append(TensorDict({("next", "observation"): torch.full((2,), k / 5)}, []))
+        >>> plot_coverage([SimpleNamespace(method="MAX", env="Plane-v0", run_dir=str(run))], run / "coverage.png").name
+        'coverage.png'
+        >>> print(plot_coverage([SimpleNamespace(method="MAX", env="Pendulum-v1", run_dir=str(run))], run / "none.png"))
+        None
     """
     import matplotlib
 

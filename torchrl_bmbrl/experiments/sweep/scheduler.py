@@ -198,6 +198,15 @@ def run_sweep(
     Raises:
         RayMissingError: Ray is not installed.
         ConfigError: a bad recipe or override (before Ray starts), naming the recipe.
+
+    Example:
+        >>> cells = make_cells(["quickstart"], parse_seeds("0"), ["scale=cpu"], sweep_dir="runs/sweep")
+        >>> [(cell.key, cfg.threads, cfg.progress) for cell, cfg in cells]  # what each Ray task would run
+        [('quickstart/seed0', 1, False)]
+        >>> run_sweep(["quickstart"], seeds="0-4", overrides=["seed=3"])  # refused before Ray starts
+        Traceback (most recent call last):
+            ...
+        ValueError: Override 'seed=3': a sweep sets seed itself (--seeds, --sweep-dir).
     """
     ray = _import_ray()
     seeds = parse_seeds(seeds)

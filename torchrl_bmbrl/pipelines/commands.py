@@ -70,7 +70,14 @@ def exit_status():
 
 def explore(cfg):
     """Runs the exploration of ``cfg`` (the model-free baseline trains and evaluates here);
-    returns its buffer (model-free: its evaluation rows)."""
+    returns its buffer (model-free: its evaluation rows).
+
+    Example:
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> cfg = load_config("quickstart", ["exploration.steps=1000", "evaluation.steps=[1000]"])
+        >>> cfg.exploration.mode, cfg.exploration.steps, cfg.run_dir  # what explore(cfg) would run, and where
+        ('active', 1000, 'runs/quickstart/LapMCEnt/seed0')
+    """
     with locked_run_dir(cfg.run_dir, command="explore"):
         if cfg.exploration.mode == "model_free":
             from torchrl_bmbrl.pipelines.model_free import ModelFreeRun
@@ -82,7 +89,17 @@ def explore(cfg):
 
 
 def evaluate(cfg) -> list[dict]:
-    """The evaluation rows of ``cfg``'s run dir, computing the missing ones."""
+    """The evaluation rows of ``cfg``'s run dir, computing the missing ones.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> cfg = load_config("SAC", [f"run_dir={tempfile.mkdtemp()}"])  # model-free: evaluated while it trained
+        >>> _ = (pathlib.Path(cfg.run_dir) / "evaluation.csv").write_text(
+        ...     "step,method,task,episode,return\\n2000,SAC,halfcheetah-running,0,1.5\\n")
+        >>> [(row["task"], row["return"]) for row in evaluate(cfg)]
+        [('halfcheetah-running', '1.5')]
+    """
     with locked_run_dir(cfg.run_dir, command="evaluate"):
         if cfg.exploration.mode == "model_free":
             logger.info("%s is model-free: it was evaluated while training (bmbrl explore).", cfg.method)
@@ -93,13 +110,31 @@ def evaluate(cfg) -> list[dict]:
 
 
 def report(cfg) -> str:
-    """Evaluates ``cfg`` and returns the table of its returns."""
+    """Evaluates ``cfg`` and returns the table of its returns.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> cfg = load_config("SAC", [f"run_dir={tempfile.mkdtemp()}"])
+        >>> _ = (pathlib.Path(cfg.run_dir) / "evaluation.csv").write_text(
+        ...     "step,method,task,episode,return\\n2000,SAC,halfcheetah-running,0,1.5\\n2000,SAC,halfcheetah-running,1,2.5\\n")
+        >>> print(report(cfg))
+        method        task                       step      return     ± std   n
+        SAC           halfcheetah-running        2000        2.00      0.50   2
+    """
     return format_table(summarize(evaluate(cfg)), score=cfg.evaluation.score)
 
 
 def run(cfg) -> str:
     """Explores, evaluates, plots (with the methods of ``cfg.compare`` alongside), holding the lock
-    of every run dir throughout; returns the printed report."""
+    of every run dir throughout; returns the printed report.
+
+    Example:
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> cfg = load_config("quickstart")
+        >>> [(c.method, c.run_dir) for c in [cfg, *comparison_configs(cfg)]]  # the runs run(cfg) would make
+        [('LapMCEnt', 'runs/quickstart/LapMCEnt/seed0'), ('Random', 'runs/quickstart/Random/seed0')]
+    """
     from torchrl_bmbrl.experiments.figures import collect_rows, format_coverage, format_health, plot_coverage, plot_returns
 
     begin = time.perf_counter()

@@ -108,6 +108,17 @@ class EvaluationRun:
 
     Keyword Args:
         run_dir: overrides ``cfg.run_dir``; it must hold the ``buffer`` of an exploration.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> evaluation = EvaluationRun(load_config("quickstart"), run_dir=tempfile.mkdtemp())
+        >>> [task.name for task in evaluation.tasks], type(evaluation.solver).__name__
+        (['halfcheetah-running', 'halfcheetah-flipping'], 'MPCSolver')
+        >>> evaluation.run()  # an empty run dir: nothing explored yet
+        Traceback (most recent call last):
+            ...
+        FileNotFoundError: .../transitions.bin does not exist: run the exploration first (bmbrl explore ...).
     """
 
     def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None):

@@ -105,6 +105,13 @@ class ExplorationRun:
         run_dir: overrides ``cfg.run_dir``.
         solver: what a re-plan does (default: ``ExplorationSolver(cfg)``); a study or a test
             that watches or changes re-plans passes a subclass.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> exploration = ExplorationRun(load_config("quickstart"), run_dir=tempfile.mkdtemp())
+        >>> exploration.observation_dim, exploration.action_dim, len(exploration.buffer)  # .run() would fill it
+        (19, 6, 0)
     """
 
     def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None,

@@ -44,6 +44,13 @@ class ModelFreeRun:
     Each task is a TorchRL trainer (:func:`~torchrl_bmbrl.trainers.sac.make_sac_trainer`)
     on the real env with a :class:`~torchrl_bmbrl.envs.tasks.TaskReward`, and an
     :class:`~torchrl_bmbrl.trainers.hooks.EvaluateTasks` hook at ``evaluation.steps``.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl_bmbrl.configs import load_config
+        >>> baseline = ModelFreeRun(load_config("SAC"), run_dir=tempfile.mkdtemp())
+        >>> baseline.cfg.exploration.mode, baseline.cfg.evaluation.tasks, baseline.csv_path.name
+        ('model_free', ['halfcheetah-running', 'halfcheetah-flipping'], 'evaluation.csv')
     """
 
     def __init__(self, cfg: RunConfig, *, run_dir: str | pathlib.Path | None = None):
@@ -53,6 +60,7 @@ class ModelFreeRun:
         self.csv_path = self.run_dir / "evaluation.csv"
 
     def run(self) -> list[dict]:
+        """Trains and evaluates each task not yet in ``evaluation.csv``; returns all its rows."""
         cfg, ex, ev = self.cfg, self.cfg.exploration, self.cfg.evaluation
         self.run_dir.mkdir(parents=True, exist_ok=True)
         rename_legacy_tasks(self.run_dir)

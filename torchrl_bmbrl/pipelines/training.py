@@ -66,6 +66,15 @@ def make_agent(
     Args:
         capacity: transitions the replay must hold without overwriting (default: the
             configured ``replay_capacity``); the storage is sized to ``min`` of both.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,))
+        >>> agent = make_agent(model, Bounded(-1.0, 1.0, shape=(1,)), PolicyConfig(sac=SACConfig(hidden_sizes=(8,))), capacity=100)
+        >>> agent.actor.in_keys, type(agent.observation_transform).__name__, agent.replay_buffer.storage.max_size
+        (['observation_norm'], 'ObservationNorm', 100)
     """
     sac = sac_config(cfg)
     if capacity is not None:
@@ -93,7 +102,20 @@ def make_imagined_env(
     penalty: float = 0.0,
 ) -> TransformedEnv:
     """The imagined MDP of ``cfg``: the model, a horizon, a utility or task reward (minus
-    ``penalty ×`` the epistemic std), and the policy's observation transform."""
+    ``penalty ×`` the epistemic std), and the policy's observation transform.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> from torchrl_bmbrl.utilities import make_utility
+        >>> model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,))
+        >>> env = make_imagined_env(model, torch.zeros(1, 3), Bounded(-1.0, 1.0, shape=(1,)),
+        ...                         PolicyConfig(horizon=5, num_actors=4), utility=make_utility("disagreement"), seed=0)
+        >>> [type(t).__name__ for t in env.transform]
+        ['StepCounter', 'UtilityReward']
+        >>> env.rollout(5, break_when_any_done=False)["next", "reward"].shape  # 4 actors, 5 imagined steps
+        torch.Size([4, 5, 1])
+    """
     low, high = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0], action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
     env = BayesianModelEnv(
         model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
@@ -196,6 +218,18 @@ def train_in_model(
 
     Returns:
         The trained agent and the statistics of :func:`train_policy_in_env`.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,))
+        >>> cfg = PolicyConfig(episodes=1, warmup_episodes=1, horizon=4, num_actors=4, reactive_updates=0,
+        ...                    sac=SACConfig(hidden_sizes=(8,), batch_size=8))
+        >>> agent, stats = train_in_model(model, torch.zeros(1, 3), Bounded(-1.0, 1.0, shape=(1,)), cfg,
+        ...                               reward_fn=lambda s, a, s2: -(s2**2).sum(-1), seed=0)
+        >>> stats["env_steps"], stats["updates"], agent.num_updates  # 2 episodes x 4 actors x 4 steps
+        (32, 4, 4)
     """
     # The replay never holds more than this run adds, so it never overwrites: allocate only that.
     needed = (cfg.warmup_episodes + cfg.episodes) * cfg.horizon * cfg.num_actors

@@ -83,7 +83,27 @@ class PlanningState:
 
 class ExplorationRecorder(Protocol):
     """Where an :class:`ExplorationTrainer` keeps its run (the run dir's writer, e.g.
-    :class:`~torchrl_bmbrl.pipelines.exploration.RunDirRecorder`)."""
+    :class:`~torchrl_bmbrl.pipelines.exploration.RunDirRecorder`).
+
+    Example:
+        >>> class MemoryRecorder:  # keeps a run in memory: a test's or a notebook's recorder
+        ...     def __init__(self):
+        ...         self.kept, self.saved = [], []
+        ...     def check(self, transition, step): pass
+        ...     def record(self, transition): self.kept.append(transition.clone())
+        ...     def transitions(self, step=None): return torch.stack(self.kept[:step])
+        ...     def fitted(self, model, step, losses, size, *, health): pass
+        ...     def planned(self, step, relabelled, stats): pass
+        ...     def checkpoint(self, step, state): pass
+        ...     def save(self, step, timings): self.saved.append(step)
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> recorder = MemoryRecorder()
+        >>> trainer = ExplorationTrainer(make_env("Pendulum-v1", seed=0), None, solver=None, recorder=recorder,
+        ...                              start_step=0, total_steps=6, warmup_steps=6, replan_every=3, save_every=3, seed=0)
+        >>> trainer.train()
+        >>> recorder.transitions().shape, recorder.saved
+        (torch.Size([6]), [3, 6])
+    """
 
     def check(self, transition: TensorDictBase, step: int) -> None:
         """Raises before anything of a bad transition is written."""
@@ -139,6 +159,17 @@ class ExplorationTrainer(Trainer):
         phase: where the loop is, ``"env"`` (stepping the real env), ``"plan"`` or ``"hooks"``:
             a run tells an env failure from a planning one by it.
         timings: seconds spent fitting (``fit_s``), planning (``plan_s``) and acting (``act_s``).
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> kept = []  # a random run calls only check, record and save of its recorder
+        >>> recorder = SimpleNamespace(check=lambda transition, step: None, record=kept.append, save=lambda step, timings: None)
+        >>> trainer = ExplorationTrainer(make_env("Pendulum-v1", seed=0), None, solver=None, recorder=recorder,
+        ...                              start_step=0, total_steps=5, warmup_steps=5, replan_every=5, save_every=5, seed=0)
+        >>> trainer.train()
+        >>> len(kept), trainer.step, bool(torch.stack(kept)["action"].abs().max() <= 2.0)  # Pendulum's bounds
+        (5, 5, True)
     """
 
     def __init__(self, env, state: PlanningState | None, *, solver, recorder: ExplorationRecorder, start_step: int,

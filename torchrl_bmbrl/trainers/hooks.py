@@ -107,6 +107,24 @@ class ExplorationPolicy(TensorDictModuleBase):
         warmup_steps: real steps of random actions.
         seed: the run's seed (the ``"act"`` stream's).
         start_step: the real step of the first call.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+        >>> plans = []
+        >>> def plan(observation, fallback):  # a fresh (here: untrained) agent for this state
+        ...     plans.append(observation)
+        ...     return make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)))
+        >>> policy = ExplorationPolicy(plan, device="cpu")
+        >>> state = TensorDict({"observation": torch.zeros(3)}, [])
+        >>> policy(state.clone())["action"].shape, len(plans)
+        (torch.Size([1]), 1)
+        >>> _ = policy(state.clone())  # the same agent acts on
+        >>> policy.forget()
+        >>> _ = policy(state.clone())  # a fresh agent, planned from this state
+        >>> len(plans), policy.last_agent is not None
+        (2, True)
     """
 
     def __init__(self, plan: Callable, *, device: torch.device, deterministic: bool = True,
@@ -163,6 +181,21 @@ class AppendTransitions(_StatelessHook):
         check: ``check(transition, step)`` raises on a bad transition (non-finite values)
             before anything of it is written.
         start_step: real steps logged before this trainer started.
+
+    Example:
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> def tiny_trainer(frames, policy=None):  # a real Pendulum, random actions without a policy
+        ...     collector = Collector(make_env("Pendulum-v1", seed=0), policy, frames_per_batch=1, total_frames=frames,
+        ...                           use_buffers=False, auto_register_policy_transforms=False)
+        ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
+        ...                    loss_module=None, progress_bar=False)
+        >>> trainer, kept = tiny_trainer(6), []
+        >>> AppendTransitions(kept.append, ["observation", "action", ("next", "reward")],
+        ...                   check=lambda transition, step: None).register(trainer)
+        >>> trainer.train()
+        >>> len(kept), kept[0].batch_size, sorted(map(str, kept[0].keys(True, True)))
+        (6, torch.Size([]), ["('next', 'reward')", 'action', 'observation'])
     """
 
     def __init__(self, record: Callable, keys: Sequence, *, check: Callable, start_step: int = 0):
@@ -227,6 +260,22 @@ class RefitWorldModel(_BeforeActing):
         state: the shared :class:`~torchrl_bmbrl.trainers.exploration.PlanningState`.
         warmup_steps, every: the schedule (:func:`replan_due`).
         start_step: real steps logged before this trainer started.
+
+    Example:
+        >>> from torchrl_bmbrl.trainers.exploration import PlanningState
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> def tiny_trainer(frames, policy=None):  # a real Pendulum, random actions without a policy
+        ...     collector = Collector(make_env("Pendulum-v1", seed=0), policy, frames_per_batch=1, total_frames=frames,
+        ...                           use_buffers=False, auto_register_policy_transforms=False)
+        ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
+        ...                    loss_module=None, progress_bar=False)
+        >>> trainer, refits, state = tiny_trainer(6), [], PlanningState()
+        >>> refit = RefitWorldModel(refits.append, state, warmup_steps=2, every=3)
+        >>> refit.register(trainer)
+        >>> trainer.train()
+        >>> refits, state.fitted, state.refitted_at  # the warm-up's end, then every 3 steps
+        ([2, 3], True, 3)
     """
 
     def __init__(self, refit: Callable[[int], None], state, *, warmup_steps: int, every: int, start_step: int = 0):
@@ -235,13 +284,16 @@ class RefitWorldModel(_BeforeActing):
 
     @property
     def fitted(self) -> bool:
+        """Whether the model holds a fit (the shared planning state's)."""
         return self.state.fitted
 
     @property
     def refitted_at(self) -> int | None:
+        """The real step of the last refit (``None`` before the first)."""
         return self.state.refitted_at
 
     def act(self) -> None:
+        """Refits before the next action if one is due (or the model was never fitted)."""
         step = self.step
         if step >= self.warmup_steps and (not self.fitted or replan_due(step, warmup_steps=self.warmup_steps, every=self.every)):
             self.refit(step)
@@ -256,6 +308,31 @@ class RenewAgent(_StatelessHook):
     Args:
         policy: the :class:`ExplorationPolicy` of the collector.
         refit: the trainer's :class:`RefitWorldModel` hook.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+        >>> from torchrl_bmbrl.trainers.exploration import PlanningState
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> def tiny_trainer(frames, policy=None):  # a real Pendulum, random actions without a policy
+        ...     collector = Collector(make_env("Pendulum-v1", seed=0), policy, frames_per_batch=1, total_frames=frames,
+        ...                           use_buffers=False, auto_register_policy_transforms=False)
+        ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
+        ...                    loss_module=None, progress_bar=False)
+        >>> plans = []
+        >>> def plan(observation, fallback):
+        ...     plans.append(observation)
+        ...     return make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)))
+        >>> policy = ExplorationPolicy(plan, device="cpu", warmup_steps=2,
+        ...                            random_actions=RandomActions(-2 * torch.ones(1), 2 * torch.ones(1), seed=0))
+        >>> trainer = tiny_trainer(6, policy)
+        >>> refit = RefitWorldModel(lambda step: None, PlanningState(), warmup_steps=2, every=3)
+        >>> refit.register(trainer)
+        >>> RenewAgent(policy, refit).register(trainer)
+        >>> trainer.train()
+        >>> len(plans)  # planned after the refits at steps 2 and 3
+        2
     """
 
     def __init__(self, policy: ExplorationPolicy, refit: RefitWorldModel):
@@ -263,10 +340,12 @@ class RenewAgent(_StatelessHook):
         self._episode_ended = False
 
     def on_batch(self, batch: TensorDictBase) -> TensorDictBase:
+        """Notes whether the real episode ended in ``batch``; returns the batch unchanged."""
         self._episode_ended = bool(batch.get(("next", "done")).any())
         return batch
 
     def post_steps(self) -> None:
+        """Drops the policy's agent after a real episode's end or a refit at this step."""
         # A new real episode, or a new model: re-plan from the state the policy acts in next.
         if self._episode_ended or self.refit.refitted_at == self.refit.step:
             self.policy.forget()
@@ -291,6 +370,29 @@ class RelabelWithUtility(_BeforeActing):
         policy: the :class:`ExplorationPolicy` of the collector.
         refit: the trainer's :class:`RefitWorldModel` hook (whether the model is fitted).
         start_step: real steps logged before this trainer started.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+        >>> from torchrl_bmbrl.trainers.exploration import PlanningState
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> def tiny_trainer(frames, policy=None):  # a real Pendulum, random actions without a policy
+        ...     collector = Collector(make_env("Pendulum-v1", seed=0), policy, frames_per_batch=1, total_frames=frames,
+        ...                           use_buffers=False, auto_register_policy_transforms=False)
+        ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
+        ...                    loss_module=None, progress_bar=False)
+        >>> plan = lambda observation, fallback: make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)))
+        >>> policy = ExplorationPolicy(plan, device="cpu", warmup_steps=2,
+        ...                            random_actions=RandomActions(-2 * torch.ones(1), 2 * torch.ones(1), seed=0))
+        >>> trainer, relabelled_at = tiny_trainer(6, policy), []
+        >>> refit = RefitWorldModel(lambda step: None, PlanningState(), warmup_steps=2, every=3)
+        >>> refit.register(trainer)
+        >>> RenewAgent(policy, refit).register(trainer)
+        >>> RelabelWithUtility(relabelled_at.append, policy, refit).register(trainer)
+        >>> trainer.train()
+        >>> relabelled_at  # before each of the two plans
+        [2, 3]
     """
 
     def __init__(self, relabel: Callable[[int], TensorDictBase], policy: ExplorationPolicy, refit: RefitWorldModel, *, start_step: int = 0):
@@ -298,12 +400,28 @@ class RelabelWithUtility(_BeforeActing):
         self.relabel, self.policy, self.refit = relabel, policy, refit
 
     def act(self) -> None:
+        """Relabels the real data for the coming plan, if the policy will plan one."""
         if self.policy.agent is None and self.refit.fitted:
             self.refit.state.relabelled = self.relabel(self.step)
 
 
 class SaveSnapshots(_StepHook):
-    """``post_steps``: ``save(step)`` every ``every`` real steps and at ``total_steps``."""
+    """``post_steps``: ``save(step)`` every ``every`` real steps and at ``total_steps``.
+
+    Example:
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> def tiny_trainer(frames, policy=None):  # a real Pendulum, random actions without a policy
+        ...     collector = Collector(make_env("Pendulum-v1", seed=0), policy, frames_per_batch=1, total_frames=frames,
+        ...                           use_buffers=False, auto_register_policy_transforms=False)
+        ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
+        ...                    loss_module=None, progress_bar=False)
+        >>> trainer, saved = tiny_trainer(6), []
+        >>> SaveSnapshots(saved.append, every=4, total_steps=6).register(trainer)
+        >>> trainer.train()
+        >>> saved
+        [4, 6]
+    """
 
     def __init__(self, save: Callable[[int], None], *, every: int, total_steps: int, start_step: int = 0):
         super().__init__(start_step)
@@ -322,7 +440,22 @@ class SaveSnapshots(_StepHook):
 
 class EvaluateTasks(_StepHook):
     """``post_steps``: ``evaluate(step)`` at each real step of ``steps`` (e.g. scoring task
-    policies trained in a model of the buffer so far, as the evaluation pipeline does)."""
+    policies trained in a model of the buffer so far, as the evaluation pipeline does).
+
+    Example:
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> def tiny_trainer(frames, policy=None):  # a real Pendulum, random actions without a policy
+        ...     collector = Collector(make_env("Pendulum-v1", seed=0), policy, frames_per_batch=1, total_frames=frames,
+        ...                           use_buffers=False, auto_register_policy_transforms=False)
+        ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
+        ...                    loss_module=None, progress_bar=False)
+        >>> trainer, evaluated = tiny_trainer(6), []
+        >>> EvaluateTasks(evaluated.append, steps=[2, 5]).register(trainer)
+        >>> trainer.train()
+        >>> evaluated
+        [2, 5]
+    """
 
     def __init__(self, evaluate: Callable[[int], None], *, steps: Sequence[int], start_step: int = 0):
         super().__init__(start_step)

@@ -60,6 +60,23 @@ class SACOptimizationStepper(OptimizationStepper):
 
     Its state is the agent's (:meth:`SACAgent.state_dict`: networks, targets, α, the Adam
     moments, the update count), so a trainer's checkpoint carries the optimiser state.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+        >>> spec, config = Bounded(-1.0, 1.0, shape=(1,)), SACConfig(hidden_sizes=(8,), batch_size=4)
+        >>> stepper = SACOptimizationStepper(make_sac(3, spec, config=config))
+        >>> no = torch.zeros(4, 1, dtype=torch.bool)
+        >>> batch = TensorDict({"observation": torch.randn(4, 3), "action": torch.rand(4, 1) * 2 - 1,
+        ...                     ("next", "observation"): torch.randn(4, 3), ("next", "reward"): torch.randn(4, 1),
+        ...                     ("next", "done"): no, ("next", "terminated"): no}, [4])
+        >>> sorted(stepper.step(None, batch).keys())
+        ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue', 'loss_value']
+        >>> resumed = SACOptimizationStepper(make_sac(3, spec, config=config))
+        >>> resumed.load_state_dict(stepper.state_dict())
+        >>> resumed.agent.num_updates
+        1
     """
 
     def __init__(self, agent: SACAgent):
@@ -69,9 +86,11 @@ class SACOptimizationStepper(OptimizationStepper):
         return self.agent.optimize(sub_batch)
 
     def state_dict(self) -> dict:
+        """The agent's state (:meth:`SACAgent.state_dict`), optimiser moments included."""
         return self.agent.state_dict()
 
     def load_state_dict(self, state_dict: dict) -> None:
+        """Restores what :meth:`state_dict` returned into the agent."""
         self.agent.load_state_dict(state_dict)
 
 # Module logger; the ``logger`` argument of train_policy_in_env is a TorchRL metrics logger.
@@ -281,6 +300,16 @@ def make_sac_trainer(
     Returns:
         A :class:`WarmupBoundaryTrainer` with its replay, optimisation and target-update hooks registered;
         register more (e.g. :class:`EpisodeStats`) before ``train()``.
+
+    Example:
+        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> env = make_env("Pendulum-v1", seed=0)
+        >>> agent = make_sac(3, env.action_spec, config=SACConfig(hidden_sizes=(8,), batch_size=4))
+        >>> trainer = make_sac_trainer(env, agent, total_steps=8, random_steps=4, update_schedule="step")
+        >>> trainer.train()
+        >>> len(agent.replay_buffer), agent.num_updates  # no updates after the 4 random steps
+        (8, 4)
     """
     if update_schedule not in UPDATE_SCHEDULES:
         raise ValueError(f"make_sac_trainer: update_schedule={update_schedule!r}, expected one of {UPDATE_SCHEDULES}.")
@@ -401,6 +430,15 @@ def train_policy_in_env(
         ValueError: for a bad count, a ``reward_key`` the env does not declare, an env on
             another device than the agent, or a ``prefill`` lacking required entries; all
             before the first step.
+
+    Example:
+        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> env = make_env("Pendulum-v1", seed=0)
+        >>> agent = make_sac(3, env.action_spec, config=SACConfig(hidden_sizes=(8,), batch_size=4))
+        >>> stats = train_policy_in_env(env, agent, episodes=1, steps_per_episode=5, warmup_episodes=1)
+        >>> stats["env_steps"], stats["updates"], len(stats["episode_returns"])  # updates follow the policy episode
+        (10, 5, 1)
     """
     _check_counts(
         episodes=episodes,

@@ -120,8 +120,8 @@ def list_tasks() -> list[str]:
     """Names of all registered tasks, the built-in ones included.
 
     Example:
-        >>> [name for name in list_tasks() if name.startswith("halfcheetah_v5")]
-        ['halfcheetah_v5-flipping', 'halfcheetah_v5-running']
+        >>> {"halfcheetah_v5-running", "halfcheetah_v5-flipping", "panda-push-button"} <= set(list_tasks())
+        True
     """
     _load_builtin_tasks()
     return sorted(_TASKS)

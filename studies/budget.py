@@ -44,7 +44,7 @@ METHODS = {
     "MAX": ["exploration.model.kind=ensemble", "exploration.utility.name=jrd", "exploration.utility.squash=false",
             "exploration.utility.decay=0.1"],
     # The control: LapMCEnt's policy loop with its utility scaled to ~0 (SAC maximises its
-    # entropy bonus alone). What LapMCEnt gains over it is the utility's part (docs/results.md).
+    # entropy bonus alone). What LapMCEnt gains over it is the utility's part (docs/results/policy-budget.md).
     "NoUtility": ["exploration.utility.squash_scale=1e-6"],
     "Random": ["exploration.mode=random"],
 }

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The CPU study of docs/results.md: every method x 3 seeds at scale=cpu on HalfCheetah, and
+# The CPU study of docs/results/cpu-2k.md: every method x 3 seeds at scale=cpu on HalfCheetah, and
 # LapMCEnt / MAX / Random on the Panda scene. Resumable: re-running the same command completes
 # only what is missing (each `bmbrl run` resumes its exploration from the transition log and
 # skips the evaluation rows already written). Cells run seed by seed, so a partial study has

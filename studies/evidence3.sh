@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Evidence III (issue 33; docs/results.md, "Evidence III"): the paper's claims at 20k real steps
+# Evidence III (issue 33; docs/results/evidence-3.md): the paper's claims at 20k real steps
 # on the authors' 19-D HalfCheetah, scored by the CPU presets' MPC solver, 3 real episodes per
 # (step, task) at 2k, 10k and 20k steps, seeds 0-2 on paired warm-ups (every method of a seed
 # starts from the seed's warm-up stream):

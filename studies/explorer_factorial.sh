@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The explorer factorial at 20k (issue 43, item 4; docs/results.md, "Evidence IV"): which of the
+# The explorer factorial at 20k (issue 43, item 4; docs/results/evidence-4.md, "Evidence IV"): which of the
 # ingredients that MAX and LapMCEnt differ in decides the coverage. Every cell is one recipe at
 # scale=cpu20k with one ingredient swapped, on the authors' 19-D HalfCheetah, seeds 0-2 on paired
 # warm-ups, 3 real episodes per (step, task), scored by the presets' solver:

@@ -1,9 +1,9 @@
-"""What the authors' 19-D HalfCheetah changes (issue 32; docs/results.md, "Fidelity III").
+"""What the authors' 19-D HalfCheetah changes (issue 32; docs/results/fidelity-3.md).
 
 One layout per ``--env``: the quickstart on seeds 51-53 (``bmbrl run quickstart``: LapMCEnt and
 Random, explored, evaluated), and LapMCEnt, MAX and Random explored at ``scale=cpu`` on seeds
 0-2 (2000 steps). Every run resumes from its run dir; ``--report`` reads two or more such
-folders and prints the tables of docs/results.md: per seed, the cells, the cells beyond that
+folders and prints the tables of docs/results/fidelity-3.md: per seed, the cells, the cells beyond that
 seed's Random run, the steps upside down and (quickstart) the task returns at step 1000.
 
 The cells are those of each layout's own coverage grid: the same bins of x velocity, body angle

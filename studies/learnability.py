@@ -1,4 +1,4 @@
-"""Can the evaluation's task-policy budget learn the tasks at all? (docs/results.md, 20k section)
+"""Can the evaluation's task-policy budget learn the tasks at all? (docs/results/20k.md)
 
 Before the 20k study compares what methods explored, this check trains the task policies on
 data no explorer chose: a model fitted on ~20k varied real transitions, the first 10k of a

@@ -5,7 +5,7 @@ on seeds never tuned on (51-53):
 
 - ``random``: random actions;
 - ``control``: the quickstart's SAC explorer with the utility scaled to ~0, so SAC maximises its
-  entropy bonus alone (docs/results.md, stall section, item 6);
+  entropy bonus alone (docs/results/stall.md, item 6);
 - ``quickstart``: the quickstart's SAC explorer (the utility, squashed ``3.5·σ(H/10)``);
 - ``mpc``: ``exploration.planner=mpc``: no policy is trained, a CEM plan maximises the utility
   over a 10-step horizon from the current real state at every real step. A planner has no

@@ -13,7 +13,7 @@ least 0.75 that is 9-11 px, about the size of the page's own small print.
 Usage::
 
     python -m sphinx -b html docs docs/_build/html
-    QT_QPA_PLATFORM=offscreen python studies/page_check.py docs/_build/html/results.html \\
+    QT_QPA_PLATFORM=offscreen python studies/page_check.py docs/_build/html/results/evidence-3.html \\
         --shots "Evidence III, task" "Evidence III, coverage" --out /tmp/shots
 """
 

@@ -1,4 +1,4 @@
-"""Tables and figures of the CPU study (docs/results.md) from its run dirs.
+"""Tables and figures of the CPU study (docs/results/cpu-2k.md) from its run dirs.
 
 Reads every ``<study>/<method>/seed<k>`` run dir (its ``config.yaml``, ``transitions.bin`` and
 ``evaluation.csv``) and writes into ``--out`` (default ``docs/results``):
@@ -200,7 +200,7 @@ def paired_rows(scores: dict[tuple, float]) -> list[dict]:
     return out
 
 
-#: Evidence III's claims (docs/results.md, "How a verdict is decided"), as (claim, method, versus):
+#: Evidence III's claims (docs/results/evidence-3.md, "How a verdict is decided"), as (claim, method, versus):
 #: (1) active exploration beats Random, (2) LapMCEnt >= MAX, (3) the explorers beat model-free SAC
 #: at equal real steps, (4) the utility beats its no-utility control (also on coverage).
 CLAIMS = [(1, "LapMCEnt", "Random"), (1, "MAX", "Random"), (2, "LapMCEnt", "MAX"),
@@ -636,7 +636,7 @@ def learnability_table(path: pathlib.Path) -> list[str]:
 
 def markdown_tables(cov: list[dict], ret: list[dict], heldout: list[dict], *, scores: dict | None = None,
                     paired: list[dict] | None = None, cells: dict | None = None, learnability: list[str] = ()) -> str:
-    """The last step of each table as Markdown, for docs/results.md (with each seed's score, the
+    """The last step of each table as Markdown, for the study pages under docs/results/ (with each seed's score, the
     paired differences and each seed's cells when ``scores``, ``paired`` and ``cells`` are given)."""
     lines = list(learnability)
     for env in sorted({r["env"] for r in cov}):

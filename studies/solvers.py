@@ -169,7 +169,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[10, 11, 12])
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--env", default="halfcheetah_v5", choices=["halfcheetah", "halfcheetah_v5"],
-                        help="the layout of the data (the learnability data of docs/results.md is halfcheetah_v5)")
+                        help="the layout of the data (the learnability data of docs/results/20k.md is halfcheetah_v5)")
     parser.add_argument("--tasks", nargs="+", help="default: the env's tasks")
     parser.add_argument("--video", type=pathlib.Path,
                         help="record each episode as <video>/<task>_<solver>_seed<k>_episode<i>.gif (rows go to --csv as usual)")

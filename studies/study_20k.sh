@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The 20k study of docs/results.md ("20k real steps"): LapMCEnt, MAX, LapLinEnt and Random at
+# The 20k study of docs/results/20k.md ("20k real steps"): LapMCEnt, MAX, LapLinEnt and Random at
 # scale=cpu20k on HalfCheetah, seeds 0-2 (every method of a seed starts from the seed's warm-up:
 # the warm-up actions are the seed's own stream), model-free SAC for 20k real steps per task, and
 # one cell re-run at a seed outside the study (EXTRA). Resumable: re-running the same command
@@ -16,7 +16,7 @@ OUT=${OUT:-runs/study_20k}
 JOBS=${JOBS:-2}
 SEEDS=${SEEDS:-"0 1 2"}
 METHODS=${METHODS:-"LapLinEnt MAX LapMCEnt SAC Random"}
-# method:seed cells run after the study's own (the outside-seed re-run of docs/results.md).
+# method:seed cells run after the study's own (the outside-seed re-run of docs/results/20k.md).
 EXTRA=${EXTRA:-"LapMCEnt:3"}
 mkdir -p "$OUT/logs"
 {

@@ -50,7 +50,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
       ``N`` Gaussians the step writes (one model pass per step, and the utility scores the
       very draw the next state comes from);
     - ``sampling="mean"``: the predictive mean, no noise (not the authors': the imagined
-      trajectory then follows the actions alone, see docs/results.md).
+      trajectory then follows the actions alone, see docs/results/stall.md).
 
     The per-sample predictions the model writes (``("prediction", "delta_loc")``, ...) are
     part of the observation spec, so utility transforms such as

@@ -1,18 +1,11 @@
-# The paper's calibration and cost table (docs/calibration.md) at paper scale:
-# 32 members / masks / posterior samples of 4x512 SiLU MLPs, 200 epochs (the evaluation
-# models'), each trained on the first 18k transitions of its own method's 20k exploration
-# buffer and tested on the last 2k. Error: per-transition MAE of the mean next state in raw
-# units (error_space: normalized is the alternative). Sized for a GPU:
+# The paper's calibration and cost table (docs/calibration.md) at paper scale, sized for a GPU:
+# 32 members / masks / samples of 4x512 MLPs, 200 epochs, each model trained on the first 18k
+# transitions of its own method's 20k buffer and tested on the last 2k (raw-space MAE).
 #   bmbrl calibrate calibration_paper models.MAX.data=runs/MAX/seed0 \
 #     models.LapMCEnt.data=runs/LapMCEnt/seed0 models.MCDropRenyi.data=runs/MCDropRenyi/seed0
 #   bmbrl calibrate calibration_paper data=runs/LapMCEnt/seed0    # one buffer for all models
-#   ... device=cpu                                                  # many hours on 2 cores
-# A model without its own `data` uses the global `data`; with neither, 20k random-action
-# HalfCheetah steps are collected instead (not the paper's buffers: random actions cover a
-# narrower state distribution than exploration).
-# Per-method settings as the method recipes: JRD with MAX's variance decay
-# 0.1 for every Renyi utility, the fitted Laplace noise x5, dropout p = 0.25 after the third
-# hidden layer (the ModelConfig default, dropout_after: null).
+# Without any `data`, 20k random-action steps are collected instead (not the paper's buffers).
+# Why each setting: docs/recipes.md#calibration
 defaults:
   - calibration_config
   - _self_

@@ -1,15 +1,9 @@
 # CPU-sized calibration run (docs/calibration.md): the three models of the paper's table at a
-# quarter of its size (16 members/samples of 4x256 instead of 32 of 4x512, 50 epochs instead
-# of 200), on 3000 + 500 random-action HalfCheetah steps collected on the fly, or on saved
-# buffers (a global `data`, or one per model as in calibration_paper). About 2-2.5 minutes
-# on one core.
+# quarter of its size, on 3000 + 500 random-action HalfCheetah steps collected on the fly or on
+# saved buffers (a global `data`, or one per model as in calibration_paper); about 2-2.5 minutes.
 #   bmbrl calibrate calibration_quick
 #   bmbrl calibrate calibration_quick data=runs/LapMCEnt/seed0 output_dir=runs/calibration_quick
-#   bmbrl calibrate calibration_quick models.MAX.data=runs/MAX/seed0 models.LapMCEnt.data=runs/LapMCEnt/seed0 \
-#     models.MCDropRenyi.data=runs/MCDropRenyi/seed0
-# Error in raw next-state units, as calibration_paper (error_space: normalized weighs every
-# state dimension alike instead; it costs the same on a CPU). Per-method settings as the
-# method recipes: JRD decay 0.1, Laplace noise x5, dropout after the third hidden layer.
+# Why each setting: docs/recipes.md#calibration
 defaults:
   - calibration_config
   - _self_

@@ -1,4 +1,4 @@
-# Calibration and cost on the CPU study's exploration buffers (docs/results.md, docs/calibration.md):
+# Calibration and cost on the CPU study's exploration buffers (docs/results/cpu-2k.md, docs/calibration.md):
 # each model at the study's size (scale=cpu: 8 members / masks / samples of 2 x 128) is trained on
 # the first 1800 transitions of its own method's 2000-step seed-0 run and tested on the last 200,
 # with LapLinEnt (linearised predictive, closed-form entropy) beside LapMCEnt. Raw-space MAE.

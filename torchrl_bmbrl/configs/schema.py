@@ -496,7 +496,48 @@ class MPCSolverConfig(SolverConfig):
 
 
 @dataclasses.dataclass
-class AnySolverConfig(MPCSolverConfig, SACSolverConfig):
+class OfflineSolverConfig(SolverConfig):
+    """``kind: offline``: no model, IQL trained offline on the real data relabelled by the task
+    (ExORL's yardstick of a dataset; :class:`~torchrl_bmbrl.solvers.OfflineSolver`, whose
+    docstring says what each field does).
+
+    Its discount and inverse temperature are ``gamma`` and ``beta``, not the ``discount`` and
+    ``temperature`` of ``kind: mpc``: a recipe's solver section composes every kind's fields
+    into one (:class:`AnySolverConfig`), where one name has one default.
+    """
+
+    kind: str = "offline"
+    updates: int = 3000
+    batch_size: int = 256
+    lr: float = 3e-4
+    hidden_sizes: List[int] = dataclasses.field(default_factory=lambda: [256, 256])
+    expectile: float = 0.7  # IQL's MuJoCo setting
+    beta: float = 3.0  # IQL's MuJoCo setting (TorchRL's IQLLoss `temperature`)
+    gamma: float = 0.99
+    tau: float = 0.005
+
+    def __post_init__(self):
+        if isinstance(self.hidden_sizes, tuple):
+            self.hidden_sizes = list(self.hidden_sizes)
+        super().__post_init__()
+
+    def check(self) -> None:
+        super().check()
+        check_positive(self, "updates", "batch_size", what="a positive integer")
+        check_positive(self, "lr", what="a positive learning rate")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            bad("hidden_sizes", list(self.hidden_sizes), "a non-empty list of positive widths")
+        if not 0.5 <= self.expectile < 1:
+            bad("expectile", self.expectile, "in [0.5, 1) (0.5: the data's mean value; IQL's MuJoCo setting: 0.7)")
+        check_positive(self, "beta", what="a positive inverse temperature (IQL's MuJoCo setting: 3)")
+        if not 0 <= self.gamma < 1:
+            bad("gamma", self.gamma, "in [0, 1): the real episodes are never terminated, so every step bootstraps")
+        if not 0 < self.tau <= 1:
+            bad("tau", self.tau, "in (0, 1]")
+
+
+@dataclasses.dataclass
+class AnySolverConfig(OfflineSolverConfig, MPCSolverConfig, SACSolverConfig):
     """Every solver kind's fields: what a recipe's solver section composes into, before it is
     narrowed to its kind's config."""
 
@@ -504,7 +545,7 @@ class AnySolverConfig(MPCSolverConfig, SACSolverConfig):
 
 
 #: kind -> its solver config class.
-SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig}
+SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig, "offline": OfflineSolverConfig}
 
 
 @dataclasses.dataclass

@@ -20,9 +20,18 @@ class TaskSolver(abc.ABC):
     and writes ``"action"``, which a real rollout (``env.rollout(n, policy)``) or
     :func:`~torchrl_bmbrl.pipelines.evaluation.run_real_episode` runs unchanged. The
     solvers: :class:`~torchrl_bmbrl.solvers.SACSolver` (a SAC agent trained inside the model,
-    the authors' protocol) and :class:`~torchrl_bmbrl.solvers.MPCSolver` (model-predictive
-    control, planning at every real step).
+    the authors' protocol), :class:`~torchrl_bmbrl.solvers.MPCSolver` (model-predictive
+    control, planning at every real step) and :class:`~torchrl_bmbrl.solvers.OfflineSolver`
+    (no model: offline RL on the task-relabelled real data).
     """
+
+    #: Whether :meth:`solve` reads its ``model``: where not, the evaluation fits none and
+    #: passes ``None``.
+    uses_model: bool = True
+    #: Whether one policy serves every real episode of a (step, task): the evaluation then
+    #: passes every episode of it the ``seed`` of its first, so the solver can train once and a
+    #: resumed evaluation gets the policy that an uninterrupted one did.
+    shares_across_episodes: bool = False
 
     @abc.abstractmethod
     def solve(

@@ -97,7 +97,8 @@ class EvaluationRun:
     each of ``evaluation.episodes`` real episodes: reset the real env, **solve** the task in the
     model from that reset state (``evaluation.solver``, :func:`~torchrl_bmbrl.solvers.make_solver`:
     ``sac`` trains a fresh SAC task agent, the authors' protocol; ``mpc`` plans at every real
-    step), and **run** the solver's policy for that real episode (:func:`run_real_episode`).
+    step; ``offline`` trains IQL on the relabelled data once per (step, task), with no model,
+    so none is fitted), and **run** the solver's policy for that real episode (:func:`run_real_episode`).
     Every draw of an episode comes from its streams (:func:`~torchrl_bmbrl.seeding.evaluation_seeds`,
     keyed by seed, step, task and episode). Rows ``step, method, task, episode, return`` are
     appended to ``<run_dir>/evaluation.csv`` as they come, and combinations already there are
@@ -141,7 +142,8 @@ class EvaluationRun:
         bar = progress_bar(total=len(todo), desc=f"evaluate {cfg.method}", enabled=cfg.progress)
         for step in sorted({s for s, _, _ in todo}):
             data = transitions(buffer, step)
-            model = fit_evaluation_model(cfg, data, step=step, run_dir=self.run_dir, device=self.device)
+            # A solver without a model (kind: offline) is spared the evaluation model's fit.
+            model = fit_evaluation_model(cfg, data, step=step, run_dir=self.run_dir, device=self.device) if self.solver.uses_model else None
             for _, task, episode in [item for item in todo if item[0] == step]:
                 score = self.score_episode(model, data, step=step, task=task, episode=episode)
                 append_rows(self.csv_path, [{"step": step, "method": cfg.method, "task": task.name, "episode": episode, "return": score}])
@@ -153,11 +155,15 @@ class EvaluationRun:
         write_summary(rows, self.run_dir / "summary.csv")
         return rows
 
-    def score_episode(self, model: BayesianWorldModel, data, *, step: int, task: Task, episode: int) -> float:
+    def score_episode(self, model: BayesianWorldModel | None, data, *, step: int, task: Task, episode: int) -> float:
         """One real episode of ``task``: reset the real env, solve the task from its reset state,
         run the solver's policy; returns the episode's score."""
         ev = self.cfg.evaluation
         seeds = evaluation_seeds(self.cfg.seed, step, task.name, episode)
+        if self.solver.shares_across_episodes:
+            # One policy per (step, task), trained from its first episode's stream whichever
+            # episode asks first: a resumed evaluation trains the policy an uninterrupted one did.
+            seeds["solver"] = evaluation_seeds(self.cfg.seed, step, task.name, 0)["solver"]
         env = make_episode_env(task, seed=seeds["env"], observation_noise=ev.observation_noise,
                                video=ev.video and self.cfg.logger != "none" and (ev.video_episodes is None or episode < ev.video_episodes))
         recorder = record_clip(env, self.metrics, f"{task.name}_step{step}_episode{episode}")

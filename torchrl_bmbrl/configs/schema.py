@@ -422,7 +422,8 @@ class SolverConfig(Checked):
     """How a task is solved from the fitted evaluation model (``evaluation.solver``).
 
     ``kind`` picks the solver and its fields, as a model section's ``kind`` does:
-    :class:`SACSolverConfig` (``sac``, the authors') or :class:`MPCSolverConfig` (``mpc``). A
+    :class:`SACSolverConfig` (``sac``, the authors'), :class:`MPCSolverConfig` (``mpc``) or
+    :class:`OfflineSolverConfig` (``offline``, no model). A
     recipe composes into :class:`AnySolverConfig` (every kind's fields), which is then narrowed
     to the kind's config. Each config checks its own values when it is built.
     """
@@ -578,7 +579,8 @@ class EvaluationConfig(Checked):
     # Rendering costs about 0.1 s per real step on a CPU (EGL).
     video_episodes: Optional[int] = None
     # How each task is solved from the fitted model: "sac" (the agent of `policy` below, the
-    # authors') or "mpc" (planning at every real step; `policy` is then unused).
+    # authors') or "mpc" (planning at every real step; `policy` is then unused, unless a
+    # terminal value trains its agent); or without one, "offline" (IQL on the relabelled data).
     solver: SolverConfig = dataclasses.field(default_factory=AnySolverConfig)
     policy: PolicyConfig = dataclasses.field(
         # 3 random + 247 policy episodes: the authors' 250 in all.

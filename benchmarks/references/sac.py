@@ -98,6 +98,12 @@ class PlainSAC(nn.Module):
             return list(self.value.parameters())
         return [*self.q.weights, *self.q.biases]
 
+    def _apply(self, fn, *args, **kwargs):
+        # ``.to(device)`` and friends move the target copies with the parameters.
+        super()._apply(fn, *args, **kwargs)
+        self.target = [fn(t) for t in self.target]
+        return self
+
     def sync_targets(self) -> None:
         """Sets the target network to a copy of its live network."""
         self.target = [p.detach().clone() for p in self._target_source()]

@@ -7,8 +7,8 @@ Run: ``python benchmarks/mpc.py [--transitions 2000] [--calls 3] [--candidates 3
 On one HalfCheetah model (an ensemble fitted briefly on random transitions: the timing does not
 depend on its quality) and one real state, times a planning call (one real step) of
 
-- ``../shared/bench/cem_reference.py``'s ``plan`` (every member predicts every candidate, each
-  candidate follows one member's mean), the baseline;
+- the plain-PyTorch CEM of ``benchmarks/references/cem.py``, its ``plan`` (every member predicts
+  every candidate, each candidate follows one member's mean), the baseline;
 - :class:`~torchrl_bmbrl.solvers.MPCPolicy` at the same candidates, horizon, iterations and
   elites with ``propagation="ts_inf"`` (each member predicts only its own particles), with
   ``--particles`` TS∞ particles per candidate (returns averaged) and with ``"ts1"`` (every
@@ -23,20 +23,17 @@ interleaved over ``--calls`` rounds, and prints each median and its ratio to the
 from __future__ import annotations
 
 import argparse
-import pathlib
-import runpy
 import statistics
 import time
 
 import torch
+from references import cem
 from tensordict import TensorDict
 
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.solvers import MPCPolicy, torchrl_planner
-
-REFERENCE = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench" / "cem_reference.py"
 
 
 def main() -> None:
@@ -56,7 +53,6 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    reference = runpy.run_path(str(REFERENCE))
     task = get_task("halfcheetah-running")
     torch.manual_seed(0)
     env = make_env(task.env_id, seed=0, max_episode_steps=task.episode_length)
@@ -76,7 +72,7 @@ def main() -> None:
                           generator=torch.Generator(device=args.device).manual_seed(0)) if args.penalty else None
     planner = torchrl_planner(model, task.reward, horizon=args.horizon, propagation="ts_inf", seed=0, **sizes)
     calls = {
-        "cem_reference.plan": lambda: reference["plan"](model, state, task.reward, warm, **sizes),
+        "references.cem.plan": lambda: cem.plan(model, state, task.reward, warm, **sizes),
         "MPCPolicy ts_inf": lambda: fast["ts_inf"].plan(state),
         **({f"MPCPolicy ts_inf, {args.particles} particles": lambda: particles.plan(state)} if args.particles > 1 else {}),
         **({f"  + penalty ({args.uncertainty})": lambda: penalised.plan(state)} if args.penalty else {}),
@@ -93,7 +89,7 @@ def main() -> None:
             if args.device.startswith("cuda"):
                 torch.cuda.synchronize()
             times[name].append(time.perf_counter() - start)
-    base = statistics.median(times["cem_reference.plan"])
+    base = statistics.median(times["references.cem.plan"])
     print(f"one planning call: {args.candidates} candidates x {args.horizon} steps x {args.iterations} iterations, "
           f"{args.members} x {args.hidden} ensemble, {args.threads} thread(s), {args.device}")
     for name, values in times.items():

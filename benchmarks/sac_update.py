@@ -1,4 +1,4 @@
-"""One SAC update of the library against the plain-PyTorch floor (``../shared/bench/sac_reference.py``).
+"""One SAC update of the library against the plain-PyTorch floor (``benchmarks/references/sac.py``).
 
 Run: ``python benchmarks/sac_update.py [--rounds 7] [--device cpu|cuda]`` (about a minute on 2
 CPU cores). For each size of issue 20's table (2 × 64 at batch 256, the quickstart's; 2 × 256 at
@@ -15,29 +15,18 @@ fast path's gain is measured on the device where it runs.
 from __future__ import annotations
 
 import argparse
-import pathlib
 import statistics
-import sys
 import time
 
 import torch
+from references import sac as ref
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
 from torchrl_bmbrl.agents.sac import SACConfig, make_sac
 
-SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench"
 OBS, ACT = 17, 6
 SIZES = ((64, 256), (256, 4096))
-
-
-def reference():
-    if not (SHARED / "sac_reference.py").exists():
-        sys.exit(f"{SHARED / 'sac_reference.py'} not found: this benchmark needs the shared references beside the project.")
-    sys.path.insert(0, str(SHARED))
-    import sac_reference
-
-    return sac_reference
 
 
 def batch_td(n: int, device) -> TensorDict:
@@ -78,13 +67,12 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     device = torch.device(args.device)
-    ref = reference()
     spec = Bounded(-torch.ones(ACT), torch.ones(ACT), shape=(ACT,))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {device}")
     print(f"{'size':<16}{'version':>8}{'ours ms':>10}{'reference ms':>14}{'ratio':>8}  target")
     for hidden, n in SIZES:
         td = batch_td(n, device)
-        s, a, r, s2, d = (x.to(device) for x in ref.batch(n, OBS, ACT))
+        s, a, r, s2, d = (x.to(device) for x in ref.random_batch(n, OBS, ACT))
         for version in (1, 2):
             torch.manual_seed(0)
             agent = make_sac(OBS, spec, config=SACConfig(hidden_sizes=[hidden, hidden], batch_size=n, version=version),

@@ -17,7 +17,7 @@ imagined step of
 
 each as a ratio against the bare forward measured in the same run (target: 1.5 or less), and the
 env step and the episode collector's step against the plain-PyTorch imagined step of
-``../shared/bench/step_reference.py`` with as many samples, timed in the same interleaved rounds (issue 20's
+``benchmarks/references/step.py`` with as many samples, timed in the same interleaved rounds (issue 20's
 target: 2 or less), for the eager path, with ``--compile`` for the model step compiled by ``torch.compile``, and on
 CUDA for the model step replayed as a CUDA graph (``policy.cudagraphs``).
 """
@@ -25,15 +25,11 @@ CUDA for the model step replayed as a CUDA graph (``policy.cudagraphs``).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
-import pathlib
-import runpy
 import statistics
-import sys
 import time
 
 import torch
+from references.step import PlainStep
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 
@@ -44,23 +40,15 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
 from torchrl_bmbrl.pipelines.training import make_agent, make_imagined_env
 
-SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench"
+#: The plain-PyTorch step's row.
+REFERENCE_STEP = "plain reference step"
 
 
 def reference_step(num_samples: int):
-    """The shared reference's ``step`` at ``num_samples`` samples, ready to call (its own
-    timing loop runs once on load, silenced)."""
-    path = SHARED / "step_reference.py"
-    if not path.exists():
-        return None
-    argv, sys.argv = sys.argv, [str(path), str(num_samples)]
-    try:
-        with contextlib.redirect_stdout(io.StringIO()), torch.random.fork_rng():
-            ref = runpy.run_path(str(path))
-    finally:
-        sys.argv = argv
-    step, s, a = ref["step"], ref["s"], ref["a"]
-    return torch.no_grad()(lambda: step(s, a))
+    """The plain reference's step (``benchmarks/references/step.py``) at ``num_samples`` samples, ready to call."""
+    step = PlainStep(num_samples)
+    s, a = step.example_inputs()
+    return lambda: step(s, a)
 
 
 #: The imagined step of the trainer's default collector (:class:`ImaginedEpisodeCollector`), with
@@ -135,9 +123,8 @@ def measure(cfg, model, utility, start_states, action_spec, device, steps, *, op
     fns = {"bare model + utility": bare, "env step": env_step, "actor forward alone": act,
            "collector batch (with the actor)": lambda: next(batches),
            EPISODE_STEP: lambda: next(fixed_episodes), EPISODE_STEP_WITH_ACTOR: lambda: next(actor_episodes)}
-    reference = reference_step(model.num_samples) if device.type == "cpu" else None
-    if reference is not None:
-        fns["shared reference step"] = reference
+    if device.type == "cpu":
+        fns[REFERENCE_STEP] = reference_step(model.num_samples)
     calls = {name: max(1, steps // horizon) if name in (EPISODE_STEP, EPISODE_STEP_WITH_ACTOR) else steps for name in fns}
     out = per_step(fns, calls, device)
     for name in (EPISODE_STEP, EPISODE_STEP_WITH_ACTOR):
@@ -174,12 +161,12 @@ def main() -> None:
         base = times["bare model + utility"]
         for name, seconds in times.items():
             verdict = "ok" if seconds / base <= 1.5 else "MISSED"
-            target = "" if name.startswith(("bare", "actor", "shared", "episode")) else f"  (target <= 1.5: {verdict})"
+            target = "" if name.startswith(("bare", "actor", "plain", "episode")) else f"  (target <= 1.5: {verdict})"
             print(f"  {name:<34} {seconds * 1e3:8.2f} ms  x{seconds / base:5.2f} of the bare forward{target}")
-        if "shared reference step" in times:
+        if REFERENCE_STEP in times:
             for name in ("env step", EPISODE_STEP):
-                ratio = times[name] / times["shared reference step"]
-                print(f"  {name} against the shared reference: x{ratio:.2f} (target <= 2: {'ok' if ratio <= 2 else 'MISSED'})")
+                ratio = times[name] / times[REFERENCE_STEP]
+                print(f"  {name} against the plain reference: x{ratio:.2f} (target <= 2: {'ok' if ratio <= 2 else 'MISSED'})")
         bookkeeping = times["collector batch (with the actor)"] - times["env step"] - times["actor forward alone"]
         print(f"  the collector's own bookkeeping: {bookkeeping * 1e3:.2f} ms per batch")
 

@@ -1,8 +1,8 @@
 """How much of the plain planner's score is its random data? (issue 31's random-data target)
 
-``../shared/bench/cem_reference.py`` run alone scores one real episode from one draw: 5000
-random transitions (``torch.manual_seed(0)``, env seed 10), an 8-member 2 x 128 ensemble fitted
-60 epochs, its CEM (300 x 20 x 5, 30 elites, TS1 member means). Its flipping return, 68.7 on
+The plain CEM reference (``benchmarks/references/cem.py``) run alone scores one real episode from one
+draw: 5000 random transitions (``torch.manual_seed(0)``, env seed 10), an 8-member 2 x 128 ensemble
+fitted 60 epochs, its CEM (300 x 20 x 5, 30 elites, TS1 member means). Its flipping return, 68.7 on
 the 17-D layout, is issue 31's target for random data. This study replays exactly that protocol
 with its ``plan`` and ``shift``, at data seed ``k`` (``torch.manual_seed(k)``, env seed
 ``10 + k``; ``k = 0`` is the reference's own draw and must print its figures), and writes
@@ -34,7 +34,7 @@ from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.storage.results import append_rows, read_rows
 
-REFERENCE = pathlib.Path(__file__).resolve().parents[2] / "shared" / "bench" / "cem_reference.py"
+REFERENCE = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "references" / "cem.py"
 FIELDS = ["task", "data_seed", "return", "best_data_episode", "upside_down_steps", "seconds"]
 
 logger = logging.getLogger("reference_seeds")

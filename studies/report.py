@@ -56,8 +56,8 @@ from torchrl_bmbrl.metrics.coverage import exploration_metrics, get_probe
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.results import read_rows
 
-# The authors' one published HalfCheetah run of LapMCEnt at the paper's sizes (../shared/reference.md
-# section 5): (task, real steps) -> score, the same measure as here (the sum of a 100-step episode's rewards).
+# The authors' one published HalfCheetah run of LapMCEnt at the paper's sizes: (task, real steps) -> score,
+# the same measure as here (the sum of a 100-step episode's rewards).
 AUTHORS = {("halfcheetah-running", 2000): -68.0, ("halfcheetah-running", 20000): 357.0,
            ("halfcheetah-flipping", 2000): 29.0, ("halfcheetah-flipping", 20000): 594.0}
 

@@ -13,8 +13,8 @@ solve, run). The data sets:
   seed 91; seed 77's actions were tuned on in the 17-D probes, and Random acts alike on both
   layouts), used nowhere before; ``--data-seed`` makes another, once those have been tuned on
   (seed 92 checks the uncertainty penalty tuned on seed 91);
-- ``reference``: the 5000 random transitions that ``../shared/bench/cem_reference.py`` draws run
-  alone (``studies/reference_seeds.py``; ``--data-seed k`` its draw at data seed ``k``), where
+- ``reference``: the 5000 random transitions that the plain CEM reference (``benchmarks/references/cem.py``)
+  draws run alone (``studies/reference_seeds.py``; ``--data-seed k`` its draw at data seed ``k``), where
   its one episode flipped 68.7 on the 17-D layout.
 
 Rows (data, solver, seed, task, episode, return, imagined return per 100 steps, seconds) go
@@ -68,7 +68,7 @@ SOLVERS = {
     # scale=cpu20k's in-model SAC before this issue (the learnability check's 50 episodes).
     "sac": SAC,
     "sac_pessimistic1": [*SAC, "evaluation.solver.penalty=1.0"],
-    # ../shared/bench/cem_reference.py's planner: 300 x 20 x 5, 30 elites, TS∞ member means.
+    # The plain CEM reference's planner (benchmarks/references/cem.py): 300 x 20 x 5, 30 elites, TS∞ member means.
     "mpc": MPC,
     "mpc_h30": [*MPC, "evaluation.solver.horizon=30"],
     "mpc_icem": [*MPC, "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],

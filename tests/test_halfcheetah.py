@@ -193,13 +193,20 @@ def test_a_run_dir_saved_on_the_17d_layout_resumes_under_halfcheetah_v5(tmp_path
     assert rename_legacy_tasks(new) == 0 and (new / "evaluation.csv").read_text() == text
 
 
-def test_an_env_without_tasks_explores_but_its_evaluation_refuses_another_envs_task(tmp_path):
+def test_an_env_without_tasks_refuses_another_envs_task_at_load_and_explores_with_none(tmp_path):
     import corridor
 
+    from torchrl_bmbrl.configs.recipes import ConfigError
     from torchrl_bmbrl.envs import register_env
     from torchrl_bmbrl.pipelines.evaluation import EvaluationRun
 
     register_env("toy-untasked", lambda **kw: corridor.Corridor(), overwrite=True)
-    cfg = load_config("Random", ["env=toy-untasked", f"run_dir={tmp_path}", "progress=false", "logger=none"])
+    with pytest.raises(ConfigError, match=r"evaluation.tasks='halfcheetah-running': expected tasks of env='toy-untasked', "
+                                          r"which has none registered: evaluation.tasks=\[\]"):
+        load_config("Random", ["env=toy-untasked", f"run_dir={tmp_path}"])
+    cfg = load_config("Random", ["env=toy-untasked", "evaluation.tasks=[]", f"run_dir={tmp_path}", "progress=false", "logger=none"])
+    assert list(cfg.evaluation.tasks) == []
+    # A config changed after it was validated still meets the evaluation's own check.
+    cfg.evaluation.tasks = ["halfcheetah-running"]
     with pytest.raises(ValueError, match=r"'halfcheetah-running' runs in '\S+MagellanHalfCheetah-v5', but the model learns env 'toy-untasked'"):
         EvaluationRun(cfg)

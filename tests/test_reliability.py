@@ -231,12 +231,12 @@ class FaultyCorridor(corridor.Corridor):
 def test_env_failure_mid_run_keeps_the_data(tmp_path):
     register_env("toy-faulty", lambda **kw: FaultyCorridor(13, "raise"), overwrite=True)
     with pytest.raises(EnvironmentStepError, match="raised at step 12: RuntimeError"):
-        ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
+        ExplorationRun(config(tmp_path, 40, "env=toy-faulty", "evaluation.tasks=[]")).run()
     log = TransitionLog.open(tmp_path)
     assert len(log) == 12 and torch.isfinite(log.read()["next", "observation"]).all()
     # The same command resumes after the fault (this env fails again 13 steps later).
     with pytest.raises(EnvironmentStepError, match="at step 24"):
-        ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
+        ExplorationRun(config(tmp_path, 40, "env=toy-faulty", "evaluation.tasks=[]")).run()
     assert len(TransitionLog.open(tmp_path)) == 24
 
 
@@ -244,11 +244,11 @@ def test_a_nan_from_the_env_is_refused_and_max_env_faults_0_stops_at_the_first(t
     # (tests/test_repair.py runs the whole recovery; here the strictest maximum, on a gymnasium env.)
     register_env("toy-faulty", lambda **kw: FaultyCorridor(13, "nan"), overwrite=True)
     with pytest.raises(EnvironmentFaultLimitError, match=r"at 1 real step \(the last at step 12\), more than exploration.max_env_faults=0"):
-        ExplorationRun(config(tmp_path, 40, "env=toy-faulty", "exploration.max_env_faults=0")).run()
+        ExplorationRun(config(tmp_path, 40, "env=toy-faulty", "evaluation.tasks=[]", "exploration.max_env_faults=0")).run()
     log = TransitionLog.open(tmp_path)
     assert len(log) == 12 and torch.isfinite(log.read()["next", "observation"]).all()
     # With the default maximum the same env's fault is refused and the run completes.
-    ExplorationRun(config(tmp_path, 40, "env=toy-faulty")).run()
+    ExplorationRun(config(tmp_path, 40, "env=toy-faulty", "evaluation.tasks=[]")).run()
     assert torch.equal(TransitionLog.open(tmp_path).read()["step"], torch.arange(40))
     assert read_rows(tmp_path / "exploration_metrics.csv")[-1]["env_faults"] == "2"  # 12, then 12 + 12 = 24
 
@@ -313,7 +313,7 @@ sys.exit(main(["explore", "quickstart", *sys.argv[1:]]))
 
 def test_a_second_process_on_the_run_dir_exits_2_naming_the_holder(tmp_path):
     run_dir, gate = tmp_path / "run", tmp_path / "gate"
-    overrides = [f"run_dir={run_dir}", "exploration.steps=30", "evaluation.steps=[30]", *TINY, "env=toy-gated",
+    overrides = [f"run_dir={run_dir}", "exploration.steps=30", "evaluation.steps=[30]", *TINY, "env=toy-gated", "evaluation.tasks=[]",
                  "exploration.mode=random"]
     env = {**os.environ, "GATE": str(gate)}
     first = subprocess.Popen([sys.executable, "-c", GATED, *overrides], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

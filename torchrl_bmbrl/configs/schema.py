@@ -638,10 +638,10 @@ class EvaluationConfig(Checked):
         >>> evaluation = EvaluationConfig(steps=[500, 1000], episodes=1)
         >>> evaluation.tasks, evaluation.solver.kind, evaluation.policy.episodes
         (['halfcheetah-running', 'halfcheetah-flipping'], 'sac', 247)
-        >>> EvaluationConfig(tasks=[])
+        >>> EvaluationConfig(episodes=0)
         Traceback (most recent call last):
             ...
-        ValueError: tasks=[]: expected at least one task.
+        ValueError: episodes=0: expected a positive integer.
     """
 
     steps: List[int] = dataclasses.field(default_factory=lambda: list(range(2000, 20_001, 2000)))
@@ -681,6 +681,9 @@ class EvaluationConfig(Checked):
     def check(self) -> None:
         if not all(step > 0 for step in self.steps):
             bad("steps", list(self.steps), "positive real steps")
+        if len(set(self.tasks)) != len(self.tasks):
+            # Empty is allowed (explore only); a task named twice would be scored twice.
+            bad("tasks", list(self.tasks), "distinct task names (or [] to explore without scoring)")
         check_positive(self, "episodes")
         check_choice(self, "model", EVALUATION_MODELS)
         check_non_negative(self, "epochs")

@@ -83,13 +83,13 @@ def register_task(task: Task, *, overwrite: bool = False) -> Task:
         ValueError: if a task of that name exists and ``overwrite`` is False.
 
     Example:
-        >>> task = register_task(Task("pendulum-upright", env_id="Pendulum-v1", reward_fn=lambda s, a, s2: s2[..., 0]))
-        >>> get_task("pendulum-upright") is task
+        >>> task = register_task(Task("pendulum-balance", env_id="Pendulum-v1", reward_fn=lambda s, a, s2: s2[..., 0]))
+        >>> get_task("pendulum-balance") is task
         True
         >>> register_task(task)
         Traceback (most recent call last):
             ...
-        ValueError: A task named 'pendulum-upright' is already registered.
+        ValueError: A task named 'pendulum-balance' is already registered.
         >>> _ = register_task(task, overwrite=True)
     """
     if task.name in _TASKS and not overwrite:

@@ -197,3 +197,18 @@ def test_task_reward_transform_on_the_imagined_env_equals_reward_fn():
     rollout = env.rollout(3)
     expected = task.reward(rollout["observation"], rollout["action"], rollout["next", "observation"])
     torch.testing.assert_close(rollout["next", "reward"].squeeze(-1), expected)
+
+
+def test_task_reward_takes_a_registered_name_and_refuses_anything_else_at_construction():
+    from torchrl_bmbrl.envs import Task, TaskReward, register_task
+
+    task = register_task(Task("toy-by-name", env_id="Pendulum-v1", reward_fn=lambda s, a, s2: (s2 - s).sum(-1)), overwrite=True)
+    assert TaskReward("toy-by-name").task is task
+    assert TaskReward(task).task is task
+    # An unknown name: the registry's own error, naming it and listing the registered ones.
+    with pytest.raises(ValueError, match=r"Unknown task 'no-such-task'; registered tasks: \[.*'toy-by-name'"):
+        TaskReward("no-such-task")
+    # Neither a Task nor a name: refused before any step runs, naming the value.
+    for bad in (None, 3, task.reward_fn):
+        with pytest.raises(TypeError, match=r"TaskReward\(task=.*\): expected a Task or the name of a registered task"):
+            TaskReward(bad)

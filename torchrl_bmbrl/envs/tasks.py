@@ -120,7 +120,12 @@ class TaskReward(Transform):
     reward can be pointed at any task. The reward spec keeps its shape and dtype.
 
     Args:
-        task: the :class:`Task` (its ``reward_fn`` must accept batched torch tensors).
+        task: the :class:`Task` (its ``reward_fn`` must accept batched torch tensors), or the
+            name of a registered one (:func:`get_task`).
+
+    Raises:
+        ValueError: for a name no task is registered under (the registered ones listed).
+        TypeError: for anything that is neither a :class:`Task` nor a name.
 
     Example:
         >>> from torchrl.envs import GymEnv, TransformedEnv
@@ -131,9 +136,19 @@ class TaskReward(Transform):
         >>> torch.allclose(step["next", "reward"].squeeze(-1),
         ...                task.reward(step["observation"], step["action"], step["next", "observation"]))
         True
+        >>> _ = register_task(task, overwrite=True)
+        >>> TaskReward("toy-still").task is task
+        True
     """
 
-    def __init__(self, task: Task):
+    def __init__(self, task: Task | str):
+        # Checked here, not at the first step: a wrong value would otherwise surface as an
+        # AttributeError deep inside a rollout, far from where it was passed.
+        if isinstance(task, str):
+            task = get_task(task)
+        elif not isinstance(task, Task):
+            raise TypeError(f"TaskReward(task={task!r}): expected a Task or the name of a registered task "
+                            f"(registered: {list_tasks()}).")
         super().__init__(in_keys=[], out_keys=["reward"])
         self.task = task
 

@@ -23,6 +23,7 @@ from torchrl.collectors import Collector
 from torchrl.trainers import Trainer
 
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS
+from torchrl_bmbrl.storage.loggers import follow_trainer
 from torchrl_bmbrl.trainers.hooks import (
     AppendTransitions,
     ExplorationPolicy,
@@ -133,7 +134,8 @@ class ExplorationTrainer(Trainer):
         seed: the run's seed (its random streams, :mod:`torchrl_bmbrl.seeding`).
         deterministic: act with the agent's deterministic policy (the authors') or sample it.
         device: where the policy runs.
-        progress: show TorchRL's progress bar.
+        progress: show the real steps taken (a bar on a terminal, else log lines;
+            :func:`~torchrl_bmbrl.storage.loggers.follow_trainer`).
 
     Attributes:
         phase: where the loop is, ``"env"`` (stepping the real env), ``"plan"`` or ``"hooks"``:
@@ -168,7 +170,7 @@ class ExplorationTrainer(Trainer):
         )
         super().__init__(
             collector=collector, total_frames=remaining, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
-            progress_bar=progress, auto_log_optim_steps=False,
+            progress_bar=False, auto_log_optim_steps=False,  # follow_trainer's bar instead: TorchRL's redraws every step
         )
         AppendTransitions(recorder.record, TRANSITION_KEYS, check=recorder.check, start_step=start_step).register(self)
         if state is not None:
@@ -179,6 +181,8 @@ class ExplorationTrainer(Trainer):
             RelabelWithUtility(self._relabel, policy, refit, start_step=start_step).register(self)
         SaveSnapshots(lambda step: recorder.save(step, self.timings), every=save_every, total_steps=total_steps,
                       start_step=start_step).register(self)
+        # Last, so that a step's progress line follows the step's own records.
+        follow_trainer(self, desc="explore", enabled=progress)
 
     @property
     def step(self) -> int:

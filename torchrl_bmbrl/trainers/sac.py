@@ -52,6 +52,7 @@ from torchrl.trainers import OptimizationStepper, ReplayBufferTrainer, SelectKey
 
 from torchrl_bmbrl.agents.sac import SACAgent
 from torchrl_bmbrl.collectors import ImaginedEpisodeCollector, episode_collector_unsupported
+from torchrl_bmbrl.storage.loggers import follow_trainer
 
 
 class SACOptimizationStepper(OptimizationStepper):
@@ -269,7 +270,8 @@ def make_sac_trainer(
             with its own step counter) keeps the env's episodes. Required by ``"episode"``.
         update_schedule: ``"episode"`` or ``"step"`` (see above).
         stats: a dict in which :class:`DropNonFinite` counts ``"dropped_nonfinite"``.
-        progress: TorchRL's progress bar.
+        progress: show the collected frames (a bar on a terminal, else log lines;
+            :func:`~torchrl_bmbrl.storage.loggers.follow_trainer`).
         collector: ``"imagined"``: an
             :class:`~torchrl_bmbrl.collectors.ImaginedEpisodeCollector` (the ``"episode"``
             schedule on an imagined env of
@@ -328,7 +330,7 @@ def make_sac_trainer(
         optim_steps_per_batch=updates_per_step * steps_per_batch,
         loss_module=agent.loss,
         optimization_stepper=SACOptimizationStepper(agent),
-        progress_bar=progress,
+        progress_bar=False,  # follow_trainer's instead: TorchRL's redraws every batch, even into a file
         auto_log_optim_steps=False,
     )
     SelectKeys(agent.transition_keys).register(trainer)
@@ -339,6 +341,7 @@ def make_sac_trainer(
     trainer.register_module("replay_buffer", replay)
     # After every update, as SACAgent.update does (TorchRL's own registration is per batch).
     trainer.register_op("post_optim", TargetNetUpdaterHook(agent.target_updater))
+    follow_trainer(trainer, desc="SAC", enabled=progress)
     return trainer
 
 
@@ -381,7 +384,7 @@ def train_policy_in_env(
         reactive_updates: SAC updates on the replay right after ``prefill`` (authors: 100).
         reset_replay: empty the replay after the reactive updates, so that only the env's
             transitions train the policy from then on (the authors' exploration agent).
-        progress: show TorchRL's trainer progress bar.
+        progress: show the collected frames (:func:`make_sac_trainer`).
         logger: an optional TorchRL logger (``log_scalar(name, value, step)``); per-episode
             means are logged under ``"sac/<name>"`` with the episode index as step.
         collector: which collector runs the episodes, as in :func:`make_sac_trainer`.

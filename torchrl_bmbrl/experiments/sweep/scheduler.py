@@ -59,6 +59,7 @@ from torchrl_bmbrl.experiments.sweep.schema import (
     make_cells,
     parse_seeds,
 )
+from torchrl_bmbrl.storage.loggers import draws_live
 from torchrl_bmbrl.storage.results import read_rows
 from torchrl_bmbrl.storage.run_files import append_text, write_csv
 
@@ -143,12 +144,13 @@ def _import_ray():
 
 class _Display:
     """The live count of queued / running / done / failed cells: a tqdm bar on a terminal, and
-    a log line whenever the counts change (what a ``ray job logs -f`` shows)."""
+    a log line whenever the counts change (what a ``ray job logs -f`` shows; the only record
+    when the output is not a terminal, where a bar would keep every redraw)."""
 
     def __init__(self, total: int, *, enabled: bool):
         from tqdm import tqdm
 
-        self.bar = tqdm(total=total, desc="sweep", unit="cell", disable=not enabled, dynamic_ncols=True)
+        self.bar = tqdm(total=total, desc="sweep", unit="cell", disable=not (enabled and draws_live()), dynamic_ncols=True)
         self.last = None
 
     def update(self, counts: dict) -> None:

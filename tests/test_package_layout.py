@@ -1,9 +1,11 @@
-"""The package's house rules, read from its source: no import cycles, no global seeding, rooms by role."""
+"""The package's house rules, read from its source: layers, no import cycles, no global seeding, rooms by role."""
 
 import ast
 import pathlib
 
 import pytest
+
+from torchrl_bmbrl._layers import ALLOWED, LAYERS, layer_of, unit_of
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "torchrl_bmbrl"
 
@@ -16,11 +18,12 @@ def _modules() -> dict[str, pathlib.Path]:
     return out
 
 
-def _imported(module: str, path: pathlib.Path, known: set[str]) -> set[str]:
-    """The package modules ``module`` imports anywhere in its file (top level, functions, lazily)."""
-    is_package = path.name == "__init__.py"
-    out = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+def _statements(module: str, source: str, *, is_package: bool, known: set[str]) -> list[tuple[int, str]]:
+    """``(line, module)`` of each package module that ``module``'s source imports anywhere (top
+    level, functions, lazily): the deepest one each import names (``from pkg import mod`` names
+    ``pkg.mod``; ``from mod import name`` names ``mod``)."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -28,17 +31,27 @@ def _imported(module: str, path: pathlib.Path, known: set[str]) -> set[str]:
             if node.level:
                 anchor = module.split(".")[: len(module.split(".")) - node.level + (1 if is_package else 0)]
                 base = ".".join([*anchor, *([base] if base else [])])
-            # `from pkg import mod` imports a module; `from mod import name` the module itself.
             names = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in known else base for alias in node.names]
         else:
             continue
         for name in names:
-            # Importing a.b.c runs a and a.b first: each is a dependency.
             parts = name.split(".")
-            for k in range(1, len(parts) + 1):
-                prefix = ".".join(parts[:k])
-                if prefix in known and prefix != module:
-                    out.add(prefix)
+            deepest = next((".".join(parts[:k]) for k in range(len(parts), 0, -1) if ".".join(parts[:k]) in known), None)
+            if deepest is not None and deepest != module and (node.lineno, deepest) not in out:
+                out.append((node.lineno, deepest))
+    return out
+
+
+def _imported(module: str, path: pathlib.Path, known: set[str]) -> set[str]:
+    """The package modules ``module`` imports anywhere in its file (top level, functions, lazily)."""
+    out = set()
+    for _, name in _statements(module, path.read_text(), is_package=path.name == "__init__.py", known=known):
+        # Importing a.b.c runs a and a.b first: each is a dependency.
+        parts = name.split(".")
+        for k in range(1, len(parts) + 1):
+            prefix = ".".join(parts[:k])
+            if prefix in known and prefix != module:
+                out.add(prefix)
     return out
 
 
@@ -171,3 +184,92 @@ def test_the_config_factories_build_no_runtime():
                "torchrl_bmbrl.pipelines", "torchrl.envs", "torchrl.collectors", "torchrl.objectives")
     assert [name for name in imported if name.startswith(runtime)] == []
     assert "fit_model" in {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
+
+
+# --- the layers (torchrl_bmbrl/_layers.py) -------------------------------------------------------
+def upward_imports(sources: dict[str, tuple[str, bool]], allowed=ALLOWED) -> list[str]:
+    """Every import in ``sources`` (``{module: (source, is_package)}``) that runs against
+    :data:`~torchrl_bmbrl._layers.LAYERS`, as ``"module:line imports target (unit layer -> unit layer)"``,
+    less those in ``allowed``. An import also runs the ``__init__`` of each package above its
+    target, so a package ``__init__`` that imports anything of the package counts too."""
+    known = set(sources)
+    statements = {m: _statements(m, src, is_package=pkg, known=known) for m, (src, pkg) in sources.items()}
+    found = []
+    for module, imports in sorted(statements.items()):
+        for line, target in imports:
+            parts = target.split(".")
+            runs = [target] + [".".join(parts[:k]) for k in range(1, len(parts)) if statements.get(".".join(parts[:k]))]
+            key = (module.removeprefix("torchrl_bmbrl."), target.removeprefix("torchrl_bmbrl."))
+            for ran in runs:
+                mine, theirs = unit_of(module), unit_of(ran)
+                if ran == module or theirs is None or mine == theirs or key in allowed:
+                    continue
+                if layer_of(ran) >= layer_of(module):
+                    found.append(f"{module}:{line} imports {ran} ({mine}, layer {layer_of(module)} -> "
+                                 f"{theirs}, layer {layer_of(ran)})")
+    return found
+
+
+def _sources() -> dict[str, tuple[str, bool]]:
+    return {m: (p.read_text(), p.name == "__init__.py") for m, p in _modules().items()}
+
+
+def test_every_module_has_a_layer():
+    assert [m for m in _modules() if m != "torchrl_bmbrl" and unit_of(m) is None] == []
+    units = [unit for layer in LAYERS for unit in layer]
+    assert len(units) == len(set(units)), units
+
+
+def test_no_import_runs_from_a_lower_layer_to_a_higher_one_lazy_imports_included():
+    found = upward_imports(_sources())
+    assert found == [], "\n".join(["imports against torchrl_bmbrl/_layers.py (move them, or name them in ALLOWED):", *found])
+
+
+def test_every_allowed_exception_is_still_an_import():
+    # An entry whose import is gone is stale: the list shrinks as the debts are paid.
+    sources = _sources()
+    imports = {(m.removeprefix("torchrl_bmbrl."), t.removeprefix("torchrl_bmbrl."))
+               for m, (src, pkg) in sources.items() for _, t in _statements(m, src, is_package=pkg, known=set(sources))}
+    assert set(ALLOWED) - imports == set()
+    # ...and each is one the checker would refuse without its entry.
+    assert len(upward_imports(sources, allowed={})) >= len(ALLOWED)
+
+
+@pytest.mark.parametrize("planted, expected", [
+    # A lazy import from models (layer 2) up to pipelines (layer 8).
+    ("def f():\n    from torchrl_bmbrl.pipelines.commands import explore\n",
+     "torchrl_bmbrl.models.planted:2 imports torchrl_bmbrl.pipelines.commands (models, layer 2 -> pipelines, layer 8)"),
+    # `from pkg import mod` names the module; a sibling of the same layer is refused too.
+    ("from torchrl_bmbrl.metrics import health\nfrom torchrl_bmbrl import storage\n",
+     "torchrl_bmbrl.models.planted:1 imports torchrl_bmbrl.metrics.health (models, layer 2 -> metrics, layer 2)"),
+    # Relative imports resolve from the module: `from ..solvers import mpc` is solvers.mpc.
+    ("from ..solvers import mpc\n",
+     "torchrl_bmbrl.models.planted:1 imports torchrl_bmbrl.solvers.mpc (models, layer 2 -> solvers, layer 7)"),
+])
+def test_the_layer_check_refuses_a_planted_upward_import(planted, expected):
+    sources = _sources()
+    assert upward_imports({**sources, "torchrl_bmbrl.models.planted": ("import torch\n", False)}) == []
+    found = upward_imports({**sources, "torchrl_bmbrl.models.planted": (planted, False)})
+    assert expected in found and all(f.startswith("torchrl_bmbrl.models.planted:") for f in found), found
+
+
+def test_the_layer_check_counts_the_package_init_an_import_runs():
+    # Importing configs.checks (layer 0) from objectives (layer 1) is fine while
+    # configs/__init__.py imports nothing; once it imports configs.schema, every import of
+    # configs.checks runs it.
+    sources = _sources()
+    planted = {**sources, "torchrl_bmbrl.objectives.planted": ("from torchrl_bmbrl.configs.checks import bad\n", False)}
+    assert upward_imports(planted) == []
+    planted["torchrl_bmbrl.configs"] = ("from torchrl_bmbrl.configs import schema\n", True)
+    found = upward_imports(planted)
+    assert "torchrl_bmbrl.objectives.planted:1 imports torchrl_bmbrl.configs (objectives, layer 1 -> configs, layer 6)" in found
+    assert "torchrl_bmbrl.agents.sac:56 imports torchrl_bmbrl.configs (agents, layer 4 -> configs, layer 6)" in found
+
+
+def test_the_concepts_page_draws_the_layers_as_they_are():
+    import re
+
+    page = (PACKAGE.parent / "docs" / "concepts.md").read_text()
+    drawing = page[page.index("## The package's layers"):]
+    rows = re.findall(r"^\s*(\d+)  (\S+(?: · \S+)*)", drawing[drawing.index("```text"):drawing.index("```\n", 10)], re.M)
+    assert {int(i): tuple(units.split(" · ")) for i, units in rows} == dict(enumerate(LAYERS))

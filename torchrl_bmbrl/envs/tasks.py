@@ -84,7 +84,7 @@ def get_task(name: str) -> Task:
     Raises:
         ValueError: for an unknown name, listing the registered ones.
     """
-    _load_builtin_tasks()
+    load_builtin_envs()
     try:
         return _TASKS[name]
     except KeyError:
@@ -93,13 +93,22 @@ def get_task(name: str) -> Task:
 
 def list_tasks() -> list[str]:
     """Names of all registered tasks."""
-    _load_builtin_tasks()
+    load_builtin_envs()
     return sorted(_TASKS)
 
 
-def _load_builtin_tasks() -> None:
-    # The built-in environment modules register their tasks on import; importing lazily keeps
-    # `import torchrl_bmbrl.envs.tasks` free of mujoco/pybullet.
+def load_builtin_envs() -> None:
+    """Imports the built-in environment modules (HalfCheetah, HalfCheetah v5, Panda), which
+    register their tasks and their exploration probes
+    (:func:`~torchrl_bmbrl.metrics.coverage.register_probe`) on import; one whose simulator is
+    not installed is skipped.
+
+    Example:
+        >>> load_builtin_envs()
+        >>> "halfcheetah-running" in list_tasks()
+        True
+    """
+    # Imported here, not at the top: `import torchrl_bmbrl.envs.tasks` stays free of mujoco/pybullet.
     import importlib
 
     for module in ("torchrl_bmbrl.envs.halfcheetah", "torchrl_bmbrl.envs.halfcheetah_v5", "torchrl_bmbrl.envs.panda"):

@@ -185,9 +185,11 @@ def register_probe(env_id: str, probe: ExplorationProbe) -> ExplorationProbe:
 
 def get_probe(env_id: str) -> ExplorationProbe | None:
     """The probe registered for ``env_id``, or None."""
-    from torchrl_bmbrl.envs.tasks import _load_builtin_tasks
+    # Against the layers (metrics below envs; torchrl_bmbrl/_layers.py ALLOWED): the probes are
+    # registered by the env modules, which only this lookup knows must be loaded.
+    from torchrl_bmbrl.envs.tasks import load_builtin_envs
 
-    _load_builtin_tasks()  # the built-in env modules register their probes with their tasks
+    load_builtin_envs()
     return _PROBES.get(env_id)
 
 

@@ -21,10 +21,15 @@ def _captured(monkeypatch):
     stream = io.StringIO()
     monkeypatch.setattr(sys, "stderr", stream)
     handler = logging.StreamHandler(stream)
-    log = logging.getLogger("torchrl_bmbrl")
-    monkeypatch.setattr(log, "level", logging.INFO)
+    log, level = logging.getLogger("torchrl_bmbrl"), logging.getLogger("torchrl_bmbrl").level
+    log.setLevel(logging.INFO)  # setLevel, not the attribute: it clears the loggers' cached levels
     log.addHandler(handler)
-    return stream, lambda: log.removeHandler(handler)
+
+    def detach():
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+    return stream, detach
 
 
 def test_the_stream_decides_a_bar_or_log_lines():

@@ -189,23 +189,27 @@ def test_the_config_factories_build_no_runtime():
 # --- the layers (torchrl_bmbrl/_layers.py) -------------------------------------------------------
 def upward_imports(sources: dict[str, tuple[str, bool]], allowed=ALLOWED) -> list[str]:
     """Every import in ``sources`` (``{module: (source, is_package)}``) that runs against
-    :data:`~torchrl_bmbrl._layers.LAYERS`, as ``"module:line imports target (unit layer -> unit layer)"``,
-    less those in ``allowed``. An import also runs the ``__init__`` of each package above its
-    target, so a package ``__init__`` that imports anything of the package counts too."""
+    :data:`~torchrl_bmbrl._layers.LAYERS`, as ``"module:line imports target (unit, layer i ->
+    unit, layer j)"``, less those in ``allowed``. Importing ``a.b.c`` also runs the
+    ``__init__`` of ``a`` and ``a.b``: what those import counts as imported too."""
     known = set(sources)
     statements = {m: _statements(m, src, is_package=pkg, known=known) for m, (src, pkg) in sources.items()}
     found = []
     for module, imports in sorted(statements.items()):
         for line, target in imports:
-            parts = target.split(".")
-            runs = [target] + [".".join(parts[:k]) for k in range(1, len(parts)) if statements.get(".".join(parts[:k]))]
             key = (module.removeprefix("torchrl_bmbrl."), target.removeprefix("torchrl_bmbrl."))
-            for ran in runs:
+            if key in allowed:
+                continue
+            parts = target.split(".")
+            packages = [".".join(parts[:k]) for k in range(1, len(parts))]
+            runs = [(target, "")] + [(ran, f", whose {package}/__init__ imports {ran}")
+                                     for package in packages for _, ran in statements.get(package, [])]
+            for ran, via in runs:
                 mine, theirs = unit_of(module), unit_of(ran)
-                if ran == module or theirs is None or mine == theirs or key in allowed:
+                if ran == module or theirs is None or mine == theirs:
                     continue
                 if layer_of(ran) >= layer_of(module):
-                    found.append(f"{module}:{line} imports {ran} ({mine}, layer {layer_of(module)} -> "
+                    found.append(f"{module}:{line} imports {target}{via} ({mine}, layer {layer_of(module)} -> "
                                  f"{theirs}, layer {layer_of(ran)})")
     return found
 
@@ -232,7 +236,9 @@ def test_every_allowed_exception_is_still_an_import():
                for m, (src, pkg) in sources.items() for _, t in _statements(m, src, is_package=pkg, known=set(sources))}
     assert set(ALLOWED) - imports == set()
     # ...and each is one the checker would refuse without its entry.
-    assert len(upward_imports(sources, allowed={})) >= len(ALLOWED)
+    refused = upward_imports(sources, allowed={})
+    for importer, imported in ALLOWED:
+        assert any(f.startswith(f"torchrl_bmbrl.{importer}:") and f" imports torchrl_bmbrl.{imported}" in f for f in refused)
 
 
 @pytest.mark.parametrize("planted, expected", [
@@ -253,17 +259,18 @@ def test_the_layer_check_refuses_a_planted_upward_import(planted, expected):
     assert expected in found and all(f.startswith("torchrl_bmbrl.models.planted:") for f in found), found
 
 
-def test_the_layer_check_counts_the_package_init_an_import_runs():
+def test_the_layer_check_counts_what_a_package_init_imports():
     # Importing configs.checks (layer 0) from objectives (layer 1) is fine while
-    # configs/__init__.py imports nothing; once it imports configs.schema, every import of
-    # configs.checks runs it.
+    # configs/__init__.py imports nothing of configs; once it imports configs.schema, every
+    # import of configs.checks runs it.
     sources = _sources()
     planted = {**sources, "torchrl_bmbrl.objectives.planted": ("from torchrl_bmbrl.configs.checks import bad\n", False)}
     assert upward_imports(planted) == []
     planted["torchrl_bmbrl.configs"] = ("from torchrl_bmbrl.configs import schema\n", True)
     found = upward_imports(planted)
-    assert "torchrl_bmbrl.objectives.planted:1 imports torchrl_bmbrl.configs (objectives, layer 1 -> configs, layer 6)" in found
-    assert "torchrl_bmbrl.agents.sac:56 imports torchrl_bmbrl.configs (agents, layer 4 -> configs, layer 6)" in found
+    via = "imports torchrl_bmbrl.configs.checks, whose torchrl_bmbrl.configs/__init__ imports torchrl_bmbrl.configs.schema"
+    assert f"torchrl_bmbrl.objectives.planted:1 {via} (objectives, layer 1 -> configs, layer 6)" in found
+    assert f"torchrl_bmbrl.agents.sac:56 {via} (agents, layer 4 -> configs, layer 6)" in found
 
 
 def test_the_concepts_page_draws_the_layers_as_they_are():

@@ -109,7 +109,7 @@ def get_task(name: str) -> Task:
         >>> task.env_id, task.episode_length, task.score
         ('HalfCheetah-v5', 100, 'sum')
     """
-    _load_builtin_tasks()
+    load_builtin_envs()
     try:
         return _TASKS[name]
     except KeyError:
@@ -123,13 +123,22 @@ def list_tasks() -> list[str]:
         >>> {"halfcheetah_v5-running", "halfcheetah_v5-flipping", "panda-push-button"} <= set(list_tasks())
         True
     """
-    _load_builtin_tasks()
+    load_builtin_envs()
     return sorted(_TASKS)
 
 
-def _load_builtin_tasks() -> None:
-    # The built-in environment modules register their tasks on import; importing lazily keeps
-    # `import torchrl_bmbrl.envs.tasks` free of mujoco/pybullet.
+def load_builtin_envs() -> None:
+    """Imports the built-in environment modules (HalfCheetah, HalfCheetah v5, Panda), which
+    register their tasks and their exploration probes
+    (:func:`~torchrl_bmbrl.metrics.coverage.register_probe`) on import; one whose simulator is
+    not installed is skipped.
+
+    Example:
+        >>> load_builtin_envs()
+        >>> "halfcheetah-running" in list_tasks()
+        True
+    """
+    # Imported here, not at the top: `import torchrl_bmbrl.envs.tasks` stays free of mujoco/pybullet.
     import importlib
 
     for module in ("torchrl_bmbrl.envs.halfcheetah", "torchrl_bmbrl.envs.halfcheetah_v5", "torchrl_bmbrl.envs.panda"):
@@ -150,7 +159,12 @@ class TaskReward(Transform):
     reward can be pointed at any task. The reward spec keeps its shape and dtype.
 
     Args:
-        task: the :class:`Task` (its ``reward_fn`` must accept batched torch tensors).
+        task: the :class:`Task` (its ``reward_fn`` must accept batched torch tensors), or the
+            name of a registered one (:func:`get_task`).
+
+    Raises:
+        ValueError: for a name no task is registered under (the registered ones listed).
+        TypeError: for anything that is neither a :class:`Task` nor a name.
 
     Example:
         >>> from torchrl.envs import GymEnv, TransformedEnv
@@ -161,9 +175,19 @@ class TaskReward(Transform):
         >>> torch.allclose(step["next", "reward"].squeeze(-1),
         ...                task.reward(step["observation"], step["action"], step["next", "observation"]))
         True
+        >>> _ = register_task(task, overwrite=True)
+        >>> TaskReward("toy-still").task is task
+        True
     """
 
-    def __init__(self, task: Task):
+    def __init__(self, task: Task | str):
+        # Checked here, not at the first step: a wrong value would otherwise surface as an
+        # AttributeError deep inside a rollout, far from where it was passed.
+        if isinstance(task, str):
+            task = get_task(task)
+        elif not isinstance(task, Task):
+            raise TypeError(f"TaskReward(task={task!r}): expected a Task or the name of a registered task "
+                            f"(registered: {list_tasks()}).")
         super().__init__(in_keys=[], out_keys=["reward"])
         self.task = task
 

@@ -54,6 +54,8 @@ ALLOWED: dict[tuple[str, str], str] = {
         "in-model SAC training (train_in_model) still lives in pipelines; issue 45 item 2 gives it a home below solvers",
     ("solvers.exploration", "pipelines.training"):
         "the explorer trains its agent in the model with pipelines.training's helpers, as solvers.sac does",
+    ("solvers.offline", "pipelines.training"):
+        "task_relabel lives with the other relabelling helpers in pipelines.training; item 2 moves them below solvers",
     ("metrics.coverage", "envs.tasks"):
         "get_probe loads the built-in env modules, which register their probes on import (lazily: no cycle)",
     ("storage.results", "envs.halfcheetah_v5"):

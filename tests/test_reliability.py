@@ -668,7 +668,7 @@ def test_a_run_on_a_filesystem_that_fills_up_says_so_and_resumes(tmp_path):
     mount, out = tmp_path / "mnt", tmp_path / "out"
     mount.mkdir()
     out.mkdir()
-    overrides = [f"run_dir={mount / 'run'}", "exploration.steps=60", "evaluation.steps=[60]", *TINY, "env=toy-filling"]
+    overrides = [f"run_dir={mount / 'run'}", "exploration.steps=60", "evaluation.steps=[60]", *TINY, "env=toy-filling", "evaluation.tasks=[]"]
     proc = subprocess.run(["unshare", "-Urm", sys.executable, "-c", FILLING, str(TESTS), str(mount), str(out), *overrides],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

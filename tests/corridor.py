@@ -34,3 +34,15 @@ register_env("toy-corridor", lambda **kwargs: Corridor(), overwrite=True)
 
 # Its task: move right (the recipes' tasks must run in the recipe's env).
 register_task(Task("toy-corridor-right", env_id="toy-corridor", reward_fn=lambda s, a, s2: s2[..., 0], episode_length=15), overwrite=True)
+
+
+def random_return(task, episodes=4):
+    """The mean return of uniform random actions over ``episodes`` corridor episodes: the bar a solver must clear."""
+    from torchrl_bmbrl.envs.real import make_env
+    from torchrl_bmbrl.pipelines.evaluation import run_real_episode
+
+    scores = []
+    for k in range(episodes):
+        env = make_env("toy-corridor", seed=100 + k, max_episode_steps=task.episode_length)
+        scores.append(run_real_episode(env, lambda td: td.set("action", env.action_spec.rand()), task, device="cpu"))
+    return sum(scores) / len(scores)

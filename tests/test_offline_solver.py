@@ -5,7 +5,7 @@ shipped recipes."""
 
 import dataclasses
 
-import corridor  # noqa: F401  (registers "toy-corridor")
+import corridor  # registers "toy-corridor"
 import pytest
 import torch
 import yaml
@@ -43,14 +43,6 @@ def corridor_data(steps=400, seed=0):
     return torch.stack(rows)
 
 
-def random_return(task, episodes=4):
-    scores = []
-    for k in range(episodes):
-        env = make_env("toy-corridor", seed=100 + k, max_episode_steps=task.episode_length)
-        scores.append(run_real_episode(env, lambda td: td.set("action", env.action_spec.rand()), task, device="cpu"))
-    return sum(scores) / len(scores)
-
-
 def test_the_offline_solver_beats_random_actions_on_a_toy_task():
     task, data = corridor_task(), corridor_data()
     env = make_env("toy-corridor", seed=7, max_episode_steps=task.episode_length)
@@ -67,7 +59,7 @@ def test_the_offline_solver_beats_random_actions_on_a_toy_task():
     assert (actions > 0.5).all(), actions.squeeze(-1)
     score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
     # Random actions stay near x = 5 (≈ 75 over 15 steps); pushing right all along earns ≈ 105.
-    assert score > random_return(task) + 10
+    assert score > corridor.random_return(task) + 10
 
 
 def test_one_policy_per_data_task_and_seed_and_the_same_one_from_the_same_seed():

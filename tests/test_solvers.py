@@ -2,7 +2,7 @@
 penalty by hand, the fast path against TorchRL's planner, and every solver beating random
 actions on a toy task."""
 
-import corridor  # noqa: F401  (registers "toy-corridor")
+import corridor  # registers "toy-corridor"
 import pytest
 import torch
 from tensordict import TensorDict
@@ -215,14 +215,6 @@ def corridor_task():
     return Task("toy-corridor-right", env_id="toy-corridor", reward_fn=lambda s, a, s2: s2[..., 0], episode_length=15)
 
 
-def random_return(task, episodes=4):
-    scores = []
-    for k in range(episodes):
-        env = make_env("toy-corridor", seed=100 + k, max_episode_steps=task.episode_length)
-        scores.append(run_real_episode(env, lambda td: td.set("action", env.action_spec.rand()), task, device="cpu"))
-    return sum(scores) / len(scores)
-
-
 @pytest.mark.parametrize("kind", ["sac", "sac_pessimistic", "mpc", "mpc_torchrl", "mpc_sac_value"])
 def test_every_solver_beats_random_actions_on_a_toy_task(kind):
     torch.manual_seed(0)
@@ -249,7 +241,7 @@ def test_every_solver_beats_random_actions_on_a_toy_task(kind):
         assert policy.value_fn is not None and policy.actor is not None and solver.last_stats is not None
     score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
     # Random actions stay near x = 5 (≈ 75 over 15 steps); pushing right all along earns ≈ 105.
-    assert score > random_return(task) + 10
+    assert score > corridor.random_return(task) + 10
 
 
 def test_bad_solver_settings_are_named_at_load():

@@ -168,7 +168,7 @@ def test_without_a_value_the_plan_is_the_plain_planners_bit_for_bit():
 
 def test_bad_terminal_value_settings_are_named_at_load():
     with pytest.raises(ConfigError, match=r"evaluation\.solver\.terminal_value='critic': expected one of "
-                                          r"\('none', 'sac_in_model'\)"):
+                                          r"\('none', 'sac_in_model', 'offline'\)"):
         load_config("quickstart", ["evaluation.solver.terminal_value=critic"])
     with pytest.raises(ConfigError, match=r"evaluation\.solver\.prior_candidates=24: expected 0 with terminal_value='none'"):
         load_config("quickstart", ["evaluation.solver.prior_candidates=24"])
@@ -182,7 +182,7 @@ def test_bad_terminal_value_settings_are_named_at_load():
                                    "evaluation.solver.terminal_value=sac_in_model"])
     with pytest.raises(ConfigError, match=r"exploration\.mpc\.terminal_value='sac_in_model': expected 'none' for the exploring"):
         load_config("LapMCEnt", ["exploration.mpc.terminal_value=sac_in_model"])
-    with pytest.raises(ValueError, match=r"terminal_value='sac': expected one of \('none', 'sac_in_model'\)"):
+    with pytest.raises(ValueError, match=r"terminal_value='sac': expected one of \('none', 'sac_in_model', 'offline'\)"):
         MPCSolver(terminal_value="sac")
     with pytest.raises(ValueError, match=r"terminal_value='sac_in_model': expected the in-model agent's policy section"):
         MPCSolver(terminal_value="sac_in_model")
@@ -230,3 +230,43 @@ def test_a_sac_agents_critic_and_actor_plan_where_the_model_is(device):
     plan = policy.plan(torch.zeros(1, 3, device=device))
     assert plan.shape == (1, 3, 1) and plan.device.type == device and torch.isfinite(plan).all()
     assert policy.last_prior_elites.device.type == device and 0 <= int(policy.last_prior_elites) <= 4
+
+
+# A chain where every step pays the position reached, x', minus 1.5 × the push: one step ahead
+# a push left pays most (x − 0.5 a), but a step right raises every later reward by one, so under
+# any policy V(x) has slope 1 / (1 − γ) in x on the data's range, and pushing right is optimal.
+def position_reward(s, a, s2):
+    return s2[..., 0] - 1.5 * a[..., 0]
+
+
+def chain_data(n=2000, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x, a = torch.rand(n, 1, generator=g) * 10 - 5, torch.rand(n, 1, generator=g) * 2 - 1
+    return TensorDict({"observation": x, "action": a, ("next", "observation"): x + a}, [n])
+
+
+def test_the_offline_value_learns_the_chains_slope_and_turns_the_one_step_plan_around():
+    from torchrl.data import Bounded
+
+    from torchrl_bmbrl.envs.tasks import Task
+    from torchrl_bmbrl.solvers.offline import OfflineSolver, iql_value
+
+    task, spec, data = Task("chain-right", env_id="none", reward_fn=position_reward), Bounded(-1.0, 1.0, shape=(1,)), chain_data()
+    options = dict(updates=1000, batch_size=128, hidden_sizes=(32, 32), gamma=0.5, lr=1e-3)
+    value = iql_value(OfflineSolver(**options).fit(task, data=data, action_spec=spec, seed=0))
+    x = torch.linspace(-3, 3, 7).unsqueeze(-1)
+    slope = float((value(x[-1:]) - value(x[:1])) / 6.0)
+    # The closed form, 1 / (1 − 0.5) = 2 in the task reward's unit (the network learnt the
+    # standardised reward's); 1000 updates leave it a little short (1.6 at 800).
+    assert 1.4 < slope < 2.6, slope
+    plan = dict(horizon=1, candidates=64, iterations=3, elites=8, propagation="mean")
+    start = TensorDict({"observation": torch.zeros(1)}, [])
+    plain = MPCSolver(**plan).solve(Chain(), task, action_spec=spec, seed=0)
+    # Right is the plan's optimum once 0.5 · slope (γ V's gain per unit push) passes the 0.5 it costs.
+    valued = MPCSolver(terminal_value="offline", value_options=options, discount=0.5, **plan).solve(
+        Chain(), task, action_spec=spec, seed=0, data=data)
+    assert float(plain(start.clone())["action"]) < -0.5 and float(valued(start.clone())["action"]) > 0.5
+    with pytest.raises(ValueError, match=r"terminal_value='offline'\)\.solve needs data"):
+        MPCSolver(terminal_value="offline", **plan).solve(Chain(), task, action_spec=spec, seed=0)
+    with pytest.raises(ValueError, match=r"value_options=\{'updates': 5\}: expected None unless terminal_value='offline'"):
+        MPCSolver(value_options={"updates": 5})

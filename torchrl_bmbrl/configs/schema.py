@@ -401,8 +401,9 @@ PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
 #: What an MPC penalty measures (:func:`torchrl_bmbrl.solvers.mpc.imagined_returns`).
 UNCERTAINTIES = ("members", "particles", "reward")
 #: Where an MPC task solver's terminal value (and its policy prior's actor) comes from
-#: (:class:`~torchrl_bmbrl.solvers.MPCSolver`): none, or the in-model SAC agent of ``evaluation.policy``.
-TERMINAL_VALUES = ("none", "sac_in_model")
+#: (:class:`~torchrl_bmbrl.solvers.MPCSolver`): none, the in-model SAC agent of ``evaluation.policy``,
+#: or an IQL agent trained offline on the relabelled real data (``kind: offline``'s, at its defaults).
+TERMINAL_VALUES = ("none", "sac_in_model", "offline")
 
 
 def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_std, min_std, momentum, noise_beta,
@@ -558,8 +559,9 @@ class MPCSolverConfig(SolverConfig):
     uncertainty: str = "members"
     warm_start: bool = True
     # Opt-in (the defaults leave the planner as it was). The score of a candidate gains
-    # discount^H x V(s_H): "none", or "sac_in_model", the Q(s, pi(s)) of an in-model SAC agent
-    # trained per real episode as `kind: sac` trains it (`evaluation.policy`), kept for its critic.
+    # discount^H x V(s_H): "none"; "sac_in_model", the Q(s, pi(s)) of an in-model SAC agent
+    # trained per real episode as `kind: sac` trains it (`evaluation.policy`), kept for its critic;
+    # or "offline", the V(s) of IQL trained on the relabelled real data (off-policy, as LOOP's).
     terminal_value: str = "none"
     discount: float = 1.0  # gamma of the imagined return (1: the plain sum)
     # Candidates that are the terminal value's actor's own imagined trajectories (TD-MPC2: 24 of 512).
@@ -574,7 +576,7 @@ class MPCSolverConfig(SolverConfig):
         if self.prior_candidates and self.terminal_value == "none":
             bad("prior_candidates", self.prior_candidates,
                 "0 with terminal_value='none' (the prior candidates are the rollouts of the terminal value's actor: "
-                "terminal_value='sac_in_model' has one)")
+                "terminal_value='sac_in_model' or 'offline' has one)")
 
 
 @dataclasses.dataclass

@@ -8,7 +8,8 @@
   MPPI over PETS propagation, re-planning at every real step, optionally with a value at the
   horizon and the actor's own trajectories among the candidates (``terminal_value``);
 - :class:`OfflineSolver` (``offline.py``): no model, IQL trained offline on the real data
-  relabelled by the task (ExORL's yardstick of a dataset);
+  relabelled by the task (ExORL's yardstick of a dataset); :func:`iql_value` and
+  :func:`iql_actor` turn its agent into an MPC plan's terminal value and policy prior;
 - :func:`make_solver`: the solver of an ``evaluation.solver`` config section;
 - :class:`ExplorationSolver` (``exploration.py``): the exploration's own, from the real data to
   the next exploring agent (fit, relabel with the utility, solve), which the exploration trainer
@@ -18,11 +19,12 @@
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.solvers.mpc import MPCPolicy, MPCSolver, epistemic_std, imagined_returns, torchrl_planner
-from torchrl_bmbrl.solvers.offline import OfflineSolver
+from torchrl_bmbrl.solvers.offline import IQLAgent, OfflineSolver, iql_actor, iql_value
 from torchrl_bmbrl.solvers.sac import SACSolver, sac_actor, sac_value
 
 __all__ = [
     "ExplorationSolver",
+    "IQLAgent",
     "MPCPolicy",
     "MPCSolver",
     "OfflineSolver",
@@ -31,6 +33,8 @@ __all__ = [
     "action_bounds",
     "epistemic_std",
     "imagined_returns",
+    "iql_actor",
+    "iql_value",
     "make_solver",
     "sac_actor",
     "sac_value",

@@ -46,6 +46,7 @@ from torchrl_bmbrl.configs.schema import (
 from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
 from torchrl_bmbrl.seeding import generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+from torchrl_bmbrl.solvers.offline import OfflineSolver, iql_actor, iql_value
 from torchrl_bmbrl.solvers.sac import SACSolver, sac_actor, sac_value
 from torchrl_bmbrl.utilities.functional import without_finite_checks
 
@@ -598,11 +599,19 @@ class MPCSolver(TaskSolver):
     ``gamma``: set ``discount`` to it for one discount throughout (1, the default, sums the
     horizon's rewards plainly and adds the value undiscounted).
 
+    With ``terminal_value="offline"`` the value and the prior's actor are instead those of an
+    IQL agent trained off-policy on the real data relabelled by the task, no model in between
+    (:meth:`~torchrl_bmbrl.solvers.OfflineSolver.fit` with ``value_options``; LOOP trains its
+    terminal critic off-policy on the real buffer too): its :func:`~torchrl_bmbrl.solvers.offline.iql_value`
+    values the discounted return at its ``gamma`` (0.99 by default) in the task reward's unit.
+
     Keyword Args:
         backend: ``"fast"`` (:class:`MPCPolicy`) or ``"torchrl"`` (:func:`torchrl_planner`:
             TorchRL's CEM/MPPI, no warm start, draws from torch's global generator).
-        terminal_value: ``"none"`` or ``"sac_in_model"`` (:data:`~torchrl_bmbrl.configs.schema.TERMINAL_VALUES`).
+        terminal_value: ``"none"``, ``"sac_in_model"`` or ``"offline"`` (:data:`~torchrl_bmbrl.configs.schema.TERMINAL_VALUES`).
         policy: the in-model agent's section (``evaluation.policy``), for ``"sac_in_model"``.
+        value_options: :class:`~torchrl_bmbrl.solvers.OfflineSolver`'s options for
+            ``"offline"`` (default: its defaults).
         **options: :class:`MPCPolicy`'s keyword options (``planner``, ``horizon``, ...), but
             the callables it is given here (``value_fn``, ``actor``, ``utility``, ...).
 
@@ -616,14 +625,14 @@ class MPCSolver(TaskSolver):
         >>> MPCSolver(terminal_value="critic")
         Traceback (most recent call last):
         ...
-        ValueError: terminal_value='critic': expected one of ('none', 'sac_in_model').
+        ValueError: terminal_value='critic': expected one of ('none', 'sac_in_model', 'offline').
     """
 
     #: :class:`MPCPolicy`'s options that :meth:`solve` builds: not the solver's to set.
     RUNTIME = ("action_low", "action_high", "generator", "utility", "value_fn", "actor")
 
     def __init__(self, *, backend: str = "fast", terminal_value: str = "none", policy: PolicyConfig | None = None,
-                 **options):
+                 value_options: dict | None = None, **options):
         defaults = {k: v.default for k, v in inspect.signature(MPCPolicy).parameters.items()
                     if v.kind is v.KEYWORD_ONLY and k not in self.RUNTIME}
         unknown = sorted(set(options) - set(defaults))
@@ -637,11 +646,14 @@ class MPCSolver(TaskSolver):
         if self.options["prior_candidates"] and terminal_value == "none":
             bad("prior_candidates", self.options["prior_candidates"],
                 "0 with terminal_value='none' (the prior candidates are the rollouts of the terminal value's actor: "
-                "terminal_value='sac_in_model' has one)")
+                "terminal_value='sac_in_model' or 'offline' has one)")
+        if value_options and terminal_value != "offline":
+            bad("value_options", value_options, "None unless terminal_value='offline' (they are its IQL agent's options)")
         if terminal_value == "sac_in_model" and policy is None:
             raise ValueError("terminal_value='sac_in_model': expected the in-model agent's policy section (policy=...).")
         self.terminal_value = terminal_value
-        self.value_solver = SACSolver(policy) if terminal_value == "sac_in_model" else None
+        self.value_solver = (SACSolver(policy) if terminal_value == "sac_in_model"
+                             else OfflineSolver(**(value_options or {})) if terminal_value == "offline" else None)
         self.last_stats: dict | None = None
 
     def solve(self, model, task, *, action_spec, seed: int, start_state=None, data=None, device="cpu"):
@@ -656,11 +668,13 @@ class MPCSolver(TaskSolver):
             seed: the seed of every draw of the planner (and of the terminal value's agent).
             start_state: ``[obs_dim]``, the real episode's reset state; only the terminal
                 value's in-model SAC (``terminal_value="sac_in_model"``) starts there.
-            data: the real transitions the model was fitted on; only that agent reads them.
+            data: the real transitions the model was fitted on; only the terminal value's
+                agent reads them (the in-model SAC's replay, or IQL's training set).
             device: where the terminal value's agent trains.
 
         Raises:
-            ValueError: ``terminal_value="sac_in_model"`` without ``start_state`` or ``data``.
+            ValueError: ``terminal_value="sac_in_model"`` without ``start_state`` or ``data``,
+                ``"offline"`` without ``data``.
 
         Example:
             >>> from torchrl.data import Bounded
@@ -674,9 +688,11 @@ class MPCSolver(TaskSolver):
             >>> policy(TensorDict({"observation": torch.zeros(2)}, []))["action"].shape
             torch.Size([1])
         """
-        if self.value_solver is not None and (start_state is None or data is None):
+        if self.terminal_value == "sac_in_model" and (start_state is None or data is None):
             raise ValueError("MPCSolver(terminal_value='sac_in_model').solve needs start_state and data: "
                              "its in-model SAC agent trains from them.")
+        if self.terminal_value == "offline" and data is None:
+            raise ValueError("MPCSolver(terminal_value='offline').solve needs data: its IQL agent trains on them.")
         low, high = action_bounds(action_spec)
         o = self.options
         if self.backend == "torchrl":
@@ -686,9 +702,13 @@ class MPCSolver(TaskSolver):
                                    penalty=o["penalty"], seed=seed)
         generator = generator_of(seed, device=model.device)
         heads = {}
-        if self.value_solver is not None:
+        if self.terminal_value == "sac_in_model":
             agent = self.value_solver.train(model, task, start_state=start_state, data=data, action_spec=action_spec,
                                             seed=seed, device=device)
-            self.last_stats = self.value_solver.last_stats
             heads = {"value_fn": sac_value(agent), "actor": sac_actor(agent, generator=generator)}
+        elif self.terminal_value == "offline":
+            agent = self.value_solver.fit(task, data=data, action_spec=action_spec, seed=seed, device=model.device)
+            heads = {"value_fn": iql_value(agent), "actor": iql_actor(agent, generator=generator)}
+        if self.value_solver is not None:
+            self.last_stats = self.value_solver.last_stats
         return MPCPolicy(model, task.reward, action_low=low, action_high=high, generator=generator, **heads, **o)

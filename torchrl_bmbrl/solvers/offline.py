@@ -13,9 +13,10 @@ import dataclasses
 import logging
 import math
 import time
+from typing import Callable
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.data import TensorSpec
@@ -47,6 +48,97 @@ class _Standardized(nn.Module):
 
     def forward(self, observation: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([(observation - self.mean) / self.std, *rest], -1))
+
+
+@dataclasses.dataclass
+class IQLAgent:
+    """What one IQL training leaves (:meth:`OfflineSolver.fit`): its tanh-Gaussian actor, its
+    state value and the reward scale it trained on.
+
+    The value network learnt the discounted return of the *standardised* reward
+    ``(r − reward_loc) / reward_scale`` at ``gamma``; :func:`iql_value` undoes the
+    standardisation, so that its unit is the task reward's discounted return.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.envs.tasks import Task
+        >>> task = Task("toy-right", env_id="none", reward_fn=lambda s, a, s2: s2[..., 0])
+        >>> s, a = torch.rand(64, 1), torch.rand(64, 1) * 2 - 1
+        >>> data = TensorDict({"observation": s, "action": a, ("next", "observation"): s + 0.1 * a}, [64])
+        >>> agent = OfflineSolver(updates=5, batch_size=16, hidden_sizes=(8,), gamma=0.9).fit(
+        ...     task, data=data, action_spec=Bounded(-1.0, 1.0, shape=(1,)), seed=0)
+        >>> agent.gamma, agent.policy(TensorDict({"observation": torch.zeros(2, 1)}, [2]))["action"].shape
+        (0.9, torch.Size([2, 1]))
+    """
+
+    actor: ProbabilisticActor
+    value: TensorDictModuleBase
+    reward_loc: float
+    reward_scale: float
+    gamma: float
+
+    @property
+    def policy(self) -> TensorDictModuleBase:
+        """The deterministic policy (the tanh of the Gaussian mean) that acts in the real env."""
+        return _FixedExplorationPolicy(self.actor, ExplorationType.DETERMINISTIC)
+
+
+def iql_value(agent: IQLAgent) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The agent's state value in the task reward's unit: ``V(s) = reward_scale · V̂(s) +
+    reward_loc / (1 − γ)``, ``[R]`` for ``s [R, D]`` (``V̂``: the network, trained on the
+    standardised reward; a constant reward ``c`` per step is worth ``c / (1 − γ)``).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.envs.tasks import Task
+        >>> task = Task("toy-right", env_id="none", reward_fn=lambda s, a, s2: s2[..., 0])
+        >>> s, a = torch.rand(64, 1), torch.rand(64, 1) * 2 - 1
+        >>> data = TensorDict({"observation": s, "action": a, ("next", "observation"): s + 0.1 * a}, [64])
+        >>> agent = OfflineSolver(updates=5, batch_size=16, hidden_sizes=(8,)).fit(
+        ...     task, data=data, action_spec=Bounded(-1.0, 1.0, shape=(1,)), seed=0)
+        >>> iql_value(agent)(torch.zeros(4, 1)).shape
+        torch.Size([4])
+    """
+    offset = agent.reward_loc / (1.0 - agent.gamma)
+
+    @torch.no_grad()
+    def value(state: torch.Tensor) -> torch.Tensor:
+        td = TensorDict({"observation": state}, batch_size=state.shape[:1])
+        return agent.value(td).get("state_value").reshape(state.shape[0]) * agent.reward_scale + offset
+
+    return value
+
+
+def iql_actor(agent: IQLAgent, *, generator: torch.Generator | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The agent's sampled actor as a function of raw states, ``π(s) -> [R, A]`` for ``s [R, D]``:
+    an MPC plan's policy prior (its samples from ``generator``; default: torch's global one).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.envs.tasks import Task
+        >>> task = Task("toy-right", env_id="none", reward_fn=lambda s, a, s2: s2[..., 0])
+        >>> s, a = torch.rand(64, 1), torch.rand(64, 1) * 2 - 1
+        >>> data = TensorDict({"observation": s, "action": a, ("next", "observation"): s + 0.1 * a}, [64])
+        >>> agent = OfflineSolver(updates=5, batch_size=16, hidden_sizes=(8,)).fit(
+        ...     task, data=data, action_spec=Bounded(-1.0, 1.0, shape=(1,)), seed=0)
+        >>> actions = iql_actor(agent, generator=torch.Generator().manual_seed(0))(torch.zeros(5, 1))
+        >>> actions.shape, bool(actions.abs().max() <= 1.0)
+        (torch.Size([5, 1]), True)
+    """
+    policy = _FixedExplorationPolicy(agent.actor, ExplorationType.RANDOM)
+
+    @torch.no_grad()
+    def actor(state: torch.Tensor) -> torch.Tensor:
+        td = TensorDict({"observation": state}, batch_size=state.shape[:1])
+        if generator is None:
+            return policy(td).get("action")
+        with drawing_from(generator):
+            return policy(td).get("action")
+
+    return actor
 
 
 class OfflineSolver(TaskSolver):
@@ -142,6 +234,13 @@ class OfflineSolver(TaskSolver):
               device: torch.device | str = "cpu") -> TensorDictModuleBase:
         """A fresh IQL agent trained on ``data`` rewarded by ``task``; returns its deterministic
         policy (no cache) and writes its statistics to :attr:`last_stats`."""
+        return self.fit(task, data=data, action_spec=action_spec, seed=seed, device=device).policy
+
+    def fit(self, task: Task, *, data: TensorDictBase, action_spec: TensorSpec, seed: int,
+            device: torch.device | str = "cpu") -> IQLAgent:
+        """A fresh IQL agent trained on ``data`` rewarded by ``task`` (no cache), whole: its
+        actor and its state value (an MPC plan's terminal value, :func:`iql_value`); writes its
+        statistics to :attr:`last_stats`."""
         from torchrl_bmbrl.pipelines.training import task_relabel
 
         o, device = self.options, torch.device(device)
@@ -150,7 +249,8 @@ class OfflineSolver(TaskSolver):
         observation = batch["observation"]
         mean, std = observation.mean(0), observation.std(0).clamp_min(1e-6)
         reward = batch["next", "reward"]
-        batch["next", "reward"] = (reward - reward.mean()) / reward.std().clamp_min(1e-6)
+        reward_loc, reward_scale = reward.mean(), reward.std().clamp_min(1e-6)
+        batch["next", "reward"] = (reward - reward_loc) / reward_scale
         generator = generator_of(seed, device=device)
         # The networks' initial weights come from nn.Linear's draws on torch's default
         # generator: here, from this solve's stream.
@@ -176,7 +276,8 @@ class OfflineSolver(TaskSolver):
         self.last_stats = {"seconds": time.perf_counter() - start, "updates": o["updates"], "transitions": n, **values}
         logger.info("offline solver: %d IQL updates on %d transitions of %s in %.1f s", o["updates"], n, task.name,
                     self.last_stats["seconds"])
-        return _FixedExplorationPolicy(actor, ExplorationType.DETERMINISTIC)
+        return IQLAgent(actor=actor, value=loss.value_network, reward_loc=float(reward_loc),
+                        reward_scale=float(reward_scale), gamma=o["gamma"])
 
     def _build(self, obs_dim: int, action_spec: TensorSpec, mean: torch.Tensor, std: torch.Tensor,
                device: torch.device) -> tuple[IQLLoss, ProbabilisticActor]:

@@ -5,7 +5,7 @@ demand, clips of real episodes."""
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.envs.faults import InjectNonFinite
 from torchrl_bmbrl.envs.noise import ObservationNoise
-from torchrl_bmbrl.envs.real import FiniteActionGuard, list_envs, make_env, register_env
+from torchrl_bmbrl.envs.real import FiniteActionGuard, action_bounds, list_envs, make_env, register_env
 from torchrl_bmbrl.envs.recording import RenderingVideoRecorder
 from torchrl_bmbrl.envs.tasks import Task, TaskReward, get_task, list_tasks, register_task
 
@@ -17,6 +17,7 @@ __all__ = [
     "RenderingVideoRecorder",
     "Task",
     "TaskReward",
+    "action_bounds",
     "get_task",
     "list_envs",
     "list_tasks",

@@ -23,11 +23,12 @@ from typing import Any, Callable
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import TensorSpec
 from torchrl.envs import DoubleToFloat, EnvBase, GymEnv, GymWrapper, StepCounter, Transform, TransformedEnv
 
 from torchrl_bmbrl.envs.noise import ObservationNoise
 
-__all__ = ["make_env", "register_env", "list_envs", "FiniteActionGuard"]
+__all__ = ["FiniteActionGuard", "action_bounds", "list_envs", "make_env", "register_env"]
 
 logger = logging.getLogger(__name__)
 
@@ -35,10 +36,13 @@ EnvFactory = Callable[..., Any]
 
 _FACTORIES: dict[str, EnvFactory] = {}
 
-# Gymnasium ids under this namespace are registered by our own modules on import.
-_OWN_NAMESPACES = {
-    "torchrl_bmbrl/Panda": "torchrl_bmbrl.envs.panda",
-    "torchrl_bmbrl/MagellanHalfCheetah": "torchrl_bmbrl.envs.halfcheetah",
+#: The built-in env modules, each with the gymnasium namespace whose ids it registers on import
+#: (``None``: it registers tasks on gymnasium's own ids). Importing one registers its tasks and
+#: exploration probes too (:func:`~torchrl_bmbrl.envs.tasks.load_builtin_envs`).
+BUILTIN_ENV_MODULES: dict[str, str | None] = {
+    "torchrl_bmbrl.envs.halfcheetah": "torchrl_bmbrl/MagellanHalfCheetah",
+    "torchrl_bmbrl.envs.halfcheetah_v5": None,
+    "torchrl_bmbrl.envs.panda": "torchrl_bmbrl/Panda",
 }
 
 
@@ -206,6 +210,30 @@ class FiniteActionGuard(Transform):
 _KNOWN_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
 
 
+def import_builtin_env(module: str) -> None:
+    """Imports the built-in env ``module`` (of :data:`BUILTIN_ENV_MODULES`), which registers its
+    envs, tasks and probes; skipped when its simulator is not installed."""
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        if err.name != module:
+            raise
+
+
+def action_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(low, high)`` of one action, ``[A]`` each, from a (possibly batched) bounded spec.
+
+    A batched env's spec repeats the same bounds for every sub-env: the first are returned.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> action_bounds(Bounded(-torch.ones(4, 2), 2 * torch.ones(4, 2), shape=(4, 2)))  # 4 envs' spec
+        (tensor([-1., -1.]), tensor([2., 2.]))
+    """
+    dim = action_spec.shape[-1]
+    return action_spec.space.low.reshape(-1, dim)[0], action_spec.space.high.reshape(-1, dim)[0]
+
+
 def route_mujoco_warnings() -> None:
     """Sends MuJoCo's warnings to :mod:`logging` instead of printing them, unless the process
     already installed its own handler (``mujoco.set_mju_user_warning``).
@@ -250,13 +278,9 @@ def _make_base_env(
 
     import gymnasium
 
-    for prefix, module in _OWN_NAMESPACES.items():
-        if env_id.startswith(prefix):
-            try:
-                importlib.import_module(module)
-            except ModuleNotFoundError as err:
-                if err.name != module:
-                    raise
+    for module, prefix in BUILTIN_ENV_MODULES.items():
+        if prefix is not None and env_id.startswith(prefix):
+            import_builtin_env(module)
     if env_id not in gymnasium.registry:
         raise ValueError(_unknown_env_message(env_id, sorted(gymnasium.registry)))
     if max_episode_steps is not None:

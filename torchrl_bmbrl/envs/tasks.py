@@ -139,14 +139,10 @@ def load_builtin_envs() -> None:
         True
     """
     # Imported here, not at the top: `import torchrl_bmbrl.envs.tasks` stays free of mujoco/pybullet.
-    import importlib
+    from torchrl_bmbrl.envs.real import BUILTIN_ENV_MODULES, import_builtin_env
 
-    for module in ("torchrl_bmbrl.envs.halfcheetah", "torchrl_bmbrl.envs.halfcheetah_v5", "torchrl_bmbrl.envs.panda"):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            if err.name != module:
-                raise
+    for module in BUILTIN_ENV_MODULES:
+        import_builtin_env(module)
 
 
 class TaskReward(Transform):

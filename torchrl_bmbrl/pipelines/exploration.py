@@ -43,7 +43,7 @@ from torchrl_bmbrl.storage.results import (
 from torchrl_bmbrl.storage.run_files import save_tensors, write_csv, write_text
 from torchrl_bmbrl.storage.run_lock import locked_run_dir
 from torchrl_bmbrl.storage.transition_log import HEADER, TransitionLog
-from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, PlanningState
+from torchrl_bmbrl.trainers.exploration import ExplorationTrainer, PlanningState, zero_timings
 
 logger = logging.getLogger(__name__)
 
@@ -288,7 +288,7 @@ class ExplorationRun:
     @property
     def timings(self) -> dict[str, float]:
         """Seconds spent fitting, planning and acting in this run."""
-        return self.trainer.timings if self.trainer is not None else {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
+        return self.trainer.timings if self.trainer is not None else zero_timings()
 
     def make_trainer(self, start_step: int) -> ExplorationTrainer:
         """The :class:`~torchrl_bmbrl.trainers.exploration.ExplorationTrainer` of the rest of
@@ -500,7 +500,7 @@ class RunDirRecorder:
         try:
             return dict(json.loads(self.state_path.read_text())["timings"])
         except (OSError, ValueError, KeyError, TypeError):
-            return {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
+            return zero_timings()
 
     def save(self, step: int, timings: dict) -> None:
         """Saves the buffer's snapshot, the exploration metrics and ``exploration.json``."""

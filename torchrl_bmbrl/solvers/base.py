@@ -9,6 +9,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
 
+# action_bounds lives with the envs; solvers.action_bounds keeps naming it.
+from torchrl_bmbrl.envs.real import action_bounds  # noqa: F401
 from torchrl_bmbrl.envs.tasks import Task
 from torchrl_bmbrl.models.base import BayesianWorldModel
 
@@ -74,14 +76,3 @@ class TaskSolver(abc.ABC):
             device: where the policy computes.
         """
 
-
-def action_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(low, high)`` of one action, ``[A]`` each, from a (possibly batched) bounded spec.
-
-    Example:
-        >>> from torchrl.data import Bounded
-        >>> action_bounds(Bounded(-torch.ones(4, 2), 2 * torch.ones(4, 2), shape=(4, 2)))  # 4 envs' spec
-        (tensor([-1., -1.]), tensor([2., 2.]))
-    """
-    dim = action_spec.shape[-1]
-    return action_spec.space.low.reshape(-1, dim)[0], action_spec.space.high.reshape(-1, dim)[0]

@@ -22,6 +22,7 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.trainers import Trainer
 
+from torchrl_bmbrl.envs.real import action_bounds
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS
 from torchrl_bmbrl.storage.loggers import follow_trainer
 from torchrl_bmbrl.trainers.hooks import (
@@ -35,6 +36,17 @@ from torchrl_bmbrl.trainers.hooks import (
 )
 
 logger = logging.getLogger(__name__)
+
+
+def zero_timings() -> dict[str, float]:
+    """The exploration's wall-time counters at zero: seconds fitting (``fit_s``), planning
+    (``plan_s``) and acting (``act_s``), as a run saves them in ``exploration.json``.
+
+    Example:
+        >>> zero_timings()
+        {'fit_s': 0.0, 'plan_s': 0.0, 'act_s': 0.0}
+    """
+    return {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
 
 
 @dataclasses.dataclass
@@ -57,7 +69,7 @@ class PlanningState:
     fitted: bool = False
     refitted_at: int | None = None
     relabelled: TensorDictBase | None = None
-    timings: dict = dataclasses.field(default_factory=lambda: {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0})
+    timings: dict = dataclasses.field(default_factory=zero_timings)
 
     def take_relabelled(self) -> TensorDictBase | None:
         """The relabelled data, once: a plan without fresh relabelling is an error upstream."""
@@ -195,9 +207,8 @@ class ExplorationTrainer(Trainer):
         remaining = total_steps - start_step
         self.solver, self.recorder, self.action_spec = solver, recorder, env.action_spec
         self.phase, self._step_started, self._planned_in_step = "hooks", 0.0, 0.0
-        self.timings = state.timings if state is not None else {"fit_s": 0.0, "plan_s": 0.0, "act_s": 0.0}
-        space = env.action_spec.space
-        low, high = (b.reshape(-1, env.action_spec.shape[-1])[0].to(device) for b in (space.low, space.high))
+        self.timings = state.timings if state is not None else zero_timings()
+        low, high = (b.to(device) for b in action_bounds(env.action_spec))
         policy = RandomActions(low, high, seed=seed, start_step=start_step)
         if state is not None:
             policy = ExplorationPolicy(

@@ -90,15 +90,14 @@ def collect_random_transitions(
         >>> td["observation"].shape, td["next", "truncated"].sum().item()
         (torch.Size([150, 17]), 1)
     """
-    from torchrl_bmbrl.envs.real import make_env
+    from torchrl_bmbrl.envs.real import action_bounds, make_env
     from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS
     from torchrl_bmbrl.trainers.hooks import RandomActions
 
     env = make_env(env_id, seed=seed, max_episode_steps=episode_length, device=device)
     try:
         # The exploration's warm-up actions of that seed (its "warmup" stream).
-        bounds = (b.reshape(-1, env.action_spec.shape[-1])[0] for b in (env.action_spec.space.low, env.action_spec.space.high))
-        rollout = env.rollout(num_steps, RandomActions(*bounds, seed=seed), break_when_any_done=False)
+        rollout = env.rollout(num_steps, RandomActions(*action_bounds(env.action_spec), seed=seed), break_when_any_done=False)
     finally:
         env.close()
     keys = [k for k in TRANSITION_KEYS if k in rollout.keys(include_nested=True)]

@@ -24,12 +24,12 @@ from omegaconf import MISSING
 
 from torchrl_bmbrl.agents.sac import SACConfig
 from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_device, check_non_negative, check_positive
+from torchrl_bmbrl.objectives.world_model import OBJECTIVES
 
 MODES = ("active", "reactive", "random", "model_free")
 START_STATES = ("current", "buffer")
 EVALUATION_MODELS = ("method", "ensemble")
 SCORES = ("mean", "sum_of_best")
-OBJECTIVES = ("nll", "map")
 _BUILDERS = "torchrl_bmbrl.configs.factories"
 
 

@@ -15,6 +15,27 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+#: The training objectives of a world model's networks (a model lists those it supports in its
+#: ``objectives``): ``"nll"``, every model's; ``"map"``, the SubnetLaplace's (its prior is the
+#: Laplace prior precision). The config schema and the models read this one list.
+OBJECTIVES = ("nll", "map")
+
+
+def check_objective(objective: str, supported: Sequence[str], *, owner: str) -> None:
+    """Raises ``ValueError`` unless ``objective`` is one of ``supported`` (of :data:`OBJECTIVES`),
+    naming ``owner`` (the model kind or class) and, for ``"map"``, the models that have it.
+
+    Example:
+        >>> check_objective("map", ("nll",), owner="DeepEnsemble")
+        Traceback (most recent call last):
+            ...
+        ValueError: objective='map': DeepEnsemble supports ('nll',) ('map' is the SubnetLaplace objective: its prior is the Laplace prior precision).
+    """
+    if objective in supported:
+        return
+    hint = " ('map' is the SubnetLaplace objective: its prior is the Laplace prior precision)" if objective == "map" else ""
+    raise ValueError(f"objective={objective!r}: {owner} supports {tuple(supported)}{hint}.")
+
 
 def gaussian_nll_terms(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Per entry ``(μ − t)² / σ² + log σ²``: twice the Gaussian NLL, up to ``log 2π``."""
@@ -174,13 +195,7 @@ class WorldModelLoss(LossModule):
             raise ValueError(f"world_model of type {type(world_model).__name__}: expected a BayesianWorldModel.")
         if objective is None:
             objective = getattr(world_model, "objective", "nll")
-        if objective not in world_model.objectives:
-            hint = ""
-            if objective == "map":
-                hint = " ('map' is the SubnetLaplace objective: its prior is the Laplace prior precision)"
-            raise ValueError(
-                f"objective={objective!r}: {type(world_model).__name__} supports {world_model.objectives}{hint}."
-            )
+        check_objective(objective, world_model.objectives, owner=type(world_model).__name__)
         noise = check_train_noise(train_noise)
         super().__init__()
         self.world_model = world_model

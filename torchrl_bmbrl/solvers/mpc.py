@@ -47,6 +47,7 @@ from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, Pr
 from torchrl_bmbrl.seeding import generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 from torchrl_bmbrl.solvers.sac import SACSolver, sac_actor, sac_value
+from torchrl_bmbrl.utilities.functional import epistemic_std as functional_epistemic_std
 from torchrl_bmbrl.utilities.functional import without_finite_checks
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -59,13 +60,11 @@ ActorFn = Callable[[torch.Tensor], torch.Tensor]
 
 def epistemic_std(model: BayesianWorldModel, loc: torch.Tensor | None = None, *,
                   moments: PredictiveMoments | None = None) -> torch.Tensor:
-    """The model's epistemic uncertainty of a step: the RMS over state dims of the std of the
-    ``N`` predicted means, in the normalised units of the model's targets, ``[*batch]``.
-
-    It is the square root of the ensemble disagreement
-    (:func:`~torchrl_bmbrl.utilities.disagreement`) of the normalised state change, so one
-    unit weighs every state dimension alike. From the ``N`` means ``loc [*batch, N, D]`` (raw
-    next states) or from closed-form ``moments`` (linearised Laplace).
+    """The model's epistemic uncertainty of a step, ``[*batch]``: the
+    :func:`~torchrl_bmbrl.utilities.epistemic_std` of the predicted means in the normalised
+    units of the model's targets, so one unit weighs every state dimension alike. From the
+    ``N`` means ``loc [*batch, N, D]`` (raw next states) or from closed-form ``moments``
+    (linearised Laplace).
 
     Example:
         >>> from torchrl_bmbrl.models import DeepEnsemble
@@ -75,10 +74,8 @@ def epistemic_std(model: BayesianWorldModel, loc: torch.Tensor | None = None, *,
     """
     scale = model.normalizer.target_scale
     if moments is not None:
-        var = moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) / scale**2
-    else:
-        var = (loc / scale).var(-2, unbiased=False)
-    return var.mean(-1).clamp_min(0).sqrt()
+        return functional_epistemic_std(var=moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) / scale**2)
+    return functional_epistemic_std(loc / scale)
 
 
 def particle_spread(model: BayesianWorldModel, state: torch.Tensor, particles: int) -> torch.Tensor:

@@ -8,6 +8,7 @@ utility as the reward (:class:`UtilityReward`). See ``docs/utilities.md``.
 
 from torchrl_bmbrl.utilities.functional import (
     disagreement,
+    epistemic_std,
     gaussian_entropy,
     jensen_renyi_divergence,
     mutual_information,
@@ -46,6 +47,7 @@ __all__ = [
     "UtilityModule",
     "UtilityReward",
     "disagreement",
+    "epistemic_std",
     "gaussian_entropy",
     "jensen_renyi_divergence",
     "make_utility",

@@ -27,6 +27,7 @@ import torch
 
 __all__ = [
     "disagreement",
+    "epistemic_std",
     "gaussian_entropy",
     "jensen_renyi_divergence",
     "mutual_information",
@@ -471,6 +472,38 @@ def disagreement(loc: torch.Tensor) -> torch.Tensor:
     """
     loc = _check_members("loc", loc, min_members=2)
     return (loc - loc.mean(-2, keepdim=True)).square().mean(-2).mean(-1)
+
+
+def epistemic_std(loc: torch.Tensor | None = None, *, var: torch.Tensor | None = None) -> torch.Tensor:
+    """The epistemic std of a prediction: the RMS over dims of the std of the ``N`` means,
+    ``sqrt(mean_d Var_i μ_{i,d})`` (``1/N`` variance: the square root of :func:`disagreement`).
+
+    The one definition of the uncertainty that pessimistic solvers subtract (MOPO's ``u``):
+    :class:`~torchrl_bmbrl.utilities.UncertaintyPenalty` on an imagined step's normalised
+    state changes, and :func:`~torchrl_bmbrl.solvers.mpc.epistemic_std` in a planner's
+    rollouts. Unchecked, so that a rollout gone non-finite is penalised, not stopped.
+
+    Args:
+        loc: member/sample means ``[*batch, N, D]``.
+
+    Keyword Args:
+        var: instead of ``loc``, the per-dim epistemic variance ``[*batch, D]`` (a closed-form
+            predictive's diagonal).
+
+    Returns:
+        Shape ``[*batch]``.
+
+    Example:
+        >>> epistemic_std(torch.tensor([[1.0, 0.0], [3.0, 0.0]]))  # sqrt(mean(1, 0))
+        tensor(0.7071)
+        >>> epistemic_std(var=torch.tensor([1.0, 0.0]))
+        tensor(0.7071)
+    """
+    if (loc is None) == (var is None):
+        raise ValueError("epistemic_std: expected exactly one of loc (the N means) and var (their variance).")
+    if var is None:
+        var = (loc - loc.mean(-2, keepdim=True)).square().mean(-2)
+    return var.mean(-1).clamp_min(0).sqrt()
 
 
 def prediction_error(loc: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -122,9 +122,8 @@ class UtilityReward(Transform):
 
 class UncertaintyPenalty(Transform):
     """Subtracts ``penalty × u`` from each imagined step's reward, ``u`` the model's epistemic
-    std: the RMS over state dims of the std of the ``N`` predicted normalised state changes,
-    ``sqrt(disagreement(delta_loc))`` (:func:`~torchrl_bmbrl.utilities.disagreement`; the same
-    quantity as :func:`~torchrl_bmbrl.solvers.mpc.epistemic_std`).
+    std (:func:`~torchrl_bmbrl.utilities.epistemic_std`) of the ``N`` predicted normalised
+    state changes, as a planner's penalty (:func:`~torchrl_bmbrl.solvers.mpc.epistemic_std`).
 
     The pessimism of MOPO (Yu et al. 2020): a policy trained on a task reward inside the model
     is kept away from where the model does not know, the places the explorer seeks. Appended to
@@ -155,8 +154,7 @@ class UncertaintyPenalty(Transform):
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         loc_key, reward_key = self.in_keys
         reward = next_tensordict.get(reward_key)
-        with F.without_finite_checks():
-            uncertainty = F.disagreement(next_tensordict.get(loc_key)).clamp_min(0).sqrt()
+        uncertainty = F.epistemic_std(next_tensordict.get(loc_key))
         next_tensordict.set(reward_key, reward - self.penalty * uncertainty.reshape(reward.shape).to(reward.dtype))
         return next_tensordict
 

@@ -57,6 +57,7 @@ from torchrl_bmbrl.models.laplace.selection import (
     subnet_coordinates,
     subnet_layout,
 )
+from torchrl_bmbrl.objectives.world_model import OBJECTIVES, check_objective
 
 logger = logging.getLogger(__name__)
 
@@ -85,8 +86,7 @@ class TensorStamp:
 
     __hash__ = None
 
-#: Training objectives of the MAP network (see :class:`~torchrl_bmbrl.objectives.WorldModelLoss`).
-OBJECTIVES = ("nll", "map")
+
 _POSTERIOR_BUFFERS = ("subnet_index", "posterior_mean", "posterior_scale_tril")
 
 
@@ -296,8 +296,7 @@ class SubnetLaplace(BayesianWorldModel):
                 raise ValueError(f"{name}={value!r}: expected a finite float > 0.")
         init = (float(marglik_prior_init), float(marglik_noise_init))
         carried = (float(prior_precision_init), float(noise_std_init))
-        if objective not in OBJECTIVES:
-            raise ValueError(f"objective={objective!r}: expected one of {OBJECTIVES}.")
+        check_objective(objective, OBJECTIVES, owner=type(self).__name__)
         grid = tuple(float(v) for v in prior_precision_grid)
         if not grid or any(not (math.isfinite(v) and v > 0) for v in grid):
             raise ValueError(

@@ -43,7 +43,7 @@ from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
 from torchrl_bmbrl.pipelines.training import make_agent, task_relabel
-from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
+from torchrl_bmbrl.seeding import as_default_generator, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import SACSolver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.trainers.sac import train_policy_in_env
@@ -65,7 +65,7 @@ def real_scores(policy, task, cfg, seed, n, episodes):
         seeds = evaluation_seeds(seed, n, task.name, episode)
         env = make_env(task.env_id, seed=seeds["env"], observation_noise_std=cfg.evaluation.observation_noise,
                        max_episode_steps=task.episode_length)
-        with drawing_from(generator_of(seeds["solver"])):
+        with as_default_generator(generator_of(seeds["solver"])):
             scores.append(run_real_episode(env, policy, task, device="cpu"))
         env.close()
     return scores
@@ -95,7 +95,7 @@ def budget(model, task, cfg, data, seed, n, multiplier):
     prefill = task_relabel(data, task.reward)
     if agent.observation_transform is not None:
         prefill = agent.normalize(prefill)
-    with drawing_from(generator_of(seeds["solver"])):
+    with as_default_generator(generator_of(seeds["solver"])):
         stats = train_policy_in_env(
             env, agent, episodes=multiplier * p.episodes, steps_per_episode=p.horizon, warmup_episodes=p.warmup_episodes,
             updates_per_step=p.updates_per_step, update_schedule=p.update_schedule, prefill=prefill,
@@ -196,7 +196,7 @@ def main() -> None:
                           {"real_return": statistics.mean(scores), "updates": stats["updates"], "real_steps": stats["env_steps"]})
             if "error" in args.parts and (label, "error", seed, task.name, "in_model_sac") not in done:
                 policy, _, env, reset = in_model_agent(model, task, cfg, data, seed, n)
-                with drawing_from(generator_of(evaluation_seeds(seed, n, task.name, 0)["solver"])):
+                with as_default_generator(generator_of(evaluation_seeds(seed, n, task.name, 0)["solver"])):
                     rollout = env.rollout(task.episode_length, policy, tensordict=reset, auto_reset=False, break_when_any_done=True)
                 write("error", seed, task.name, "in_model_sac", trajectory_errors(model, task, rollout, scale, REWARD_ENTRY[args.env][kind]))
             if "error" in args.parts and (label, "error", seed, task.name, "data_best_episode") not in done:

@@ -42,7 +42,7 @@ from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
 from torchrl_bmbrl.pipelines.evaluation import evaluation_model_config, fit_evaluation_model, make_episode_env, record_clip, run_real_episode
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of
+from torchrl_bmbrl.seeding import as_default_generator, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import MPCPolicy, SACSolver, make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.loggers import ReportingLogger
@@ -217,7 +217,7 @@ def main() -> None:
                                       seed=seeds["solver"])
                 if isinstance(policy, MPCPolicy):
                     policy = Recorder(policy)
-                with drawing_from(generator_of(seeds["solver"])):
+                with as_default_generator(generator_of(seeds["solver"])):
                     score = run_real_episode(env, policy, task, device="cpu", tensordict=reset)
                 seconds = time.perf_counter() - start
                 if recorder is not None:

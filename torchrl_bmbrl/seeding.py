@@ -11,7 +11,7 @@ uninterrupted run drew from step ``k``.
 
 TorchRL's distributions and samplers (a ``TanhNormal``'s ``rsample``, an env's
 ``rand_action``) take no generator: they draw from torch's default generator.
-:func:`drawing_from` lends that generator a stream's state for a block and gives the caller's
+:func:`as_default_generator` lends that generator a stream's state for a block and gives the caller's
 state back after it, so those draws come from the explicit stream too and the caller's global
 stream is left as it was.
 
@@ -20,11 +20,11 @@ Example:
     >>> bool(torch.equal(torch.rand(4, generator=a), torch.rand(4, generator=b)))
     True
     >>> before = torch.random.get_rng_state()
-    >>> with drawing_from(stream_generator(0, "sac")):
+    >>> with as_default_generator(stream_generator(0, "sac")):
     ...     inside = torch.rand(3)
     >>> bool(torch.equal(torch.random.get_rng_state(), before))
     True
-    >>> with drawing_from(stream_generator(0, "sac")):
+    >>> with as_default_generator(stream_generator(0, "sac")):
     ...     bool(torch.equal(torch.rand(3), inside))
     True
 """
@@ -32,6 +32,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import warnings
 import zlib
 from typing import Iterator
 
@@ -74,11 +75,20 @@ def generator_of(stream_seed_value: int, *, device: str | torch.device = "cpu") 
 
 
 @contextlib.contextmanager
-def drawing_from(generator: torch.Generator) -> Iterator[torch.Generator]:
+def as_default_generator(generator: torch.Generator) -> Iterator[torch.Generator]:
     """Torch's default generator of ``generator``'s device draws from ``generator`` in the block.
 
     On exit the stream's advanced state is written back to ``generator`` and the default
-    generator gets the caller's state back.
+    generator gets the caller's state back. (A model's
+    :meth:`~torchrl_bmbrl.models.BayesianWorldModel.drawing_from` is another thing: the pool of
+    posterior draws its forwards take.)
+
+    Example:
+        >>> g = generator_of(0)
+        >>> with as_default_generator(g):
+        ...     first = torch.rand(2)
+        >>> bool(torch.equal(first, torch.rand(2, generator=generator_of(0))))  # g's draws, g advanced
+        True
     """
     device = generator.device
     if device.type == "cuda":
@@ -93,6 +103,24 @@ def drawing_from(generator: torch.Generator) -> Iterator[torch.Generator]:
             yield generator
         finally:
             generator.set_state(default.get_state())
+
+
+def drawing_from(generator: torch.Generator):
+    """Deprecated name of :func:`as_default_generator` (``drawing_from`` is a model's pool of
+    posterior draws, :meth:`~torchrl_bmbrl.models.BayesianWorldModel.drawing_from`).
+
+    Example:
+        >>> import warnings
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     with drawing_from(generator_of(0)):
+        ...         pass
+        >>> caught[0].category.__name__
+        'FutureWarning'
+    """
+    warnings.warn("torchrl_bmbrl.seeding.drawing_from is renamed as_default_generator; the old name will be removed.",
+                  FutureWarning, stacklevel=2)
+    return as_default_generator(generator)
 
 
 def episode_index(task: str, episode: int) -> int:

@@ -88,10 +88,10 @@ class FusedSACv1Loss(nn.Module):
         >>> no = torch.zeros(4, 1, dtype=torch.bool)
         >>> batch = TensorDict({"observation": o, "action": a, ("next", "observation"): o2, ("next", "reward"): r,
         ...                     ("next", "terminated"): no, ("next", "done"): no}, [4])
-        >>> from torchrl_bmbrl.seeding import drawing_from, generator_of
-        >>> with drawing_from(generator_of(0)):  # the same draws for both: TorchRL's SACLoss, then the fused one
+        >>> from torchrl_bmbrl.seeding import as_default_generator, generator_of
+        >>> with as_default_generator(generator_of(0)):  # the same draws for both: TorchRL's SACLoss, then the fused one
         ...     reference = agent.loss(batch)
-        >>> with drawing_from(generator_of(0)):
+        >>> with as_default_generator(generator_of(0)):
         ...     fused = FusedSACv1Loss(agent.loss)(o, a, r, o2, no)
         >>> all(torch.allclose(fused[key], reference[key]) for key in ("loss_actor", "loss_qvalue", "loss_value"))
         True

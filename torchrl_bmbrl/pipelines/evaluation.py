@@ -18,7 +18,7 @@ from torchrl_bmbrl.envs.recording import RenderingVideoRecorder, renderer
 from torchrl_bmbrl.envs.tasks import Task, get_task
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
-from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of, stream_generator, stream_seed
+from torchrl_bmbrl.seeding import as_default_generator, evaluation_seeds, generator_of, stream_generator, stream_seed
 from torchrl_bmbrl.solvers import make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.loggers import NullLogger, make_logger, progress_bar
@@ -183,7 +183,7 @@ class EvaluationRun:
             policy = self.solver.solve(model, task, start_state=reset["observation"], data=data, action_spec=env.action_spec,
                                        seed=seeds["solver"], device=self.device)
             # A policy that draws from torch's default generator (TorchRL's planners) draws from this episode's stream.
-            with drawing_from(generator_of(seeds["solver"], device=self.device)):
+            with as_default_generator(generator_of(seeds["solver"], device=self.device)):
                 return run_real_episode(env, policy, task, device=self.device, tensordict=reset)
         finally:
             if recorder is not None:

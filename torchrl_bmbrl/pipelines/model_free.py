@@ -16,7 +16,7 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
 from torchrl_bmbrl.pipelines.training import sac_config
-from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
+from torchrl_bmbrl.seeding import as_default_generator, stream_generator, stream_seed
 from torchrl_bmbrl.storage.buffers import save_buffer
 from torchrl_bmbrl.storage.loggers import make_logger
 from torchrl_bmbrl.storage.results import append_rows, read_rows, rename_legacy_tasks, write_summary
@@ -74,7 +74,7 @@ class ModelFreeRun:
                 continue
             # TorchRL's SAC and collector draw from torch's default generator: here, from this stream.
             index = ev.tasks.index(task_name)
-            with drawing_from(stream_generator(cfg.seed, "sac", index=index, device=self.device)):
+            with as_default_generator(stream_generator(cfg.seed, "sac", index=index, device=self.device)):
                 env = TransformedEnv(
                     make_env(task.env_id, seed=stream_seed(cfg.seed, "real_env", index=index), max_episode_steps=task.episode_length,
                              **task.env_kwargs),

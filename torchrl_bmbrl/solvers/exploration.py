@@ -23,7 +23,7 @@ from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.metrics.health import HEALTH_INPUTS, model_health
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.pipelines.training import imagined_start_states, relabel, train_in_model, train_reactive
-from torchrl_bmbrl.seeding import drawing_from, stream_generator, stream_seed
+from torchrl_bmbrl.seeding import as_default_generator, stream_generator, stream_seed
 from torchrl_bmbrl.solvers.base import action_bounds
 from torchrl_bmbrl.solvers.mpc import MPCPolicy
 
@@ -93,7 +93,7 @@ class ExplorationSolver:
         generator = stream_generator(self.cfg.seed, "health", step=step, device=self.device)
         model.sample_generator = generator
         try:
-            with drawing_from(generator):
+            with as_default_generator(generator):
                 return model_health(model, data, generator=stream_generator(self.cfg.seed, "health", step=step))
         finally:
             model.sample_generator = None
@@ -120,7 +120,7 @@ class ExplorationSolver:
         """
         ex, seed = self.cfg.exploration, self.cfg.seed
         # TorchRL's SAC draws from torch's default generator: in a re-plan, from its own stream.
-        with drawing_from(stream_generator(seed, "sac", step=step, device=self.device)):
+        with as_default_generator(stream_generator(seed, "sac", step=step, device=self.device)):
             if ex.planner == "mpc":
                 return PlannerAgent(self.mpc_policy(model, utility, action_spec, step)), {}
             if ex.mode == "active":
@@ -132,7 +132,7 @@ class ExplorationSolver:
                 agent, stats = train_reactive(model, action_spec, ex.policy, relabelled, device=self.device)
         # SAC's entropy bonus at the real states, which the utility's spread competes with.
         states = data["observation"][-HEALTH_INPUTS:]
-        with drawing_from(stream_generator(seed, "health", step=step, index=1, device=self.device)):
+        with as_default_generator(stream_generator(seed, "health", step=step, index=1, device=self.device)):
             stats["entropy_bonus"] = agent.entropy_bonus(states)
         return agent, stats
 

@@ -29,7 +29,7 @@ from torchrl_bmbrl.envs.tasks import Task
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.objectives.optim import make_adam
 from torchrl_bmbrl.objectives.sac import ForeachSoftUpdate
-from torchrl_bmbrl.seeding import drawing_from, generator_of
+from torchrl_bmbrl.seeding import as_default_generator, generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 
 logger = logging.getLogger(__name__)
@@ -154,7 +154,7 @@ class OfflineSolver(TaskSolver):
         generator = generator_of(seed, device=device)
         # The networks' initial weights come from nn.Linear's draws on torch's default
         # generator: here, from this solve's stream.
-        with drawing_from(generator):
+        with as_default_generator(generator):
             loss, actor = self._build(observation.shape[-1], action_spec, mean, std, device)
         updater = ForeachSoftUpdate(loss, eps=1.0 - o["tau"])
         params = [p for p in loss.parameters() if p.requires_grad]

@@ -14,7 +14,7 @@ from torchrl_bmbrl.agents.sac import SACAgent
 from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.envs.tasks import Task
 from torchrl_bmbrl.models.base import BayesianWorldModel
-from torchrl_bmbrl.seeding import drawing_from, generator_of
+from torchrl_bmbrl.seeding import as_default_generator, generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver
 
 
@@ -60,7 +60,7 @@ class SACSolver(TaskSolver):
         device = torch.device(device)
         prefill = task_relabel(data, task.reward, device=device)
         # TorchRL's SAC draws from torch's default generator: here, from this solve's stream.
-        with drawing_from(generator_of(seed, device=device)):
+        with as_default_generator(generator_of(seed, device=device)):
             agent, self.last_stats = train_in_model(
                 model, imagined_start_states(self.policy, start_state, data), action_spec, self.policy, reward_fn=task.reward, prefill=prefill,
                 device=device, seed=seed, progress=False, penalty=self.penalty,
@@ -100,7 +100,7 @@ def sac_actor(agent: SACAgent, *, deterministic: bool = False,
         td = TensorDict({"observation": state.to(agent.device)}, batch_size=state.shape[:1])
         if generator is None or deterministic:
             return policy(td).get(action_key)
-        with drawing_from(generator):
+        with as_default_generator(generator):
             return policy(td).get(action_key)
 
     return actor

@@ -30,7 +30,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.trainers import Trainer, TrainerHookBase
 
-from torchrl_bmbrl.seeding import drawing_from, stream_generator
+from torchrl_bmbrl.seeding import as_default_generator, stream_generator
 
 logger = logging.getLogger(__name__)
 
@@ -157,7 +157,7 @@ class ExplorationPolicy(TensorDictModuleBase):
         with torch.no_grad():
             if self.deterministic:
                 return self._actor(tensordict)
-            with drawing_from(stream_generator(self.seed, "act", step=step, device=self.device)):
+            with as_default_generator(stream_generator(self.seed, "act", step=step, device=self.device)):
                 return self._actor(tensordict)
 
 

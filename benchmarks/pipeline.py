@@ -19,7 +19,7 @@ import torch
 from torchrl_bmbrl.configs.factories import fit_model, make_model, make_utility_module
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
-from torchrl_bmbrl.pipelines.training import relabel, train_in_model
+from torchrl_bmbrl.trainers.in_model import relabel, train_in_model
 
 
 def main(argv: list[str]) -> None:

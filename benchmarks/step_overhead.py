@@ -38,7 +38,7 @@ from torchrl_bmbrl.configs.factories import fit_model, make_model, make_utility_
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.models.base import PredictiveMoments
-from torchrl_bmbrl.pipelines.training import make_agent, make_imagined_env
+from torchrl_bmbrl.trainers.in_model import make_agent, make_imagined_env
 
 #: The plain-PyTorch step's row.
 REFERENCE_STEP = "plain reference step"

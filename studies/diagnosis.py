@@ -42,10 +42,10 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.commands import start as start_run
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
-from torchrl_bmbrl.pipelines.training import make_agent, task_relabel
 from torchrl_bmbrl.seeding import as_default_generator, evaluation_seeds, generator_of
 from torchrl_bmbrl.solvers import SACSolver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
+from torchrl_bmbrl.trainers.in_model import make_agent, task_relabel
 from torchrl_bmbrl.trainers.sac import train_policy_in_env
 
 FIELDS = ["data", "part", "seed", "task", "setting", "metric", "value"]

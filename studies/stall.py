@@ -47,9 +47,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_bmbrl.configs.recipes import load_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-from torchrl_bmbrl.pipelines.training import make_imagined_env
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.storage.buffers import transitions
+from torchrl_bmbrl.trainers.in_model import make_imagined_env
 
 #: Every variant starts from the quickstart's LapMCEnt run as the authors' algorithm (moment-
 #: matched imagination, deterministic deployment, the squash σ(H/100)); the quickstart itself now

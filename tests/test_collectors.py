@@ -15,7 +15,7 @@ from torchrl_bmbrl.agents.sac import SACConfig
 from torchrl_bmbrl.collectors import ImaginedEpisodeCollector
 from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.models import DeepEnsemble, SubnetLaplace
-from torchrl_bmbrl.pipelines.training import make_agent, make_imagined_env
+from torchrl_bmbrl.trainers.in_model import make_agent, make_imagined_env
 from torchrl_bmbrl.trainers.sac import make_sac_trainer, train_policy_in_env
 from torchrl_bmbrl.utilities import make_utility
 

@@ -19,13 +19,13 @@ from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.objectives import WorldModelLoss
 from torchrl_bmbrl.pipelines import evaluation as evaluation_module
-from torchrl_bmbrl.pipelines import training as training_module
 from torchrl_bmbrl.pipelines.evaluation import EvaluationRun, evaluation_model_config
 from torchrl_bmbrl.pipelines.exploration import ExplorationRun
-from torchrl_bmbrl.pipelines.training import make_agent, relabel
+from torchrl_bmbrl.solvers import sac as sac_solver_module
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
 from torchrl_bmbrl.storage.results import HYPERPARAMETERS_CSV, format_table, read_rows, summarize
+from torchrl_bmbrl.trainers.in_model import make_agent, relabel
 
 TINY_MODEL = ["hidden_sizes=[16,16]", "num_samples=4", "epochs=3", "batch_size=64", "subnet_size=20"]
 TINY_POLICY = ["episodes=2", "horizon=4", "num_actors=6", "warmup_episodes=1", "reactive_updates=3",
@@ -208,14 +208,14 @@ def test_evaluation_agent_prefills_task_rewards_and_keeps_its_replay(tmp_path, u
     updates.clear()
     agents = []
     # The evaluation's default solver (`sac`) trains each task agent with train_in_model.
-    original = training_module.train_in_model
+    original = sac_solver_module.train_in_model
 
     def recording(*args, **kwargs):
         agent, stats = original(*args, **kwargs)
         agents.append(agent)
         return agent, stats
 
-    monkeypatch.setattr(training_module, "train_in_model", recording)
+    monkeypatch.setattr(sac_solver_module, "train_in_model", recording)
     EvaluationRun(cfg).run()
     real = transitions(load_buffer(tmp_path))[:30]
     task = get_task("halfcheetah-running")

@@ -19,7 +19,7 @@ from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.models import DeepEnsemble, MCDropout
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.models.precision import autocast
-from torchrl_bmbrl.pipelines.training import make_agent, make_imagined_env
+from torchrl_bmbrl.trainers.in_model import make_agent, make_imagined_env
 from torchrl_bmbrl.utilities import make_utility
 
 

@@ -33,7 +33,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("envs",),
     # The SAC agent; the imagined-episode collector.
     ("agents", "collectors"),
-    # TorchRL trainers and their hooks.
+    # TorchRL trainers and their hooks; training a fresh SAC policy inside a world model.
     ("trainers",),
     # The typed run schema, recipes and the factories that build what lies below from it.
     ("configs",),
@@ -50,12 +50,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 #: ``(importing module, imported module)``, relative to ``torchrl_bmbrl``: why that import may
 #: run against the layers. Each is a debt to pay, not a rule; remove an entry with its import.
 ALLOWED: dict[tuple[str, str], str] = {
-    ("solvers.sac", "pipelines.training"):
-        "in-model SAC training (train_in_model) still lives in pipelines; issue 45 item 2 gives it a home below solvers",
-    ("solvers.exploration", "pipelines.training"):
-        "the explorer trains its agent in the model with pipelines.training's helpers, as solvers.sac does",
-    ("solvers.offline", "pipelines.training"):
-        "task_relabel lives with the other relabelling helpers in pipelines.training; item 2 moves them below solvers",
     ("metrics.coverage", "envs.tasks"):
         "get_probe loads the built-in env modules, which register their probes on import (lazily: no cycle)",
     ("storage.results", "envs.halfcheetah_v5"):

@@ -22,7 +22,7 @@ EPISODE_TRANSFORMS = (UtilityReward, UncertaintyPenalty, ObservationNorm)
 def episode_collector_unsupported(env: EnvBase, steps_per_episode: int | None) -> str | None:
     """Why :class:`ImaginedEpisodeCollector` cannot collect ``env``'s episodes, or ``None`` if it can.
 
-    It can for the env :func:`~torchrl_bmbrl.pipelines.training.make_imagined_env` builds: a
+    It can for the env :func:`~torchrl_bmbrl.trainers.in_model.make_imagined_env` builds: a
     :class:`~torchrl_bmbrl.envs.BayesianModelEnv` under a ``StepCounter(steps_per_episode)``
     followed by any of :data:`EPISODE_TRANSFORMS`: :class:`~torchrl_bmbrl.utilities.UtilityReward`,
     :class:`~torchrl_bmbrl.utilities.UncertaintyPenalty` and :class:`~torchrl.envs.ObservationNorm`.
@@ -70,7 +70,7 @@ class ImaginedEpisodeCollector:
 
     Args:
         env: an env as :func:`episode_collector_unsupported` accepts (that of
-            :func:`~torchrl_bmbrl.pipelines.training.make_imagined_env`).
+            :func:`~torchrl_bmbrl.trainers.in_model.make_imagined_env`).
         policy: a tensordict module reading the env's observation and writing ``"action"``
             (e.g. :meth:`~torchrl_bmbrl.agents.sac.SACAgent.policy`).
 

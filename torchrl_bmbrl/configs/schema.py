@@ -25,9 +25,9 @@ from omegaconf import MISSING
 from torchrl_bmbrl.agents.sac import SACConfig
 from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_device, check_non_negative, check_positive
 from torchrl_bmbrl.objectives.world_model import OBJECTIVES
+from torchrl_bmbrl.trainers.in_model import PolicyConfig  # beside the training it configures, as SACConfig
 
 MODES = ("active", "reactive", "random", "model_free")
-START_STATES = ("current", "buffer")
 EVALUATION_MODELS = ("method", "ensemble")
 SCORES = ("mean", "sum_of_best")
 _BUILDERS = "torchrl_bmbrl.configs.factories"
@@ -268,66 +268,6 @@ class UtilityConfig(Checked):
         from torchrl_bmbrl.utilities import utility_names
 
         check_choice(self, "name", utility_names())
-
-
-@dataclasses.dataclass
-class PolicyConfig(Checked):
-    """Training a policy inside the model (imagined env + SAC).
-
-    Example:
-        >>> policy = PolicyConfig(horizon=10, num_actors=8)
-        >>> policy.sampling, policy.sac.alpha
-        ('ts1', 0.02)
-        >>> PolicyConfig(sampling="ts2")
-        Traceback (most recent call last):
-            ...
-        ValueError: sampling='ts2': expected one of ('ts1', 'ts_inf', 'moments', 'mean').
-    """
-
-    episodes: int = 47  # + 3 random warm-up episodes: the authors' 50, the first 3 random
-    horizon: int = 50
-    num_actors: int = 128
-    warmup_episodes: int = 3
-    updates_per_step: int = 1
-    reactive_updates: int = 100
-    # "episode": each imagined episode runs with the policy frozen, then updates_per_step x horizon
-    # updates (the authors' SAC.episode); "step": updates_per_step updates after every step.
-    update_schedule: str = "episode"
-    # "current": every imagined actor starts from the real state the policy is about to act
-    # in (exploration) or the real episode's reset state (evaluation), as the authors do;
-    # "buffer": from states drawn from the real buffer.
-    start_states: str = "current"
-    # Empty the replay after the reactive updates, so only imagined data trains the policy
-    # (the authors' exploration); evaluation keeps the real transitions.
-    reset_replay: bool = True
-    # SAC reads states standardised with the world model's input normaliser.
-    normalize_observations: bool = True
-    sampling: str = "ts1"
-    # sampling="moments": the authors' diagonal predictive, or "full" epistemic covariance.
-    moments_covariance: str = "diagonal"
-    # "bf16": the imagined model's forward and SAC's forward/backward under bfloat16 autocast
-    # (a win where the hardware has bf16 matmuls: AMX CPUs, recent GPUs); the model fit stays fp32.
-    precision: str = "fp32"
-    # torch.compile the imagined model's forward (compiled on a re-plan's first step).
-    compile: bool = False
-    # device=cuda only: replay the imagined model's forward as a CUDA graph.
-    cudagraphs: bool = False
-    # The authors' SAC (MAX's sac.py); TorchRL's SAC v2 as it comes: ``version=2 activation=relu
-    # init=torchrl log_std=softplus grad_clip=null action_penalty=0``.
-    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
-
-    def check(self) -> None:
-        from torchrl_bmbrl.envs.bayesian_model_env import SAMPLINGS
-        from torchrl_bmbrl.models.precision import PRECISIONS
-        from torchrl_bmbrl.trainers.sac import UPDATE_SCHEDULES
-
-        check_positive(self, "horizon", "num_actors")
-        check_non_negative(self, "episodes", "warmup_episodes", "updates_per_step", "reactive_updates")
-        check_choice(self, "update_schedule", UPDATE_SCHEDULES)
-        check_choice(self, "start_states", START_STATES)
-        check_choice(self, "sampling", SAMPLINGS)
-        check_choice(self, "moments_covariance", ("diagonal", "full"))
-        check_choice(self, "precision", PRECISIONS)
 
 
 @dataclasses.dataclass

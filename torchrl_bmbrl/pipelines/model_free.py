@@ -15,13 +15,13 @@ from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import TaskReward, get_task
 from torchrl_bmbrl.pipelines.evaluation import run_real_episode
-from torchrl_bmbrl.pipelines.training import sac_config
 from torchrl_bmbrl.seeding import as_default_generator, stream_generator, stream_seed
 from torchrl_bmbrl.storage.buffers import save_buffer
 from torchrl_bmbrl.storage.loggers import make_logger
 from torchrl_bmbrl.storage.results import append_rows, read_rows, rename_legacy_tasks, write_summary
 from torchrl_bmbrl.storage.run_files import write_text
 from torchrl_bmbrl.trainers.hooks import EvaluateTasks
+from torchrl_bmbrl.trainers.in_model import sac_config
 from torchrl_bmbrl.trainers.sac import make_sac_trainer
 
 logger = logging.getLogger(__name__)

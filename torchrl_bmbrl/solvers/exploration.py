@@ -22,10 +22,10 @@ from torchrl_bmbrl.configs.factories import fit_model
 from torchrl_bmbrl.configs.schema import RunConfig
 from torchrl_bmbrl.metrics.health import HEALTH_INPUTS, model_health
 from torchrl_bmbrl.models.base import BayesianWorldModel
-from torchrl_bmbrl.pipelines.training import imagined_start_states, relabel, train_in_model, train_reactive
 from torchrl_bmbrl.seeding import as_default_generator, stream_generator, stream_seed
 from torchrl_bmbrl.solvers.base import action_bounds
 from torchrl_bmbrl.solvers.mpc import MPCPolicy
+from torchrl_bmbrl.trainers.in_model import imagined_start_states, relabel, train_in_model, train_reactive
 
 logger = logging.getLogger(__name__)
 

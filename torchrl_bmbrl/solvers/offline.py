@@ -31,6 +31,7 @@ from torchrl_bmbrl.objectives.optim import make_adam
 from torchrl_bmbrl.objectives.sac import ForeachSoftUpdate
 from torchrl_bmbrl.seeding import as_default_generator, generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+from torchrl_bmbrl.trainers.in_model import task_relabel
 
 logger = logging.getLogger(__name__)
 
@@ -55,7 +56,7 @@ class OfflineSolver(TaskSolver):
     No model: the ``model`` argument of :meth:`solve` is ignored (:attr:`uses_model` is False,
     so the evaluation fits none), and so is ``start_state``. Every real transition of ``data``
     is rewarded by ``task.reward(s, a, s')``
-    (:func:`~torchrl_bmbrl.pipelines.training.task_relabel`), and TorchRL's
+    (:func:`~torchrl_bmbrl.trainers.in_model.task_relabel`), and TorchRL's
     :class:`~torchrl.objectives.IQLLoss` trains a tanh-Gaussian actor, two Q networks (with
     Polyak targets) and a state value on them for ``updates`` minibatch steps. The value is an
     expectile of the target Q over the data's own actions, the Q networks regress on
@@ -142,8 +143,6 @@ class OfflineSolver(TaskSolver):
               device: torch.device | str = "cpu") -> TensorDictModuleBase:
         """A fresh IQL agent trained on ``data`` rewarded by ``task``; returns its deterministic
         policy (no cache) and writes its statistics to :attr:`last_stats`."""
-        from torchrl_bmbrl.pipelines.training import task_relabel
-
         o, device = self.options, torch.device(device)
         start = time.perf_counter()
         batch = task_relabel(data, task.reward, device=device)

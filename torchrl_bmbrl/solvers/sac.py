@@ -11,17 +11,17 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
 
 from torchrl_bmbrl.agents.sac import SACAgent
-from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.envs.tasks import Task
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.seeding import as_default_generator, generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver
+from torchrl_bmbrl.trainers.in_model import PolicyConfig, imagined_start_states, task_relabel, train_in_model
 
 
 class SACSolver(TaskSolver):
     """A fresh SAC task agent per real episode, trained in the model; its deterministic policy acts.
 
-    The authors' schedule (:func:`~torchrl_bmbrl.pipelines.training.train_in_model`): the replay
+    The authors' schedule (:func:`~torchrl_bmbrl.trainers.in_model.train_in_model`): the replay
     is pre-filled with the real transitions rewarded by the task, ``policy.reactive_updates``
     updates run on them, then imagined episodes from the episode's reset state
     (``policy.start_states="current"``) or from buffer states, rewarded by
@@ -55,8 +55,6 @@ class SACSolver(TaskSolver):
               action_spec: TensorSpec, seed: int, device: torch.device | str = "cpu") -> SACAgent:
         """The trained agent for ``task`` in ``model`` (the arguments of :meth:`solve`); its
         training statistics go to :attr:`last_stats`."""
-        from torchrl_bmbrl.pipelines.training import imagined_start_states, task_relabel, train_in_model
-
         device = torch.device(device)
         prefill = task_relabel(data, task.reward, device=device)
         # TorchRL's SAC draws from torch's default generator: here, from this solve's stream.

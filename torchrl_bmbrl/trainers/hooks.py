@@ -366,7 +366,7 @@ class RelabelWithUtility(_BeforeActing):
 
     Args:
         relabel: ``relabel(step)`` returns the first ``step`` real transitions rewarded by the
-            utility (see :func:`~torchrl_bmbrl.pipelines.training.relabel`).
+            utility (see :func:`~torchrl_bmbrl.trainers.in_model.relabel`).
         policy: the :class:`ExplorationPolicy` of the collector.
         refit: the trainer's :class:`RefitWorldModel` hook (whether the model is fitted).
         start_step: real steps logged before this trainer started.

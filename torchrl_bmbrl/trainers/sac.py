@@ -294,7 +294,7 @@ def make_sac_trainer(
         collector: ``"imagined"``: an
             :class:`~torchrl_bmbrl.collectors.ImaginedEpisodeCollector` (the ``"episode"``
             schedule on an imagined env of
-            :func:`~torchrl_bmbrl.pipelines.training.make_imagined_env`: the same batches
+            :func:`~torchrl_bmbrl.trainers.in_model.make_imagined_env`: the same batches
             without TorchRL's per-step machinery); ``"torchrl"``: TorchRL's
             :class:`~torchrl.collectors.Collector`; ``"auto"`` (default): the first where it
             applies.

@@ -336,3 +336,35 @@ def test_make_env_seed_covers_the_episode_and_torch_seed_the_random_actions():
         return out.stdout.strip().splitlines()[-2:]
 
     assert run(0) == run(1)
+
+
+def test_the_one_builtin_env_list_names_every_namespace_the_modules_register():
+    import gymnasium
+
+    from torchrl_bmbrl.envs.real import BUILTIN_ENV_MODULES
+    from torchrl_bmbrl.envs.tasks import load_builtin_envs
+
+    load_builtin_envs()
+    loaded = {module: prefix for module, prefix in BUILTIN_ENV_MODULES.items() if module in sys.modules}
+    assert "torchrl_bmbrl.envs.halfcheetah_v5" in loaded
+    # Every own gymnasium id lies under a listed namespace, and every listed namespace has ids.
+    own = [env_id for env_id in gymnasium.registry if env_id.startswith("torchrl_bmbrl/")]
+    prefixes = [prefix for prefix in loaded.values() if prefix is not None]
+    assert all(any(env_id.startswith(prefix) for prefix in prefixes) for env_id in own), own
+    assert all(any(env_id.startswith(prefix) for env_id in own) for prefix in prefixes), prefixes
+
+
+def test_one_action_bounds_helper_for_the_imagined_env_and_the_warm_up():
+    from torchrl.data import Bounded
+
+    from torchrl_bmbrl.envs.real import action_bounds
+    from torchrl_bmbrl.models import DeepEnsemble
+    from torchrl_bmbrl.trainers.in_model import PolicyConfig, make_imagined_env
+
+    low, high = torch.tensor([-1.0, -2.0]), torch.tensor([1.0, 0.5])
+    batched = Bounded(low.expand(3, 2), high.expand(3, 2), shape=(3, 2))  # a batched env's spec
+    assert all(torch.equal(a, b) for a, b in zip(action_bounds(batched), (low, high)))
+    env = make_imagined_env(DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,)), torch.zeros(1, 3), batched,
+                            PolicyConfig(horizon=2, num_actors=4), reward_fn=lambda s, a, s2: s2.sum(-1))
+    space = env.action_spec.space
+    assert torch.equal(space.low.reshape(-1, 2)[0], low) and torch.equal(space.high.reshape(-1, 2)[0], high)

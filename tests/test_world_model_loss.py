@@ -278,3 +278,18 @@ def test_wrong_feature_sizes_raise():
     loss_module = WorldModelLoss(MODELS["dropout"]())
     with pytest.raises(ValueError, match="action has 3 features"):
         loss_module(transitions(n=4, act_dim=3))
+
+
+def test_the_objectives_are_written_once_and_every_checker_reads_them():
+    from torchrl_bmbrl.configs import schema
+    from torchrl_bmbrl.objectives import world_model
+
+    assert schema.OBJECTIVES is world_model.OBJECTIVES is SubnetLaplace.objectives
+    assert DeepEnsemble.objectives == ("nll",) and set(DeepEnsemble.objectives) <= set(world_model.OBJECTIVES)
+    hint = r"'map' is the SubnetLaplace objective"
+    with pytest.raises(ValueError, match=rf"objective='map': DeepEnsemble supports \('nll',\) \({hint}"):
+        WorldModelLoss(DeepEnsemble(3, 2, num_members=2, hidden_sizes=(8,)), objective="map")
+    with pytest.raises(ValueError, match=r"objective='mse': SubnetLaplace supports \('nll', 'map'\)\.$"):
+        SubnetLaplace(3, 2, num_samples=2, hidden_sizes=(8,), subnet_size=4, objective="mse")
+    with pytest.raises(ValueError, match="objective='mse': expected one of \\('nll', 'map'\\)"):
+        schema.LaplaceConfig(objective="mse")

@@ -237,7 +237,18 @@ def rewarded_transitions(transitions: TensorDictBase, reward: torch.Tensor) -> T
 @torch.no_grad()
 def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, chunk: int = 2048) -> TensorDictBase:
     """Real transitions rewarded by the model's utility (see :func:`rewarded_transitions`),
-    on the model's device."""
+    on the model's device.
+
+    Example:
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> from torchrl_bmbrl.utilities import make_utility
+        >>> model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,))
+        >>> real = TensorDict({"observation": torch.zeros(5, 3), "action": torch.zeros(5, 1),
+        ...                    ("next", "observation"): torch.ones(5, 3)}, [5])
+        >>> rewarded = relabel(model, make_utility("disagreement"), real)
+        >>> rewarded["next", "reward"].shape, bool(rewarded["next", "done"].any())  # real episodes never terminate
+        (torch.Size([5, 1]), False)
+    """
     out = []
     for start in range(0, transitions.shape[0], chunk):
         td = transitions[start : start + chunk].to(model.device)
@@ -254,7 +265,15 @@ def relabel(model: BayesianWorldModel, utility, transitions: TensorDictBase, *, 
 def task_relabel(transitions: TensorDictBase, reward_fn, *, device="cpu") -> TensorDictBase:
     """Real transitions rewarded by a task's ``reward_fn(s, a, s')`` (see
     :func:`rewarded_transitions`): the evaluation's task agent starts from these, as the
-    exploration agent starts from :func:`relabel`'s."""
+    exploration agent starts from :func:`relabel`'s.
+
+    Example:
+        >>> real = TensorDict({"observation": torch.zeros(2, 3), "action": torch.zeros(2, 1),
+        ...                    ("next", "observation"): torch.ones(2, 3)}, [2])
+        >>> task_relabel(real, lambda s, a, s2: s2.sum(-1))["next", "reward"]
+        tensor([[3.],
+                [3.]])
+    """
     td = transitions.to(device)
     reward = torch.as_tensor(reward_fn(td["observation"], td["action"], td["next", "observation"]), device=device)
     return rewarded_transitions(td, reward)
@@ -336,7 +355,20 @@ def train_reactive(
     model: BayesianWorldModel, action_spec: TensorSpec, cfg: PolicyConfig, relabelled: TensorDictBase, *, device="cpu"
 ) -> tuple[SACAgent, dict]:
     """A fresh agent trained only by ``cfg.reactive_updates`` SAC updates on relabelled real
-    transitions: the reactive mode (PERX), whose utility needs the true next state."""
+    transitions: the reactive mode (PERX), whose utility needs the true next state.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_bmbrl.agents.sac import SACConfig
+        >>> from torchrl_bmbrl.models import DeepEnsemble
+        >>> real = TensorDict({"observation": torch.zeros(8, 3), "action": torch.zeros(8, 1),
+        ...                    ("next", "observation"): torch.ones(8, 3)}, [8])
+        >>> agent, stats = train_reactive(DeepEnsemble(3, 1, num_members=2, hidden_sizes=(8,)), Bounded(-1.0, 1.0, shape=(1,)),
+        ...                               PolicyConfig(reactive_updates=3, sac=SACConfig(hidden_sizes=(8,), batch_size=4)),
+        ...                               task_relabel(real, lambda s, a, s2: s2.sum(-1)))
+        >>> stats["updates"], stats["env_steps"]  # no imagined step
+        (3, 0)
+    """
     agent = make_agent(model, action_spec, cfg, device=device, capacity=len(relabelled))
     relabelled = agent.normalize(relabelled.to(device))
     stats = train_policy_in_env(

@@ -1,7 +1,7 @@
 """From config sections to library objects: the world model (built and fitted) and its utility.
 
 The runtime a pipeline assembles from them (the SAC agent, the imagined env) is built where it
-runs: :mod:`torchrl_bmbrl.pipelines.training`.
+runs: :mod:`torchrl_bmbrl.trainers.in_model`.
 """
 
 from __future__ import annotations

@@ -30,8 +30,9 @@ from torchrl_bmbrl.envs.tasks import Task
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.objectives.optim import make_adam
 from torchrl_bmbrl.objectives.sac import ForeachSoftUpdate
-from torchrl_bmbrl.seeding import drawing_from, generator_of
+from torchrl_bmbrl.seeding import as_default_generator, generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
+from torchrl_bmbrl.trainers.in_model import task_relabel
 
 logger = logging.getLogger(__name__)
 
@@ -135,7 +136,7 @@ def iql_actor(agent: IQLAgent, *, generator: torch.Generator | None = None) -> C
         td = TensorDict({"observation": state}, batch_size=state.shape[:1])
         if generator is None:
             return policy(td).get("action")
-        with drawing_from(generator):
+        with as_default_generator(generator):
             return policy(td).get("action")
 
     return actor
@@ -147,7 +148,7 @@ class OfflineSolver(TaskSolver):
     No model: the ``model`` argument of :meth:`solve` is ignored (:attr:`uses_model` is False,
     so the evaluation fits none), and so is ``start_state``. Every real transition of ``data``
     is rewarded by ``task.reward(s, a, s')``
-    (:func:`~torchrl_bmbrl.pipelines.training.task_relabel`), and TorchRL's
+    (:func:`~torchrl_bmbrl.trainers.in_model.task_relabel`), and TorchRL's
     :class:`~torchrl.objectives.IQLLoss` trains a tanh-Gaussian actor, two Q networks (with
     Polyak targets) and a state value on them for ``updates`` minibatch steps. The value is an
     expectile of the target Q over the data's own actions, the Q networks regress on
@@ -241,8 +242,6 @@ class OfflineSolver(TaskSolver):
         """A fresh IQL agent trained on ``data`` rewarded by ``task`` (no cache), whole: its
         actor and its state value (an MPC plan's terminal value, :func:`iql_value`); writes its
         statistics to :attr:`last_stats`."""
-        from torchrl_bmbrl.pipelines.training import task_relabel
-
         o, device = self.options, torch.device(device)
         start = time.perf_counter()
         batch = task_relabel(data, task.reward, device=device)
@@ -254,7 +253,7 @@ class OfflineSolver(TaskSolver):
         generator = generator_of(seed, device=device)
         # The networks' initial weights come from nn.Linear's draws on torch's default
         # generator: here, from this solve's stream.
-        with drawing_from(generator):
+        with as_default_generator(generator):
             loss, actor = self._build(observation.shape[-1], action_spec, mean, std, device)
         updater = ForeachSoftUpdate(loss, eps=1.0 - o["tau"])
         params = [p for p in loss.parameters() if p.requires_grad]

@@ -95,6 +95,7 @@ def test_instantiate_builds_each_utility_for_a_model():
 TINY = [*EXPLORATION, "progress=false", "threads=1"]
 
 
+@pytest.mark.slow  # a Hydra multirun in subprocesses: .ci/run's second call
 def test_two_seed_multirun_of_the_explore_script_writes_two_run_dirs(tmp_path):
     out = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "explore.py"), "-m", "method=quickstart", "seed=0,1",
@@ -112,6 +113,7 @@ def test_two_seed_multirun_of_the_explore_script_writes_two_run_dirs(tmp_path):
     assert bad.returncode != 0 and "exploration.model.kind" in bad.stderr
 
 
+@pytest.mark.slow  # builds the wheel: .ci/run's second call
 def test_recipes_are_found_through_the_package_not_the_checkout(tmp_path):
     assert recipes_dir() == pathlib.Path(str(importlib.resources.files("torchrl_bmbrl.recipes")))
     assert {"config.yaml", "explore.py", "calibration_quick.yaml"} <= {p.name for p in recipes_dir().iterdir()}
@@ -125,6 +127,7 @@ def test_recipes_are_found_through_the_package_not_the_checkout(tmp_path):
     assert "method: MAX" in job.stdout and "sum_of_best" in job.stdout
 
 
+@pytest.mark.slow  # builds the wheel: .ci/run's second call
 def test_the_wheel_ships_every_recipe(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(ROOT)],
                    check=True, capture_output=True, cwd=tmp_path)

@@ -66,11 +66,39 @@ def test_recipe_without_method_and_unknown_recipe(tmp_path):
         load_config("LapMCEnd")
 
 
-@pytest.mark.parametrize("name", ["LapMCEnt", "LapLinEnt", "LapMCRenyi", "MCDropEnt", "MCDropRenyi", "MAX", "EnsEnt", "PERX",
-                                  "Random", "SAC", "SAC_200k", "quickstart"])
-def test_every_preset_loads(name):
+# Each preset is the paper's method: its exploration mode, model, predictive and utility
+# (Table 1 of the paper; PERX and Random as the authors' baselines, SAC model-free), and the
+# imagination its utility reads (moment-matched for the entropy, TS1 for JRD and PERX).
+PRESETS = {
+    "LapMCEnt": ("active", "laplace", "mc", "entropy", "moments"),
+    "LapLinEnt": ("active", "laplace", "linearized", "entropy", "moments"),
+    "LapMCRenyi": ("active", "laplace", "mc", "jrd", "ts1"),
+    "MCDropEnt": ("active", "dropout", None, "entropy", "moments"),
+    "MCDropRenyi": ("active", "dropout", None, "jrd", "ts1"),
+    "MAX": ("active", "ensemble", None, "jrd", "ts1"),
+    "EnsEnt": ("active", "ensemble", None, "entropy", "moments"),
+    "PERX": ("reactive", "ensemble", None, "prediction_error", "ts1"),
+    "Random": ("random", None, None, None, None),
+    "SAC": ("model_free", None, None, None, None),
+    "SAC_200k": ("model_free", None, None, None, None),
+}
+
+
+@pytest.mark.parametrize("name", [*PRESETS, "quickstart"])
+def test_every_preset_is_its_methods_ingredients_and_takes_a_device_value(name):
     cfg = load_config(name, ["device=cuda"])  # device is a value: nothing is built here
-    assert cfg.method == name.replace("quickstart", "LapMCEnt") and cfg.device == "cuda"
+    method = name.replace("quickstart", "LapMCEnt")
+    assert cfg.method == method and cfg.device == "cuda"
+    mode, kind, predictive, utility, sampling = PRESETS[method]
+    ex = cfg.exploration
+    assert ex.mode == mode
+    if kind is not None:  # the model-based explorers: what the paper's method name says
+        assert (ex.model.kind, ex.utility.name) == (kind, utility)
+        if kind == "laplace":
+            assert ex.model.predictive == predictive
+        # The quickstart imagines with the predictive mean (one of its departures, docs/recipes.md).
+        assert ex.policy.sampling == ("mean" if name == "quickstart" else sampling)
+    assert ex.steps == {"SAC_200k": 200_000, "quickstart": 2000}.get(name, 20_000)
 
 
 def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_per_episode(tmp_path):

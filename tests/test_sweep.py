@@ -64,6 +64,7 @@ def test_without_ray_the_advice_is_to_install_it(capsys, monkeypatch):
     assert "pip install -e .[ray]" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a local Ray cluster and real runs: .ci/run's second call
 def test_grid_completes_then_rerun_skips_and_completes_only_what_is_missing(local_ray, tmp_path, capsys):
     sweep_dir = tmp_path / "sweep"
     result = run_sweep(["quickstart", "Random"], seeds="0-1", overrides=TINY, sweep_dir=sweep_dir, progress=False, poll_s=0.2)
@@ -114,6 +115,7 @@ def test_grid_completes_then_rerun_skips_and_completes_only_what_is_missing(loca
     assert (row["status"], row["attempts"]) == ("failed", "1") and "config.yaml holds a different run" in row["error"]
 
 
+@pytest.mark.slow  # a local Ray cluster and real runs: .ci/run's second call
 def test_sigkilled_task_is_retried_and_its_log_holds_every_transition_once(local_ray, tmp_path):
     steps, sweep_dir = 150, tmp_path / "sweep"
     run_dir = sweep_dir / "quickstart" / "seed0"

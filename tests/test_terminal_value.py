@@ -182,6 +182,9 @@ def test_bad_terminal_value_settings_are_named_at_load():
                                    "evaluation.solver.terminal_value=sac_in_model"])
     with pytest.raises(ConfigError, match=r"exploration\.mpc\.terminal_value='sac_in_model': expected 'none' for the exploring"):
         load_config("LapMCEnt", ["exploration.mpc.terminal_value=sac_in_model"])
+    # An option the exploring planner would ignore is refused, not dropped (issue 45, item 4).
+    with pytest.raises(ConfigError, match=r"exploration\.mpc\.backend='torchrl': expected 'fast' for the exploring planner"):
+        load_config("LapMCEnt", ["exploration.planner=mpc", "exploration.mpc.backend=torchrl", "exploration.mpc.particles=1"])
     with pytest.raises(ValueError, match=r"terminal_value='sac': expected one of \('none', 'sac_in_model', 'offline'\)"):
         MPCSolver(terminal_value="sac")
     with pytest.raises(ValueError, match=r"terminal_value='sac_in_model': expected the in-model agent's policy section"):

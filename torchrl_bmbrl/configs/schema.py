@@ -324,6 +324,10 @@ class ExplorationConfig(Checked):
         if self.planner == "mpc" and self.mode == "reactive":
             bad("planner", self.planner,
                 "'sac' with exploration.mode='reactive' (the planner imagines; a reactive utility needs the true next state)")
+        if self.mpc.backend != "fast":
+            # The exploring plan scores the utility in the library's own loop; TorchRL's planners
+            # take an env's reward, and this option was silently ignored before it was refused.
+            bad("mpc.backend", self.mpc.backend, "'fast' for the exploring planner (backend='torchrl' is a task solver's option)")
         if self.mpc.terminal_value != "none":
             # The exploring planner maximises the utility; a task critic's value does not belong to it.
             bad("mpc.terminal_value", self.mpc.terminal_value, "'none' for the exploring planner (a task solver's option)")

@@ -141,7 +141,7 @@ class ExplorationSolver:
         ``"act"`` stream at ``step``."""
         mpc = self.cfg.exploration.mpc
         options = OmegaConf.to_container(mpc) if OmegaConf.is_config(mpc) else vars(mpc)
-        # terminal_value is refused at load for the exploring planner (its default: none).
+        # backend and terminal_value are refused at load for the exploring planner unless at their defaults.
         options = {k: v for k, v in options.items() if k not in ("kind", "backend", "terminal_value")}
         low, high = action_bounds(action_spec)
         return MPCPolicy(model, None, utility=utility, action_low=low, action_high=high,

@@ -107,6 +107,22 @@ SOLVERS = {
     "mpc_p8_c500_i3_spread1_sacv_prior24": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
                                             "evaluation.solver.terminal_value=sac_in_model", "evaluation.solver.discount=0.99",
                                             "evaluation.solver.prior_candidates=24"],
+    # The presets' planner plus the off-policy value (issue 44): gamma^H x V(s_H) of IQL trained on the
+    # relabelled real data (no model; the `offline` solver's agent at its defaults, gamma 0.99), the
+    # planner discounting at its gamma; then 24 of the candidates its actor's, then shorter horizons.
+    "mpc_p8_c500_i3_spread1_iqlv": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                    "evaluation.solver.terminal_value=offline", "evaluation.solver.discount=0.99"],
+    "mpc_p8_c500_i3_spread1_iqlv_prior24": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                            "evaluation.solver.terminal_value=offline", "evaluation.solver.discount=0.99",
+                                            "evaluation.solver.prior_candidates=24"],
+    "mpc_p8_c500_i3_spread1_iqlv_prior24_h10": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                                "evaluation.solver.terminal_value=offline", "evaluation.solver.discount=0.99",
+                                                "evaluation.solver.prior_candidates=24", "evaluation.solver.horizon=10"],
+    "mpc_p8_c500_i3_spread1_iqlv_prior24_h5": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
+                                               "evaluation.solver.terminal_value=offline", "evaluation.solver.discount=0.99",
+                                               "evaluation.solver.prior_candidates=24", "evaluation.solver.horizon=5"],
+    # No model at all: IQL on the relabelled real data (ExORL's yardstick), one policy per (seed, task).
+    "offline": ["evaluation.solver.kind=offline"],
     "mpc_p8_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],
     "mpc_p8_icem_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20",
                          "evaluation.solver.noise_beta=2.0", "evaluation.solver.keep_elites=0.3", "evaluation.solver.momentum=0.1"],
@@ -198,13 +214,15 @@ def main() -> None:
                     and (args.episode is None or k in args.episode)]
             if not todo:
                 continue
-            if model_dir not in models:
-                models[model_dir] = load_or_fit(cfg, data, n)
-            model = models[model_dir]
             solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
+            if solver.uses_model and model_dir not in models:
+                models[model_dir] = load_or_fit(cfg, data, n)
+            model = models.get(model_dir)
             for task_name, episode in todo:
                 task = get_task(task_name)
                 seeds = evaluation_seeds(seed, n, task.name, episode)
+                if solver.shares_across_episodes:  # as the evaluation: one policy per (seed, task), from episode 0's stream
+                    seeds["solver"] = evaluation_seeds(seed, n, task.name, 0)["solver"]
                 env = make_episode_env(task, seed=seeds["env"], observation_noise=cfg.evaluation.observation_noise,
                                        video=args.video is not None)
                 recorder = None

@@ -93,14 +93,14 @@ def test_the_evaluation_fits_no_model_trains_once_per_task_and_resumes_exactly(t
         raise AssertionError("the offline solver needs no evaluation model")
 
     trained = []
-    train = OfflineSolver.train
+    train = OfflineSolver.fit
 
     def counting_train(self, task, **kwargs):
         trained.append(kwargs["seed"])
         return train(self, task, **kwargs)
 
     monkeypatch.setattr(evaluation, "fit_evaluation_model", no_fit)
-    monkeypatch.setattr(OfflineSolver, "train", counting_train)
+    monkeypatch.setattr(OfflineSolver, "fit", counting_train)
     rows = EvaluationRun(cfg).run()
     assert len(rows) == 3 and len(trained) == 1
     assert not list(tmp_path.glob("evaluation_model_*.pt"))

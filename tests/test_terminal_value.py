@@ -269,6 +269,14 @@ def test_the_offline_value_learns_the_chains_slope_and_turns_the_one_step_plan_a
     valued = MPCSolver(terminal_value="offline", value_options=options, discount=0.5, **plan).solve(
         Chain(), task, action_spec=spec, seed=0, data=data)
     assert float(plain(start.clone())["action"]) < -0.5 and float(valued(start.clone())["action"]) > 0.5
+    # One IQL agent serves every episode of a (data, task): the evaluation hands them one seed.
+    solver = MPCSolver(terminal_value="offline", value_options={**options, "updates": 3}, discount=0.5, **plan)
+    fits = []
+    fit = solver.value_solver.fit
+    solver.value_solver.fit = lambda *args, **kwargs: fits.append(kwargs["seed"]) or fit(*args, **kwargs)
+    for _ in range(2):
+        solver.solve(Chain(), task, action_spec=spec, seed=3, data=data)
+    assert fits == [3] and solver.shares_across_episodes and not MPCSolver(**plan).shares_across_episodes
     with pytest.raises(ValueError, match=r"terminal_value='offline'\)\.solve needs data"):
         MPCSolver(terminal_value="offline", **plan).solve(Chain(), task, action_spec=spec, seed=0)
     with pytest.raises(ValueError, match=r"value_options=\{'updates': 5\}: expected None unless terminal_value='offline'"):

@@ -625,6 +625,13 @@ class MPCSolver(TaskSolver):
         ValueError: terminal_value='critic': expected one of ('none', 'sac_in_model', 'offline').
     """
 
+    @property
+    def shares_across_episodes(self) -> bool:
+        """With ``terminal_value="offline"`` one IQL agent serves every real episode of a (step,
+        task): the evaluation hands them the seed of the first, and the agent is trained once
+        (its data do not change between those episodes; the planner's draws then share a seed too)."""
+        return self.terminal_value == "offline"
+
     #: :class:`MPCPolicy`'s options that :meth:`solve` builds: not the solver's to set.
     RUNTIME = ("action_low", "action_high", "generator", "utility", "value_fn", "actor")
 
@@ -704,7 +711,7 @@ class MPCSolver(TaskSolver):
                                             seed=seed, device=device)
             heads = {"value_fn": sac_value(agent), "actor": sac_actor(agent, generator=generator)}
         elif self.terminal_value == "offline":
-            agent = self.value_solver.fit(task, data=data, action_spec=action_spec, seed=seed, device=model.device)
+            agent = self.value_solver.agent(task, data=data, action_spec=action_spec, seed=seed, device=model.device)
             heads = {"value_fn": iql_value(agent), "actor": iql_actor(agent, generator=generator)}
         if self.value_solver is not None:
             self.last_stats = self.value_solver.last_stats

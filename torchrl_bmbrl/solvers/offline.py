@@ -78,11 +78,11 @@ class IQLAgent:
     reward_loc: float
     reward_scale: float
     gamma: float
+    #: The deterministic policy (the tanh of the Gaussian mean) that acts in the real env.
+    policy: TensorDictModuleBase = dataclasses.field(init=False, repr=False)
 
-    @property
-    def policy(self) -> TensorDictModuleBase:
-        """The deterministic policy (the tanh of the Gaussian mean) that acts in the real env."""
-        return _FixedExplorationPolicy(self.actor, ExplorationType.DETERMINISTIC)
+    def __post_init__(self):
+        self.policy = _FixedExplorationPolicy(self.actor, ExplorationType.DETERMINISTIC)
 
 
 def iql_value(agent: IQLAgent) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -216,20 +216,26 @@ class OfflineSolver(TaskSolver):
         #: Statistics of the last training (seconds, updates, the last losses); None before any.
         self.last_stats: dict | None = None
         self._cached_data: TensorDictBase | None = None
-        self._policies: dict[tuple, TensorDictModuleBase] = {}
+        self._agents: dict[tuple, IQLAgent] = {}
 
     def solve(self, model: BayesianWorldModel | None, task: Task, *, start_state: torch.Tensor | None = None,
               data: TensorDictBase, action_spec: TensorSpec, seed: int,
               device: torch.device | str = "cpu") -> TensorDictModuleBase:
+        return self.agent(task, data=data, action_spec=action_spec, seed=seed, device=device).policy
+
+    def agent(self, task: Task, *, data: TensorDictBase, action_spec: TensorSpec, seed: int,
+              device: torch.device | str = "cpu") -> IQLAgent:
+        """The IQL agent of ``(data, task, seed, device)``: trained by :meth:`fit` on the first
+        call, the same agent on the next (the cache :meth:`solve` reads)."""
         device = torch.device(device)
         # Keyed on the data object itself (the evaluation passes one per step) and kept alive
         # with it, so an id cannot be reused by another step's data while cached.
         if data is not self._cached_data:
-            self._cached_data, self._policies = data, {}
+            self._cached_data, self._agents = data, {}
         key = (task.name, int(seed), str(device))
-        if key not in self._policies:
-            self._policies[key] = self.train(task, data=data, action_spec=action_spec, seed=seed, device=device)
-        return self._policies[key]
+        if key not in self._agents:
+            self._agents[key] = self.fit(task, data=data, action_spec=action_spec, seed=seed, device=device)
+        return self._agents[key]
 
     def train(self, task: Task, *, data: TensorDictBase, action_spec: TensorSpec, seed: int,
               device: torch.device | str = "cpu") -> TensorDictModuleBase:

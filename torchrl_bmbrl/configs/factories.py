@@ -28,20 +28,30 @@ from torchrl_bmbrl.utilities import (
 
 def make_model(cfg: ModelConfig, observation_dim: int, action_dim: int, *, device="cpu",
                generator: torch.Generator | None = None) -> BayesianWorldModel:
-    """Builds the world model described by ``cfg`` (unfitted) with ``hydra.utils.instantiate``.
+    """Builds the world model described by ``cfg`` (unfitted) with ``hydra.utils.instantiate``:
+    its kind's ``_target_`` (:func:`~torchrl_bmbrl.configs.registry.register_model_kind`) is
+    called with the dims, ``device``, ``generator`` and the section's fields but
+    :data:`FIT_FIELDS` and ``kind``.
 
     ``generator`` draws its initial weights (``None``: torch's global generator).
 
     Example:
-        >>> from torchrl_bmbrl.configs.recipes import MODEL_CONFIGS
+        >>> from torchrl_bmbrl.configs.schema import MODEL_CONFIGS
         >>> make_model(MODEL_CONFIGS["dropout"], 3, 2).num_samples
         32
     """
     node = OmegaConf.structured(cfg)
     bind_targets(node)  # a dataclass built in code carries its default `_target_`, not its kind's
+    # The fit's settings are fit_model's; the kind has chosen the `_target_`.
+    node = OmegaConf.masked_copy(node, [key for key in node if key not in (*FIT_FIELDS, "kind")])
     # Not recursive: a calibration model's section holds its utilities' nodes, built later.
     return _instantiate(node, observation_dim=observation_dim, action_dim=action_dim, device=device, generator=generator,
                         _recursive_=False)
+
+
+#: The fields of a model section that :func:`fit_model` reads: :func:`make_model` passes the
+#: others (but ``kind``) to the section's ``_target_``.
+FIT_FIELDS = ("epochs", "max_updates", "min_updates", "batch_size", "lr", "weight_decay", "reinitialize", "train_noise")
 
 
 def _instantiate(node, **kwargs):
@@ -77,9 +87,9 @@ def fit_model(model: BayesianWorldModel, data, cfg: ModelConfig, *, seed: int, r
     )
 
 
-# The model/ group's factories. Each receives every field of the shared ModelConfig: the fit
-# settings (epochs, lr, ...) are fit_model's and the other kinds' fields are not this kind's,
-# so both pass through ``unused``.
+# The built-in kinds' builders (their `_target_`). Each receives the section's fields but the
+# fit's; a calibration model's utilities and (for a section not narrowed) the other kinds'
+# fields pass through ``unused``.
 def ensemble_model(observation_dim: int, action_dim: int, *, num_samples: int, hidden_sizes, activation: str,
                    init: str = "authors", device="cpu", generator=None, **unused) -> DeepEnsemble:
     """A :class:`~torchrl_bmbrl.models.DeepEnsemble` of ``num_samples`` members (``model=ensemble``)."""
@@ -118,7 +128,7 @@ def make_utility_module(cfg: UtilityConfig, model: BayesianWorldModel) -> Utilit
     """The utility module of ``cfg`` for ``model``, built with ``hydra.utils.instantiate``.
 
     Example:
-        >>> from torchrl_bmbrl.configs.recipes import MODEL_CONFIGS, UTILITY_CONFIGS
+        >>> from torchrl_bmbrl.configs.schema import MODEL_CONFIGS, UTILITY_CONFIGS
         >>> type(make_utility_module(UTILITY_CONFIGS["jrd"], make_model(MODEL_CONFIGS["ensemble"], 3, 2))).__name__
         'JensenRenyiDivergence'
     """

@@ -30,8 +30,8 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from torchrl_bmbrl.configs.options import RECIPES_PACKAGE, list_options, list_recipes, list_scales
+from torchrl_bmbrl.configs.registry import model_union, solver_union
 from torchrl_bmbrl.configs.schema import (
-    MODEL_CONFIGS,
     MODEL_KINDS,
     SOLVER_KINDS,
     UTILITY_CONFIGS,
@@ -162,10 +162,11 @@ def _valid_keys_hint(schema, key: str | None, *, limit: int = 10) -> str:
 
 
 def narrow_models(cfg: DictConfig | ListConfig) -> None:
-    """Gives every run model section of ``cfg`` its kind's config type (:data:`MODEL_KINDS`;
-    and every solver section, :data:`~torchrl_bmbrl.configs.schema.SOLVER_KINDS`),
-    keeping the values of that kind's fields: a composed :class:`AnyModelConfig` (every kind's
-    fields) or a section whose ``kind`` changed. An unknown kind is left for :func:`validate`.
+    """Gives every run model section of ``cfg`` its registered kind's config type
+    (:data:`~torchrl_bmbrl.configs.schema.MODEL_KINDS`; and every solver section,
+    :data:`~torchrl_bmbrl.configs.schema.SOLVER_KINDS`), keeping the values of that kind's
+    fields: a composed union section (:func:`~torchrl_bmbrl.configs.registry.model_union`:
+    every kind's fields) or a section whose ``kind`` changed. An unknown kind is left for :func:`validate`.
     Calibration models (subclasses of :class:`AnyModelConfig` with their own fields) keep theirs.
 
     Example:
@@ -186,8 +187,8 @@ def narrow_models(cfg: DictConfig | ListConfig) -> None:
             continue
         node_type = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
         target = None
-        for composed, kinds in ((AnyModelConfig, MODEL_KINDS), (AnySolverConfig, SOLVER_KINDS)):
-            if node_type in (composed, *kinds.values()):
+        for composed, kinds in (((AnyModelConfig, model_union()), MODEL_KINDS), ((AnySolverConfig, solver_union()), SOLVER_KINDS)):
+            if node_type in (*composed, *kinds.values()):
                 target = kinds.get(node.kind)
         if target is not None and node_type is not target:
             fields = {f.name for f in dataclasses.fields(target)}
@@ -208,7 +209,7 @@ def bind_targets(cfg: DictConfig | ListConfig) -> None:
     node_type = OmegaConf.get_type(cfg)
     option = None
     if isinstance(node_type, type) and issubclass(node_type, ModelConfig):
-        option = MODEL_CONFIGS.get(cfg.kind)
+        option = MODEL_KINDS.get(cfg.kind)
     elif isinstance(node_type, type) and issubclass(node_type, UtilityConfig):
         option = UTILITY_CONFIGS.get(cfg.name)
     if option is not None:

@@ -2,10 +2,11 @@
 
 The dataclasses that describe an object carry a ``_target_`` (as TorchRL's
 ``torchrl/trainers/algorithms/configs``) and are built with :func:`hydra.utils.instantiate`
-(see :mod:`torchrl_bmbrl.configs.factories`). They are registered in Hydra's
-:class:`~hydra.core.config_store.ConfigStore` on import: ``run_config`` (the schema), the groups
-``model/`` (``ensemble``, ``dropout``, ``laplace``) and ``utility/`` (``entropy``, ``jrd``,
-``disagreement``, ``prediction_error``).
+(see :mod:`torchrl_bmbrl.configs.factories`). The built-in model kinds, utilities and solver
+kinds are registered on import (:mod:`torchrl_bmbrl.configs.registry`, as a user's are), which
+stores them in Hydra's :class:`~hydra.core.config_store.ConfigStore` beside ``run_config`` (the
+schema): the groups ``model/`` (``ensemble``, ``dropout``, ``laplace``) and ``utility/``
+(``entropy``, ``jrd``, ``mutual_information``, ``disagreement``, ``prediction_error``).
 
 Every dataclass checks itself as it is built (:class:`~torchrl_bmbrl.configs.checks.Checked`): the type of each field, then
 its range and its consistency with the others, raising ``ValueError("field=value: expected
@@ -17,12 +18,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Mapping, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from torchrl_bmbrl.agents.sac import SACConfig
+from torchrl_bmbrl.configs import registry
 from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_device, check_non_negative, check_positive
 
 MODES = ("active", "reactive", "random", "model_free")
@@ -50,8 +52,10 @@ class ModelConfig(Checked):
     """World model: which kind, its size, and how it is fitted (see :mod:`torchrl_bmbrl.models`).
 
     The fields every kind shares; :class:`EnsembleConfig`, :class:`DropoutConfig` and
-    :class:`LaplaceConfig` add their own. ``kind`` names the ``model/`` group option;
-    ``_target_`` is that option's factory and follows ``kind`` (:func:`~torchrl_bmbrl.configs.recipes.bind_targets`).
+    :class:`LaplaceConfig` add their own. ``kind`` names a registered kind
+    (:func:`~torchrl_bmbrl.configs.registry.register_model_kind`) and its ``model/`` group
+    option; ``_target_`` is what builds that kind and follows ``kind``
+    (:func:`~torchrl_bmbrl.configs.recipes.bind_targets`).
 
     A recipe composes into :class:`AnyModelConfig` (every kind's fields, so one size preset such
     as ``scale=cpu`` fits every method), and the composed section is then narrowed to its kind's
@@ -94,6 +98,7 @@ class ModelConfig(Checked):
         from torchrl_bmbrl.models.networks import ACTIVATIONS, INITS
 
         check_choice(self, "kind", MODEL_KINDS)
+        model = registry.model_kind(self.kind).model
         if self.num_samples < 2:
             bad("num_samples", self.num_samples, "N >= 2 members/samples")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
@@ -102,8 +107,8 @@ class ModelConfig(Checked):
             bad("activation", self.activation, f"one of {sorted(ACTIVATIONS)}")
         check_choice(self, "init", INITS)
         check_choice(self, "objective", OBJECTIVES)
-        if self.objective == "map" and self.kind != "laplace":
-            bad("objective", self.objective, "'nll' for a non-Laplace model (the MAP prior is the Laplace prior precision)")
+        if self.objective not in model.objectives:
+            bad("objective", self.objective, f"one of {model.objectives}, the objectives of kind={self.kind!r} ({model.__name__})")
         check_non_negative(self, "epochs")
         if self.max_updates is not None and self.max_updates < 1:
             bad("max_updates", self.max_updates, "a positive integer or null")
@@ -210,17 +215,36 @@ class LaplaceConfig(ModelConfig):
 
 @dataclasses.dataclass
 class AnyModelConfig(LaplaceConfig, DropoutConfig):
-    """Every kind's fields: what a recipe's model section composes into, before it is narrowed
-    to its kind's config (and what a calibration model holds)."""
+    """Every built-in kind's fields: what a recipe's model section composes into, before it is
+    narrowed to its kind's config (and what a calibration model holds). A registered kind with
+    fields of its own extends it (:func:`~torchrl_bmbrl.configs.registry.model_union`)."""
 
 
-#: kind -> its config class.
-MODEL_KINDS: Dict[str, type] = {"ensemble": EnsembleConfig, "dropout": DropoutConfig, "laplace": LaplaceConfig}
+class _Registered(Mapping):
+    # A live, read-only view of what a registry holds per name (the names stay importable).
+    def __init__(self, entries, get):
+        self._entries, self._get = entries, get
+
+    def __getitem__(self, name):
+        return self._get(self._entries()[name])
+
+    def __iter__(self):
+        return iter(self._entries())
+
+    def __len__(self):
+        return len(self._entries())
+
+    def __repr__(self):
+        return repr(dict(self))
+
+
+#: kind -> its config class (the registered model kinds).
+MODEL_KINDS: Mapping[str, type] = _Registered(registry.model_kinds, lambda kind: kind.config)
 
 
 def kind_fields(kind: str) -> set[str]:
     """The fields of a ``kind`` model section (every kind's for an unknown kind)."""
-    return {f.name for f in dataclasses.fields(MODEL_KINDS.get(kind, AnyModelConfig))}
+    return {f.name for f in dataclasses.fields(MODEL_KINDS.get(kind, registry.model_union()))}
 
 
 @dataclasses.dataclass
@@ -228,8 +252,9 @@ class UtilityConfig(Checked):
     """Exploration utility (see :mod:`torchrl_bmbrl.utilities`), built for a model with
     ``instantiate(cfg, model=model)``.
 
-    ``name`` names the ``utility/`` group option; ``_target_`` is its factory and follows
-    ``name`` (:func:`bind_targets`).
+    ``name`` names a registered utility (:func:`~torchrl_bmbrl.configs.registry.register_utility`)
+    and its ``utility/`` group option; ``_target_`` is its builder and follows ``name``
+    (:func:`~torchrl_bmbrl.configs.recipes.bind_targets`).
 
     Example:
         >>> from hydra.utils import instantiate
@@ -265,9 +290,7 @@ class UtilityConfig(Checked):
 
     def check_name(self) -> None:
         """Raises :func:`bad` unless ``name`` is a utility this section may build."""
-        from torchrl_bmbrl.utilities import utility_names
-
-        check_choice(self, "name", utility_names())
+        check_choice(self, "name", UTILITY_CONFIGS)
 
 
 @dataclasses.dataclass
@@ -358,7 +381,7 @@ class ExplorationConfig(Checked):
     max_env_faults: int = 10
     # The real env's actions: the policy's deterministic mean (the authors') or samples of it.
     deploy: str = "deterministic"
-    model: ModelConfig = dataclasses.field(default_factory=AnyModelConfig)
+    model: ModelConfig = dataclasses.field(default_factory=lambda: registry.model_union()())
     utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
     # How the explorer acts after the warm-up: "sac", a fresh SAC agent trained in the model on
     # the utility (`policy`, the authors'); "mpc", model-predictive control that maximises the
@@ -464,9 +487,15 @@ def check_mpc_backend(backend: str, options) -> None:
 
 def holds_draws(model: ModelConfig) -> bool:
     """Whether the model a config section builds keeps its samples between forwards (ensemble
-    members, Laplace MC's posterior samples): what TS∞ propagation needs
-    (:meth:`~torchrl_bmbrl.models.BayesianWorldModel.can_hold_draws`)."""
-    return model.kind == "ensemble" or (model.kind == "laplace" and model.predictive == "mc")
+    members, Laplace MC's posterior samples): what TS∞ propagation needs. The model class of
+    the section's kind answers (:meth:`~torchrl_bmbrl.models.BayesianWorldModel.holds_draws`,
+    the rule its models' :meth:`~torchrl_bmbrl.models.BayesianWorldModel.can_hold_draws` follow).
+
+    Example:
+        >>> holds_draws(LaplaceConfig(predictive="mc")), holds_draws(LaplaceConfig(predictive="linearized"))
+        (True, False)
+    """
+    return registry.model_kind(model.kind).model.holds_draws(model)
 
 
 def check_plan_model(solver, model: ModelConfig, key: str, model_key: str, hint: str = "") -> None:
@@ -475,7 +504,7 @@ def check_plan_model(solver, model: ModelConfig, key: str, model_key: str, hint:
     if solver.propagation == "ts_inf" and not holds_draws(model):
         bad(f"{key}.propagation", "ts_inf",
             f"'mean', 'moments' or 'ts1' for the model of {model_key} ({model.kind}"
-            + (f", predictive={model.predictive!r}" if model.kind == "laplace" else "")
+            + (f", predictive={model.predictive!r}" if "predictive" in kind_fields(model.kind) else "")
             + f"), whose samples are drawn anew at every forward{hint}")
 
 
@@ -483,9 +512,10 @@ def check_plan_model(solver, model: ModelConfig, key: str, model_key: str, hint:
 class SolverConfig(Checked):
     """How a task is solved from the fitted evaluation model (``evaluation.solver``).
 
-    ``kind`` picks the solver and its fields, as a model section's ``kind`` does:
-    :class:`SACSolverConfig` (``sac``, the authors'), :class:`MPCSolverConfig` (``mpc``) or
-    :class:`OfflineSolverConfig` (``offline``, no model). A
+    ``kind`` picks a registered solver (:func:`~torchrl_bmbrl.configs.registry.register_solver`)
+    and its fields, as a model section's ``kind`` does: :class:`SACSolverConfig` (``sac``, the
+    authors'), :class:`MPCSolverConfig` (``mpc``) or :class:`OfflineSolverConfig` (``offline``,
+    no model). A
     recipe composes into :class:`AnySolverConfig` (every kind's fields), which is then narrowed
     to the kind's config. Each config checks its own values when it is built.
     """
@@ -626,8 +656,8 @@ class AnySolverConfig(OfflineSolverConfig, MPCSolverConfig, SACSolverConfig):
     kind: str = "sac"
 
 
-#: kind -> its solver config class.
-SOLVER_KINDS: Dict[str, type] = {"sac": SACSolverConfig, "mpc": MPCSolverConfig, "offline": OfflineSolverConfig}
+#: kind -> its solver config class (the registered solver kinds).
+SOLVER_KINDS: Mapping[str, type] = _Registered(registry.solver_kinds, lambda kind: kind.config)
 
 
 @dataclasses.dataclass
@@ -650,7 +680,7 @@ class EvaluationConfig(Checked):
     # "method": the exploration's own model class (the authors' code; a method without a model,
     # e.g. Random, uses ``ensemble``); "ensemble": ``ensemble`` for every method (the paper's text).
     model: str = "method"
-    ensemble: ModelConfig = dataclasses.field(default_factory=lambda: AnyModelConfig(kind="ensemble"))
+    ensemble: ModelConfig = dataclasses.field(default_factory=lambda: registry.model_union()(kind="ensemble"))
     epochs: int = 200  # the evaluation model's epochs, whichever model it is
     # At least this many minibatch updates (more epochs on a small buffer); null: `epochs` only,
     # the authors' fit. 60 epochs are 4680 updates on 20k transitions but 420 on 2000.
@@ -672,7 +702,7 @@ class EvaluationConfig(Checked):
     # How each task is solved from the fitted model: "sac" (the agent of `policy` below, the
     # authors') or "mpc" (planning at every real step; `policy` is then unused, unless a
     # terminal value trains its agent); or without one, "offline" (IQL on the relabelled data).
-    solver: SolverConfig = dataclasses.field(default_factory=AnySolverConfig)
+    solver: SolverConfig = dataclasses.field(default_factory=lambda: registry.solver_union()())
     policy: PolicyConfig = dataclasses.field(
         # 3 random + 247 policy episodes: the authors' 250 in all.
         default_factory=lambda: PolicyConfig(episodes=247, horizon=100, reset_replay=False, sac=SACConfig(alpha=0.4))
@@ -770,13 +800,10 @@ class RunConfig(Checked):
             bad("evaluation.steps", list(ev.steps), f"steps in (0, exploration.steps={ex.steps}]")
 
 
-#: ``model/`` group: kind -> its node (the factory ``_target_`` builds, and the defaults).
-MODEL_CONFIGS: Dict[str, ModelConfig] = {kind: cls() for kind, cls in MODEL_KINDS.items()}
+#: ``model/`` group: kind -> its node (the defaults, and the ``_target_`` that builds it).
+MODEL_CONFIGS: Mapping[str, ModelConfig] = _Registered(registry.model_kinds, lambda kind: kind.config())
 #: ``utility/`` group: name -> its node.
-UTILITY_CONFIGS: Dict[str, UtilityConfig] = {
-    name: UtilityConfig(_target_=f"{_BUILDERS}.{name}_utility", name=name)
-    for name in ("entropy", "jrd", "mutual_information", "disagreement", "prediction_error")
-}
+UTILITY_CONFIGS: Mapping[str, UtilityConfig] = _Registered(registry.utilities, lambda utility: utility.node)
 
 
 def evaluation_model_key(cfg) -> str:
@@ -787,17 +814,20 @@ def evaluation_model_key(cfg) -> str:
     return "exploration.model" if own else "evaluation.ensemble"
 
 
-def register_configs() -> None:
-    """Stores the schema and the ``model/`` and ``utility/`` nodes in Hydra's ConfigStore
-    (idempotent; done on import)."""
-    cs = ConfigStore.instance()
-    cs.store(name="run_config", node=RunConfig)
-    for kind, node in MODEL_CONFIGS.items():
-        # Composed into an AnyModelConfig section (a size preset may set any kind's fields),
-        # then narrowed to the kind's config.
-        cs.store(group="model", name=kind, node=AnyModelConfig(_target_=node._target_, kind=kind))
-    for name, node in UTILITY_CONFIGS.items():
-        cs.store(group="utility", name=name, node=node)
+def _register_builtins() -> None:
+    """Registers the built-in kinds as a user's are; their builders are the factories of
+    :mod:`torchrl_bmbrl.configs.factories` and :mod:`torchrl_bmbrl.solvers.registry`, named by
+    their dotted paths (the factories import this module; the solvers sit above it)."""
+    from torchrl_bmbrl.models import DeepEnsemble, MCDropout, SubnetLaplace
+
+    for kind, config, model in (("ensemble", EnsembleConfig, DeepEnsemble), ("dropout", DropoutConfig, MCDropout),
+                                ("laplace", LaplaceConfig, SubnetLaplace)):
+        registry.register_model_kind(kind, config, model=model)
+    for name in ("entropy", "jrd", "mutual_information", "disagreement", "prediction_error"):
+        registry.register_utility(name, f"{_BUILDERS}.{name}_utility")
+    for kind, config in (("sac", SACSolverConfig), ("mpc", MPCSolverConfig), ("offline", OfflineSolverConfig)):
+        registry.register_solver(kind, config, f"torchrl_bmbrl.solvers.registry.{kind}_solver")
 
 
-register_configs()
+_register_builtins()
+ConfigStore.instance().store(name="run_config", node=RunConfig)

@@ -111,13 +111,13 @@ def minibatches(n: int, batch_size: int) -> int:
 
 
 class FitPlan(NamedTuple):
-    """What :meth:`BayesianWorldModel._before_fit` decided for one :meth:`~BayesianWorldModel.fit`.
+    """What :meth:`BayesianWorldModel.before_fit` decided for one :meth:`~BayesianWorldModel.fit`.
 
     Attributes:
         train_index: the rows of the data the MAP epochs train on (``None``: all of them);
             a MAP objective spreads its prior over that many transitions.
-        context: whatever the model's :meth:`~BayesianWorldModel._fit_epoch` and
-            :meth:`~BayesianWorldModel._after_fit` need from this fit (``None`` by default).
+        context: whatever the model's :meth:`~BayesianWorldModel.fit_epoch` and
+            :meth:`~BayesianWorldModel.after_fit` need from this fit (``None`` by default).
     """
 
     train_index: torch.Tensor | None = None
@@ -130,10 +130,22 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     Subclasses implement :meth:`_sample_normalized` (``N`` Gaussians over the normalised
     ``Δs``), :meth:`training_output` (what the training loss scores on a normalised batch) and
     :meth:`reset_parameters`; they may list further :attr:`objectives` (with the public
-    outputs those need, e.g. :meth:`SubnetLaplace.prior_terms`), override :meth:`_fit_epoch` (how a minibatch epoch is drawn),
-    :meth:`_before_fit` (returns a :class:`FitPlan`) / :meth:`_after_fit` (e.g. fit a
-    posterior), :meth:`_sample_for_forward` (extra outputs of :meth:`forward`) and
+    outputs those need, e.g. :meth:`SubnetLaplace.prior_terms`), override
+    :meth:`_sample_for_forward` (extra outputs of :meth:`forward`) and
     :meth:`_moments_normalized` (closed-form moments).
+
+    **The fitting protocol.** :class:`~torchrl_bmbrl.models.fitting.WorldModelFitter` (what
+    :meth:`fit` runs) fits the normaliser, then calls, on the normalised data:
+    :meth:`before_fit` once (returns a :class:`FitPlan`: which rows train, and a context),
+    :meth:`fit_epoch` once per epoch (how an epoch draws its minibatches and steps the
+    fitter), then :meth:`after_fit` once on all the rows (e.g. fit a posterior). Each has a
+    default a model overrides where it differs.
+
+    **Capabilities** are the model's to say, so that no code outside the models tests its
+    class: :meth:`holds_draws` (from its settings, before it is built; :meth:`can_hold_draws`
+    once it is), :attr:`objectives`, :meth:`carried_values` / :meth:`set_carried_values`
+    (what a refit carries into the next fit and into the evaluation model) and
+    :meth:`authors_parameter_count`.
 
     The training loss itself is :class:`~torchrl_bmbrl.objectives.WorldModelLoss`, a TorchRL
     ``LossModule``: :meth:`fit` is a convenience loop around it.
@@ -249,7 +261,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     @abc.abstractmethod
     def training_output(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The network's ``(mean, logvar)`` of the normalised ``Δs`` that the training loss
-        scores, on a normalised batch as :meth:`_fit_epoch` draws it (a deep ensemble: one
+        scores, on a normalised batch as :meth:`fit_epoch` draws it (a deep ensemble: one
         output per member; MC dropout: one dropout mask)."""
 
     #: Members trained independently by one loss: the NLL is summed over them, so each
@@ -267,8 +279,8 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         moments = PredictiveMoments.from_samples(*self._sample_normalized(x))
         return moments.loc, moments.epistemic_cov, moments.aleatoric_var
 
-    def _fit_epoch(self, trainer, x, t, context, *, batch_size, generator) -> float:
-        """Fit hook: one epoch of minibatch training over a fresh random order of the data.
+    def fit_epoch(self, trainer, x, t, context, *, batch_size, generator) -> float:
+        """Fitting protocol: one epoch of minibatch training over a fresh random order of the data.
 
         The last partial minibatch is dropped unless it is the only one (the authors'
         ``train_batches``), so every step sees ``batch_size`` rows.
@@ -278,7 +290,11 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
                 fit: its ``loss_module`` scores a minibatch, its ``step(loss)`` takes an
                 optimiser step.
             x, t: the normalised training inputs and targets.
-            context: the :attr:`FitPlan.context` of :meth:`_before_fit`.
+            context: the :attr:`FitPlan.context` of :meth:`before_fit`.
+
+        Keyword Args:
+            batch_size: rows per minibatch.
+            generator: the fit's stream, to draw the epoch's order from.
 
         Returns:
             The mean minibatch loss.
@@ -290,16 +306,17 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             total += trainer.step(trainer.loss_module.normalized_loss(x[idx], t[idx]))
         return total / batches
 
-    def _before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> FitPlan:
-        """Hook run before the MAP epochs, on the full normalised data set.
+    def before_fit(self, x: torch.Tensor, t: torch.Tensor, *, generator: torch.Generator) -> FitPlan:
+        """Fitting protocol: run before the epochs, on the full normalised data set ``x, t``.
 
         Returns:
             The :class:`FitPlan` of this fit: by default, every row, no context.
         """
         return FitPlan()
 
-    def _after_fit(self, x: torch.Tensor, t: torch.Tensor, context, *, generator: torch.Generator) -> None:
-        """Hook run after the MAP epochs, on the full normalised data set, with the plan's context."""
+    def after_fit(self, x: torch.Tensor, t: torch.Tensor, context, *, generator: torch.Generator) -> None:
+        """Fitting protocol: run after the epochs, on the full normalised data set, with the
+        :attr:`FitPlan.context` of :meth:`before_fit` (nothing by default)."""
 
     # --- shared machinery -------------------------------------------------------------
     def _gaussian_mlp(self, hidden_sizes, activation, min_logvar, max_logvar, *, num_members=None) -> GaussianMLP:
@@ -527,9 +544,49 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
         model without an explicit weight prior (ensembles, MC dropout)."""
         return None
 
+    @classmethod
+    def holds_draws(cls, settings) -> bool:
+        """Whether a model of this class with ``settings`` keeps its ``N`` samples between
+        forwards, so that :meth:`held_draw` can hold them for a rollout (what TS∞ propagation
+        needs): no by default (MC dropout draws its masks anew in every forward).
+
+        Args:
+            settings: the model's options as attributes: its config section (checked before
+                a model is built) or the model itself (:meth:`can_hold_draws`).
+
+        Example:
+            >>> from torchrl_bmbrl.models import DeepEnsemble, MCDropout
+            >>> DeepEnsemble.holds_draws(None), MCDropout.holds_draws(None)
+            (True, False)
+        """
+        return False
+
     def can_hold_draws(self) -> bool:
-        """Whether :meth:`held_draw` can hold this model's samples for a rollout."""
-        return self.independent_members == self.num_samples or self.draw_pool(1) is not None
+        """Whether :meth:`held_draw` can hold this model's samples for a rollout: its class's
+        :meth:`holds_draws` of its own settings."""
+        return type(self).holds_draws(self)
+
+    def carried_values(self) -> dict[str, float]:
+        """What this model carries from one fit into the next, and into a run's evaluation
+        model (the run dir's ``model_hyperparameters.csv``): name → value; none by default
+        (a Laplace model carries its prior precision and noise std)."""
+        return {}
+
+    def set_carried_values(self, **values: float) -> None:
+        """Sets what :meth:`carried_values` names, e.g. the values an exploration's last fit
+        left, before a fit.
+
+        Raises:
+            ValueError: for a value this model does not carry.
+        """
+        if values:
+            raise ValueError(f"{type(self).__name__} carries nothing between fits; got {sorted(values)}.")
+
+    def authors_parameter_count(self) -> int:
+        """The numbers the authors' implementation stores for this model: as
+        :meth:`num_stored_parameters` unless the model says otherwise (a subnet Laplace's
+        full ``S × S`` posterior matrix)."""
+        return self.num_stored_parameters()
 
     def held_draw(self, *, generator: torch.Generator | None = None) -> HeldDraw | None:
         """One draw of the model's ``N`` samples, to be held for a whole rollout (PETS's TS∞):

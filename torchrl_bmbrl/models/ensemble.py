@@ -100,7 +100,12 @@ class DeepEnsemble(BayesianWorldModel):
     def independent_members(self) -> int:
         return self.num_members
 
-    def _fit_epoch(self, trainer, x, t, context, *, batch_size, generator):
+    @classmethod
+    def holds_draws(cls, settings) -> bool:
+        """Always: the members are the samples, and they persist."""
+        return True
+
+    def fit_epoch(self, trainer, x, t, context, *, batch_size, generator):
         """One epoch in which every member sees its own fresh permutation of the data."""
         n = x.shape[0]
         member_order = torch.stack([torch.randperm(n, generator=generator) for _ in range(self.num_members)]).to(x.device)

@@ -2,9 +2,11 @@
 
 :class:`WorldModelFitter` normalises the data once, runs minibatch epochs of
 :class:`~torchrl_bmbrl.objectives.WorldModelLoss` with one Adam optimiser and gradient
-clipping, and calls the model's fit hooks: ``_before_fit`` (which rows train, e.g. a Laplace
-validation split), ``_fit_epoch`` (how an epoch draws its minibatches: a deep ensemble gives
-every member its own permutation) and ``_after_fit`` (e.g. fit the Laplace posterior).
+clipping, and drives the model through its fitting protocol
+(:class:`~torchrl_bmbrl.models.base.BayesianWorldModel`): ``before_fit`` (which rows train,
+e.g. a Laplace validation split), ``fit_epoch`` (how an epoch draws its minibatches: a deep
+ensemble gives every member its own permutation) and ``after_fit`` (e.g. fit the Laplace
+posterior).
 :meth:`BayesianWorldModel.fit <torchrl_bmbrl.models.base.BayesianWorldModel.fit>` is one run
 of it.
 
@@ -125,7 +127,7 @@ class WorldModelFitter:
         x, t = model.normalized_batch(obs, act, next_obs)
         self.optimizer = make_adam(model.parameters(), lr=self.lr, weight_decay=self.weight_decay)
         model.train()
-        plan = model._before_fit(x, t, generator=generator)
+        plan = model.before_fit(x, t, generator=generator)
         x_train, t_train = (x, t) if plan.train_index is None else (x[plan.train_index], t[plan.train_index])
         # An epoch's updates as models.base.minibatches counts them (full batches, at least one).
         per_epoch = max(len(x_train) // batch_size, 1)
@@ -139,10 +141,10 @@ class WorldModelFitter:
         model.sample_generator.manual_seed(int(torch.randint(2**62, (), generator=generator)))
         try:
             losses = [
-                model._fit_epoch(self, x_train, t_train, plan.context, batch_size=batch_size, generator=generator)
+                model.fit_epoch(self, x_train, t_train, plan.context, batch_size=batch_size, generator=generator)
                 for _ in range(epochs)
             ]
-            model._after_fit(x, t, plan.context, generator=generator)
+            model.after_fit(x, t, plan.context, generator=generator)
         finally:
             model.sample_generator = previous
         logger.debug("%s.fit: %d transitions, %d epochs, final loss %s", type(model).__name__, len(x), epochs, losses[-1:])

@@ -17,7 +17,6 @@ from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.recording import RenderingVideoRecorder, renderer
 from torchrl_bmbrl.envs.tasks import Task, get_task
 from torchrl_bmbrl.models.base import BayesianWorldModel
-from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.seeding import drawing_from, evaluation_seeds, generator_of, stream_generator, stream_seed
 from torchrl_bmbrl.solvers import make_solver
 from torchrl_bmbrl.storage.buffers import load_buffer, transitions
@@ -70,17 +69,17 @@ def fit_evaluation_model(cfg: RunConfig, data, *, step: int, run_dir: pathlib.Pa
     saves it to ``<run_dir>/evaluation_model_<step>.pt`` (tensors only: load with ``weights_only``).
 
     Its initial weights come from the ``model_init`` stream at ``step``, its fit from the
-    ``evaluation_fit`` stream at ``step``; a Laplace model starts from the exploration's carried
-    λ and σ at that step, as the authors' does.
+    ``evaluation_fit`` stream at ``step``; a model that carries values between fits (a
+    Laplace model's λ and σ) starts from the exploration's at that step, as the authors' does.
     """
     obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
     start = time.perf_counter()
     model_cfg = evaluation_model_config(cfg)
     init = stream_generator(cfg.seed, "model_init", step=step, device=device)
     model = make_model(model_cfg, obs_dim, act_dim, device=device, generator=init)
-    carried = carried_hyperparameters(run_dir, step) if isinstance(model, SubnetLaplace) else None
+    carried = carried_hyperparameters(run_dir, step) if model.carried_values() else None
     if carried is not None:
-        model.set_hyperparameters(**carried)
+        model.set_carried_values(**carried)
     fit_model(model, data, model_cfg, seed=stream_seed(cfg.seed, "evaluation_fit", step))
     save_tensors({"step": step, "model": model.state_dict()}, run_dir / f"evaluation_model_{step}.pt")
     logger.info("step %d: evaluation model (%s) fitted in %.1f s", step, model_cfg.kind, time.perf_counter() - start)

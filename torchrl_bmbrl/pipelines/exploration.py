@@ -26,7 +26,6 @@ from torchrl_bmbrl.configs.schema import RunConfig, kind_fields
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.metrics.health import HEALTH_FIELDS, PRIOR_LIKE, utility_health
-from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.seeding import stream_generator, stream_seed
 from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, save_buffer, transitions
@@ -420,13 +419,13 @@ class RunDirRecorder:
         return transitions(self.buffer, step)
 
     def fitted(self, model, step: int, losses: list[float], size: int, *, health: dict[str, float]) -> None:
-        """Logs a refit; a Laplace model's carried (λ, σ) go to ``hyperparameters.csv``, the
-        model's health figures to the step's row of ``exploration_metrics.csv``; warns once per
-        run when the posterior is the prior."""
-        if isinstance(model, SubnetLaplace):
+        """Logs a refit; what the model carries between fits (a Laplace model's λ, σ) goes to
+        ``hyperparameters.csv``, the model's health figures to the step's row of
+        ``exploration_metrics.csv``; warns once per run when the posterior is the prior."""
+        carried = model.carried_values()
+        if carried:
             # What the authors' buffer carries into the next fit and into the evaluation model.
-            prior, noise = model.hyperparameters
-            write_metrics_row(self.run_dir / HYPERPARAMETERS_CSV, {"step": step, "prior_precision": prior, "noise_std": noise})
+            write_metrics_row(self.run_dir / HYPERPARAMETERS_CSV, {"step": step, **carried})
         write_metrics_row(self.run_dir / METRICS_CSV, {"step": step, **health}, merge=True, trailing=HEALTH_FIELDS)
         self.refitted_at = step
         shrinkage = health.get("posterior_shrinkage", math.nan)

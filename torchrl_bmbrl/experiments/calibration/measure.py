@@ -181,13 +181,7 @@ def stored_parameter_counts(model) -> tuple[int, int]:
     Returns:
         ``(authors, ours)``.
     """
-    from torchrl_bmbrl.models.laplace import SubnetLaplace
-
-    ours = model.num_stored_parameters()
-    if not isinstance(model, SubnetLaplace):
-        return ours, ours
-    s = model.subnet_index.numel() if model.posterior_fitted else model.subnet_size
-    return sum(p.numel() for p in model.parameters()) + s * s, ours
+    return model.authors_parameter_count(), model.num_stored_parameters()
 
 
 # --- measuring ----------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from tensordict import TensorDictBase
 
 from torchrl_bmbrl.configs.checks import check_device
 from torchrl_bmbrl.configs.recipes import ConfigError, check_sections, compose_recipe, fail
-from torchrl_bmbrl.configs.schema import AnyModelConfig, Checked, UtilityConfig, bad, check_choice, check_positive
+from torchrl_bmbrl.configs.schema import UTILITY_CONFIGS, AnyModelConfig, Checked, UtilityConfig, bad, check_choice, check_positive
 
 logger = logging.getLogger(__name__)
 ERROR_SPACES = ("normalized", "raw")
@@ -37,12 +37,10 @@ class CalibrationUtilityConfig(UtilityConfig):
     squash: bool = False
 
     def check_name(self) -> None:
-        from torchrl_bmbrl.utilities import utility_names
-
         if self.name == "prediction_error":
             bad("name", self.name, "an uncertainty that does not read the true next state "
                 "(prediction_error is the error itself)")
-        check_choice(self, "name", (*(u for u in utility_names() if u != "prediction_error"), PREDICTIVE_STD))
+        check_choice(self, "name", (*(u for u in UTILITY_CONFIGS if u != "prediction_error"), PREDICTIVE_STD))
 
 
 @dataclasses.dataclass

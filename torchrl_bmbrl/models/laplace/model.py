@@ -398,6 +398,12 @@ class SubnetLaplace(BayesianWorldModel):
         s = self.subnet_index.numel() if self.posterior_fitted else self.subnet_size
         return super().num_stored_parameters() + s + s * (s + 1) // 2
 
+    def authors_parameter_count(self) -> int:
+        """The network weights plus laplace-torch's full ``S × S`` posterior matrix (``θ_MAP``
+        is part of the weights)."""
+        s = self.subnet_index.numel() if self.posterior_fitted else self.subnet_size
+        return sum(p.numel() for p in self.parameters()) + s * s
+
     # --- the mean network as a vector -------------------------------------------------
     def _blocks(self):
         return mean_path_blocks(self.net.layers, self.observation_dim, include_biases=self.include_biases)
@@ -440,6 +446,20 @@ class SubnetLaplace(BayesianWorldModel):
         prior, noise = self.carried_hyperparameters.tolist()
         return prior, noise
 
+    def carried_values(self) -> dict[str, float]:
+        """The carried ``{prior_precision, noise_std}`` (:attr:`hyperparameters`)."""
+        prior, noise = self.hyperparameters
+        return {"prior_precision": prior, "noise_std": noise}
+
+    def set_carried_values(self, **values: float) -> None:
+        """:meth:`set_hyperparameters`: both ``prior_precision`` and ``noise_std``."""
+        self.set_hyperparameters(**values)
+
+    @classmethod
+    def holds_draws(cls, settings) -> bool:
+        """With ``predictive="mc"``: its posterior samples are drawn from a pool that can be held."""
+        return settings.predictive == "mc"
+
     def set_hyperparameters(self, *, prior_precision: float, noise_std: float) -> None:
         """Sets the carried ``(λ, σ)``, e.g. those an exploration's last fit left, before a fit.
 
@@ -473,7 +493,7 @@ class SubnetLaplace(BayesianWorldModel):
         return sum(p.pow(2).sum() for p in params), sum(p.numel() for p in params), self.current_prior_precision
 
     # --- fitting -----------------------------------------------------------------------
-    def _before_fit(self, x, t, *, generator) -> FitPlan:
+    def before_fit(self, x, t, *, generator) -> FitPlan:
         if self.prior_precision != "validation":
             return FitPlan()
         # "validation" holds its share out of the MAP training: residuals of points the
@@ -482,7 +502,7 @@ class SubnetLaplace(BayesianWorldModel):
         split = validation_split(x.shape[0], self.validation_fraction, generator, device=self.device)
         return FitPlan(train_index=split[0], context=split)
 
-    def _after_fit(self, x, t, context, *, generator) -> None:
+    def after_fit(self, x, t, context, *, generator) -> None:
         self._fit_posterior(x, t, split=context)
 
     def fit_posterior(self, data, *, seed: int | None = None) -> None:

@@ -9,3 +9,9 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+# The extension toys register themselves on import: tests/test_registries.py imports each
+# for one test and then takes its registration back (doctest collection would import them
+# for the whole session).
+collect_ignore = ["extensions"]

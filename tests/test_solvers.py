@@ -46,6 +46,16 @@ class Clock(BayesianWorldModel):
         raise NotImplementedError("a fixed test double")
 
 
+class HeldClock(Clock):
+    """A :class:`Clock` whose members are fixed functions, as an ensemble's are: TS∞ can hold them."""
+
+    independent_members = 2
+
+    @classmethod
+    def holds_draws(cls, settings):
+        return True
+
+
 def alternating(s, a, s2):
     """Rewards pushing up at even steps and down at odd ones: the optimum is ``a_t = (−1)^t``."""
     sign = torch.cos(torch.pi * torch.round(s[..., 1]))
@@ -118,8 +128,7 @@ def test_uncertainty_penalty_against_a_hand_computation():
 def test_particle_spread_penalties_against_a_brute_force_rollout():
     # Clock's members drift apart by ±0.5 per step: after step t the two particles of a
     # candidate sit 2·0.5·t apart in x (std 0.5·t; t agrees), so u_t = sqrt((0.5 t)² / 2).
-    model, obs, actions = Clock((0.5, -0.5)), torch.zeros(2, 2), torch.ones(2, 3, 1)
-    model.independent_members = 2  # its members are fixed functions: TS∞ can hold them
+    model, obs, actions = HeldClock((0.5, -0.5)), torch.zeros(2, 2), torch.ones(2, 3, 1)
     plain = imagined_returns(model, obs, actions, alternating, particles=2)
     penalised = imagined_returns(model, obs, actions, alternating, particles=2, penalty=2.0, uncertainty="particles")
     by_hand = sum(2.0 * ((0.5 * t) ** 2 / 2) ** 0.5 for t in (1, 2, 3))

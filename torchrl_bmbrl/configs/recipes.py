@@ -30,7 +30,6 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from torchrl_bmbrl.configs.options import RECIPES_PACKAGE, list_options, list_recipes, list_scales
-from torchrl_bmbrl.configs.registry import model_union, solver_union
 from torchrl_bmbrl.configs.schema import (
     MODEL_KINDS,
     SOLVER_KINDS,
@@ -40,6 +39,8 @@ from torchrl_bmbrl.configs.schema import (
     ModelConfig,
     RunConfig,
     UtilityConfig,
+    model_union,
+    solver_union,
 )
 
 #: Groups an override selects (``env=panda``, ``scale=cpu``) rather than sets.
@@ -165,7 +166,7 @@ def narrow_models(cfg: DictConfig | ListConfig) -> None:
     """Gives every run model section of ``cfg`` its registered kind's config type
     (:data:`~torchrl_bmbrl.configs.schema.MODEL_KINDS`; and every solver section,
     :data:`~torchrl_bmbrl.configs.schema.SOLVER_KINDS`), keeping the values of that kind's
-    fields: a composed union section (:func:`~torchrl_bmbrl.configs.registry.model_union`:
+    fields: a composed union section (:func:`~torchrl_bmbrl.configs.schema.model_union`:
     every kind's fields) or a section whose ``kind`` changed. An unknown kind is left for :func:`validate`.
     Calibration models (subclasses of :class:`AnyModelConfig` with their own fields) keep theirs.
 
@@ -187,7 +188,8 @@ def narrow_models(cfg: DictConfig | ListConfig) -> None:
             continue
         node_type = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
         target = None
-        for composed, kinds in (((AnyModelConfig, model_union()), MODEL_KINDS), ((AnySolverConfig, solver_union()), SOLVER_KINDS)):
+        unions = (((AnyModelConfig, model_union()), MODEL_KINDS), ((AnySolverConfig, solver_union()), SOLVER_KINDS))
+        for composed, kinds in unions:
             if node_type in (*composed, *kinds.values()):
                 target = kinds.get(node.kind)
         if target is not None and node_type is not target:

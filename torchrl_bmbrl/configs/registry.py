@@ -17,6 +17,7 @@ A model kind's capabilities are the model class's own (``holds_draws``, ``object
 read by the configs through the registered class: no code elsewhere tests kind strings.
 
 Example:
+    >>> import torchrl_bmbrl.configs.schema  # which registers the built-in ones
     >>> sorted(model_kinds()), solver_kinds()["mpc"].config.__name__
     (['dropout', 'ensemble', 'laplace'], 'MPCSolverConfig')
     >>> register_model_kind("ensemble", model_kinds()["ensemble"].config, model=model_kinds()["ensemble"].model)
@@ -27,7 +28,6 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import importlib
@@ -35,19 +35,20 @@ import typing
 from types import MappingProxyType
 from typing import Any, Callable, Mapping, NamedTuple
 
+from torchrl_bmbrl.models.base import BayesianWorldModel
+
 __all__ = [
     "ModelKind",
     "SolverKind",
     "Utility",
     "model_kind",
     "model_kinds",
-    "model_union",
     "register_model_kind",
     "register_solver",
     "register_utility",
     "resolve",
     "solver_kinds",
-    "solver_union",
+    "union_of",
     "utilities",
 ]
 
@@ -74,12 +75,12 @@ class Utility(NamedTuple):
 
     Attributes:
         name: the ``name`` a utility section names.
-        node: its ``utility/`` group node, a :class:`~torchrl_bmbrl.configs.schema.UtilityConfig`
-            whose ``_target_`` is the builder, called as ``builder(model=..., **fields)``.
+        target: the dotted path of its builder, a section's ``_target_``, called as
+            ``builder(model=..., **fields)``.
     """
 
     name: str
-    node: Any
+    target: str
 
 
 class SolverKind(NamedTuple):
@@ -109,13 +110,15 @@ def _refuse_twice(what: str, name: str, registry: Mapping) -> None:
         raise ValueError(f"{what} {name!r} is registered already (registered: {list(registry)}).")
 
 
-def _check_config(what: str, name: str, config, base: type, field: str) -> None:
-    if not (isinstance(config, type) and dataclasses.is_dataclass(config) and issubclass(config, base)):
-        raise ValueError(f"{what} {name!r}: config={config!r}: expected a dataclass subclassing {base.__name__}.")
-    default = {f.name: f.default for f in dataclasses.fields(config)}[field]
-    if default != name:
+def _check_config(what: str, name: str, config, fields: tuple[str, ...]) -> None:
+    # Duck-typed (the config classes import this module): a dataclass with the fields a
+    # section of this sort has, whose `kind` defaults to the name registered.
+    have = {f.name: f for f in dataclasses.fields(config)} if isinstance(config, type) and dataclasses.is_dataclass(config) else {}
+    if not all(field in have for field in fields):
+        raise ValueError(f"{what} {name!r}: config={config!r}: expected a config dataclass with the fields {list(fields)}.")
+    if have["kind"].default != name:
         # A section built from the config's defaults must name its own kind.
-        raise ValueError(f"{what} {name!r}: {config.__name__}.{field} defaults to {default!r}; expected {name!r}.")
+        raise ValueError(f"{what} {name!r}: {config.__name__}.kind defaults to {have['kind'].default!r}; expected {name!r}.")
 
 
 def register_model_kind(name: str, config: type, *, model: type) -> ModelKind:
@@ -147,21 +150,20 @@ def register_model_kind(name: str, config: type, *, model: type) -> ModelKind:
         >>> register_model_kind("wide", WideConfig, model=DeepEnsemble).model.__name__
         'DeepEnsemble'
         >>> from torchrl_bmbrl.configs.recipes import load_config
-        >>> type(load_config("MAX", ["exploration.model.kind=wide"]).exploration.model).__name__
+        >>> from omegaconf import OmegaConf
+        >>> OmegaConf.get_type(load_config("MAX", ["exploration.model.kind=wide"]).exploration.model).__name__
         'WideConfig'
         >>> _MODELS.pop("wide").name  # (a doctest cleans up; a user's kind stays)
         'wide'
     """
-    from torchrl_bmbrl.configs.schema import ModelConfig
-    from torchrl_bmbrl.models.base import BayesianWorldModel
-
     _refuse_twice("model kind", name, _MODELS)
-    _check_config("model kind", name, config, ModelConfig, "kind")
+    _check_config("model kind", name, config, ("_target_", "kind", "num_samples", "objective", "epochs"))
     if not (isinstance(model, type) and issubclass(model, BayesianWorldModel)):
         raise ValueError(f"model kind {name!r}: model={model!r}: expected a BayesianWorldModel subclass.")
+    target = {f.name: f.default for f in dataclasses.fields(config)}["_target_"]
     entry = _MODELS[name] = ModelKind(name, config, model)
-    with _undone_on_error(_MODELS, name):
-        _store("model", name, model_union()(_target_=config()._target_, kind=name))
+    # The group's node names the kind; the schema's union section gives every other field.
+    _store("model", name, {"_target_": target, "kind": name})
     return entry
 
 
@@ -181,19 +183,14 @@ def register_utility(name: str, builder: Callable | str) -> Utility:
 
     Example:
         >>> from torchrl_bmbrl.configs.factories import disagreement_utility
-        >>> register_utility("spread", disagreement_utility).node._target_
+        >>> register_utility("spread", disagreement_utility).target
         'torchrl_bmbrl.configs.factories.disagreement_utility'
         >>> _UTILITIES.pop("spread").name  # (a doctest cleans up; a user's utility stays)
         'spread'
     """
-    from torchrl_bmbrl.configs.schema import UtilityConfig
-
     _refuse_twice("utility", name, _UTILITIES)
-    target = _path(builder)
-    _UTILITIES[name] = Utility(name, None)  # the node checks that its name is registered
-    with _undone_on_error(_UTILITIES, name):
-        entry = _UTILITIES[name] = Utility(name, UtilityConfig(_target_=target, name=name))
-        _store("utility", name, entry.node)
+    entry = _UTILITIES[name] = Utility(name, _path(builder))
+    _store("utility", name, {"_target_": entry.target, "name": name})
     return entry
 
 
@@ -223,10 +220,8 @@ def register_solver(name: str, config: type, build: Callable | str) -> SolverKin
         >>> _SOLVERS.pop("cautious").name  # (a doctest cleans up; a user's solver stays)
         'cautious'
     """
-    from torchrl_bmbrl.configs.schema import SolverConfig
-
     _refuse_twice("solver kind", name, _SOLVERS)
-    _check_config("solver kind", name, config, SolverConfig, "kind")
+    _check_config("solver kind", name, config, ("kind",))
     if not (callable(build) or isinstance(build, str)):
         raise ValueError(f"solver kind {name!r}: build={build!r}: expected a callable or its dotted path.")
     entry = _SOLVERS[name] = SolverKind(name, config, build)
@@ -264,36 +259,28 @@ def model_kind(name: str) -> ModelKind:
         raise ValueError(f"kind={name!r}: expected one of {tuple(_MODELS)}.") from None
 
 
-def model_union() -> type:
-    """The config a recipe's model section composes into: every registered kind's fields.
-
-    :class:`~torchrl_bmbrl.configs.schema.AnyModelConfig` (the built-in kinds' fields) while
-    no registered kind adds a field of its own; else a subclass of it that adds those, with
-    their kinds' defaults, so that an override may set them before the section is narrowed
-    to its kind's config.
+def union_of(base: type, registered: Mapping) -> type:
+    """``base`` (a union config: e.g. :class:`~torchrl_bmbrl.configs.schema.AnyModelConfig`,
+    the built-in kinds' fields) if the ``registered`` kinds add no field to it; else a
+    subclass of it that adds those, with their kinds' defaults, so that an override may set a
+    kind's own field before the section is narrowed to that kind's config
+    (:func:`~torchrl_bmbrl.configs.schema.model_union`).
 
     Example:
-        >>> model_union().__name__
-        'AnyModelConfig'
+        >>> import dataclasses
+        >>> @dataclasses.dataclass
+        ... class Base:
+        ...     kind: str = "a"
+        >>> @dataclasses.dataclass
+        ... class B(Base):
+        ...     kind: str = "b"
+        ...     width: int = 3
+        >>> union_of(Base, {}) is Base, union_of(Base, {"b": SolverKind("b", B, print)})().width
+        (True, 3)
     """
-    from torchrl_bmbrl.configs.schema import AnyModelConfig
-
-    return _union_of(AnyModelConfig, _MODELS)
-
-
-def solver_union() -> type:
-    """The config a recipe's ``evaluation.solver`` section composes into, as :func:`model_union`:
-    :class:`~torchrl_bmbrl.configs.schema.AnySolverConfig`, extended by the fields of the
-    registered solver kinds that it lacks."""
-    from torchrl_bmbrl.configs.schema import AnySolverConfig
-
-    return _union_of(AnySolverConfig, _SOLVERS)
-
-
-def _union_of(base: type, registry: Mapping) -> type:
     known = {f.name for f in dataclasses.fields(base)}
     extra = []
-    for entry in registry.values():
+    for entry in registered.values():
         hints = typing.get_type_hints(entry.config)
         for f in dataclasses.fields(entry.config):
             if f.name not in known:
@@ -311,7 +298,9 @@ def _default(f: dataclasses.Field) -> tuple[str, Any]:
 @functools.cache
 def _union(base: type, extra: tuple) -> type:
     fields = [(name, hint, dataclasses.field(**{how: value})) for name, hint, (how, value) in extra]
-    return dataclasses.make_dataclass(base.__name__, fields, bases=(base,), module=base.__module__)
+    union = dataclasses.make_dataclass(base.__name__, fields, bases=(base,))
+    union.__module__ = base.__module__
+    return union
 
 
 def resolve(target: Callable | str) -> Callable:
@@ -334,16 +323,6 @@ def _path(builder: Callable | str) -> str:
     if "<" in path or not callable(builder) or resolve(path) is not builder:
         raise ValueError(f"builder={builder!r}: expected a module-level function (a `_target_` names it by its dotted path).")
     return path
-
-
-@contextlib.contextmanager
-def _undone_on_error(registry: dict, name: str):
-    # A registration that fails half-way leaves no entry behind.
-    try:
-        yield
-    except BaseException:
-        registry.pop(name, None)
-        raise
 
 
 def _store(group: str, name: str, node) -> None:

@@ -217,7 +217,7 @@ class LaplaceConfig(ModelConfig):
 class AnyModelConfig(LaplaceConfig, DropoutConfig):
     """Every built-in kind's fields: what a recipe's model section composes into, before it is
     narrowed to its kind's config (and what a calibration model holds). A registered kind with
-    fields of its own extends it (:func:`~torchrl_bmbrl.configs.registry.model_union`)."""
+    fields of its own extends it (:func:`model_union`)."""
 
 
 class _Registered(Mapping):
@@ -227,6 +227,9 @@ class _Registered(Mapping):
 
     def __getitem__(self, name):
         return self._get(self._entries()[name])
+
+    def __contains__(self, name):
+        return name in self._entries()
 
     def __iter__(self):
         return iter(self._entries())
@@ -238,13 +241,24 @@ class _Registered(Mapping):
         return repr(dict(self))
 
 
+def model_union() -> type:
+    """The config a recipe's model section composes into: :class:`AnyModelConfig`, plus the
+    fields of any registered kind that it lacks (:func:`~torchrl_bmbrl.configs.registry.union_of`).
+
+    Example:
+        >>> model_union() is AnyModelConfig  # the built-in kinds add no field to it
+        True
+    """
+    return registry.union_of(AnyModelConfig, registry.model_kinds())
+
+
 #: kind -> its config class (the registered model kinds).
 MODEL_KINDS: Mapping[str, type] = _Registered(registry.model_kinds, lambda kind: kind.config)
 
 
 def kind_fields(kind: str) -> set[str]:
     """The fields of a ``kind`` model section (every kind's for an unknown kind)."""
-    return {f.name for f in dataclasses.fields(MODEL_KINDS.get(kind, registry.model_union()))}
+    return {f.name for f in dataclasses.fields(MODEL_KINDS.get(kind, model_union()))}
 
 
 @dataclasses.dataclass
@@ -381,7 +395,7 @@ class ExplorationConfig(Checked):
     max_env_faults: int = 10
     # The real env's actions: the policy's deterministic mean (the authors') or samples of it.
     deploy: str = "deterministic"
-    model: ModelConfig = dataclasses.field(default_factory=lambda: registry.model_union()())
+    model: ModelConfig = dataclasses.field(default_factory=lambda: model_union()())
     utility: UtilityConfig = dataclasses.field(default_factory=UtilityConfig)
     # How the explorer acts after the warm-up: "sac", a fresh SAC agent trained in the model on
     # the utility (`policy`, the authors'); "mpc", model-predictive control that maximises the
@@ -656,6 +670,12 @@ class AnySolverConfig(OfflineSolverConfig, MPCSolverConfig, SACSolverConfig):
     kind: str = "sac"
 
 
+def solver_union() -> type:
+    """The config a recipe's ``evaluation.solver`` section composes into: :class:`AnySolverConfig`,
+    plus the fields of any registered solver kind that it lacks, as :func:`model_union`."""
+    return registry.union_of(AnySolverConfig, registry.solver_kinds())
+
+
 #: kind -> its solver config class (the registered solver kinds).
 SOLVER_KINDS: Mapping[str, type] = _Registered(registry.solver_kinds, lambda kind: kind.config)
 
@@ -680,7 +700,7 @@ class EvaluationConfig(Checked):
     # "method": the exploration's own model class (the authors' code; a method without a model,
     # e.g. Random, uses ``ensemble``); "ensemble": ``ensemble`` for every method (the paper's text).
     model: str = "method"
-    ensemble: ModelConfig = dataclasses.field(default_factory=lambda: registry.model_union()(kind="ensemble"))
+    ensemble: ModelConfig = dataclasses.field(default_factory=lambda: model_union()(kind="ensemble"))
     epochs: int = 200  # the evaluation model's epochs, whichever model it is
     # At least this many minibatch updates (more epochs on a small buffer); null: `epochs` only,
     # the authors' fit. 60 epochs are 4680 updates on 20k transitions but 420 on 2000.
@@ -702,7 +722,7 @@ class EvaluationConfig(Checked):
     # How each task is solved from the fitted model: "sac" (the agent of `policy` below, the
     # authors') or "mpc" (planning at every real step; `policy` is then unused, unless a
     # terminal value trains its agent); or without one, "offline" (IQL on the relabelled data).
-    solver: SolverConfig = dataclasses.field(default_factory=lambda: registry.solver_union()())
+    solver: SolverConfig = dataclasses.field(default_factory=lambda: solver_union()())
     policy: PolicyConfig = dataclasses.field(
         # 3 random + 247 policy episodes: the authors' 250 in all.
         default_factory=lambda: PolicyConfig(episodes=247, horizon=100, reset_replay=False, sac=SACConfig(alpha=0.4))
@@ -803,7 +823,8 @@ class RunConfig(Checked):
 #: ``model/`` group: kind -> its node (the defaults, and the ``_target_`` that builds it).
 MODEL_CONFIGS: Mapping[str, ModelConfig] = _Registered(registry.model_kinds, lambda kind: kind.config())
 #: ``utility/`` group: name -> its node.
-UTILITY_CONFIGS: Mapping[str, UtilityConfig] = _Registered(registry.utilities, lambda utility: utility.node)
+UTILITY_CONFIGS: Mapping[str, UtilityConfig] = _Registered(
+    registry.utilities, lambda utility: UtilityConfig(_target_=utility.target, name=utility.name))
 
 
 def evaluation_model_key(cfg) -> str:

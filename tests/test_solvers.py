@@ -5,11 +5,13 @@ actions on a toy task."""
 import corridor  # registers "toy-corridor"
 import pytest
 import torch
+import yaml
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 from torchrl.modules import CEMPlanner
 
 from torchrl_bmbrl.agents.sac import SACConfig
+from torchrl_bmbrl.configs.options import recipes_dir
 from torchrl_bmbrl.configs.recipes import ConfigError, load_config
 from torchrl_bmbrl.configs.schema import PolicyConfig
 from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
@@ -44,16 +46,6 @@ class Clock(BayesianWorldModel):
 
     def training_output(self, x):
         raise NotImplementedError("a fixed test double")
-
-
-class HeldClock(Clock):
-    """A :class:`Clock` whose members are fixed functions, as an ensemble's are: TS∞ can hold them."""
-
-    independent_members = 2
-
-    @classmethod
-    def holds_draws(cls, settings):
-        return True
 
 
 def alternating(s, a, s2):
@@ -125,10 +117,44 @@ def test_uncertainty_penalty_against_a_hand_computation():
 
 
 
+
+def test_the_epistemic_penalty_is_one_std_over_members_for_the_transform_and_the_planner():
+    # Brute force: the population std over the N members of each dim, RMS over dims.
+    def brute(loc):  # [B, N, D] -> [B]
+        out = []
+        for row in loc:
+            var = [sum((row[i, d] - row[:, d].mean()) ** 2 for i in range(row.shape[0])) / row.shape[0]
+                   for d in range(row.shape[1])]
+            out.append((sum(var) / len(var)) ** 0.5)
+        return torch.stack(out)
+
+    g = torch.Generator().manual_seed(0)
+    delta = torch.randn(3, 5, 4, generator=g, dtype=torch.float64)
+    # The transform, on an imagined step's normalised changes.
+    td = TensorDict({"reward": torch.zeros(3, 1, dtype=torch.float64), ("prediction", "delta_loc"): delta}, [3])
+    torch.testing.assert_close(UncertaintyPenalty(1.5)._call(td)["reward"].reshape(3), -1.5 * brute(delta))
+    # The planner's, on raw next states in the units of the model's target scale.
+    from torchrl_bmbrl.solvers.mpc import epistemic_std
+
+    model, _ = fitted_pendulum_model()
+    scale = model.normalizer.target_scale
+    loc = model.predict(torch.randn(3, 3, generator=g), torch.rand(3, 1, generator=g) * 2 - 1).loc
+    assert not torch.allclose(scale, torch.ones_like(scale))  # the units matter
+    torch.testing.assert_close(epistemic_std(model, loc), brute((loc / scale).double()).float(), atol=1e-5, rtol=1e-5)
+    # Closed-form moments: from the diagonal of the epistemic covariance, here the members'
+    # unbiased covariance (from_samples), so N/(N-1) times the population variance.
+    from torchrl_bmbrl.models.base import PredictiveMoments
+
+    n = loc.shape[-2]
+    moments = PredictiveMoments.from_samples(loc, torch.ones_like(loc))
+    torch.testing.assert_close(epistemic_std(model, moments=moments), epistemic_std(model, loc) * (n / (n - 1)) ** 0.5,
+                               atol=1e-5, rtol=1e-5)
+
 def test_particle_spread_penalties_against_a_brute_force_rollout():
     # Clock's members drift apart by ±0.5 per step: after step t the two particles of a
     # candidate sit 2·0.5·t apart in x (std 0.5·t; t agrees), so u_t = sqrt((0.5 t)² / 2).
-    model, obs, actions = HeldClock((0.5, -0.5)), torch.zeros(2, 2), torch.ones(2, 3, 1)
+    model, obs, actions = Clock((0.5, -0.5)), torch.zeros(2, 2), torch.ones(2, 3, 1)
+    model.independent_members = 2  # its members are fixed functions: TS∞ can hold them
     plain = imagined_returns(model, obs, actions, alternating, particles=2)
     penalised = imagined_returns(model, obs, actions, alternating, particles=2, penalty=2.0, uncertainty="particles")
     by_hand = sum(2.0 * ((0.5 * t) ** 2 / 2) ** 0.5 for t in (1, 2, 3))
@@ -377,24 +403,29 @@ def test_ts_inf_on_a_model_that_cannot_hold_its_samples_is_refused_at_load():
         assert holds_draws(section) == make_model(section, 3, 2).can_hold_draws() == (recipe in ("MAX", "LapMCEnt"))
 
 
+def recipe_solver(path: str) -> dict:
+    """The ``evaluation.solver`` options a recipe file writes (its ``kind`` aside), read from the file."""
+    written = dict(yaml.safe_load((recipes_dir() / path).read_text())["evaluation"]["solver"])
+    assert written.pop("kind") == "mpc"
+    return written
+
+
 @pytest.mark.parametrize("env", ["halfcheetah", "panda"])
 def test_the_cpu_presets_and_the_quickstart_plan_with_mpc_and_the_paper_keeps_the_authors_sac(env):
     for scale in ("cpu", "cpu20k"):
         cfg = load_config("LapMCEnt", [f"env={env}", f"scale={scale}"])
         solver = make_solver(cfg.evaluation.solver, cfg.evaluation.policy)
         assert isinstance(solver, MPCSolver) and cfg.evaluation.model == "ensemble" and cfg.evaluation.min_updates == 4680
-        keys = ("candidates", "particles", "elites", "horizon", "iterations", "propagation", "penalty", "uncertainty")
-        assert {k: solver.options[k] for k in keys} == {
-            "candidates": 500, "particles": 8, "elites": 50, "horizon": 20, "iterations": 3, "propagation": "ts_inf",
-            "penalty": 1.0, "uncertainty": "particles"}
+        written = recipe_solver(f"scale/{scale}.yaml")
+        assert {k: solver.options[k] for k in written} == written and solver.options["propagation"] == "ts_inf"
     # The HalfCheetah quickstart plans too, at a quarter of the model evaluations; the Panda's keeps its SAC.
     quickstart = load_config("quickstart", [f"env={env}"])
     if env == "halfcheetah":
         solver = make_solver(quickstart.evaluation.solver, quickstart.evaluation.policy)
         assert isinstance(solver, MPCSolver) and quickstart.evaluation.model == "ensemble"
-        assert {k: solver.options[k] for k in keys} == {
-            "candidates": 200, "particles": 5, "elites": 20, "horizon": 20, "iterations": 3, "propagation": "ts_inf",
-            "penalty": 1.0, "uncertainty": "particles"}
+        written = recipe_solver("method/quickstart.yaml")
+        assert {k: solver.options[k] for k in written} == written and solver.options["propagation"] == "ts_inf"
+        assert written["candidates"] < recipe_solver("scale/cpu.yaml")["candidates"]
         assert solver.options["particles"] <= quickstart.evaluation.ensemble.num_samples
     for recipe, overrides in (("LapMCEnt", []), ("LapMCEnt", ["scale=paper"]), *((("quickstart", []),) if env == "panda" else ())):
         cfg = load_config(recipe, [f"env={env}", *overrides])

@@ -548,7 +548,8 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
     def holds_draws(cls, settings) -> bool:
         """Whether a model of this class with ``settings`` keeps its ``N`` samples between
         forwards, so that :meth:`held_draw` can hold them for a rollout (what TS∞ propagation
-        needs): no by default (MC dropout draws its masks anew in every forward).
+        needs). By default, where its ``N`` samples are its :attr:`independent_members` (fixed
+        functions); not otherwise (MC dropout draws its masks anew in every forward).
 
         Args:
             settings: the model's options as attributes: its config section (checked before
@@ -559,7 +560,7 @@ class BayesianWorldModel(TensorDictModuleBase, abc.ABC):
             >>> DeepEnsemble.holds_draws(None), MCDropout.holds_draws(None)
             (True, False)
         """
-        return False
+        return getattr(settings, "independent_members", 1) == getattr(settings, "num_samples", None)
 
     def can_hold_draws(self) -> bool:
         """Whether :meth:`held_draw` can hold this model's samples for a rollout: its class's

@@ -24,6 +24,7 @@ from omegaconf import MISSING
 
 from torchrl_bmbrl.agents.sac import SACConfig
 from torchrl_bmbrl.configs.checks import Checked, bad, check_choice, check_device, check_non_negative, check_positive
+from torchrl_bmbrl.models.propagation import PROPAGATIONS  # the one engine's modes, the imagined env's too
 from torchrl_bmbrl.objectives.world_model import OBJECTIVES
 from torchrl_bmbrl.trainers.in_model import PolicyConfig  # beside the training it configures, as SACConfig
 
@@ -336,8 +337,6 @@ class ExplorationConfig(Checked):
 
 #: How an MPC planner turns scored candidates into the next sampling distribution.
 PLANNERS = ("cem", "mppi")
-#: How an MPC candidate's imagined state is propagated through the model (PETS).
-PROPAGATIONS = ("ts1", "ts_inf", "mean", "moments")
 #: What an MPC penalty measures (:func:`torchrl_bmbrl.solvers.mpc.imagined_returns`).
 UNCERTAINTIES = ("members", "particles", "reward")
 #: Where an MPC task solver's terminal value (and its policy prior's actor) comes from

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Callable, Literal
 
 import numpy as np
@@ -11,16 +12,23 @@ from tensordict.nn import CudaGraphModule
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import ModelBasedEnvBase
 
-from torchrl_bmbrl.models.base import BayesianWorldModel, PredictiveMoments
+from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.precision import autocast, check_precision
+from torchrl_bmbrl.models.propagation import PROPAGATIONS, check_propagation, propagate
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-#: How an imagined step draws the next state (see :class:`BayesianModelEnv`).
-SAMPLINGS = ("ts1", "ts_inf", "moments", "mean")
+def __getattr__(name: str):
+    if name == "SAMPLINGS":  # the old name of the modes, before the env and the planner shared one engine
+        warnings.warn("torchrl_bmbrl.envs.bayesian_model_env.SAMPLINGS is now "
+                      "torchrl_bmbrl.models.propagation.PROPAGATIONS; the old name will be removed.", FutureWarning,
+                      stacklevel=2)
+        return PROPAGATIONS
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-#: Where ``sampling="ts_inf"`` keeps each actor's member / posterior sample between steps.
+
+#: Where ``propagation="ts_inf"`` keeps each actor's member / posterior sample between steps.
 MEMBER_KEY = "member"
 
 
@@ -34,22 +42,23 @@ class BayesianModelEnv(ModelBasedEnvBase):
 
     Reset draws each actor's start state uniformly from ``start_states`` (typically the
     observations of the real replay buffer). A step asks the model for its ``N`` predicted
-    Gaussians and samples the next state:
+    Gaussians and draws the next state from them by the propagation engine that the planner
+    uses too (:func:`~torchrl_bmbrl.models.propagation.propagate`, with ``member_noise=True``):
 
-    - ``sampling="ts1"``: each actor picks one member/sample at random and draws from its
+    - ``propagation="ts1"``: each actor picks one member/sample at random and draws from its
       Gaussian (trajectory sampling, TS1);
-    - ``sampling="ts_inf"``: each actor picks its member/sample once, at reset (or at its
+    - ``propagation="ts_inf"``: each actor picks its member/sample once, at reset (or at its
       first step when a rollout starts without a reset, as a planner's does), keeps it in
       ``"member"`` and draws from that member's Gaussian for the whole rollout (PETS's TS∞).
       A Laplace MC model holds one set of ``N`` posterior samples per rollout; models whose
       samples cannot persist between forwards (MC dropout, linearised Laplace) are refused;
-    - ``sampling="moments"``: draws from the moment-matched (or, for linearised Laplace,
+    - ``propagation="moments"``: draws from the moment-matched (or, for linearised Laplace,
       closed-form) predictive ``N(loc, diag(epistemic_var + aleatoric_var))``, diagonal as in
       the authors' code; ``moments_covariance="full"`` keeps the epistemic correlations,
       ``N(loc, epistemic_cov + diag(aleatoric_var))``. The moments are matched to the same
       ``N`` Gaussians the step writes (one model pass per step, and the utility scores the
       very draw the next state comes from);
-    - ``sampling="mean"``: the predictive mean, no noise (not the authors': the imagined
+    - ``propagation="mean"``: the predictive mean, no noise (not the authors': the imagined
       trajectory then follows the actions alone, see docs/results/stall.md).
 
     The per-sample predictions the model writes (``("prediction", "delta_loc")``, ...) are
@@ -73,8 +82,11 @@ class BayesianModelEnv(ModelBasedEnvBase):
     Keyword Args:
         action_low, action_high: action bounds, tensors or floats broadcast to ``action_dim``.
         batch_size: number of parallel actors (default 128); ``None``: batch-free (see above).
-        sampling: ``"ts1"``, ``"ts_inf"``, ``"moments"`` or ``"mean"``.
-        moments_covariance: ``"diagonal"`` (default) or ``"full"``, for ``sampling="moments"``.
+        propagation: ``"ts1"`` (default), ``"ts_inf"``, ``"mean"`` or ``"moments"``
+            (:data:`~torchrl_bmbrl.models.propagation.PROPAGATIONS`).
+        sampling: the old name of ``propagation`` (a ``FutureWarning``); the run config's
+            ``policy.sampling`` keeps it.
+        moments_covariance: ``"diagonal"`` (default) or ``"full"``, for ``propagation="moments"``.
         reward_fn: ``reward_fn(observation, action, next_observation) -> [batch]``.
         device: where the actors live (the model is moved there).
         seed: seeds the env's own generator (start states, member choice, noise).
@@ -103,7 +115,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
         >>> check_env_specs(env)
         >>> env.rollout(5)["next", "prediction", "delta_loc"].shape
         torch.Size([8, 5, 4, 3])
-        >>> free = BayesianModelEnv(model, torch.randn(20, 3), batch_size=None, sampling="ts_inf", keep_predictions=False)
+        >>> free = BayesianModelEnv(model, torch.randn(20, 3), batch_size=None, propagation="ts_inf", keep_predictions=False)
         >>> free.rollout(5, tensordict=free.reset(TensorDict(batch_size=[7])))["next", "observation"].shape
         torch.Size([7, 5, 3])
     """
@@ -116,7 +128,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
         action_low: torch.Tensor | float = -1.0,
         action_high: torch.Tensor | float = 1.0,
         batch_size: int | None = 128,
-        sampling: Literal["ts1", "ts_inf", "moments", "mean"] = "ts1",
+        propagation: Literal["ts1", "ts_inf", "mean", "moments"] = "ts1",
         moments_covariance: Literal["diagonal", "full"] = "diagonal",
         reward_fn: RewardFn | None = None,
         device: torch.device | str = "cpu",
@@ -126,11 +138,13 @@ class BayesianModelEnv(ModelBasedEnvBase):
         cudagraphs: bool = False,
         draw_pool_size: int = 16,
         keep_predictions: bool = True,
+        sampling: str | None = None,
     ):
-        if sampling not in SAMPLINGS:
-            raise ValueError(f"sampling={sampling!r}: expected one of {SAMPLINGS}.")
-        if moments_covariance not in ("diagonal", "full"):
-            raise ValueError(f"moments_covariance={moments_covariance!r}: expected 'diagonal' or 'full'.")
+        if sampling is not None:
+            warnings.warn("BayesianModelEnv(sampling=...) is now propagation=..., the planner's name for the same "
+                          "engine; the old keyword will be removed.", FutureWarning, stacklevel=3)
+            propagation = sampling
+        check_propagation(propagation, covariance=moments_covariance)
         if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer, or None for a batch-free env.")
         self.precision = check_precision(precision)
@@ -143,7 +157,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
             if self.device.type != "cuda":
                 raise ValueError(f"cudagraphs=True on device {self.device}: CUDA graphs need a CUDA device.")
             self._predict = CudaGraphModule(self._predict, warmup=3)
-        self.sampling = sampling
+        self.propagation = propagation
         self.moments_covariance = moments_covariance
         self.reward_fn = reward_fn
         if not isinstance(draw_pool_size, int) or draw_pool_size < 1:
@@ -151,10 +165,10 @@ class BayesianModelEnv(ModelBasedEnvBase):
         self._generator = torch.Generator(device=self.device)
         self._draw_pool = None if compile or cudagraphs else world_model.draw_pool(draw_pool_size, generator=self._generator)
         self._held_draw = None
-        if sampling == "ts_inf" and (compile or cudagraphs) and world_model.independent_members < world_model.num_samples:
-            raise ValueError(f"sampling='ts_inf' with compile/cudagraphs: {type(world_model).__name__} draws its samples "
+        if propagation == "ts_inf" and (compile or cudagraphs) and world_model.independent_members < world_model.num_samples:
+            raise ValueError(f"propagation='ts_inf' with compile/cudagraphs: {type(world_model).__name__} draws its samples "
                              "inside the compiled forward, where they cannot be held for a rollout.")
-        if sampling == "ts_inf" and not world_model.can_hold_draws():
+        if propagation == "ts_inf" and not world_model.can_hold_draws():
             world_model.held_draw()  # raises, naming the model
         self._set_seed(seed)
         obs_dim, act_dim = world_model.observation_dim, world_model.action_dim
@@ -174,7 +188,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
                 for key in world_model.out_keys
             }
             observation[world_model.out_keys[0][:-1]] = Composite(prediction, shape=b, device=self.device)
-        if sampling == "ts_inf":
+        if propagation == "ts_inf":
             observation[MEMBER_KEY] = Categorical(n, b, dtype=torch.int64, device=self.device)
         self.observation_spec = Composite(observation, shape=b, device=self.device)
         self.reward_spec = Unbounded((*b, 1), dtype=dtype, device=self.device)
@@ -186,8 +200,15 @@ class BayesianModelEnv(ModelBasedEnvBase):
 
     def extra_repr(self) -> str:
         """The settings nn.Module's repr shows beside the world model."""
-        return (f"sampling={self.sampling!r}, batch_size={tuple(self.batch_size) if self._batch_locked else None}, "
+        return (f"propagation={self.propagation!r}, batch_size={tuple(self.batch_size) if self._batch_locked else None}, "
                 f"keep_predictions={self.keep_predictions}, precision={self.precision!r}")
+
+    @property
+    def sampling(self) -> str:
+        """The old name of :attr:`propagation` (a ``FutureWarning``)."""
+        warnings.warn("BayesianModelEnv.sampling is now .propagation; the old name will be removed.", FutureWarning,
+                      stacklevel=2)
+        return self.propagation
 
     def set_start_states(self, start_states: torch.Tensor) -> None:
         """Replaces the pool of start states (e.g. after new real transitions arrived)."""
@@ -236,7 +257,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
         out["terminated"] = out["done"].clone()
         if self.keep_predictions:
             out[self.world_model.out_keys[0][:-1]] = self._empty_predictions(batch)
-        if self.sampling == "ts_inf":
+        if self.propagation == "ts_inf":
             if mask is not None and MEMBER_KEY in tensordict.keys():
                 # A partial reset: only the reset actors draw a member; the held draw stays.
                 fresh = torch.randint(self.world_model.num_samples, batch, generator=self._generator, device=self.device)
@@ -244,14 +265,6 @@ class BayesianModelEnv(ModelBasedEnvBase):
             else:
                 out[MEMBER_KEY] = self._draw_members(batch)
         return out
-
-    def _moments(self, pred: TensorDictBase, observation: torch.Tensor, action: torch.Tensor) -> PredictiveMoments:
-        model = self.world_model
-        if model.closed_form_moments:
-            return model.predict_moments(observation, action)
-        # The moments of the Gaussians this step already drew: the utility then reads the same
-        # draw the next state comes from, and the model runs once per step, not twice.
-        return PredictiveMoments.from_samples(pred.get(model.prediction_keys["loc"]), pred.get(model.prediction_keys["var"]))
 
     def _predict_eager(self, observation: torch.Tensor, action: torch.Tensor) -> TensorDictBase:
         model = self.world_model
@@ -272,37 +285,21 @@ class BayesianModelEnv(ModelBasedEnvBase):
                 f"{tuple(action.shape[:-1])}: a batch-free env takes one action per observation."
             )
         member = None
-        if self.sampling == "ts_inf":
+        if self.propagation == "ts_inf":
             member = tensordict.get(MEMBER_KEY, None)
             if member is None:  # a rollout that starts without a reset (a planner's)
                 member = self._draw_members(batch)
-        with model.drawing_from(self._held_draw if self.sampling == "ts_inf" else self._draw_pool):
+        with model.drawing_from(self._held_draw if self.propagation == "ts_inf" else self._draw_pool):
             pred = self._predict(observation, action)
-        if self.sampling in ("ts1", "ts_inf"):
-            loc, var = pred.get(model.prediction_keys["loc"]), pred.get(model.prediction_keys["var"])
-            if member is None:
-                member = torch.randint(loc.shape[-2], batch, generator=self._generator, device=self.device)
-            pick = member.view(*batch, 1, 1).expand(*batch, 1, loc.shape[-1])
-            loc, std = loc.gather(-2, pick).squeeze(-2), var.gather(-2, pick).squeeze(-2).sqrt()
-            noise = torch.randn(loc.shape, generator=self._generator, device=self.device, dtype=loc.dtype)
-            next_observation = loc + std * noise
-        elif self.sampling == "mean":
-            if model.closed_form_moments:
-                next_observation = model.predict_moments(observation, action).loc
-            else:  # the moments' mean alone: no covariance to form
-                next_observation = pred.get(model.prediction_keys["loc"]).mean(-2)
-        elif self.moments_covariance == "diagonal":
-            moments = self._moments(pred, observation, action)
-            std = (moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) + moments.aleatoric_var).clamp_min(0).sqrt()
-            noise = torch.randn(moments.loc.shape, generator=self._generator, device=self.device, dtype=std.dtype)
-            next_observation = moments.loc + std * noise
-        else:
-            moments = self._moments(pred, observation, action)
-            cov = moments.cov
-            eye = torch.eye(cov.shape[-1], device=cov.device, dtype=cov.dtype)
-            chol, _ = torch.linalg.cholesky_ex(cov + 1e-8 * cov.diagonal(dim1=-2, dim2=-1).mean(-1)[..., None, None] * eye)
-            noise = torch.randn(moments.loc.shape, generator=self._generator, device=self.device, dtype=cov.dtype)
-            next_observation = moments.loc + (chol @ noise.unsqueeze(-1)).squeeze(-1)
+        # Without closed-form moments the engine matches those of the Gaussians this step already
+        # drew: the utility then reads the same draw the next state comes from, and the model runs
+        # once per step, not twice.
+        closed_form = model.closed_form_moments and self.propagation in ("mean", "moments")
+        next_observation = propagate(
+            self.propagation, pred.get(model.prediction_keys["loc"]), pred.get(model.prediction_keys["var"]),
+            moments=model.predict_moments(observation, action) if closed_form else None, member=member,
+            covariance=self.moments_covariance, generator=self._generator,
+        )
         if self.reward_fn is None:
             reward = torch.zeros(*batch, 1, device=self.device, dtype=next_observation.dtype)
         else:
@@ -316,6 +313,6 @@ class BayesianModelEnv(ModelBasedEnvBase):
         if self.keep_predictions:
             prefix = model.out_keys[0][:-1]
             out[prefix] = pred.get(prefix).select(*(k[-1] for k in model.out_keys))
-        if self.sampling == "ts_inf":
+        if self.propagation == "ts_inf":
             out[MEMBER_KEY] = member
         return out

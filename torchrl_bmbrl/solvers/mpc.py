@@ -13,7 +13,8 @@ update.
 The imagined return follows PETS (Chua et al. 2018) in how a candidate's state is propagated:
 ``"ts1"`` (a new member/posterior sample per step), ``"ts_inf"`` (one per particle for the
 whole horizon), ``"mean"`` (the predictive mean) or ``"moments"`` (a draw from the
-moment-matched Gaussian). The reward is the task's ``reward(s, a, s')`` minus
+moment-matched Gaussian), drawn by the propagation engine the imagined env uses too
+(:func:`~torchrl_bmbrl.models.propagation.propagate`, the members followed by their means). The reward is the task's ``reward(s, a, s')`` minus
 ``penalty × u``: ``u`` the model's epistemic std at each particle's input (:func:`epistemic_std`,
 MOPO's; every member predicts every particle) or, cheaper, the spread of each candidate's TS∞
 particles (:func:`particle_spread`; no prediction beyond the particles' own).
@@ -36,14 +37,14 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_bmbrl.configs.checks import bad
 from torchrl_bmbrl.configs.schema import (
     PLANNERS,
-    PROPAGATIONS,
     TERMINAL_VALUES,
     UNCERTAINTIES,
     PolicyConfig,
     check_mpc_backend,
     check_mpc_options,
 )
-from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
+from torchrl_bmbrl.models.base import BayesianWorldModel, PredictiveMoments
+from torchrl_bmbrl.models.propagation import assign_members, check_propagation, propagate
 from torchrl_bmbrl.seeding import generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 from torchrl_bmbrl.solvers.offline import OfflineSolver, iql_actor, iql_value
@@ -126,9 +127,11 @@ def imagined_returns(
         reward_fn: ``reward_fn(s, a, s') -> [R]``.
 
     Keyword Args:
-        propagation: ``"ts1"``, ``"ts_inf"``, ``"mean"`` or ``"moments"`` (module docstring).
-            The trajectory-sampling modes follow their member's mean: the reward is a function
-            of the state, and the aleatoric noise would only add variance to the ranking.
+        propagation: ``"ts1"``, ``"ts_inf"``, ``"mean"`` or ``"moments"``: the engine's
+            (:func:`~torchrl_bmbrl.models.propagation.propagate`), the imagined env's too. The
+            trajectory-sampling modes follow their member's mean (``member_noise=False``): the
+            reward is a function of the state, and the aleatoric noise would only add variance
+            to the ranking.
         penalty: ``λ``: each step's reward is ``reward_fn(s, a, s') − λ·u``.
         uncertainty: ``u``: ``"members"``, the epistemic std at the step's input
             (:func:`epistemic_std`; every member predicts every row), or ``"particles"``, the
@@ -162,8 +165,7 @@ def imagined_returns(
         ...                  value_fn=lambda s: torch.full((s.shape[0],), 16.0))  # 1 + .5 + .25 + .125 + .5^4 · 16
         tensor([2.8750, 2.8750, 2.8750])
     """
-    if propagation not in PROPAGATIONS:
-        raise ValueError(f"propagation={propagation!r}: expected one of {PROPAGATIONS}.")
+    check_propagation(propagation)
     if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty={uncertainty!r}: expected one of {UNCERTAINTIES}.")
     spread = penalty and uncertainty != "members"
@@ -181,13 +183,13 @@ def imagined_returns(
         raise ValueError(f"actions on {given.device} ({given.dtype}) with an actor: expected the model's "
                          f"{device} ({model.dtype}), where the actor's actions are written.")
     total = torch.zeros(rows, device=device, dtype=model.dtype)
-    index = torch.arange(rows, device=device)
     member = None
     if propagation == "ts_inf":
         pool = model.held_draw(generator=generator)
         member, order = assign_members(rows, model.num_samples, particles=particles, generator=generator, device=device)
         n, k = model.num_samples, -(-rows // model.num_samples)
         groups = torch.cat([order, order[: k * n - rows]]).view(k, n).T  # [N, k]: member i's rows (padded)
+        own = torch.zeros(rows, dtype=torch.long, device=device)  # the engine's index into each row's own member
     else:
         pool = model.draw_pool(horizon, generator=generator)
     closed_form = model.closed_form_moments and propagation in ("mean", "moments") and utility is None
@@ -200,8 +202,9 @@ def imagined_returns(
             if propagation == "ts_inf" and (not penalty or spread) and utility is None:
                 # Each member predicts for its own particles only (MOPO's penalty needs them all).
                 grouped = model.predict_members(state[groups], action[groups]).loc  # [N, k, D]
-                next_state = torch.empty_like(state)
-                next_state[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
+                loc = torch.empty_like(state)
+                loc[order] = grouped.transpose(0, 1).reshape(-1, state.shape[-1])[:rows]
+                next_state = propagate("ts_inf", loc.unsqueeze(-2), member=own, member_noise=False)
                 reward = torch.as_tensor(reward_fn(state, action, next_state), device=device).reshape(rows)
                 total += reward if weight == 1.0 else weight * reward
                 if spread:
@@ -210,30 +213,19 @@ def imagined_returns(
                     total -= penalty * u if weight == 1.0 else weight * penalty * u
                 state = next_state
                 continue
+            loc = var = moments = None
             if closed_form:
                 moments = model.predict_moments(state, action)
             elif utility is not None:
                 prediction = model(TensorDict({model.observation_key: state, model.action_key: action}, [rows]))
                 with without_finite_checks():
                     value = utility(prediction).get(utility.out_keys[0]).reshape(rows)
-                prediction = GaussianPrediction(loc=prediction.get(model.prediction_keys["loc"]),
-                                                var=prediction.get(model.prediction_keys["var"]), batch_size=[rows])
-                loc, moments = prediction.loc, None
+                loc, var = prediction.get(model.prediction_keys["loc"]), prediction.get(model.prediction_keys["var"])
             else:
                 prediction = model.predict(state, action)
-                loc, moments = prediction.loc, None  # [R, N, D]
-            if propagation in ("ts1", "ts_inf"):
-                if propagation == "ts1":
-                    member = torch.randint(loc.shape[-2], (rows,), generator=generator, device=device)
-                next_state = loc[index, member]
-            elif propagation == "mean":
-                next_state = moments.loc if closed_form else loc.mean(-2)
-            else:
-                if moments is None:
-                    moments = PredictiveMoments.from_samples(loc, prediction.var)
-                std = (moments.epistemic_cov.diagonal(dim1=-2, dim2=-1) + moments.aleatoric_var).clamp_min(0).sqrt()
-                noise = torch.randn(std.shape, generator=generator, device=device, dtype=std.dtype)
-                next_state = moments.loc + std * noise
+                loc, var = prediction.loc, prediction.var  # [R, N, D]
+            next_state = propagate(propagation, loc, var, moments=moments, member=member, member_noise=False,
+                                   generator=generator)
             if utility is not None:
                 reward = value
             else:
@@ -246,29 +238,6 @@ def imagined_returns(
     if value_fn is not None:
         total += discount**horizon * torch.as_tensor(value_fn(state), device=device, dtype=total.dtype).reshape(rows)
     return total
-
-
-def assign_members(rows: int, n: int, *, particles: int = 1, generator: torch.Generator | None = None,
-                   device=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """TS∞'s member of each of ``rows`` particles, rows laid out as ``[..., particles]``.
-
-    With ``particles`` a multiple of ``N``, every candidate's particles cover every member
-    equally (stratified: its return is then the ensemble's average, not one member's, so the
-    planner cannot select candidates for the member that happens to favour them); otherwise a
-    random balanced assignment (each member gets ``rows / N`` particles, give or take one).
-
-    Returns:
-        ``(member [rows], order [rows])``: ``order[j]`` is the particle at position ``j`` of the
-        members' interleaved layout, whose member is ``j % N``.
-    """
-    if particles % n == 0 and rows % particles == 0:
-        member = torch.arange(rows, device=device) % n
-        order = torch.argsort(member, stable=True).view(n, -1).T.reshape(-1)
-        return member, order
-    order = torch.randperm(rows, generator=generator, device=device)
-    member = torch.empty(rows, dtype=torch.long, device=device)
-    member[order] = torch.arange(rows, device=device) % n
-    return member, order
 
 
 def colored_noise(shape: tuple[int, ...], beta: float, *, generator: torch.Generator | None = None,
@@ -572,7 +541,7 @@ def torchrl_planner(
         raise ValueError(f"planner={planner!r}: expected one of {PLANNERS}.")
     start = torch.zeros(1, model.observation_dim)  # never used: a planner's rollouts start from its input
     env = BayesianModelEnv(model, start, action_low=action_low, action_high=action_high, batch_size=None,
-                           sampling=propagation, reward_fn=reward_fn, device=model.device, seed=seed,
+                           propagation=propagation, reward_fn=reward_fn, device=model.device, seed=seed,
                            keep_predictions=penalty > 0)
     if penalty > 0:
         env = TransformedEnv(env, UncertaintyPenalty(penalty))

@@ -37,10 +37,11 @@ from torchrl.envs import Compose, ObservationNorm, StepCounter, TransformedEnv
 
 from torchrl_bmbrl.agents.sac import SACAgent, SACConfig, make_sac
 from torchrl_bmbrl.configs.checks import Checked, check_choice, check_non_negative, check_positive
-from torchrl_bmbrl.envs.bayesian_model_env import SAMPLINGS, BayesianModelEnv
+from torchrl_bmbrl.envs.bayesian_model_env import BayesianModelEnv
 from torchrl_bmbrl.envs.real import action_bounds
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.precision import PRECISIONS
+from torchrl_bmbrl.models.propagation import COVARIANCES, PROPAGATIONS
 from torchrl_bmbrl.trainers.sac import UPDATE_SCHEDULES, train_policy_in_env
 from torchrl_bmbrl.utilities import UncertaintyPenalty, UtilityReward
 
@@ -61,7 +62,7 @@ class PolicyConfig(Checked):
         >>> PolicyConfig(sampling="ts2")
         Traceback (most recent call last):
             ...
-        ValueError: sampling='ts2': expected one of ('ts1', 'ts_inf', 'moments', 'mean').
+        ValueError: sampling='ts2': expected one of ('ts1', 'ts_inf', 'mean', 'moments').
     """
 
     episodes: int = 47  # + 3 random warm-up episodes: the authors' 50, the first 3 random
@@ -82,6 +83,8 @@ class PolicyConfig(Checked):
     reset_replay: bool = True
     # SAC reads states standardised with the world model's input normaliser.
     normalize_observations: bool = True
+    # The imagined env's propagation (the one engine the planner's ``mpc.propagation`` uses too,
+    # torchrl_bmbrl.models.propagation); the key keeps its old name, which run dirs' configs hold.
     sampling: str = "ts1"
     # sampling="moments": the authors' diagonal predictive, or "full" epistemic covariance.
     moments_covariance: str = "diagonal"
@@ -101,8 +104,8 @@ class PolicyConfig(Checked):
         check_non_negative(self, "episodes", "warmup_episodes", "updates_per_step", "reactive_updates")
         check_choice(self, "update_schedule", UPDATE_SCHEDULES)
         check_choice(self, "start_states", START_STATES)
-        check_choice(self, "sampling", SAMPLINGS)
-        check_choice(self, "moments_covariance", ("diagonal", "full"))
+        check_choice(self, "sampling", PROPAGATIONS)
+        check_choice(self, "moments_covariance", COVARIANCES)
         check_choice(self, "precision", PRECISIONS)
 
 
@@ -199,7 +202,7 @@ def make_imagined_env(
     low, high = action_bounds(action_spec)
     env = BayesianModelEnv(
         model, start_states, action_low=low, action_high=high, batch_size=cfg.num_actors,
-        sampling=cfg.sampling, moments_covariance=cfg.moments_covariance, reward_fn=reward_fn, device=device, seed=seed,
+        propagation=cfg.sampling, moments_covariance=cfg.moments_covariance, reward_fn=reward_fn, device=device, seed=seed,
         precision=cfg.precision, compile=cfg.compile, cudagraphs=cfg.cudagraphs,
     )
     transforms = [StepCounter(cfg.horizon)]

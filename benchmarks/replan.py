@@ -236,7 +236,7 @@ def main() -> None:
     spec = Bounded(-torch.ones(ACT, device=device), torch.ones(ACT, device=device), shape=(ACT,), device=device)
 
     def imagined_env(precision):
-        env = BayesianModelEnv(model, obs, batch_size=args.actors, sampling="ts1", device=device, seed=0, precision=precision)
+        env = BayesianModelEnv(model, obs, batch_size=args.actors, propagation="ts1", device=device, seed=0, precision=precision)
         return TransformedEnv(env, Compose(StepCounter(50), UtilityReward(make_utility("jrd", decay=0.1))))
 
     def imagination(precision):

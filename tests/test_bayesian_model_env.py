@@ -55,7 +55,7 @@ def fitted(kind, obs_dim=3, act_dim=2):
 @pytest.mark.parametrize("kind", ["ensemble", "dropout", "laplace-mc", "laplace-linearized"])
 def test_specs_pass_for_every_model_type(kind, sampling):
     model, obs = fitted(kind)
-    env = BayesianModelEnv(model, obs, batch_size=6, sampling=sampling, seed=0)
+    env = BayesianModelEnv(model, obs, batch_size=6, propagation=sampling, seed=0)
     check_env_specs(env)
     rollout = env.rollout(4)
     assert rollout["next", "observation"].shape == (6, 4, 3)
@@ -72,7 +72,7 @@ def test_specs_pass_for_every_model_type(kind, sampling):
 @pytest.mark.parametrize("sampling", ["ts1", "moments"])
 def test_known_dynamics_model_reproduces_true_rollouts(sampling):
     pool = torch.randn(10, 3)
-    env = TransformedEnv(BayesianModelEnv(KnownDynamics(3), pool, batch_size=5, sampling=sampling, seed=1), StepCounter(4))
+    env = TransformedEnv(BayesianModelEnv(KnownDynamics(3), pool, batch_size=5, propagation=sampling, seed=1), StepCounter(4))
     actions = torch.rand(5, 8, 3) * 2 - 1
 
     step = iter(range(8))
@@ -120,8 +120,8 @@ def test_same_seed_same_rollout_and_bad_arguments():
     torch.manual_seed(0)
     rb = b.rollout(3)
     assert torch.equal(ra["next", "observation"], rb["next", "observation"])
-    with pytest.raises(ValueError, match="sampling='median'"):
-        BayesianModelEnv(model, obs, sampling="median")
+    with pytest.raises(ValueError, match="propagation='median'"):
+        BayesianModelEnv(model, obs, propagation="median")
     with pytest.raises(ValueError, match="start_states of shape"):
         BayesianModelEnv(model, torch.randn(5, 4))
     with pytest.raises(ValueError, match="batch_size=0"):
@@ -132,7 +132,7 @@ def test_same_seed_same_rollout_and_bad_arguments():
 @pytest.mark.parametrize("kind", ["ensemble", "laplace-mc"])
 def test_moments_step_draws_once_and_samples_around_its_own_predictions(kind, covariance):
     model, obs = fitted(kind)
-    env = BayesianModelEnv(model, obs, batch_size=16, sampling="moments", moments_covariance=covariance, seed=0)
+    env = BayesianModelEnv(model, obs, batch_size=16, propagation="moments", moments_covariance=covariance, seed=0)
     calls = []
     original = model._sample_normalized
     model._sample_normalized = lambda x: calls.append(1) or original(x)
@@ -163,8 +163,8 @@ def test_laplace_steps_draw_their_posterior_samples_from_the_env_generator():
     not on the global RNG; reseeding drops the draws not taken yet; every step's samples are
     fresh; a pool of one draws at every step."""
     model, obs = fitted("laplace-mc")
-    a = BayesianModelEnv(model, obs, batch_size=4, sampling="moments", seed=3)
-    b = BayesianModelEnv(model, obs, batch_size=4, sampling="moments", seed=3)
+    a = BayesianModelEnv(model, obs, batch_size=4, propagation="moments", seed=3)
+    b = BayesianModelEnv(model, obs, batch_size=4, propagation="moments", seed=3)
     action = torch.rand(4, a.action_spec.shape[-1]) * 2 - 1
 
     def rollout(env, steps):  # fixed actions: spec.rand() would draw from the global RNG
@@ -180,7 +180,7 @@ def test_laplace_steps_draw_their_posterior_samples_from_the_env_generator():
     rollout(a, 3)  # leaves draws in a's pool
     a.set_seed(3)
     assert torch.equal(rollout(a, 20)["next", "observation"], ra["next", "observation"])
-    single = BayesianModelEnv(model, obs, batch_size=4, sampling="moments", seed=3, draw_pool_size=1)
+    single = BayesianModelEnv(model, obs, batch_size=4, propagation="moments", seed=3, draw_pool_size=1)
     rs = rollout(single, 3)["next", "prediction", "delta_loc"]
     assert not torch.equal(rs[:, 1], rs[:, 2])
     with pytest.raises(ValueError, match="draw_pool_size=0"):

@@ -556,7 +556,7 @@ class FixedGaussians(BayesianWorldModel):
 
 def test_ts1_step_samples_the_chosen_members_gaussian():
     model = FixedGaussians()
-    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="ts1", seed=0)
+    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, propagation="ts1", seed=0)
     nxt = env.rand_step(env.reset())["next", "observation"]
     member = (nxt[:, 0] / 100).round().long() + 1
     assert torch.equal(member, (nxt[:, 1] / 100).round().long() + 1)  # one member for all dims
@@ -569,7 +569,7 @@ def test_ts1_step_samples_the_chosen_members_gaussian():
 
 def test_moments_step_samples_the_moment_matched_gaussian():
     model = FixedGaussians()
-    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="moments", seed=0)
+    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, propagation="moments", seed=0)
     nxt = env.rand_step(env.reset())["next", "observation"]
     # Moments of the members: mean 0, variance = Var(locs) over N − 1 (the authors' var(dim=0))
     # + mean(stds²).
@@ -581,7 +581,7 @@ def test_moments_step_samples_the_moment_matched_gaussian():
     assert 0.25 < between < 0.4
     # The members move both dims together: diagonal (authors') ignores that, "full" keeps it.
     assert abs(torch.corrcoef(nxt.T)[0, 1].item()) < 0.03
-    full = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, sampling="moments", moments_covariance="full", seed=0)
+    full = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=30000, propagation="moments", moments_covariance="full", seed=0)
     nxt = full.rand_step(full.reset())["next", "observation"]
     assert torch.corrcoef(nxt.T)[0, 1].item() > 0.99
     assert nxt.var(0).numpy() == pytest.approx([expected_var.item()] * 2, rel=0.03)
@@ -613,7 +613,7 @@ def test_an_entropy_methods_task_policies_imagine_with_the_moment_matched_predic
     original = BayesianModelEnv.__init__
 
     def recording(self, *args, **kwargs):
-        built.append(kwargs["sampling"])
+        built.append(kwargs["propagation"])
         original(self, *args, **kwargs)
 
     monkeypatch.setattr(BayesianModelEnv, "__init__", recording)
@@ -642,11 +642,11 @@ def test_refits_at_the_warmup_end_then_at_every_multiple_of_replan_every(tmp_pat
 # Options beyond the authors' (issue 20's stall study) ----------------------------------------------
 def test_mean_sampling_steps_to_the_predictive_mean_without_noise():
     model = FixedGaussians()
-    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=64, sampling="mean", seed=0)
+    env = BayesianModelEnv(model, torch.zeros(1, 2), batch_size=64, propagation="mean", seed=0)
     nxt = env.rand_step(env.reset())["next", "observation"]
     torch.testing.assert_close(nxt, model.locs.mean().expand_as(nxt))
-    with pytest.raises(ValueError, match="sampling='median'"):
-        BayesianModelEnv(model, torch.zeros(1, 2), sampling="median")
+    with pytest.raises(ValueError, match="propagation='median'"):
+        BayesianModelEnv(model, torch.zeros(1, 2), propagation="median")
 
 
 def test_squash_settings_and_the_stochastic_deployment_reach_the_library():

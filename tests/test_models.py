@@ -403,6 +403,6 @@ def test_the_planner_and_the_imagined_env_show_their_settings():
     model = DeepEnsemble(3, 1, num_members=2, hidden_sizes=(4,))
     policy = MPCPolicy(model, lambda s, a, s2: s2.sum(-1), horizon=5, candidates=8, elites=2, iterations=1, particles=2)
     assert "horizon=5, candidates=8, iterations=1, elites=2, propagation='ts_inf', particles=2" in repr(policy).splitlines()[1]
-    env = BayesianModelEnv(model, torch.zeros(4, 3), batch_size=4, sampling="mean")
-    assert repr(env).splitlines()[1].strip() == "sampling='mean', batch_size=(4,), keep_predictions=True, precision='fp32'"
+    env = BayesianModelEnv(model, torch.zeros(4, 3), batch_size=4, propagation="mean")
+    assert repr(env).splitlines()[1].strip() == "propagation='mean', batch_size=(4,), keep_predictions=True, precision='fp32'"
     assert "batch_size=None" in repr(BayesianModelEnv(model, torch.zeros(4, 3), batch_size=None))

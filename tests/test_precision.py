@@ -76,7 +76,7 @@ def test_bf16_imagined_step_stays_close_to_fp32_and_in_the_model_dtype(kind, sam
     model, obs = fitted(kind)
     out = {}
     for precision in ("fp32", "bf16"):
-        env = BayesianModelEnv(model, obs, batch_size=32, sampling=sampling, seed=0, precision=precision)
+        env = BayesianModelEnv(model, obs, batch_size=32, propagation=sampling, seed=0, precision=precision)
         torch.manual_seed(0)
         td = env.reset()
         td["action"] = env.action_spec.rand()
@@ -93,7 +93,7 @@ def test_compiled_imagined_step_matches_eager():
     model, obs = fitted("ensemble")
     rollouts = []
     for compile_ in (False, True):
-        env = BayesianModelEnv(model, obs, batch_size=8, sampling="ts1", seed=0, compile=compile_)
+        env = BayesianModelEnv(model, obs, batch_size=8, propagation="ts1", seed=0, compile=compile_)
         torch.manual_seed(0)
         rollouts.append(env.rollout(3))
     eager, compiled = rollouts

@@ -144,7 +144,7 @@ class BayesianModelEnv(ModelBasedEnvBase):
             warnings.warn("BayesianModelEnv(sampling=...) is now propagation=..., the planner's name for the same "
                           "engine; the old keyword will be removed.", FutureWarning, stacklevel=3)
             propagation = sampling
-        check_propagation(propagation, covariance=moments_covariance)
+        check_propagation(propagation, name="propagation" if sampling is None else "sampling", covariance=moments_covariance)
         if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer, or None for a batch-free env.")
         self.precision = check_precision(precision)

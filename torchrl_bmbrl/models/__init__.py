@@ -1,4 +1,5 @@
-"""Bayesian world models: ``(s, a) ↦`` N Gaussians over the next state."""
+"""Bayesian world models: ``(s, a) ↦`` N Gaussians over the next state; and the one engine that
+propagates imagined states through them (:func:`~torchrl_bmbrl.models.propagation.propagate`)."""
 
 from torchrl_bmbrl.models.base import BayesianWorldModel, GaussianPrediction, PredictiveMoments
 from torchrl_bmbrl.models.dropout import MCDropout
@@ -6,6 +7,7 @@ from torchrl_bmbrl.models.ensemble import DeepEnsemble
 from torchrl_bmbrl.models.laplace import SubnetLaplace
 from torchrl_bmbrl.models.networks import EnsembleLinear, GaussianMLP
 from torchrl_bmbrl.models.normalizer import Normalizer
+from torchrl_bmbrl.models.propagation import PROPAGATIONS, propagate
 
 __all__ = [
     "BayesianWorldModel",
@@ -15,6 +17,8 @@ __all__ = [
     "GaussianPrediction",
     "MCDropout",
     "Normalizer",
+    "PROPAGATIONS",
     "PredictiveMoments",
     "SubnetLaplace",
+    "propagate",
 ]

@@ -1,8 +1,9 @@
 """Time per real step of the MPC solver against the plain-PyTorch CEM reference and TorchRL's planner.
 
 Run: ``python benchmarks/mpc.py [--transitions 2000] [--calls 3] [--candidates 300 --horizon 20
---iterations 5 --elites 30] [--particles 8 [--penalty 1 --uncertainty particles]] [--members 8 --hidden 128 128]
-[--device cpu]`` (the CPU presets' solver: ``--candidates 500 --elites 50 --iterations 3 --particles 8``)
+--iterations 5 --elites 30] [--particles 8 [--penalty 1 --uncertainty particles]] [--value --prior 24 --value-horizons 20 10 5]
+[--members 8 --hidden 128 128] [--device cpu]`` (the CPU presets' solver: ``--candidates 500 --elites 50
+--iterations 3 --particles 8 --penalty 1``)
 
 On one HalfCheetah model (an ensemble fitted briefly on random transitions: the timing does not
 depend on its quality) and one real state, times a planning call (one real step) of
@@ -15,6 +16,9 @@ depend on its quality) and one real state, times a planning call (one real step)
   member predicts every candidate, as the reference);
 - TorchRL's :class:`~torchrl.modules.CEMPlanner` over the batch-free
   :class:`~torchrl_bmbrl.envs.BayesianModelEnv` (``torchrl_planner``, ``ts_inf``);
+- with ``--value``, the particles' (and penalty's) planner with a terminal value and ``--prior``
+  policy-prior candidates (``terminal_value: offline``: IQL's value and actor, here after a few
+  updates, since the timing does not depend on their quality), at each of ``--value-horizons``;
 
 interleaved over ``--calls`` rounds, and prints each median and its ratio to the reference
 (issue 31's target for the MPC solver: 1.3 or less).
@@ -33,7 +37,7 @@ from tensordict import TensorDict
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.models import DeepEnsemble
-from torchrl_bmbrl.solvers import MPCPolicy, torchrl_planner
+from torchrl_bmbrl.solvers import MPCPolicy, OfflineSolver, iql_actor, iql_value, torchrl_planner
 
 
 def main() -> None:
@@ -47,6 +51,9 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=1, help="TS-inf particles per candidate (a second MPCPolicy row)")
     parser.add_argument("--penalty", type=float, default=0.0, help="a third MPCPolicy row with the particles and this penalty")
     parser.add_argument("--uncertainty", default="particles", help="the penalty's measure (members, particles, reward)")
+    parser.add_argument("--value", action="store_true", help="rows with IQL's terminal value and policy prior")
+    parser.add_argument("--prior", type=int, default=24, help="policy-prior candidates of the --value rows")
+    parser.add_argument("--value-horizons", type=int, nargs="+", default=[20, 10, 5], help="the --value rows' horizons")
     parser.add_argument("--members", type=int, default=8)
     parser.add_argument("--hidden", type=int, nargs="+", default=[128, 128])
     parser.add_argument("--threads", type=int, default=1)
@@ -70,12 +77,22 @@ def main() -> None:
     penalised = MPCPolicy(model, task.reward, horizon=args.horizon, propagation="ts_inf", particles=args.particles, **sizes,
                           penalty=args.penalty, uncertainty=args.uncertainty,
                           generator=torch.Generator(device=args.device).manual_seed(0)) if args.penalty else None
+    valued = {}
+    if args.value:
+        agent = OfflineSolver(updates=5).fit(task, data=data, action_spec=env.action_spec, seed=0, device=args.device)
+        for h in args.value_horizons:
+            valued[h] = MPCPolicy(model, task.reward, horizon=h, propagation="ts_inf", particles=args.particles, **sizes,
+                                  penalty=args.penalty, uncertainty=args.uncertainty, discount=agent.gamma,
+                                  value_fn=iql_value(agent), prior_candidates=args.prior,
+                                  actor=iql_actor(agent, generator=torch.Generator(device=args.device).manual_seed(1)),
+                                  generator=torch.Generator(device=args.device).manual_seed(0))
     planner = torchrl_planner(model, task.reward, horizon=args.horizon, propagation="ts_inf", seed=0, **sizes)
     calls = {
         "references.cem.plan": lambda: cem.plan(model, state, task.reward, warm, **sizes),
         "MPCPolicy ts_inf": lambda: fast["ts_inf"].plan(state),
         **({f"MPCPolicy ts_inf, {args.particles} particles": lambda: particles.plan(state)} if args.particles > 1 else {}),
         **({f"  + penalty ({args.uncertainty})": lambda: penalised.plan(state)} if args.penalty else {}),
+        **{f"  + value, {args.prior} prior, h={h}": (lambda p=p: p.plan(state)) for h, p in valued.items()},
         "MPCPolicy ts1": lambda: fast["ts1"].plan(state),
         "TorchRL CEMPlanner ts_inf": lambda: planner(TensorDict({"observation": state[0]}, device=args.device)),
     }
@@ -94,7 +111,7 @@ def main() -> None:
           f"{args.members} x {args.hidden} ensemble, {args.threads} thread(s), {args.device}")
     for name, values in times.items():
         median = statistics.median(values)
-        print(f"{name:28s} {median * 1e3:9.1f} ms   x{median / base:.2f} of the reference")
+        print(f"{name:34s} {median * 1e3:9.1f} ms   x{median / base:.2f} of the reference")
 
 
 if __name__ == "__main__":

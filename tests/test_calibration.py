@@ -114,6 +114,7 @@ def result(recipe, data_dir, tmp_path_factory):
     return run_calibration(cfg)
 
 
+@pytest.mark.slow  # a calibration of every model
 def test_csv_has_one_row_per_model_and_utility_with_ause_in_range(result):
     with open(result.csv_path) as handle:
         rows = list(csv.DictReader(handle))

@@ -143,6 +143,7 @@ def _sections(node: DictConfig, prefix: str = ""):
 
 
 @pytest.mark.parametrize("scale", ["paper", "cpu"])
+@pytest.mark.slow  # every recipe at a scale
 def test_a_recipe_names_the_full_key_of_a_bad_field(scale):
     cfg = load_config("LapMCEnt", [f"scale={scale}"])
     for path, cls in _sections(cfg):

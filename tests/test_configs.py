@@ -52,6 +52,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
         ("quickstart", ["evaluation.min_updates=0"], "evaluation.min_updates"),
     ],
 )
+@pytest.mark.slow  # a recipe composed per case
 def test_each_group_rejects_unknown_keys_wrong_types_and_bad_values_naming_the_key(recipe, overrides, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         load_config(recipe, overrides)

@@ -66,6 +66,7 @@ def test_exploration_log_writes_coverage_per_save(tmp_path):
     assert rows[2].split(",")[2] == str(expected["cells"])
 
 
+@pytest.mark.slow  # explores every method
 def test_cpu_scale_resizes_every_method_alike_and_keeps_its_settings():
     sizes = set()
     for method in ("LapMCEnt", "LapMCRenyi", "MCDropEnt", "MCDropRenyi", "MAX", "EnsEnt", "PERX", "LapLinEnt"):
@@ -103,6 +104,7 @@ def test_laplinent_utility_is_the_closed_form_entropy_of_the_linearised_covarian
     torch.testing.assert_close(td["utility"].squeeze(-1).double(), expected, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow  # two methods explored and scored
 def test_quickstart_runs_active_and_random_side_by_side_at_a_tiny_size(tmp_path, capsys):
     from torchrl_bmbrl.cli import main
 

@@ -3,6 +3,8 @@
 import importlib.util
 import pathlib
 
+import pytest
+
 EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "custom_trainer.py"
 
 
@@ -51,6 +53,7 @@ def test_panda_scene_example_renders(monkeypatch):
     plt.close("all")
 
 
+@pytest.mark.slow  # a whole example; the docs build runs it too
 def test_the_library_first_example_runs_from_data_to_an_exploring_loop(monkeypatch):
     """docs/library.md's code (the gallery's ``plot_library_first.py``) on an env the library
     does not ship: the model is more uncertain off the data, MPC beats random actions, and the

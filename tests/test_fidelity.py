@@ -257,6 +257,7 @@ EXPECTED = {
 
 
 @pytest.mark.parametrize("recipe", sorted(EXPECTED))
+@pytest.mark.slow  # every recipe resolved and built at the paper scale
 def test_each_recipe_resolves_to_the_authors_settings(capsys, recipe):
     for prefix in ("", "Panda_"):
         cfg = resolved(capsys, recipe, *(["env=panda"] if prefix else []))
@@ -434,6 +435,7 @@ def test_the_variance_head_predicts_with_the_log_noise_offset_inside_its_bound()
     assert plain.net.logvar_offset.item() == 0.0
 
 
+@pytest.mark.slow  # a run and its evaluation
 def test_the_evaluation_model_starts_from_the_explorations_last_carried_hyperparameters(tmp_path, monkeypatch):
     cfg = tiny(tmp_path, kind="laplace", steps=40)
     ExplorationRun(cfg).run()

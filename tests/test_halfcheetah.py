@@ -141,8 +141,14 @@ def test_the_recipes_run_the_authors_layout_and_refuse_mismatched_tasks():
         load_config("LapMCEnt", ["env=HalfCheetah-v5"])
 
 
-@pytest.mark.parametrize("env", ["halfcheetah", "halfcheetah_v5"])
-@pytest.mark.parametrize("recipe", list_recipes())
+# The default call runs the paper's method and the two baselines on the authors' layout; the slow
+# call every other recipe (the quickstart, which explores two methods and plans both tasks, among
+# them) and gymnasium's layout.
+DEFAULT_RECIPES = ("LapMCEnt", "MAX", "Random")
+
+
+@pytest.mark.parametrize("env", ["halfcheetah", pytest.param("halfcheetah_v5", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("recipe", [r if r in DEFAULT_RECIPES else pytest.param(r, marks=pytest.mark.slow) for r in list_recipes()])
 def test_every_halfcheetah_recipe_runs_on_both_layouts(recipe, env, tmp_path):
     from torchrl_bmbrl.pipelines.commands import evaluate, explore
 
@@ -160,6 +166,7 @@ def test_every_halfcheetah_recipe_runs_on_both_layouts(recipe, env, tmp_path):
     assert math.isfinite(float(rows[0]["return"]))
 
 
+@pytest.mark.slow  # two runs
 def test_a_run_dir_saved_on_the_17d_layout_resumes_under_halfcheetah_v5(tmp_path):
     from torchrl_bmbrl.pipelines.commands import evaluate, explore
     from torchrl_bmbrl.pipelines.exploration import ExplorationRun

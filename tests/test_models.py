@@ -315,7 +315,8 @@ def epistemic_variance(model, s):
     ],
     ids=["ensemble", "dropout", "dropout-torch-init"],
 )
-@pytest.mark.parametrize("seed", [0, 1])
+# Seed 1 in the slow call: the default suite keeps one seed per model.
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_epistemic_variance_grows_in_the_gap_and_outside_the_data(build, outside_factor, seed):
     torch.manual_seed(seed)
     model = build()

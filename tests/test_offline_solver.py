@@ -138,6 +138,7 @@ def test_the_solver_and_its_config_check_the_same_way():
                                  if f.name not in ("kind", "hidden_sizes")}, "updates": 500, "hidden_sizes": [64, 64]}
 
 
+@pytest.mark.slow  # every recipe at every scale
 def test_the_shipped_recipes_resolve_as_before():
     """Every shipped recipe's solver sections list their own kind's fields only: the offline
     kind's fields appear in none of them (``bmbrl config`` is unchanged)."""

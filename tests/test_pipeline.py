@@ -52,6 +52,7 @@ def tiny(tmp_path, *extra, kind="ensemble", steps=40):
         ("evaluation.steps=[100000]", "evaluation.steps"),
     ],
 )
+@pytest.mark.slow  # a recipe composed per case
 def test_config_errors_name_the_key(override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         load_config("quickstart", ["exploration.steps=600", *override.split()])
@@ -101,6 +102,7 @@ def test_every_preset_is_its_methods_ingredients_and_takes_a_device_value(name):
     assert ex.steps == {"SAC_200k": 200_000, "quickstart": 2000}.get(name, 20_000)
 
 
+@pytest.mark.slow  # a run, a kill and a resume
 def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_per_episode(tmp_path):
     torch.manual_seed(0)
     ExplorationRun(tiny(tmp_path, steps=30)).run()
@@ -140,6 +142,7 @@ def test_exploration_resumes_into_the_same_buffer_and_evaluation_writes_one_row_
     assert (tmp_path / "evaluation.csv").read_text().splitlines() == lines
 
 
+@pytest.mark.slow  # two runs
 def test_a_run_dir_saved_by_an_older_schema_resumes(tmp_path):
     # A config.yaml written before the model sections were narrowed (every kind's fields) and
     # before SACConfig's target_entropy / loss_function were recipe keys still resumes; a run that
@@ -209,6 +212,7 @@ def coverage(positions: torch.Tensor) -> float:
 
 
 @pytest.mark.parametrize("planner", ["sac", "mpc"])
+@pytest.mark.slow  # two explorations per planner
 def test_active_exploration_covers_more_of_the_corridor_than_random(tmp_path, planner):
     common = [
         "env=toy-corridor", "evaluation.tasks=[toy-corridor-right]", "exploration.steps=200",

@@ -247,6 +247,7 @@ def test_make_env_on_cuda_with_noise():
 @pytest.mark.skipif(
     importlib.util.find_spec("torchrl_bmbrl.envs.panda") is None, reason="no Panda module"
 )
+@pytest.mark.slow  # a fresh interpreter
 def test_own_gymnasium_ids_are_imported_lazily():
     # A fresh interpreter: in this one another test may already have imported the module.
     code = (
@@ -328,6 +329,7 @@ print(digest(torch.cat([td["action"], td["next", "observation"]], -1)))
 """
 
 
+@pytest.mark.slow  # subprocesses
 def test_make_env_seed_covers_the_episode_and_torch_seed_the_random_actions():
     """Two processes: ``make_env(seed=3)`` with fixed actions gives the same observations
     whatever torch's generator holds; with ``torch.manual_seed(3)`` a random rollout repeats too."""

@@ -58,6 +58,7 @@ def records(run_dir) -> bytes:
     return (pathlib.Path(run_dir) / DATA).read_bytes()
 
 
+@pytest.mark.slow  # about 20 subprocess runs killed at random moments
 def test_sigkill_at_random_moments_loses_nothing_and_resume_leaves_no_gap(tmp_path):
     steps, rng = 600, random.Random(0)
     overrides = [f"run_dir={tmp_path}", f"exploration.steps={steps}", f"evaluation.steps=[{steps}]", *TINY]
@@ -92,6 +93,7 @@ def test_sigkill_at_random_moments_loses_nothing_and_resume_leaves_no_gap(tmp_pa
     assert len(load_buffer(tmp_path)) == steps
 
 
+@pytest.mark.slow  # two runs
 def test_same_seed_same_buffer_on_cpu(tmp_path):
     ExplorationRun(config(tmp_path / "a")).run()
     ExplorationRun(config(tmp_path / "b")).run()
@@ -311,6 +313,7 @@ sys.exit(main(["explore", "quickstart", *sys.argv[1:]]))
 """ % str(TESTS)
 
 
+@pytest.mark.slow  # two CLI subprocesses
 def test_a_second_process_on_the_run_dir_exits_2_naming_the_holder(tmp_path):
     run_dir, gate = tmp_path / "run", tmp_path / "gate"
     overrides = [f"run_dir={run_dir}", "exploration.steps=30", "evaluation.steps=[30]", *TINY, "env=toy-gated", "evaluation.tasks=[]",
@@ -577,6 +580,7 @@ FULL_DISK_SITES = [  # (file, command, writes of it that succeed first), in the 
 ]
 
 
+@pytest.mark.slow  # a run per write site
 def test_a_full_disk_at_each_write_site_is_one_clear_error_and_the_rerun_resumes(tmp_path, monkeypatch, capsys):
     from torchrl_bmbrl.pipelines.commands import evaluate, explore
 

@@ -39,7 +39,9 @@ def test_toy_env_specs():
     assert env.batch_size == (64,)
 
 
-@pytest.mark.parametrize("variant, precision", [("authors", "fp32"), ("torchrl_v2", "fp32"), ("authors", "bf16")])
+# bf16 in the slow call (the slowest of the three on a CPU).
+@pytest.mark.parametrize("variant, precision", [("authors", "fp32"), ("torchrl_v2", "fp32"),
+                                                pytest.param("authors", "bf16", marks=pytest.mark.slow)])
 def test_sac_reaches_known_optimum_in_batched_env(variant, precision):
     env = ToyTargetEnv(batch_size=(64,), gain=GAIN, seed=0)
     agent = _agent(env, precision=precision, **(TORCHRL_V2 if variant == "torchrl_v2" else {}))
@@ -187,6 +189,7 @@ def test_state_dict_round_trip():
     assert clone.num_updates == 3
 
 
+@pytest.mark.slow  # two trainings
 def test_a_trainer_checkpoint_carries_the_optimiser_state():
     # The trainer's state (TorchRL's checkpoint content) holds the agent's Adam moments: loading
     # it into a fresh agent's trainer makes the next update the same.

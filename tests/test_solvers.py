@@ -325,6 +325,7 @@ def test_ensemble_members_on_their_own_inputs_equal_the_full_prediction():
     torch.testing.assert_close(fast.var, full.var)
 
 
+@pytest.mark.slow  # renders the episodes
 def test_evaluation_video_records_each_real_episode_as_a_gif(tmp_path):
     from PIL import Image
 
@@ -382,6 +383,7 @@ def test_the_clip_recorder_keeps_the_frames_of_torchrls_pixel_recorder_rendering
     assert clip.calls == 0 and clip.obs == []
 
 
+@pytest.mark.slow  # every model kind
 def test_ts_inf_on_a_model_that_cannot_hold_its_samples_is_refused_at_load():
     with pytest.raises(ConfigError, match=r"evaluation\.solver\.propagation='ts_inf'.*exploration\.model \(dropout\)"):
         load_config("MCDropEnt", ["evaluation.solver.kind=mpc"])
@@ -411,6 +413,7 @@ def recipe_solver(path: str) -> dict:
 
 
 @pytest.mark.parametrize("env", ["halfcheetah", "panda"])
+@pytest.mark.slow  # every preset resolved
 def test_the_cpu_presets_and_the_quickstart_plan_with_mpc_and_the_paper_keeps_the_authors_sac(env):
     for scale in ("cpu", "cpu20k"):
         cfg = load_config("LapMCEnt", [f"env={env}", f"scale={scale}"])

@@ -252,22 +252,23 @@ def test_the_offline_value_learns_the_chains_slope_and_turns_the_one_step_plan_a
     from torchrl.data import Bounded
 
     from torchrl_bmbrl.envs.tasks import Task
-    from torchrl_bmbrl.solvers.offline import OfflineSolver, iql_value
+    from torchrl_bmbrl.solvers.offline import iql_value
 
     task, spec, data = Task("chain-right", env_id="none", reward_fn=position_reward), Bounded(-1.0, 1.0, shape=(1,)), chain_data()
     options = dict(updates=1000, batch_size=128, hidden_sizes=(32, 32), gamma=0.5, lr=1e-3)
-    value = iql_value(OfflineSolver(**options).fit(task, data=data, action_spec=spec, seed=0))
+    plan = dict(horizon=1, candidates=64, iterations=3, elites=8, propagation="mean")
+    start = TensorDict({"observation": torch.zeros(1)}, [])
+    plain = MPCSolver(**plan).solve(Chain(), task, action_spec=spec, seed=0)
+    solver = MPCSolver(terminal_value="offline", value_options=options, discount=0.5, **plan)
+    valued = solver.solve(Chain(), task, action_spec=spec, seed=0, data=data)
+    # The plan's value is the IQL agent that OfflineSolver.fit trains (fitted once, cached).
+    value = iql_value(solver.value_solver.agent(task, data=data, action_spec=spec, seed=0))
     x = torch.linspace(-3, 3, 7).unsqueeze(-1)
     slope = float((value(x[-1:]) - value(x[:1])) / 6.0)
     # The closed form, 1 / (1 − 0.5) = 2 in the task reward's unit (the network learnt the
     # standardised reward's); 1000 updates leave it a little short (1.6 at 800).
     assert 1.4 < slope < 2.6, slope
-    plan = dict(horizon=1, candidates=64, iterations=3, elites=8, propagation="mean")
-    start = TensorDict({"observation": torch.zeros(1)}, [])
-    plain = MPCSolver(**plan).solve(Chain(), task, action_spec=spec, seed=0)
     # Right is the plan's optimum once 0.5 · slope (γ V's gain per unit push) passes the 0.5 it costs.
-    valued = MPCSolver(terminal_value="offline", value_options=options, discount=0.5, **plan).solve(
-        Chain(), task, action_spec=spec, seed=0, data=data)
     assert float(plain(start.clone())["action"]) < -0.5 and float(valued(start.clone())["action"]) > 0.5
     # One IQL agent serves every episode of a (data, task): the evaluation hands them one seed.
     solver = MPCSolver(terminal_value="offline", value_options={**options, "updates": 3}, discount=0.5, **plan)

@@ -20,6 +20,9 @@ from torchrl_bmbrl.experiments.sweep.schema import ATTEMPTS, cell_name, parse_se
 from torchrl_bmbrl.storage.transition_log import TransitionLog
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+# One worker runs this module under pytest-xdist (CI's slow call, `--dist loadgroup`): one local
+# Ray at a time on the machine, and the module's Ray session is started once.
+pytestmark = pytest.mark.xdist_group("ray")
 
 # A cell in a few seconds on HalfCheetah (the Ray workers import only the package, so no test env).
 TINY = [*EXPLORATION, *EVALUATION]

@@ -3,12 +3,13 @@ A custom active-exploration trainer from the hooks
 ==================================================
 
 A trainer composed by hand from the library's TorchRL hooks, without the recipe machinery: a
-real-env collector acting with a :class:`~torchrl_bmbrl.trainers.hooks.ExplorationPolicy` (a fresh
-SAC agent trained inside a deep ensemble on the Jensen–Rényi divergence, from the current real
-state), and the library's hooks to append transitions
+real-env collector acting with a :class:`~torchrl_bmbrl.trainers.hooks.ExplorationPolicy`, and
+the library's hooks to append transitions
 (:class:`~torchrl_bmbrl.trainers.hooks.AppendTransitions`), refit the model
 (:class:`~torchrl_bmbrl.trainers.hooks.RefitWorldModel`) and re-plan
-(:class:`~torchrl_bmbrl.trainers.hooks.RenewAgent`). One hook is the user's own:
+(:class:`~torchrl_bmbrl.trainers.hooks.Replan`: a fresh SAC agent trained inside a deep
+ensemble on the Jensen–Rényi divergence, from the current real state, hands its policy to the
+collector's). One hook is the user's own:
 ``CoverageProbe`` records how many cells of a state grid the real data has visited, every
 ``every`` real steps. See :doc:`/custom-trainer` for the walk-through.
 
@@ -35,7 +36,7 @@ from torchrl_bmbrl.metrics.coverage import exploration_metrics
 from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, transitions
 from torchrl_bmbrl.trainers.exploration import PlanningState
-from torchrl_bmbrl.trainers.hooks import AppendTransitions, ExplorationPolicy, RefitWorldModel, RenewAgent
+from torchrl_bmbrl.trainers.hooks import AppendTransitions, ExplorationPolicy, RefitWorldModel, Replan
 from torchrl_bmbrl.trainers.sac import train_policy_in_env
 from torchrl_bmbrl.utilities import UtilityReward, make_utility
 
@@ -93,9 +94,9 @@ def main(argv: list[str] | None = None) -> dict:
         imagined.append_transform(UtilityReward(utility))
         agent = make_sac(obs_dim, imagined.action_spec, config=SACConfig(hidden_sizes=(width, width), batch_size=256))
         train_policy_in_env(imagined, agent, episodes=episodes, steps_per_episode=horizon, warmup_episodes=1)
-        return agent
+        return agent.policy(deterministic=True)
 
-    policy = ExplorationPolicy(plan, device="cpu")
+    policy = ExplorationPolicy("cpu")
     collector = Collector(
         env, policy, frames_per_batch=1, total_frames=steps, init_random_frames=warmup,
         use_buffers=False, track_traj_ids=False, trust_policy=True, auto_register_policy_transforms=False,
@@ -108,13 +109,13 @@ def main(argv: list[str] | None = None) -> dict:
     trainer.register_module("planning_state", state)
     refit_hook = RefitWorldModel(refit, state, warmup_steps=warmup, every=every)
     refit_hook.register(trainer)
-    RenewAgent(policy, refit_hook).register(trainer)
+    Replan(plan, policy, refit_hook).register(trainer)  # after the refit: a step's plan follows its refit
     probe = CoverageProbe(args.env, buffer, every=every)
     probe.register(trainer)
     trainer.train()
     for step, metrics in probe.history:
         print(f"step {step}: {metrics}")
-    return {"transitions": len(buffer), "coverage": probe.history, "agent": policy.agent}
+    return {"transitions": len(buffer), "coverage": probe.history, "policy": policy.actor}
 
 
 def plot_coverage(result: dict) -> None:

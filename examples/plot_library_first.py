@@ -23,7 +23,7 @@ from torchrl_bmbrl.models import DeepEnsemble
 from torchrl_bmbrl.solvers import MPCSolver
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS, new_buffer, transitions
 from torchrl_bmbrl.trainers.exploration import PlanningState
-from torchrl_bmbrl.trainers.hooks import AppendTransitions, ExplorationPolicy, RefitWorldModel, RenewAgent
+from torchrl_bmbrl.trainers.hooks import AppendTransitions, ExplorationPolicy, RefitWorldModel, Replan
 from torchrl_bmbrl.trainers.sac import train_policy_in_env
 from torchrl_bmbrl.utilities import UtilityReward, make_utility
 
@@ -93,7 +93,7 @@ print(score)
 # The imagined env (a TorchRL ``ModelBasedEnvBase``) steps through the model; a utility
 # transform rewards each imagined step with the model's Jensen–Rényi divergence (unsquashed).
 # A fresh SAC agent trained there from the current real state acts in the real env; the hooks
-# append each real transition, refit the model every 50 steps and ask for a new agent.
+# append each real transition, refit the model every 50 steps and plan a new agent after each.
 steps, warmup = 300, 100
 buffer = new_buffer(steps)
 utility = make_utility("jrd", squash=False)
@@ -111,11 +111,11 @@ def plan(observation, fallback):
     imagined.append_transform(UtilityReward(utility))
     agent = make_sac(3, imagined.action_spec, config=SACConfig(hidden_sizes=(32, 32), batch_size=64))
     train_policy_in_env(imagined, agent, episodes=3, steps_per_episode=10, warmup_episodes=1)
-    return agent
+    return agent.policy(deterministic=True)
 
 
 real = make_env(ENV, seed=2, max_episode_steps=100)
-explorer = ExplorationPolicy(plan, device="cpu")
+explorer = ExplorationPolicy("cpu")
 collector = Collector(real, explorer, frames_per_batch=1, total_frames=steps, init_random_frames=warmup,
                       use_buffers=False, track_traj_ids=False, trust_policy=True, auto_register_policy_transforms=False)
 trainer = Trainer(collector=collector, total_frames=steps, frame_skip=1, optim_steps_per_batch=0, loss_module=None,
@@ -125,7 +125,7 @@ state = PlanningState(model=model, utility=utility)
 trainer.register_module("planning_state", state)
 refit_hook = RefitWorldModel(refit, state, warmup_steps=warmup, every=50)
 refit_hook.register(trainer)
-RenewAgent(explorer, refit_hook).register(trainer)
+Replan(plan, explorer, refit_hook).register(trainer)
 trainer.train()
 explored = transitions(buffer)
 print(f"{len(explored)} real transitions; epistemic share at each refit: {[round(s, 3) for _, s in shares]}")

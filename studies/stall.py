@@ -126,18 +126,19 @@ class DiagnosedSolver(ExplorationSolver):
     """The exploration's solver, recording each fresh agent's model, imagined and deployed utility."""
 
     def __init__(self, cfg):
-        super().__init__(cfg)
+        ex = cfg.exploration
+        super().__init__(ex.policy, model=ex.model, mode=ex.mode, deterministic=ex.deploy == "deterministic")
         self.agents: list[dict] = []
 
-    def solve(self, model, utility, *, observation, action_spec, step, **kwargs):
-        start = time.perf_counter()
-        agent, stats = super().solve(model, utility, observation=observation, action_spec=action_spec, step=step, **kwargs)
+    def train(self, model, task, *, start_state, action_spec, device="cpu", **kwargs):
+        start, step, utility = time.perf_counter(), task.step, task.utility
+        agent = super().train(model, task, start_state=start_state, action_spec=action_spec, device=device, **kwargs)
         plan_s = time.perf_counter() - start
-        policy_cfg = self.cfg.exploration.policy
+        policy_cfg = self.policy
         with torch.no_grad():
             env = make_imagined_env(
-                model, observation.reshape(1, -1), action_spec, policy_cfg, utility=utility,
-                observation_transform=agent.observation_transform, device=self.device, seed=step + 7,
+                model, start_state.reshape(1, -1), action_spec, policy_cfg, utility=utility,
+                observation_transform=agent.observation_transform, device=torch.device(device), seed=step + 7,
             )
             returns = {}
             for name, deterministic in (("imagined", False), ("deployed", True)):
@@ -159,7 +160,7 @@ class DiagnosedSolver(ExplorationSolver):
             "imagined_utility": returns["imagined"], "deployed_utility": returns["deployed"], "plan_s": plan_s,
             "policy_entropy": entropy, "alpha_entropy": agent.config.alpha * entropy,
         })
-        return agent, stats
+        return agent
 
 
 def _segment_diagnostics(model, utility, data, warmup) -> dict:

@@ -20,7 +20,7 @@ def test_custom_trainer_composed_from_hooks_runs_at_tiny_sizes():
     cells = [metrics["cells"] for _, metrics in result["coverage"]]
     assert cells == sorted(cells) and cells[0] > 0
     # The library's hooks planned an agent after the warm-up (refits at 50 and 70).
-    assert result["agent"] is not None
+    assert result["policy"] is not None
 
 
 EXAMPLES = sorted(EXAMPLE.parent.glob("*.py"))

@@ -68,17 +68,17 @@ def plans(monkeypatch, imagined_resets):
     """Records, per fresh exploration agent: the step, the real state it plans for, the imagined
     start states of its training and the agent."""
     record = []
-    original = ExplorationSolver.solve
+    original = ExplorationSolver.train
 
-    def recording(self, model, utility, *, observation, data, step, **kwargs):
+    def recording(self, model, task, *, start_state, data, **kwargs):
         before = len(imagined_resets)
-        agent, stats = original(self, model, utility, observation=observation, data=data, step=step, **kwargs)
-        utility_of_real = relabel(model, utility, data)["next", "reward"]
-        record.append({"step": step, "observation": observation.clone(), "resets": imagined_resets[before:],
+        agent = original(self, model, task, start_state=start_state, data=data, **kwargs)
+        utility_of_real = relabel(model, task.utility, data)["next", "reward"]
+        record.append({"step": task.step, "observation": start_state.clone(), "resets": imagined_resets[before:],
                        "agent": agent, "utility": utility_of_real})
-        return agent, stats
+        return agent
 
-    monkeypatch.setattr(ExplorationSolver, "solve", recording)
+    monkeypatch.setattr(ExplorationSolver, "train", recording)
     return record
 
 
@@ -134,10 +134,10 @@ def test_a_fresh_agent_after_every_refit_and_every_real_episode_end(tmp_path, pl
     refits = []
     original = ExplorationSolver.fit
 
-    def recording(self, model, data, step):
+    def recording(self, model, data, *, seed, step):
         refits.append(step)
         assert len(data) == step  # on all real data
-        return original(self, model, data, step)
+        return original(self, model, data, seed=seed, step=step)
 
     monkeypatch.setattr(ExplorationSolver, "fit", recording)
     # Warm-up 20, refits every 10; real episodes of 15 steps end after steps 15, 30 and 45.
@@ -631,13 +631,13 @@ def test_refits_at_the_warmup_end_then_at_every_multiple_of_replan_every(tmp_pat
     refits = []
 
     class Recording(ExplorationSolver):  # a study's way in: a solver that watches its refits
-        def fit(self, model, data, step):
+        def fit(self, model, data, *, seed, step):
             refits.append(step)
-            return super().fit(model, data, step)
+            return super().fit(model, data, seed=seed, step=step)
 
     cfg = tiny(tmp_path, "exploration.warmup_steps=25", steps=45, episode_length=100)
     # The authors' 256 / 25 gives 256, 275, 300: here warm-up 25, every 10 gives 25, 30, 40.
-    ExplorationRun(cfg, solver=Recording(cfg)).run()
+    ExplorationRun(cfg, solver=Recording.from_config(cfg.exploration)).run()
     assert refits == [25, 30, 40]
 
 
@@ -667,9 +667,15 @@ def test_squash_settings_and_the_stochastic_deployment_reach_the_library():
     agent = make_agent(model, Bounded(-1.0, 1.0, shape=(2,)), cfg.exploration.policy)
     td = TensorDict({"observation": torch.zeros(200, 3)}, [200])
     for deterministic in (True, False):
-        policy = ExplorationPolicy(lambda obs, fallback: agent, device="cpu", deterministic=deterministic)
+        policy = ExplorationPolicy("cpu")
+        policy.set(agent.policy(deterministic=deterministic))
         actions = policy(td.clone())["action"]
         spread = actions.std(0).max().item()  # the same state: one action, or samples of the policy
         assert spread < 1e-6 if deterministic else spread > 0.05, (deterministic, spread)
+    # exploration.deploy reaches the solver that hands the exploring policy over.
+    from torchrl_bmbrl.solvers.exploration import ExplorationSolver
+
+    assert ExplorationSolver.from_config(cfg.exploration).deterministic is False
+    assert ExplorationSolver.from_config(load_config("LapMCEnt").exploration).deterministic is True
     with pytest.raises(Exception, match="exploration.deploy"):
         load_config("quickstart", ["exploration.deploy=greedy"])

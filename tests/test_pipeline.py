@@ -180,17 +180,17 @@ def test_reactive_and_random_modes(tmp_path):
     from torchrl_bmbrl.solvers.exploration import ExplorationSolver
 
     class Recording(ExplorationSolver):  # each fresh agent's training statistics
-        def solve(self, *args, **kwargs):
-            agent, stats = super().solve(*args, **kwargs)
-            self.stats.append(stats)
-            return agent, stats
+        def train(self, *args, **kwargs):
+            agent = super().train(*args, **kwargs)
+            self.stats.append(self.last_stats)
+            return agent
 
     perx, active = tmp_path / "perx", tmp_path / "active"
     runs = {}
     for name, cfg in (("perx", tiny(perx, "exploration.mode=reactive", "exploration.utility.name=prediction_error",
                                     "logger=csv", steps=30)),
                       ("active", tiny(active, "logger=csv", steps=30))):
-        solver = runs[name] = Recording(cfg)
+        solver = runs[name] = Recording.from_config(cfg.exploration)
         solver.stats = []
         ExplorationRun(cfg, solver=solver).run()
     # Reactive: each agent trains on the relabelled real data only: its SAC updates, and not

@@ -109,11 +109,11 @@ def test_nan_in_model_weights_is_recovered_by_a_fresh_fit(tmp_path, caplog):
     from torchrl_bmbrl.configs.factories import make_model
 
     model = make_model(trainer.cfg.exploration.model, 1, 1)
-    trainer.solver.fit(model, data, step=60)
+    trainer.solver.fit(model, data, seed=trainer.cfg.seed, step=60)
     with torch.no_grad():
         model.net.layers[0].weight[0, 0, 0] = float("nan")
     with caplog.at_level(logging.WARNING):
-        losses = trainer.solver.fit(model, data, step=75)
+        losses = trainer.solver.fit(model, data, seed=trainer.cfg.seed, step=75)
     assert "retrying from fresh weights" in caplog.text
     assert losses and all(np.isfinite(losses))
     assert torch.isfinite(model.net.layers[0].weight).all()
@@ -126,7 +126,7 @@ def test_a_fit_that_keeps_failing_keeps_the_last_good_model(tmp_path, caplog, mo
     from torchrl_bmbrl.configs.factories import make_model
 
     model = make_model(trainer.cfg.exploration.model, 1, 1)
-    trainer.solver.fit(model, data, step=60)
+    trainer.solver.fit(model, data, seed=trainer.cfg.seed, step=60)
     good = {k: v.clone() for k, v in model.state_dict().items()}
 
     def broken_fit(*args, **kwargs):
@@ -136,7 +136,7 @@ def test_a_fit_that_keeps_failing_keeps_the_last_good_model(tmp_path, caplog, mo
 
     monkeypatch.setattr(model, "fit", broken_fit)
     with caplog.at_level(logging.WARNING):
-        assert trainer.solver.fit(model, data, step=75) == []
+        assert trainer.solver.fit(model, data, seed=trainer.cfg.seed, step=75) == []
     assert "keeping the last good model" in caplog.text
     for key, value in model.state_dict().items():
         assert torch.equal(value, good[key])

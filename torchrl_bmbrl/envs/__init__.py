@@ -7,10 +7,11 @@ from torchrl_bmbrl.envs.faults import InjectNonFinite
 from torchrl_bmbrl.envs.noise import ObservationNoise
 from torchrl_bmbrl.envs.real import FiniteActionGuard, action_bounds, list_envs, make_env, register_env
 from torchrl_bmbrl.envs.recording import RenderingVideoRecorder
-from torchrl_bmbrl.envs.tasks import Task, TaskReward, get_task, list_tasks, register_task
+from torchrl_bmbrl.envs.tasks import ExplorationTask, Task, TaskReward, get_task, list_tasks, register_task
 
 __all__ = [
     "BayesianModelEnv",
+    "ExplorationTask",
     "FiniteActionGuard",
     "InjectNonFinite",
     "ObservationNoise",

@@ -73,6 +73,30 @@ class Task:
         return self.reward_fn(observation, action, next_observation)
 
 
+@dataclasses.dataclass(frozen=True)
+class ExplorationTask:
+    """The exploration's task at a re-plan: the utility under the current model, at a real step.
+
+    What an :class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver` solves as a
+    :class:`~torchrl_bmbrl.solvers.TaskSolver` solves a :class:`Task`: its reward is the
+    utility's (a module of the model's predictive, not a function of the transition), and its
+    step names the draws of the solve (:mod:`torchrl_bmbrl.seeding`'s streams at that step).
+
+    Args:
+        utility: the utility module (:mod:`torchrl_bmbrl.utilities.modules`).
+        step: the real step of the re-plan.
+
+    Example:
+        >>> from torchrl_bmbrl.utilities.modules import Disagreement
+        >>> task = ExplorationTask(Disagreement(), step=256)
+        >>> type(task.utility).__name__, task.step
+        ('Disagreement', 256)
+    """
+
+    utility: Any
+    step: int
+
+
 _TASKS: dict[str, Task] = {}
 
 

@@ -154,8 +154,9 @@ class ExplorationRun:
 
     Keyword Args:
         run_dir: overrides ``cfg.run_dir``.
-        solver: what a re-plan does (default: ``ExplorationSolver(cfg)``); a study or a test
-            that watches or changes re-plans passes a subclass.
+        solver: what a refit and a re-plan do (default: ``ExplorationSolver.from_config(cfg.exploration)``,
+            none for a random run); a study or a test that watches or changes re-plans passes a
+            subclass.
 
     Example:
         >>> import tempfile
@@ -170,8 +171,10 @@ class ExplorationRun:
         self.cfg = cfg
         self.run_dir = pathlib.Path(run_dir or cfg.run_dir)
         self.device = torch.device(cfg.device)
-        self.solver = solver if solver is not None else ExplorationSolver(cfg)
         ex = cfg.exploration
+        if solver is None and ex.mode in ("active", "reactive"):  # a random run has no model to solve in
+            solver = ExplorationSolver.from_config(ex)
+        self.solver = solver
         self.env = make_env(
             cfg.env, seed=stream_seed(cfg.seed, "real_env"), observation_noise_std=ex.observation_noise,
             max_episode_steps=ex.episode_length,
@@ -301,7 +304,7 @@ class ExplorationRun:
         trainer = ExplorationTrainer(
             self.env, self.state, solver=self.solver, recorder=self.recorder, start_step=start_step, total_steps=ex.steps,
             warmup_steps=ex.warmup_steps, replan_every=ex.replan_every, save_every=ex.save_every, seed=cfg.seed,
-            deterministic=ex.deploy == "deterministic", device=self.device, progress=cfg.progress,
+            device=self.device, progress=cfg.progress,
             close_env=False,  # the run closes it: after a refused step the next trainer resets it
         )
         if self.state is not None and start_step >= ex.warmup_steps:

@@ -12,9 +12,9 @@
   :func:`iql_actor` turn its agent into an MPC plan's terminal value and policy prior;
 - :func:`make_solver` (``registry.py``): the solver of an ``evaluation.solver`` config section,
   its registered kind's (:func:`~torchrl_bmbrl.configs.registry.register_solver`);
-- :class:`ExplorationSolver` (``exploration.py``): the exploration's own, from the real data to
-  the next exploring agent (fit, relabel with the utility, solve), which the exploration trainer
-  calls at each re-plan.
+- :class:`ExplorationSolver` (``exploration.py``): the exploration's, a task solver whose task is
+  the utility at a real step (:class:`~torchrl_bmbrl.envs.tasks.ExplorationTask`): it fits the
+  model at each refit and solves for the next exploring policy at each re-plan.
 """
 
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds

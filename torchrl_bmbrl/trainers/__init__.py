@@ -13,9 +13,9 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "ExplorationPolicy",
             "RandomActions",
             "RefitWorldModel",
-            "RelabelWithUtility",
-            "RenewAgent",
+            "Replan",
             "SaveSnapshots",
+            "next_observation",
         ],
         "in_model": [
             "PolicyConfig",

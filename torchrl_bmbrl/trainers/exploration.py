@@ -2,10 +2,10 @@
 
 :class:`ExplorationTrainer` collects one real transition per batch and runs the hooks of
 :mod:`torchrl_bmbrl.trainers.hooks` around it. The hooks share one :class:`PlanningState`
-(the world model, its utility, whether it is fitted, the real data relabelled for the next
-plan), a module of the trainer, so its state goes through TorchRL's checkpointing
-(:meth:`Trainer.state_dict`). It takes what a re-plan does from a solver
-(:class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver`) and writes through a recorder
+(the world model, its utility, whether and when it was fitted), a module of the trainer, so its
+state goes through TorchRL's checkpointing (:meth:`Trainer.state_dict`). It takes what a refit
+and a re-plan do from a solver (:class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver`,
+whose task is the utility) and writes through a recorder
 (:class:`ExplorationRecorder`); :class:`~torchrl_bmbrl.pipelines.exploration.ExplorationRun`
 builds it with both once the run dir is prepared.
 """
@@ -23,6 +23,7 @@ from torchrl.collectors import Collector
 from torchrl.trainers import Trainer
 
 from torchrl_bmbrl.envs.real import action_bounds
+from torchrl_bmbrl.envs.tasks import ExplorationTask
 from torchrl_bmbrl.storage.buffers import TRANSITION_KEYS
 from torchrl_bmbrl.storage.loggers import follow_trainer
 from torchrl_bmbrl.trainers.hooks import (
@@ -30,8 +31,7 @@ from torchrl_bmbrl.trainers.hooks import (
     ExplorationPolicy,
     RandomActions,
     RefitWorldModel,
-    RelabelWithUtility,
-    RenewAgent,
+    Replan,
     SaveSnapshots,
 )
 
@@ -58,9 +58,6 @@ class PlanningState:
         utility: its utility module.
         fitted: whether the model holds a fit (set by :class:`~torchrl_bmbrl.trainers.hooks.RefitWorldModel`).
         refitted_at: the real step of the last refit.
-        relabelled: the real transitions rewarded by the utility under the current model, for
-            the next plan (set by :class:`~torchrl_bmbrl.trainers.hooks.RelabelWithUtility`,
-            taken by the planner).
         timings: seconds spent fitting (``fit_s``), planning (``plan_s``) and acting (``act_s``).
     """
 
@@ -68,17 +65,10 @@ class PlanningState:
     utility: Any = None
     fitted: bool = False
     refitted_at: int | None = None
-    relabelled: TensorDictBase | None = None
     timings: dict = dataclasses.field(default_factory=zero_timings)
 
-    def take_relabelled(self) -> TensorDictBase | None:
-        """The relabelled data, once: a plan without fresh relabelling is an error upstream."""
-        relabelled, self.relabelled = self.relabelled, None
-        return relabelled
-
     def state_dict(self) -> dict:
-        """The model's weights and the refit bookkeeping (the relabelled data is rebuilt by the
-        next plan)."""
+        """The model's weights and the refit bookkeeping."""
         return {
             "model": self.model.state_dict() if self.model is not None else {},
             "fitted": self.fitted,
@@ -156,11 +146,12 @@ class ExplorationTrainer(Trainer):
 
     The loop (the authors' ``main.py``): ``warmup_steps`` uniformly random actions
     (:class:`~torchrl_bmbrl.trainers.hooks.RandomActions`); then every ``replan_every`` steps
-    the world model is refitted on all real data and the policy discarded; whenever there is
-    no policy (after a refit, and after a real episode ends) a fresh agent is planned from the
-    current real state (:class:`~torchrl_bmbrl.trainers.hooks.ExplorationPolicy`). What a
-    re-plan does is the ``solver``'s (fit, relabel, solve: an
-    :class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver`); what the run keeps is the
+    the world model is refitted on all real data (:class:`~torchrl_bmbrl.trainers.hooks.RefitWorldModel`),
+    and after each refit and each real episode end the policy that acts next is planned from
+    the current real state (:class:`~torchrl_bmbrl.trainers.hooks.Replan`, a hook at
+    ``post_steps``), before the collector's next step. What a refit and a re-plan do is the
+    ``solver``'s (``fit``, and ``solve`` of the :class:`~torchrl_bmbrl.envs.tasks.ExplorationTask`
+    at the step: an :class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver`); what the run keeps is the
     ``recorder``'s: every transition before the next step, a checkpoint after each plan, a
     save every ``save_every`` steps. A random run (``state=None``) has no model hooks.
 
@@ -174,7 +165,6 @@ class ExplorationTrainer(Trainer):
         start_step: real steps logged before this trainer (a resumed run).
         total_steps, warmup_steps, replan_every, save_every: the schedule.
         seed: the run's seed (its random streams, :mod:`torchrl_bmbrl.seeding`).
-        deterministic: act with the agent's deterministic policy (the authors') or sample it.
         device: where the policy runs.
         progress: show the real steps taken (a bar on a terminal, else log lines;
             :func:`~torchrl_bmbrl.storage.loggers.follow_trainer`).
@@ -201,26 +191,24 @@ class ExplorationTrainer(Trainer):
 
     def __init__(self, env, state: PlanningState | None, *, solver, recorder: ExplorationRecorder, start_step: int,
                  total_steps: int, warmup_steps: int, replan_every: int, save_every: int, seed: int,
-                 deterministic: bool = True, device: str | torch.device = "cpu", progress: bool = False,
-                 close_env: bool = True):
+                 device: str | torch.device = "cpu", progress: bool = False, close_env: bool = True):
         device = torch.device(device)
         remaining = total_steps - start_step
         self.solver, self.recorder, self.action_spec = solver, recorder, env.action_spec
-        self.phase, self._step_started, self._planned_in_step = "hooks", 0.0, 0.0
+        self.run_seed, self.device = int(seed), device
+        self.phase, self._step_started = "hooks", 0.0
         self.timings = state.timings if state is not None else zero_timings()
         low, high = (b.to(device) for b in action_bounds(env.action_spec))
         policy = RandomActions(low, high, seed=seed, start_step=start_step)
         if state is not None:
-            policy = ExplorationPolicy(
-                self._plan, device=device, deterministic=deterministic, random_actions=policy, warmup_steps=warmup_steps,
-                seed=seed, start_step=start_step,
-            )
+            policy = ExplorationPolicy(device, random_actions=policy, warmup_steps=warmup_steps, seed=seed,
+                                       start_step=start_step)
         self.start_step, self.planning_state, self.policy = start_step, state, policy
         collector = (Collector if close_env else _EnvOwnedElsewhere)(
             env, policy, frames_per_batch=1, total_frames=remaining, policy_device=device, env_device=env.device,
             storing_device="cpu", track_traj_ids=False, trust_policy=True, auto_register_policy_transforms=False,
             # Without preallocated buffers the collector takes the policy's out_keys as they are,
-            # instead of calling it once at construction (which would plan an agent).
+            # instead of calling it once at construction (before any policy is planned).
             use_buffers=False,
             pre_collect_hook=self._before_step, post_collect_hook=self._after_step,
         )
@@ -233,10 +221,11 @@ class ExplorationTrainer(Trainer):
             self.register_module("planning_state", state)
             refit = RefitWorldModel(self._refit, state, warmup_steps=warmup_steps, every=replan_every, start_step=start_step)
             refit.register(self)
-            RenewAgent(policy, refit).register(self)
-            RelabelWithUtility(self._relabel, policy, refit, start_step=start_step).register(self)
         SaveSnapshots(lambda step: recorder.save(step, self.timings), every=save_every, total_steps=total_steps,
                       start_step=start_step).register(self)
+        if state is not None:
+            # After the save, so that a step's snapshot comes before the plan that follows it.
+            Replan(self._plan, policy, refit).register(self)
         # Last, so that a step's progress line follows the step's own records.
         follow_trainer(self, desc="explore", enabled=progress)
 
@@ -252,53 +241,50 @@ class ExplorationTrainer(Trainer):
         return {name: module.state_dict() for name, module in self._modules.items() if name != "collector"}
 
     def load_checkpoint_state(self, state: dict) -> None:
-        """Restores what :meth:`checkpoint_state` returned (unknown modules are an error)."""
+        """Restores what :meth:`checkpoint_state` returned.
+
+        An entry of a module this trainer does not have is an error, unless its state is empty
+        (a stateless hook of an older layout: run dirs written before re-planning became the
+        ``replan`` hook hold ``renew_agent`` and ``RelabelWithUtility``)."""
+        unknown = sorted(name for name, module_state in state.items() if name not in self._modules and module_state)
+        if unknown:
+            raise KeyError(f"checkpoint entries {unknown} belong to no module of this trainer (it has {sorted(self._modules)}).")
         for name, module_state in state.items():
-            self._modules[name].load_state_dict(module_state)
+            if name in self._modules:
+                self._modules[name].load_state_dict(module_state)
 
     # --- the hooks' callbacks: the solver's work, timed, and the recorder's notes ---------------
     def _refit(self, step: int) -> None:
         model, data = self.planning_state.model, self.recorder.transitions(step)
         start = time.perf_counter()
-        losses = self.solver.fit(model, data, step)
-        health = self.solver.health(model, data, step)
+        losses = self.solver.fit(model, data, seed=self.run_seed, step=step)
+        health = self.solver.health(model, data, seed=self.run_seed, step=step)
         self.timings["fit_s"] += time.perf_counter() - start
         self.recorder.fitted(model, step, losses, len(data), health=health)
 
-    def _relabel(self, step: int) -> TensorDictBase:
-        state, start = self.planning_state, time.perf_counter()
-        relabelled = self.solver.relabel(state.model, state.utility, self.recorder.transitions(step), step)
-        self.timings["plan_s"] += time.perf_counter() - start
-        return relabelled
-
     def _plan(self, observation: torch.Tensor, fallback):
-        # A fresh agent for the real state the policy is about to act in; if it diverges
-        # (non-finite parameters), the previous agent acts instead.
+        # The policy for the real state the collector acts in next; if its plan diverges
+        # (non-finite numbers), the previous one acts instead.
         self.phase, started, step, state = "plan", time.perf_counter(), self.step, self.planning_state
         data = self.recorder.transitions()
-        # The RelabelWithUtility hook rewarded the real data under this model just before.
-        relabelled = state.take_relabelled()
-        if relabelled is None or len(relabelled) != len(data):
-            raise RuntimeError(f"step {step}: planning without the real data relabelled at this step.")
         try:
-            agent, stats = self.solver.solve(state.model, state.utility, observation=observation, data=data,
-                                             relabelled=relabelled, action_spec=self.action_spec, step=step)
+            policy = self.solver.solve(state.model, ExplorationTask(state.utility, step), start_state=observation,
+                                       data=data, action_spec=self.action_spec, seed=self.run_seed, device=self.device)
             self.timings["plan_s"] += time.perf_counter() - started
-            self.recorder.planned(step, relabelled, stats)
+            self.recorder.planned(step, self.solver.last_relabelled, self.solver.last_stats)
         except FloatingPointError as err:
             if fallback is None:
                 raise
             logger.warning("step %d: re-planning failed (%s); acting with the previous policy.", step, err)
-            agent = fallback
+            policy = fallback
         self.recorder.checkpoint(step, self.checkpoint_state())
-        self._planned_in_step += time.perf_counter() - started
-        self.phase = "env"
-        return agent
+        self.phase = "hooks"
+        return policy
 
     def _before_step(self) -> None:
-        self.phase, self._step_started, self._planned_in_step = "env", time.perf_counter(), 0.0
+        self.phase, self._step_started = "env", time.perf_counter()
 
     def _after_step(self, batch: TensorDictBase) -> None:
-        # Acting time: the policy and the env step, without a re-plan that happened inside.
-        self.timings["act_s"] += time.perf_counter() - self._step_started - self._planned_in_step
+        # Acting time: the policy and the env step (a re-plan runs in the hooks, outside it).
+        self.timings["act_s"] += time.perf_counter() - self._step_started
         self.phase = "hooks"

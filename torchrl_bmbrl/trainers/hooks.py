@@ -8,10 +8,8 @@ real env one transition per batch with a :class:`ExplorationPolicy`; everything 
   before the next step;
 - :class:`RefitWorldModel` (``setup``, ``post_steps``): refits the world model on all real
   data after the warm-up and every ``every`` real steps;
-- :class:`RenewAgent` (``post_steps``): drops the policy's agent after every refit and every real
-  episode end, so that a fresh one is planned from the state it next acts in;
-- :class:`RelabelWithUtility` (``setup``, ``post_steps``): before each plan, rewards every real
-  transition with the utility under the current model (the fresh agent's replay starts there);
+- :class:`Replan` (``batch_process``, ``setup``, ``post_steps``): after every refit and every
+  real episode end, plans the policy that acts next, from the real state it acts in;
 - :class:`SaveSnapshots` (``post_steps``): buffer snapshot, progress and exploration metrics;
 - :class:`EvaluateTasks` (``post_steps``): scores the buffer so far at chosen real steps.
 
@@ -35,8 +33,8 @@ from torchrl_bmbrl.seeding import as_default_generator, stream_generator
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "AppendTransitions", "EvaluateTasks", "ExplorationPolicy", "RefitWorldModel", "RelabelWithUtility", "RenewAgent",
-    "SaveSnapshots", "replan_due",
+    "AppendTransitions", "EvaluateTasks", "ExplorationPolicy", "RandomActions", "RefitWorldModel", "Replan",
+    "SaveSnapshots", "next_observation", "replan_due",
 ]
 
 
@@ -90,19 +88,17 @@ class RandomActions(TensorDictModuleBase):
 
 
 class ExplorationPolicy(TensorDictModuleBase):
-    """The real env's policy: random warm-up actions, then the actor of the current SAC agent.
+    """The real env's policy: random warm-up actions, then the planned policy (:meth:`set`).
 
-    Until real step ``warmup_steps`` it acts with ``random_actions``. When it has no agent
-    (after the warm-up, after :meth:`forget`), it plans a fresh one with
-    ``plan(observation, fallback)`` from the observation it is asked to act on: the current
-    real state. ``fallback`` is the previous agent, which acts if planning diverges.
+    Until real step ``warmup_steps`` it acts with ``random_actions``; then with the policy a
+    :class:`Replan` hook hands it (a SAC agent's actor, or a planner), every draw of real step
+    ``k``'s action from the run's ``"act"`` stream at ``k``. It plans nothing itself: acting
+    without a policy after the warm-up is an error.
 
     Args:
-        plan: ``plan(observation, fallback) -> SACAgent``.
-        device: where the actor runs.
-        deterministic: act with the tanh of the Gaussian mean (the authors'); ``False`` samples
-            the stochastic policy the agent was trained as, step ``k``'s sample drawn from the
-            run's ``"act"`` stream at ``k``.
+        device: where the policy acts.
+
+    Keyword Args:
         random_actions: the warm-up's policy (:class:`RandomActions`).
         warmup_steps: real steps of random actions.
         seed: the run's seed (the ``"act"`` stream's).
@@ -112,53 +108,74 @@ class ExplorationPolicy(TensorDictModuleBase):
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Bounded
         >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
-        >>> plans = []
-        >>> def plan(observation, fallback):  # a fresh (here: untrained) agent for this state
-        ...     plans.append(observation)
-        ...     return make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)))
-        >>> policy = ExplorationPolicy(plan, device="cpu")
+        >>> agent = make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)))
+        >>> policy = ExplorationPolicy("cpu")
+        >>> policy.set(agent.policy(deterministic=False))  # sampled: from the "act" stream at each step
         >>> state = TensorDict({"observation": torch.zeros(3)}, [])
-        >>> policy(state.clone())["action"].shape, len(plans)
-        (torch.Size([1]), 1)
-        >>> _ = policy(state.clone())  # the same agent acts on
+        >>> policy(state.clone())["action"].shape
+        torch.Size([1])
         >>> policy.forget()
-        >>> _ = policy(state.clone())  # a fresh agent, planned from this state
-        >>> len(plans), policy.last_agent is not None
-        (2, True)
+        >>> policy.actor is None, policy.last_actor is not None
+        (True, True)
     """
 
-    def __init__(self, plan: Callable, *, device: torch.device, deterministic: bool = True,
-                 random_actions: RandomActions | None = None, warmup_steps: int = 0, seed: int = 0, start_step: int = 0):
+    def __init__(self, device: torch.device | str, *, random_actions: RandomActions | None = None, warmup_steps: int = 0,
+                 seed: int = 0, start_step: int = 0):
         super().__init__()
-        self.plan = plan
         self.device = torch.device(device)
-        self.deterministic = bool(deterministic)
         self.in_keys, self.out_keys = ["observation"], ["action"]
-        self.agent = self.last_agent = None
-        self._actor = None
+        self.actor: TensorDictModuleBase | None = None
+        self.last_actor: TensorDictModuleBase | None = None
         self.random_actions, self.warmup_steps = random_actions, int(warmup_steps)
         self.seed, self.step = int(seed), int(start_step)
 
+    def set(self, actor: TensorDictModuleBase) -> None:
+        """The policy that acts from the next step on."""
+        self.actor = actor
+
     def forget(self) -> None:
-        """Drops the current agent; the next action is taken by a freshly planned one."""
-        if self.agent is not None:
-            self.last_agent, self.agent, self._actor = self.agent, None, None
+        """Drops the current policy (kept as :attr:`last_actor`, a failed plan's fallback)."""
+        if self.actor is not None:
+            self.last_actor, self.actor = self.actor, None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         step, self.step = self.step, self.step + 1
         if step < self.warmup_steps and self.random_actions is not None:
             self.random_actions.step = step
             return self.random_actions(tensordict)
-        if self.agent is None:
-            # Collectors act under no_grad; planning trains an agent.
-            with torch.enable_grad():
-                self.agent = self.plan(tensordict["observation"], self.last_agent)
-            self._actor = self.agent.policy(deterministic=self.deterministic)
-        with torch.no_grad():
-            if self.deterministic:
-                return self._actor(tensordict)
-            with as_default_generator(stream_generator(self.seed, "act", step=step, device=self.device)):
-                return self._actor(tensordict)
+        if self.actor is None:
+            raise RuntimeError(
+                f"step {step}: the exploration policy has nothing to act with after the warm-up; a Replan hook "
+                "(registered after RefitWorldModel) sets one before each action."
+            )
+        with torch.no_grad(), as_default_generator(stream_generator(self.seed, "act", step=step, device=self.device)):
+            return self.actor(tensordict)
+
+
+def next_observation(trainer: Trainer) -> torch.Tensor:
+    """The real observation that ``trainer``'s collector acts on next: after a step, the next
+    state, or the reset state where the episode ended.
+
+    TorchRL's single-process :class:`~torchrl.collectors.Collector` (0.15) keeps it in its
+    carrier, the tensordict its next policy call reads; a test pins this reading.
+
+    Example:
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_bmbrl.envs import make_env
+        >>> collector = Collector(make_env("Pendulum-v1", seed=0), None, frames_per_batch=1, total_frames=3,
+        ...                       use_buffers=False, auto_register_policy_transforms=False)
+        >>> trainer = Trainer(collector=collector, total_frames=3, frame_skip=1, optim_steps_per_batch=0,
+        ...                   loss_module=None, progress_bar=False)
+        >>> next_observation(trainer).shape  # before the first step: the reset state
+        torch.Size([3])
+    """
+    carrier = getattr(trainer.collector, "_carrier", None)
+    if carrier is None or "observation" not in carrier.keys():
+        raise RuntimeError(
+            f"{type(trainer.collector).__name__} holds no carrier with an 'observation' (TorchRL's single-process "
+            "Collector keeps the state its policy acts on next there): a Replan hook needs that collector."
+        )
+    return carrier.get("observation")
 
 
 class _StatelessHook(TrainerHookBase):
@@ -300,14 +317,21 @@ class RefitWorldModel(_BeforeActing):
             self.state.fitted, self.state.refitted_at = True, step
 
 
-class RenewAgent(_StatelessHook):
-    """``post_steps``: a fresh agent after every refit and every real episode end.
+class Replan(_BeforeActing):
+    """Plans the exploring policy after every refit and every real episode end.
 
-    Register it after :class:`RefitWorldModel`, whose ``refitted_at`` it reads.
+    At ``setup`` and after each real step (``post_steps``), it drops the policy's actor if the
+    model was refitted at this step or the real episode just ended; then, whenever the policy
+    has none and the model is fitted, it calls ``plan(observation, fallback)`` with the real
+    state the policy acts in next (:func:`next_observation`) and hands the result to the policy.
+    ``fallback`` is the previous actor, for a plan that diverges.
 
     Args:
+        plan: ``plan(observation, fallback) -> policy`` (e.g. an
+            :class:`~torchrl_bmbrl.solvers.exploration.ExplorationSolver`'s ``solve``).
         policy: the :class:`ExplorationPolicy` of the collector.
-        refit: the trainer's :class:`RefitWorldModel` hook.
+        refit: the trainer's :class:`RefitWorldModel` hook, registered before this one: a
+            refit at a step comes before the plan of that step.
 
     Example:
         >>> from torchrl.data import Bounded
@@ -321,22 +345,23 @@ class RenewAgent(_StatelessHook):
         ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
         ...                    loss_module=None, progress_bar=False)
         >>> plans = []
-        >>> def plan(observation, fallback):
+        >>> def plan(observation, fallback):  # a fresh (here: untrained) agent's policy for this state
         ...     plans.append(observation)
-        ...     return make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)))
-        >>> policy = ExplorationPolicy(plan, device="cpu", warmup_steps=2,
+        ...     return make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,))).policy()
+        >>> policy = ExplorationPolicy("cpu", warmup_steps=2,
         ...                            random_actions=RandomActions(-2 * torch.ones(1), 2 * torch.ones(1), seed=0))
         >>> trainer = tiny_trainer(6, policy)
         >>> refit = RefitWorldModel(lambda step: None, PlanningState(), warmup_steps=2, every=3)
         >>> refit.register(trainer)
-        >>> RenewAgent(policy, refit).register(trainer)
+        >>> Replan(plan, policy, refit).register(trainer)
         >>> trainer.train()
-        >>> len(plans)  # planned after the refits at steps 2 and 3
-        2
+        >>> len(plans), plans[0].shape  # planned after the refits at steps 2 and 3, from Pendulum's state
+        (2, torch.Size([3]))
     """
 
-    def __init__(self, policy: ExplorationPolicy, refit: RefitWorldModel):
-        self.policy, self.refit = policy, refit
+    def __init__(self, plan: Callable, policy: ExplorationPolicy, refit: RefitWorldModel):
+        super().__init__(refit.start_step)
+        self.plan, self.policy, self.refit = plan, policy, refit
         self._episode_ended = False
 
     def on_batch(self, batch: TensorDictBase) -> TensorDictBase:
@@ -344,65 +369,23 @@ class RenewAgent(_StatelessHook):
         self._episode_ended = bool(batch.get(("next", "done")).any())
         return batch
 
-    def post_steps(self) -> None:
-        """Drops the policy's agent after a real episode's end or a refit at this step."""
-        # A new real episode, or a new model: re-plan from the state the policy acts in next.
-        if self._episode_ended or self.refit.refitted_at == self.refit.step:
-            self.policy.forget()
-
-    def register(self, trainer: Trainer, name: str = "renew_agent") -> None:
-        trainer.register_op("batch_process", self.on_batch)
-        trainer.register_op("post_steps", self.post_steps)
-        trainer.register_module(name, self)
-
-
-class RelabelWithUtility(_BeforeActing):
-    """Rewards every real transition with the utility under the current model, before a plan.
-
-    Whenever the policy is about to plan a fresh agent (it has none, and the model is fitted),
-    at ``setup`` and ``post_steps``, it calls ``relabel(step)`` and keeps the result as the
-    shared planning state's ``relabelled``, the data the planner pre-fills the agent's replay
-    with. Register it after :class:`RenewAgent`, whose ``forget`` it follows.
-
-    Args:
-        relabel: ``relabel(step)`` returns the first ``step`` real transitions rewarded by the
-            utility (see :func:`~torchrl_bmbrl.trainers.in_model.relabel`).
-        policy: the :class:`ExplorationPolicy` of the collector.
-        refit: the trainer's :class:`RefitWorldModel` hook (whether the model is fitted).
-        start_step: real steps logged before this trainer started.
-
-    Example:
-        >>> from torchrl.data import Bounded
-        >>> from torchrl_bmbrl.agents.sac import SACConfig, make_sac
-        >>> from torchrl_bmbrl.trainers.exploration import PlanningState
-        >>> from torchrl.collectors import Collector
-        >>> from torchrl_bmbrl.envs import make_env
-        >>> def tiny_trainer(frames, policy=None):  # a real Pendulum, random actions without a policy
-        ...     collector = Collector(make_env("Pendulum-v1", seed=0), policy, frames_per_batch=1, total_frames=frames,
-        ...                           use_buffers=False, auto_register_policy_transforms=False)
-        ...     return Trainer(collector=collector, total_frames=frames, frame_skip=1, optim_steps_per_batch=0,
-        ...                    loss_module=None, progress_bar=False)
-        >>> plan = lambda observation, fallback: make_sac(3, Bounded(-2.0, 2.0, shape=(1,)), config=SACConfig(hidden_sizes=(8,)))
-        >>> policy = ExplorationPolicy(plan, device="cpu", warmup_steps=2,
-        ...                            random_actions=RandomActions(-2 * torch.ones(1), 2 * torch.ones(1), seed=0))
-        >>> trainer, relabelled_at = tiny_trainer(6, policy), []
-        >>> refit = RefitWorldModel(lambda step: None, PlanningState(), warmup_steps=2, every=3)
-        >>> refit.register(trainer)
-        >>> RenewAgent(policy, refit).register(trainer)
-        >>> RelabelWithUtility(relabelled_at.append, policy, refit).register(trainer)
-        >>> trainer.train()
-        >>> relabelled_at  # before each of the two plans
-        [2, 3]
-    """
-
-    def __init__(self, relabel: Callable[[int], TensorDictBase], policy: ExplorationPolicy, refit: RefitWorldModel, *, start_step: int = 0):
-        super().__init__(start_step)
-        self.relabel, self.policy, self.refit = relabel, policy, refit
-
     def act(self) -> None:
-        """Relabels the real data for the coming plan, if the policy will plan one."""
-        if self.policy.agent is None and self.refit.fitted:
-            self.refit.state.relabelled = self.relabel(self.step)
+        """A fresh plan for the next action after a new model or a new real episode."""
+        if self._episode_ended or self.refit.refitted_at == self.step:
+            self.policy.forget()
+        self._episode_ended = False
+        if self.policy.actor is None and self.refit.fitted:
+            observation = next_observation(self._trainer).to(self.policy.device)
+            self.policy.set(self.plan(observation, self.policy.last_actor))
+
+    def register(self, trainer: Trainer, name: str = "replan") -> None:
+        if self.refit._trainer is not trainer:
+            raise RuntimeError(
+                "Replan.register: its RefitWorldModel hook is not registered on this trainer yet; register it first, "
+                "so that a refit at a step comes before the plan of that step."
+            )
+        trainer.register_op("batch_process", self.on_batch)
+        super().register(trainer, name)
 
 
 class SaveSnapshots(_StepHook):

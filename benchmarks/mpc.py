@@ -19,6 +19,12 @@ depend on its quality) and one real state, times a planning call (one real step)
 - with ``--value``, the particles' (and penalty's) planner with a terminal value and ``--prior``
   policy-prior candidates (``terminal_value: offline``: IQL's value and actor, here after a few
   updates, since the timing does not depend on their quality), at each of ``--value-horizons``;
+- with ``--tdmpc2``, TorchRL's :class:`~torchrl.modules.planners.TdMpc2Planner` over the model
+  (:func:`~torchrl_bmbrl.solvers.tdmpc2.tdmpc2_planner`: the predictive mean, the task's reward,
+  IQL's value and actor) against :class:`~torchrl_bmbrl.solvers.MPCPolicy` doing the same work
+  (``propagation="mean"``, MPPI, the same value, prior, candidates, elites, iterations, horizon:
+  TD-MPC2's 512, 64, 6, 3 and 24 prior candidates by default, ``--tdmpc2-sizes``), its overhead
+  the ratio of the two;
 
 interleaved over ``--calls`` rounds, and prints each median and its ratio to the reference
 (issue 31's target for the MPC solver: 1.3 or less).
@@ -37,7 +43,7 @@ from tensordict import TensorDict
 from torchrl_bmbrl.envs.real import make_env
 from torchrl_bmbrl.envs.tasks import get_task
 from torchrl_bmbrl.models import DeepEnsemble
-from torchrl_bmbrl.solvers import MPCPolicy, OfflineSolver, iql_actor, iql_value, torchrl_planner
+from torchrl_bmbrl.solvers import MPCPolicy, OfflineSolver, iql_actor, iql_value, tdmpc2_planner, torchrl_planner
 
 
 def main() -> None:
@@ -54,6 +60,9 @@ def main() -> None:
     parser.add_argument("--value", action="store_true", help="rows with IQL's terminal value and policy prior")
     parser.add_argument("--prior", type=int, default=24, help="policy-prior candidates of the --value rows")
     parser.add_argument("--value-horizons", type=int, nargs="+", default=[20, 10, 5], help="the --value rows' horizons")
+    parser.add_argument("--tdmpc2", action="store_true", help="TorchRL's TdMpc2Planner against MPCPolicy at the same work")
+    parser.add_argument("--tdmpc2-sizes", type=int, nargs=5, default=[512, 64, 6, 3, 24],
+                        metavar=("CANDIDATES", "ELITES", "ITERATIONS", "HORIZON", "PRIOR"), help="the --tdmpc2 rows' sizes")
     parser.add_argument("--members", type=int, default=8)
     parser.add_argument("--hidden", type=int, nargs="+", default=[128, 128])
     parser.add_argument("--threads", type=int, default=1)
@@ -77,15 +86,28 @@ def main() -> None:
     penalised = MPCPolicy(model, task.reward, horizon=args.horizon, propagation="ts_inf", particles=args.particles, **sizes,
                           penalty=args.penalty, uncertainty=args.uncertainty,
                           generator=torch.Generator(device=args.device).manual_seed(0)) if args.penalty else None
-    valued = {}
-    if args.value:
+    valued, same_work = {}, {}
+    if args.value or args.tdmpc2:
         agent = OfflineSolver(updates=5).fit(task, data=data, action_spec=env.action_spec, seed=0, device=args.device)
-        for h in args.value_horizons:
-            valued[h] = MPCPolicy(model, task.reward, horizon=h, propagation="ts_inf", particles=args.particles, **sizes,
-                                  penalty=args.penalty, uncertainty=args.uncertainty, discount=agent.gamma,
-                                  value_fn=iql_value(agent), prior_candidates=args.prior,
-                                  actor=iql_actor(agent, generator=torch.Generator(device=args.device).manual_seed(1)),
-                                  generator=torch.Generator(device=args.device).manual_seed(0))
+    for h in args.value_horizons if args.value else []:
+        valued[h] = MPCPolicy(model, task.reward, horizon=h, propagation="ts_inf", particles=args.particles, **sizes,
+                              penalty=args.penalty, uncertainty=args.uncertainty, discount=agent.gamma,
+                              value_fn=iql_value(agent), prior_candidates=args.prior,
+                              actor=iql_actor(agent, generator=torch.Generator(device=args.device).manual_seed(1)),
+                              generator=torch.Generator(device=args.device).manual_seed(0))
+    if args.tdmpc2:
+        c, e, i, h, prior = args.tdmpc2_sizes
+
+        def shared():  # the same options, each planner with generators of its own
+            return dict(value_fn=iql_value(agent), actor=iql_actor(agent, generator=torch.Generator(device=args.device).manual_seed(1)),
+                        horizon=h, candidates=c, elites=e, iterations=i, prior_candidates=prior, discount=agent.gamma,
+                        temperature=0.5, generator=torch.Generator(device=args.device).manual_seed(0))
+
+        same_work = {
+            f"MPCPolicy mean, MPPI, value, {prior} prior, {c}x{h}x{i}": MPCPolicy(
+                model, task.reward, propagation="mean", planner="mppi", **shared()),
+            f"TorchRL TdMpc2Planner, {c}x{h}x{i}": tdmpc2_planner(model, task.reward, **shared()),
+        }
     planner = torchrl_planner(model, task.reward, horizon=args.horizon, propagation="ts_inf", seed=0, **sizes)
     calls = {
         "references.cem.plan": lambda: cem.plan(model, state, task.reward, warm, **sizes),
@@ -95,6 +117,7 @@ def main() -> None:
         **{f"  + value, {args.prior} prior, h={h}": (lambda p=p: p.plan(state)) for h, p in valued.items()},
         "MPCPolicy ts1": lambda: fast["ts1"].plan(state),
         "TorchRL CEMPlanner ts_inf": lambda: planner(TensorDict({"observation": state[0]}, device=args.device)),
+        **{name: (lambda p=p: p(TensorDict({"observation": state[0]}, device=args.device))) for name, p in same_work.items()},
     }
     times = {name: [] for name in calls}
     for name, call in calls.items():
@@ -111,7 +134,10 @@ def main() -> None:
           f"{args.members} x {args.hidden} ensemble, {args.threads} thread(s), {args.device}")
     for name, values in times.items():
         median = statistics.median(values)
-        print(f"{name:34s} {median * 1e3:9.1f} ms   x{median / base:.2f} of the reference")
+        print(f"{name:50s} {median * 1e3:9.1f} ms   x{median / base:.2f} of the reference")
+    if same_work:
+        ours, theirs = (statistics.median(times[name]) for name in same_work)
+        print(f"TdMpc2Planner's overhead over the library's loop at the same work: x{theirs / ours:.2f}")
 
 
 if __name__ == "__main__":

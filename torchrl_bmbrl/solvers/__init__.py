@@ -10,6 +10,8 @@
 - :class:`OfflineSolver` (``offline.py``): no model, IQL trained offline on the real data
   relabelled by the task (ExORL's yardstick of a dataset); :func:`iql_value` and
   :func:`iql_actor` turn its agent into an MPC plan's terminal value and policy prior;
+- :func:`tdmpc2_planner` (``tdmpc2.py``): TorchRL's ``TdMpc2Planner`` over the model, the task's
+  reward as its reward head and a terminal value and actor as its Q ensemble and policy prior;
 - :func:`make_solver` (``registry.py``): the solver of an ``evaluation.solver`` config section,
   its registered kind's (:func:`~torchrl_bmbrl.configs.registry.register_solver`);
 - :class:`ExplorationSolver` (``exploration.py``): the exploration's, a task solver whose task is
@@ -23,6 +25,7 @@ from torchrl_bmbrl.solvers.mpc import MPCPolicy, MPCSolver, epistemic_std, imagi
 from torchrl_bmbrl.solvers.offline import IQLAgent, OfflineSolver, iql_actor, iql_value
 from torchrl_bmbrl.solvers.registry import make_solver
 from torchrl_bmbrl.solvers.sac import SACSolver, sac_actor, sac_value
+from torchrl_bmbrl.solvers.tdmpc2 import tdmpc2_planner
 
 __all__ = [
     "ExplorationSolver",
@@ -40,6 +43,7 @@ __all__ = [
     "make_solver",
     "sac_actor",
     "sac_value",
+    "tdmpc2_planner",
     "torchrl_planner",
 ]
 

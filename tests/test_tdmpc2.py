@@ -63,3 +63,29 @@ def test_the_draws_come_from_the_generator_and_the_prior_needs_an_actor():
     assert torch.equal(actions[0], actions[1]) and not torch.equal(actions[0], actions[2])
     with pytest.raises(ValueError, match="prior_candidates=4: expected an actor"):
         tdmpc2_planner(model, reward, prior_candidates=4)
+
+
+def test_the_mpc_solver_plans_with_the_tdmpc2_backend_and_refuses_what_it_has_not():
+    from torchrl.data import Bounded
+
+    from torchrl_bmbrl.configs.recipes import load_config
+    from torchrl_bmbrl.envs.tasks import Task
+    from torchrl_bmbrl.solvers import MPCSolver, make_solver
+    from torchrl_bmbrl.solvers.tdmpc2 import TdMpc2Policy
+
+    task = Task("toy-right", env_id="toy", reward_fn=lambda s, a, s2: s2[..., 0])
+    model = Chain((0.0, 0.0))
+    solver = MPCSolver(backend="tdmpc2", planner="mppi", propagation="mean", temperature=0.5, horizon=3, candidates=32,
+                       elites=4, iterations=3, init_std=1.0)
+    policy = solver.solve(model, task, action_spec=Bounded(-1.0, 1.0, shape=(1,)), seed=0)
+    assert isinstance(policy, TdMpc2Policy)
+    assert float(policy(TensorDict({"observation": torch.zeros(1)}, []))["action"]) > 0.5  # right pays
+    assert policy.planner.max_std == 1.0 and policy.planner.num_samples == 32
+    tdmpc2 = ["evaluation.solver.kind=mpc", "evaluation.solver.backend=tdmpc2", "evaluation.solver.planner=mppi",
+              "evaluation.solver.particles=1", "evaluation.solver.penalty=0.0", "evaluation.solver.uncertainty=members"]
+    cfg = load_config("quickstart", [*tdmpc2, "evaluation.solver.propagation=mean"])
+    assert isinstance(make_solver(cfg.evaluation.solver, cfg.evaluation.policy), MPCSolver)
+    with pytest.raises(Exception, match="propagation='ts_inf' with backend='tdmpc2': expected 'mean'"):
+        load_config("quickstart", [*tdmpc2, "evaluation.solver.propagation=ts_inf"])
+    with pytest.raises(Exception, match="backend='tdmpc4': expected one of"):
+        load_config("quickstart", ["evaluation.solver.kind=mpc", "evaluation.solver.backend=tdmpc4"])

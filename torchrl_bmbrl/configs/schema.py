@@ -428,10 +428,24 @@ def check_mpc_options(*, planner, horizon, candidates, iterations, elites, init_
             f"an integer in [0, {candidates - kept - 1}] (candidates={candidates}, less {kept} kept elites and one sampled)")
 
 
+#: The MPC solver's backends: the library's loop, TorchRL's CEM / MPPI planners, TorchRL's TD-MPC2 planner.
+MPC_BACKENDS = ("fast", "torchrl", "tdmpc2")
+
+
 def check_mpc_backend(backend: str, options) -> None:
     """Raises ``ValueError`` naming an MPC option that ``backend`` does not have."""
-    if backend not in ("fast", "torchrl"):
-        raise ValueError(f"backend={backend!r}: expected 'fast' or 'torchrl'.")
+    if backend not in MPC_BACKENDS:
+        raise ValueError(f"backend={backend!r}: expected one of {MPC_BACKENDS}.")
+    if backend == "tdmpc2":
+        # TorchRL's TD-MPC2 planner keeps one latent per candidate (the predictive mean), weighs
+        # its elites by softmax(temperature x score) and carries its warm start; the rest is the
+        # fast loop's alone.
+        own = {"planner": "mppi", "propagation": "mean", "particles": 1, "penalty": 0.0, "momentum": 0.0,
+               "noise_beta": 0.0, "keep_elites": 0.0, "warm_start": True}
+        for name, value in own.items():
+            if options.get(name, value) != value:
+                raise ValueError(f"{name}={options[name]!r} with backend='tdmpc2': expected {value!r} "
+                                 "(TorchRL's TD-MPC2 planner has no other; backend='fast' has).")
     if backend == "torchrl":
         # TorchRL's planners roll out one particle per candidate and take a penalty from every
         # member (UncertaintyPenalty); the iCEM refinements are the fast loop's alone.
@@ -524,7 +538,8 @@ class MPCSolverConfig(SolverConfig):
 
     kind: str = "mpc"
     # "fast": the library's tensor loop; "torchrl": TorchRL's CEMPlanner / MPPIPlanner over the
-    # batch-free imagined env (no warm start, no std floor).
+    # batch-free imagined env (no warm start, no std floor); "tdmpc2": TorchRL's TdMpc2Planner over
+    # the model's predictive mean (planner: mppi, propagation: mean, no penalty).
     backend: str = "fast"
     planner: str = "cem"  # "cem" or "mppi"
     horizon: int = 20

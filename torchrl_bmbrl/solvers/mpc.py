@@ -49,6 +49,7 @@ from torchrl_bmbrl.seeding import generator_of
 from torchrl_bmbrl.solvers.base import TaskSolver, action_bounds
 from torchrl_bmbrl.solvers.offline import OfflineSolver, iql_actor, iql_value
 from torchrl_bmbrl.solvers.sac import SACSolver, sac_actor, sac_value
+from torchrl_bmbrl.solvers.tdmpc2 import tdmpc2_planner
 from torchrl_bmbrl.utilities.functional import epistemic_std as functional_epistemic_std
 from torchrl_bmbrl.utilities.functional import without_finite_checks
 
@@ -572,7 +573,9 @@ class MPCSolver(TaskSolver):
     values the discounted return at its ``gamma`` (0.99 by default) in the task reward's unit.
 
     Keyword Args:
-        backend: ``"fast"`` (:class:`MPCPolicy`) or ``"torchrl"`` (:func:`torchrl_planner`:
+        backend: ``"fast"`` (:class:`MPCPolicy`), ``"tdmpc2"`` (TorchRL's ``TdMpc2Planner``,
+            :func:`~torchrl_bmbrl.solvers.tdmpc2.tdmpc2_planner`: the predictive mean, MPPI's
+            weights, the terminal value and prior of ``terminal_value``) or ``"torchrl"`` (:func:`torchrl_planner`:
             TorchRL's CEM/MPPI, no warm start, draws from torch's global generator).
         terminal_value: ``"none"``, ``"sac_in_model"`` or ``"offline"`` (:data:`~torchrl_bmbrl.configs.schema.TERMINAL_VALUES`).
         policy: the in-model agent's section (``evaluation.policy``), for ``"sac_in_model"``.
@@ -684,4 +687,10 @@ class MPCSolver(TaskSolver):
             heads = {"value_fn": iql_value(agent), "actor": iql_actor(agent, generator=generator)}
         if self.value_solver is not None:
             self.last_stats = self.value_solver.last_stats
+        if self.backend == "tdmpc2":
+            return tdmpc2_planner(model, task.reward, action_low=low, action_high=high, horizon=o["horizon"],
+                                  candidates=o["candidates"], elites=o["elites"], iterations=o["iterations"],
+                                  prior_candidates=o["prior_candidates"], discount=o["discount"],
+                                  temperature=o["temperature"], init_std=o["init_std"], min_std=o["min_std"],
+                                  generator=generator, **heads)
         return MPCPolicy(model, task.reward, action_low=low, action_high=high, generator=generator, **heads, **o)

@@ -21,6 +21,8 @@ TorchRL's planner instead; ``benchmarks/mpc.py --tdmpc2`` measures its overhead.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -32,7 +34,9 @@ from torchrl_bmbrl.envs.tasks import RewardFn
 from torchrl_bmbrl.models.base import BayesianWorldModel
 from torchrl_bmbrl.models.propagation import propagate
 from torchrl_bmbrl.seeding import as_default_generator
-from torchrl_bmbrl.solvers.mpc import ActorFn, ValueFn
+
+#: ``V(s) -> [R]`` and ``π(s) -> [R, A]`` of raw states (:mod:`torchrl_bmbrl.solvers.mpc`'s too).
+ValueFn = ActorFn = Callable[[torch.Tensor], torch.Tensor]
 
 __all__ = ["TdMpc2Policy", "tdmpc2_planner", "two_hot_logits"]
 
@@ -182,6 +186,8 @@ def tdmpc2_planner(
     iterations: int = 6,
     discount: float = 0.99,
     temperature: float = 0.5,
+    init_std: float = 2.0,
+    min_std: float = 0.05,
     generator: torch.Generator | None = None,
 ) -> TdMpc2Policy:
     """TorchRL's TD-MPC2 planner in ``model``, scoring ``reward_fn`` plus ``γ^H·V(s_H)``.
@@ -201,6 +207,8 @@ def tdmpc2_planner(
         action_low, action_high: the action bounds.
         horizon, candidates, elites, prior_candidates, iterations, discount, temperature: the
             planner's (``num_samples``, ``num_elites``, ``num_pi_trajs``, ...).
+        init_std, min_std: the sampling std at the first iteration and its floor, in half
+            action ranges (the planner's ``max_std`` and ``min_std``).
         generator: the source of the planner's draws (default: torch's global generator).
 
     Raises:
@@ -231,6 +239,6 @@ def tdmpc2_planner(
                              [_LATENT], [_ACTION])
     planner = TdMpc2Planner(world, prior, _TerminalValue(value_fn), horizon=horizon, discount=discount,
                             num_samples=candidates, num_elites=elites, num_pi_trajs=prior_candidates, iterations=iterations,
-                            temperature=temperature, action_dim=model.action_dim)
+                            temperature=temperature, min_std=min_std, max_std=init_std, action_dim=model.action_dim)
     planner.eval()
     return TdMpc2Policy(planner, world, generator=generator)

@@ -121,6 +121,13 @@ SOLVERS = {
     "mpc_p8_c500_i3_spread1_iqlv_prior24_h5": [*PRESET, "evaluation.solver.penalty=1.0", "evaluation.solver.uncertainty=particles",
                                                "evaluation.solver.terminal_value=offline", "evaluation.solver.discount=0.99",
                                                "evaluation.solver.prior_candidates=24", "evaluation.solver.horizon=5"],
+    # TorchRL's TdMpc2Planner over the model's mean (backend=tdmpc2) at TD-MPC2's sizes, IQL's value and actor.
+    "tdmpc2_iqlv_prior24": [*MPC, "evaluation.solver.backend=tdmpc2", "evaluation.solver.planner=mppi",
+                            "evaluation.solver.propagation=mean", "evaluation.solver.temperature=0.5",
+                            "evaluation.solver.candidates=512", "evaluation.solver.elites=64", "evaluation.solver.iterations=6",
+                            "evaluation.solver.horizon=3", "evaluation.solver.init_std=2.0",
+                            "evaluation.solver.terminal_value=offline", "evaluation.solver.discount=0.99",
+                            "evaluation.solver.prior_candidates=24"],
     # No model at all: IQL on the relabelled real data (ExORL's yardstick), one policy per (seed, task).
     "offline": ["evaluation.solver.kind=offline"],
     "mpc_p8_c200": [*MPC, "evaluation.solver.particles=8", "evaluation.solver.candidates=200", "evaluation.solver.elites=20"],

@@ -19,7 +19,7 @@ import torch
 
 from torchrl_bmbrl.envs import Task, make_env
 from torchrl_bmbrl.models import DeepEnsemble
-from torchrl_bmbrl.solvers import MPCPolicy, OfflineSolver, iql_actor, iql_value
+from torchrl_bmbrl.solvers import MPCPolicy, OfflineSolver, iql_actor, iql_value, tdmpc2_planner
 
 torch.manual_seed(0)
 torch.set_num_threads(2)
@@ -42,10 +42,12 @@ agent = OfflineSolver(updates=2000, hidden_sizes=(64, 64), gamma=0.9).fit(task, 
                                                                           action_spec=env.action_spec, seed=0)
 
 # %%
-# Three planners
-# --------------
+# Four planners
+# -------------
 # The same CEM over TS∞ particles; the valued one discounts its rewards at the value's gamma
-# and mixes 8 of its 64 candidates from the IQL actor's imagined trajectories.
+# and mixes 8 of its 64 candidates from the IQL actor's imagined trajectories. The last is
+# TorchRL's TD-MPC2 planner over the same model (its predictive mean, one latent per
+# candidate), with the same value and prior.
 plan = dict(action_low=-2.0, action_high=2.0, candidates=64, iterations=3, elites=8, particles=5)
 policies = {
     "horizon 3": MPCPolicy(model, upright, horizon=3, generator=torch.Generator().manual_seed(0), **plan),
@@ -54,6 +56,10 @@ policies = {
         actor=iql_actor(agent, generator=torch.Generator().manual_seed(1)),
         generator=torch.Generator().manual_seed(0), **plan),
     "horizon 15": MPCPolicy(model, upright, horizon=15, generator=torch.Generator().manual_seed(0), **plan),
+    "TorchRL TdMpc2Planner, horizon 3 + the same": tdmpc2_planner(
+        model, upright, horizon=3, discount=agent.gamma, value_fn=iql_value(agent), prior_candidates=8,
+        actor=iql_actor(agent, generator=torch.Generator().manual_seed(1)), action_low=-2.0, action_high=2.0,
+        candidates=64, iterations=3, elites=8, generator=torch.Generator().manual_seed(0)),
 }
 curves = {}
 for name, policy in policies.items():
@@ -77,5 +83,6 @@ print("prior candidates among the last elites:", policies["horizon 3 + IQL value
 # %%
 # At this seed the value lifts the 3-step plan (about −282 against −334) but does not reach the
 # 15-step plan (about −246): IQL's value of 2000 random transitions is a coarse guide, and a
-# plan 3 steps long leans on it for everything past them. The measured tables on HalfCheetah,
+# plan 3 steps long leans on it for everything past them. TorchRL's TD-MPC2 planner with the
+# same value and prior scores about as the library's valued plan (about −280). The measured tables on HalfCheetah,
 # with their costs, are in :doc:`/solving`.

@@ -131,7 +131,8 @@ class ExplorationRun:
       (PERX's prediction error needs the true next state);
     - ``mode="random"``: never fit, act uniformly at random.
 
-    The deterministic policy then acts in the real env. The loop is an
+    Its deterministic policy then acts in the real env (``exploration.deploy="stochastic"``
+    samples it). The loop is an
     :class:`~torchrl_bmbrl.trainers.exploration.ExplorationTrainer` (:meth:`make_trainer`), a
     TorchRL ``Trainer`` whose hooks share one
     :class:`~torchrl_bmbrl.trainers.exploration.PlanningState`; a re-plan is the ``solver``'s
